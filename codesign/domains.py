@@ -1,0 +1,187 @@
+"""State domains 𝕏: a box or a ball, with sampling, moments and quadrature.
+
+The weighting ω of the co-design objective is uniform on the domain by default
+(paper eq. (9) with ω ≡ 1/|𝕏|); the moments below are those of that uniform law.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ProblemDefinitionError
+
+__all__ = ["Box", "Ball", "gauss_legendre_box"]
+
+
+def _as_vector(values, what: str) -> tuple[float, ...]:
+    arr = np.atleast_1d(np.asarray(values, dtype=float))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ProblemDefinitionError(f"{what} must be a non-empty 1-D list of numbers, got {values!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ProblemDefinitionError(f"{what} must be finite, got {values!r}")
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True)
+class Box:
+    """The box 𝕏 = {x : lower ≤ x ≤ upper}.
+
+    Parameters
+    ----------
+    lower, upper
+        Corner coordinates, each of length n, with lower < upper componentwise.
+    """
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+
+    def __post_init__(self):
+        lo = _as_vector(self.lower, "Box.lower")
+        hi = _as_vector(self.upper, "Box.upper")
+        if len(lo) != len(hi):
+            raise ProblemDefinitionError(
+                f"Box.lower has {len(lo)} entries but Box.upper has {len(hi)}; give one bound per state"
+            )
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise ProblemDefinitionError(f"Box needs lower < upper in every coordinate, got {lo} and {hi}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+    @property
+    def dim(self) -> int:
+        return len(self.lower)
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(np.subtract(self.upper, self.lower)))
+
+    def contains(self, x) -> np.ndarray:
+        x = np.atleast_2d(x)
+        return np.all((x >= np.array(self.lower)) & (x <= np.array(self.upper)), axis=-1)
+
+    def mean(self) -> np.ndarray:
+        """E_ω[x] for ω uniform on the box, shape (n,)."""
+        return 0.5 * (np.array(self.lower) + np.array(self.upper))
+
+    def second_moment(self) -> np.ndarray:
+        """E_ω[x xᵀ] for ω uniform on the box, shape (n, n)."""
+        mu = self.mean()
+        var = (np.array(self.upper) - np.array(self.lower)) ** 2 / 12.0
+        return np.diag(var) + np.outer(mu, mu)
+
+    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Uniform samples in the box, shape (count, n)."""
+        return rng.uniform(self.lower, self.upper, size=(count, self.dim))
+
+    def sample_boundary(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Samples uniform on ∂𝕏 (area-weighted over the faces), shape (count, n)."""
+        lo, hi = np.array(self.lower), np.array(self.upper)
+        x = self.sample(rng, count)
+        if self.dim == 1:
+            return np.where(rng.random((count, 1)) < 0.5, lo, hi)
+        widths = hi - lo
+        face_area = np.prod(widths) / widths  # area of each pair of faces, per axis
+        axis = rng.choice(self.dim, size=count, p=face_area / face_area.sum())
+        side = rng.random(count) < 0.5
+        x[np.arange(count), axis] = np.where(side, lo[axis], hi[axis])
+        return x
+
+    def boundary_point(self) -> np.ndarray:
+        """One point of ∂𝕏 (the centre of the face x₀ = upper₀)."""
+        p = self.mean()
+        p[0] = self.upper[0]
+        return p
+
+    def product(self, other: "Box") -> "Box":
+        """The box self × other (used to append uncertain parameters to the state)."""
+        return Box(self.lower + other.lower, self.upper + other.upper)
+
+    def quadrature(self, order: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tensor Gauss–Legendre rule for ∫ω(x) h(x) dx with ω uniform.
+
+        Exact for polynomials of degree ≤ 2·order − 1 in each coordinate. Returns nodes
+        of shape (order**n, n) and weights of shape (order**n,) summing to 1.
+        """
+        return gauss_legendre_box(self.lower, self.upper, order)
+
+
+@dataclass(frozen=True)
+class Ball:
+    """The open ball 𝕏 = {x ∈ ℝⁿ : ‖x − center‖ < radius}.
+
+    Parameters
+    ----------
+    dim
+        The dimension n.
+    radius
+        R > 0.
+    center
+        Defaults to the origin.
+    """
+
+    dim: int
+    radius: float
+    center: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.dim, (int, np.integer)) or self.dim < 1:
+            raise ProblemDefinitionError(f"Ball.dim must be a positive integer, got {self.dim!r}")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ProblemDefinitionError(f"Ball.radius must be positive and finite, got {self.radius!r}")
+        c = (0.0,) * int(self.dim) if self.center is None else _as_vector(self.center, "Ball.center")
+        if len(c) != self.dim:
+            raise ProblemDefinitionError(f"Ball.center has {len(c)} entries but dim is {self.dim}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "dim", int(self.dim))
+        object.__setattr__(self, "radius", float(self.radius))
+
+    @property
+    def volume(self) -> float:
+        n = self.dim
+        return math.pi ** (n / 2) / math.gamma(n / 2 + 1) * self.radius**n
+
+    def contains(self, x) -> np.ndarray:
+        x = np.atleast_2d(x)
+        return np.linalg.norm(x - np.array(self.center), axis=-1) <= self.radius
+
+    def mean(self) -> np.ndarray:
+        return np.array(self.center)
+
+    def second_moment(self) -> np.ndarray:
+        """E_ω[x xᵀ] = R²/(n+2)·I + c cᵀ for ω uniform on the ball."""
+        c = np.array(self.center)
+        return self.radius**2 / (self.dim + 2) * np.eye(self.dim) + np.outer(c, c)
+
+    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Uniform samples in the ball: a uniform direction times R·U^{1/n}."""
+        d = rng.standard_normal((count, self.dim))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        r = self.radius * rng.random((count, 1)) ** (1.0 / self.dim)
+        return np.array(self.center) + r * d
+
+    def sample_boundary(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        d = rng.standard_normal((count, self.dim))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return np.array(self.center) + self.radius * d
+
+    def boundary_point(self) -> np.ndarray:
+        p = np.array(self.center)
+        p[0] += self.radius
+        return p
+
+
+def gauss_legendre_box(lower, upper, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tensor Gauss–Legendre nodes and probability weights on a box (see Box.quadrature)."""
+    if order < 1:
+        raise ValueError(f"quadrature order must be ≥ 1, got {order}")
+    t, w = np.polynomial.legendre.leggauss(order)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    axes = [0.5 * (h - l) * t + 0.5 * (h + l) for l, h in zip(lo, hi)]
+    grids = np.meshgrid(*axes, indexing="ij")
+    nodes = np.stack([g.reshape(-1) for g in grids], axis=1)
+    wgrid = np.meshgrid(*([0.5 * w] * len(lo)), indexing="ij")
+    weights = np.prod(np.stack([g.reshape(-1) for g in wgrid], axis=1), axis=1)
+    return nodes, weights

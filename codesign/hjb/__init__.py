@@ -1,0 +1,6 @@
+"""Inner HJB solvers behind one interface (:class:`~codesign.hjb.base.HJBSolver`)."""
+
+from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual
+from .riccati import QuadraticValue, RiccatiSolver
+
+__all__ = ["HJBSolution", "HJBSolver", "ValueFunction", "hjb_residual", "QuadraticValue", "RiccatiSolver"]

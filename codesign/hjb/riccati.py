@@ -1,0 +1,335 @@
+"""Closed-form inner solver: the discounted algebraic Riccati equation.
+
+For dX = (AX + BU) dt + σ dW, running cost xᵀQx + q0 + uᵀRu and discount γ, the
+value function is V = xᵀPx + c with P the stabilising solution of
+
+    (A − γ/2 I)ᵀP + P(A − γ/2 I) − P B R⁻¹ Bᵀ P + Q = 0,
+
+and γc = q0 + tr(σσᵀP). Then u* = −R⁻¹BᵀPx and ∫ωV = tr(P E_ω[xxᵀ]) + c exactly.
+On a bounded domain this is the exact value function of the exit-time problem only
+when the Dirichlet data is M = xᵀPx + c on ∂𝕏 (checked), and of the regulator when
+V(0) = c = 0. With γ = 0 and noise, q0 + tr(σσᵀP) must vanish and c follows from M.
+
+dJ/dρ is exact: differentiating the Riccati equation gives the Lyapunov equation
+A_clᵀ dP + dP A_cl + N = 0, A_cl = A − γ/2 I − BK, K = R⁻¹BᵀP, and the adjoint Y of
+A_cl Y + Y A_clᵀ + W = 0 gives tr(dP W) = tr(N Y) for every ρ_i at once.
+
+With uncertain parameters φ, V(x, φ) = xᵀP(φ)x + c(φ) and ∫ωV is averaged over a
+tensor Gauss–Legendre rule in φ (``phi_order`` nodes per parameter).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from ..domains import gauss_legendre_box
+from ..errors import SolverNotApplicableError
+from ..problem import LinearQuadraticData, Problem
+from .base import HJBSolution, HJBSolver, SimultaneousNLP, ValueFunction, hjb_residual, residual_samples
+
+__all__ = ["RiccatiSolver", "QuadraticValue"]
+
+
+class QuadraticValue(ValueFunction):
+    """V(x, φ) = xᵀP(φ)x + c(φ); without uncertain parameters P and c are constant.
+
+    Parameters
+    ----------
+    n
+        Physical state dimension; columns beyond n of X are φ.
+    solve_node
+        ``solve_node(phi) -> (P, c)``, used for φ that were not precomputed.
+    nodes
+        Precomputed ``{tuple(phi): (P, c)}``.
+    """
+
+    def __init__(self, n: int, solve_node, nodes: dict):
+        self.n = n
+        self._solve_node = solve_node
+        self._nodes = dict(nodes)
+
+    def _pc(self, X):
+        phis = X[:, self.n:]
+        if phis.shape[1] == 0:
+            P, c = self._nodes[()]
+            return np.broadcast_to(P, (len(X),) + P.shape), np.full(len(X), c)
+        Ps, cs = [], []
+        for phi in phis:
+            key = tuple(phi.tolist())
+            if key not in self._nodes:
+                self._nodes[key] = self._solve_node(phi)
+            P, c = self._nodes[key]
+            Ps.append(P)
+            cs.append(c)
+        return np.array(Ps), np.array(cs)
+
+    def value(self, X):
+        X = np.atleast_2d(X)
+        P, c = self._pc(X)
+        x = X[:, : self.n]
+        return np.einsum("ni,nij,nj->n", x, P, x) + c
+
+    def gradient(self, X):
+        X = np.atleast_2d(X)
+        P, _ = self._pc(X)
+        g = np.zeros_like(X, dtype=float)
+        g[:, : self.n] = 2.0 * np.einsum("nij,nj->ni", P, X[:, : self.n])
+        return g
+
+    def hessian(self, X):
+        X = np.atleast_2d(X)
+        P, _ = self._pc(X)
+        H = np.zeros((len(X), X.shape[1], X.shape[1]))
+        H[:, : self.n, : self.n] = 2.0 * P
+        return H
+
+    def to_dict(self):
+        return {"kind": "quadratic", "n": self.n,
+                "nodes": [{"phi": list(k), "P": P.tolist(), "c": float(c)} for k, (P, c) in self._nodes.items()]}
+
+
+@dataclass(frozen=True)
+class _NodeSolution:
+    P: np.ndarray
+    c: float
+    K: np.ndarray
+    A_cl: np.ndarray
+    integral: float
+    grad: np.ndarray
+    boundary_mismatch: float
+    riccati_residual: float
+
+
+@dataclass(frozen=True)
+class RiccatiSolver(HJBSolver):
+    """Exact LQR inner solver (discounted algebraic Riccati equation).
+
+    Parameters
+    ----------
+    linearize
+        For a problem that is not linear-quadratic, solve the LQR of its linearisation
+        at x = 0 instead of refusing. The result is labelled an approximation
+        (``exact = False``) and its residual is that of the full nonlinear HJB.
+    phi_order
+        Gauss–Legendre nodes per uncertain parameter for ∫ over Φ.
+    boundary_rtol
+        Relative tolerance of the check M = xᵀPx + c on ∂𝕏.
+    """
+
+    linearize: bool = False
+    phi_order: int = 8
+    boundary_rtol: float = 1e-8
+
+    name = "lqr"
+
+    def check_applicable(self, problem: Problem) -> None:
+        if not problem.is_linear_quadratic and not self.linearize:
+            raise SolverNotApplicableError(
+                f"the lqr solver needs a linear-quadratic problem, but in problem {problem.name!r} "
+                + "; ".join(problem.linear_quadratic_defects)
+                + ". Pass --option linearize=true (RiccatiSolver(linearize=True)) for the LQR of the "
+                "linearisation at x = 0, which is an approximation, or use the galerkin or pinn solver."
+            )
+        if self.phi_order < 1:
+            raise SolverNotApplicableError(f"phi_order must be ≥ 1, got {self.phi_order}")
+
+    # ------------------------------------------------------------------ one φ node
+    def _solve_node(self, problem: Problem, rho, phi, with_gradient=True) -> _NodeSolution:
+        d = problem.linear_quadratic_data(rho, phi)
+        n, gamma = problem.n, problem.discount
+        Ag = d.A - 0.5 * gamma * np.eye(n)
+        R = problem.control_weight
+        try:
+            P = sla.solve_continuous_are(Ag, d.B, d.Q, R)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise _NodeFailure(
+                f"the Riccati equation has no stabilising solution at rho = {np.round(rho, 8).tolist()} "
+                f"(is (A − γ/2·I, B) stabilisable?): {e}"
+            )
+        P = 0.5 * (P + P.T)
+        K = np.linalg.solve(R, d.B.T @ P)
+        A_cl = Ag - d.B @ K
+        if np.max(np.linalg.eigvals(A_cl).real) >= 0:
+            raise _NodeFailure(f"the Riccati solution at rho = {rho.tolist()} is not stabilising")
+        res = Ag.T @ P + P @ Ag - P @ d.B @ K + d.Q
+        S = problem.domain.second_moment()
+
+        # The constant c and the weight W with ∫ωV = tr(P W) + const.
+        tr_sig = float(np.sum(d.Sigma * P))
+        xb = None
+        if gamma > 0:
+            c = (d.q0 + tr_sig) / gamma
+            W = S + d.Sigma / gamma
+        elif problem.is_regulator or (not problem.is_stochastic and abs(d.q0) <= 1e-12 and problem.terminal_cost is None):
+            if abs(d.q0) > 1e-12:
+                raise _NodeFailure(f"L̂(0) = {d.q0} ≠ 0 without discount: the cost is infinite")
+            c, W = 0.0, S
+        else:
+            if abs(d.q0 + tr_sig) > 1e-9 * max(1.0, abs(d.q0)):
+                raise _NodeFailure(
+                    "with γ = 0 a quadratic V needs q0 + tr(σσᵀP) = 0, but it is "
+                    f"{d.q0 + tr_sig:.3e}; V is not quadratic on this domain"
+                )
+            xb = np.concatenate([problem.domain.boundary_point(), phi])
+            c = float(problem.evaluate("terminal_cost", xb[None], rho)[0]) - xb[: n] @ P @ xb[: n]
+            W = S - np.outer(xb[: n], xb[: n])
+        integral = float(np.sum(P * S) + c)
+
+        mismatch = 0.0
+        if problem.terminal_cost is not None:
+            rng = np.random.default_rng(7)
+            Xb = problem.domain.sample_boundary(rng, 32)
+            Xa = np.hstack([Xb, np.tile(phi, (len(Xb), 1))])
+            M = problem.evaluate("terminal_cost", Xa, rho)
+            Vq = np.einsum("ni,ij,nj->n", Xb, P, Xb) + c
+            mismatch = float(np.max(np.abs(M - Vq)) / max(1.0, np.max(np.abs(M))))
+
+        grad = np.full(problem.l, np.nan)
+        if with_gradient:
+            grad = self._gradient(problem, d, P, K, A_cl, W, rho, xb, gamma)
+        return _NodeSolution(P, float(c), K, A_cl, integral, grad, mismatch,
+                             float(np.max(np.abs(res)) / max(1.0, np.max(np.abs(d.Q)))))
+
+    @staticmethod
+    def _gradient(problem, d: LinearQuadraticData, P, K, A_cl, W, rho, xb, gamma):
+        Y = sla.solve_continuous_lyapunov(A_cl, -W)
+        grad = np.zeros(problem.l)
+        for i in range(problem.l):
+            dA, dB = d.dA[..., i], d.dB[..., i]
+            N = dA.T @ P + P @ dA - P @ dB @ K - K.T @ dB.T @ P + d.dQ[..., i]
+            grad[i] = np.sum(N * Y)
+            if gamma > 0:
+                grad[i] += (np.sum(d.dSigma[..., i] * P) + d.dq0[i]) / gamma
+        if xb is not None:
+            grad += problem.evaluate("terminal_cost_drho", xb[None], rho)[0]
+        return grad
+
+    def _phi_rule(self, problem: Problem):
+        if not problem.uncertain:
+            return np.zeros((1, 0)), np.ones(1)
+        lo = [u.low for u in problem.uncertain]
+        hi = [u.high for u in problem.uncertain]
+        return gauss_legendre_box(lo, hi, self.phi_order)
+
+    # ------------------------------------------------------------------ interface
+    def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
+        self.check_applicable(problem)
+        rho = problem.check_rho(rho)
+        nodes, weights = self._phi_rule(problem)
+        exact = problem.is_linear_quadratic
+        try:
+            sols = [self._solve_node(problem, rho, phi) for phi in nodes]
+        except _NodeFailure as e:
+            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
+                               False, "failed", str(e), False, self.name)
+        integral = float(sum(w * s.integral for w, s in zip(weights, sols)))
+        grad = sum(w * s.grad for w, s in zip(weights, sols))
+        mismatch = max(s.boundary_mismatch for s in sols)
+        if mismatch > self.boundary_rtol:
+            if not self.linearize:
+                raise SolverNotApplicableError(
+                    f"in problem {problem.name!r} the Dirichlet data M differs from xᵀPx + c on the boundary "
+                    f"(relative mismatch {mismatch:.2e}), so the quadratic is not the exact value function "
+                    "of the exit-time problem. Use the galerkin or pinn solver, or --option linearize=true "
+                    "for the quadratic as an approximation."
+                )
+            exact = False
+
+        key = lambda phi: tuple(np.asarray(phi).tolist())  # noqa: E731
+        V = QuadraticValue(problem.n, functools.partial(self._P_c, problem, rho),
+                           {key(phi): (s.P, s.c) for phi, s in zip(nodes, sols)})
+        Xr = residual_samples(problem)
+        residual = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
+        if exact:
+            message = "exact: stabilising solution of the algebraic Riccati equation"
+        else:
+            message = (f"approximation: LQR of the linearisation at x = 0 (RMS HJB residual {residual:.3g} "
+                       "on samples of ω); not the solution of the nonlinear HJB")
+        info = {"riccati_residual": max(s.riccati_residual for s in sols),
+                "boundary_mismatch": mismatch, "phi_nodes": len(nodes)}
+        if not problem.uncertain:
+            info.update(P=sols[0].P.tolist(), c=sols[0].c, K=sols[0].K.tolist())
+        return HJBSolution(problem, rho, integral, np.asarray(grad, float), V, residual, True,
+                           "exact" if exact else "approximation", message, exact, self.name, nit=1, info=info)
+
+    def _P_c(self, problem, rho, phi):
+        s = self._solve_node(problem, rho, np.asarray(phi), with_gradient=False)
+        return s.P, s.c
+
+    # ------------------------------------------------------------------ simultaneous
+    def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
+        """Unknowns z = (vech P_j, c_j) at each φ node; constraints: the Riccati equations.
+
+        The start z0 is the stabilising solution at ρ0, and ``finish`` rejects a
+        non-stabilising P at the optimum, which is how the branch is selected.
+        """
+        self.check_applicable(problem)
+        rho0 = problem.check_rho(rho0)
+        s = problem.symbolic
+        n, gamma = problem.n, problem.discount
+        A, B, Q, q0, Sig = s.lq_expressions
+        nodes, weights = self._phi_rule(problem)
+        S = ca.DM(problem.domain.second_moment())
+        R_inv = ca.DM(np.linalg.inv(problem.control_weight))
+        iu = np.triu_indices(n)
+        nv = len(iu[0])
+        zs, cons, integral, z0 = [], [], 0, []
+        start = self.solve(problem, rho0)
+        if not start.success:
+            raise SolverNotApplicableError(f"no stabilising Riccati solution at rho0: {start.message}")
+        for j, (phi, w) in enumerate(zip(nodes, weights)):
+            sub = lambda e: ca.substitute(e, s.phi, ca.DM(phi)) if problem.p else e  # noqa: E731
+            Aj, Bj, Qj, q0j, Sj = (sub(e) for e in (A, B, Q, q0, Sig))
+            pv = ca.SX.sym(f"P{j}", nv)
+            P = ca.SX.zeros(n, n)
+            for k, (a, b) in enumerate(zip(*iu)):
+                P[a, b] = pv[k]
+                P[b, a] = pv[k]
+            Ag = Aj - 0.5 * gamma * ca.DM.eye(n)
+            Ric = Ag.T @ P + P @ Ag - P @ Bj @ R_inv @ Bj.T @ P + Qj
+            cons.append(ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]))
+            Pj0, cj0 = start.value_function._nodes[tuple(np.asarray(phi).tolist())]
+            z0.extend(Pj0[iu].tolist())
+            zs.append(pv)
+            trSP = ca.sum1(ca.sum2(S * P))
+            if gamma > 0:
+                cj = ca.SX.sym(f"c{j}")
+                cons.append(gamma * cj - q0j - ca.sum1(ca.sum2(Sj * P)))
+                zs.append(cj)
+                z0.append(cj0)
+            elif problem.terminal_cost is not None:
+                xb = np.concatenate([problem.domain.boundary_point(), phi])
+                Mxb = ca.substitute(s.M, ca.vertcat(s.x, s.phi), ca.DM(xb))
+                cj = Mxb - ca.bilin(P, ca.DM(xb[:n]), ca.DM(xb[:n]))
+            else:
+                cj = 0
+            integral = integral + float(w) * (trSP + cj)
+
+        def finish(rho, z):
+            sol = self.solve(problem, rho)
+            if not sol.success:
+                return sol
+            P_nlp = np.zeros((n, n))
+            P_nlp[iu] = np.asarray(z[:nv]).ravel()
+            P_nlp = P_nlp + np.triu(P_nlp, 1).T
+            P_ref = sol.value_function._nodes[tuple(np.asarray(nodes[0]).tolist())][0]
+            gap = float(np.max(np.abs(P_nlp - P_ref)) / max(1.0, np.max(np.abs(P_ref))))
+            if gap > 1e-6:
+                return HJBSolution(problem, sol.rho, sol.integral_V, sol.grad_integral_V, sol.value_function,
+                                   sol.residual, False, "not_stabilising",
+                                   f"the simultaneous NLP reached a non-stabilising Riccati solution "
+                                   f"(differs from the stabilising one by {gap:.2e})", sol.exact, self.name)
+            return sol
+
+        return SimultaneousNLP(rho=s.rho, z=ca.vertcat(*zs), constraints=ca.vertcat(*cons),
+                               integral_V=integral, z0=np.array(z0), finish=finish)
+
+
+class _NodeFailure(Exception):
+    """Internal: the Riccati solve failed at one φ node."""
