@@ -264,10 +264,12 @@ class RiccatiSolver(HJBSolver):
 
     # ------------------------------------------------------------------ simultaneous
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
-        """Unknowns z = (vech P_j, c_j) at each φ node; constraints: the Riccati equations.
+        """Unknowns z = (L_j, c_j) at each φ node with P_j = L_j L_jᵀ; constraints: the Riccati equations.
 
-        The start z0 is the stabilising solution at ρ0, and ``finish`` rejects a
-        non-stabilising P at the optimum, which is how the branch is selected.
+        P = LLᵀ with diag(L) ≥ 0 keeps P positive semidefinite. For Q ≻ 0 (more
+        generally (Q^½, A) detectable) the stabilising solution is the only PSD one,
+        so this constraint selects it; the start z0 is the stabilising solution at ρ0,
+        and ``finish`` compares the result with the closed-form solve at ρ*.
         """
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
@@ -277,32 +279,38 @@ class RiccatiSolver(HJBSolver):
         nodes, weights = self._phi_rule(problem)
         S = ca.DM(problem.domain.second_moment())
         R_inv = ca.DM(np.linalg.inv(problem.control_weight))
+        il = np.tril_indices(n)
         iu = np.triu_indices(n)
-        nv = len(iu[0])
-        zs, cons, integral, z0 = [], [], 0, []
+        nv = len(il[0])
+        diag = il[0] == il[1]
         start = self.solve(problem, rho0)
         if not start.success:
             raise SolverNotApplicableError(f"no stabilising Riccati solution at rho0: {start.message}")
+        zs, cons, z0, zlo = [], [], [], []
+        integral = 0
         for j, (phi, w) in enumerate(zip(nodes, weights)):
-            sub = lambda e: ca.substitute(e, s.phi, ca.DM(phi)) if problem.p else e  # noqa: E731
+            sub = (lambda e: ca.substitute(e, s.phi, ca.DM(phi))) if problem.p else (lambda e: e)
             Aj, Bj, Qj, q0j, Sj = (sub(e) for e in (A, B, Q, q0, Sig))
-            pv = ca.SX.sym(f"P{j}", nv)
-            P = ca.SX.zeros(n, n)
-            for k, (a, b) in enumerate(zip(*iu)):
-                P[a, b] = pv[k]
-                P[b, a] = pv[k]
+            lv = ca.SX.sym(f"L{j}", nv)
+            L = ca.SX.zeros(n, n)
+            for k, (a, b) in enumerate(zip(*il)):
+                L[a, b] = lv[k]
+            P = L @ L.T
             Ag = Aj - 0.5 * gamma * ca.DM.eye(n)
             Ric = Ag.T @ P + P @ Ag - P @ Bj @ R_inv @ Bj.T @ P + Qj
             cons.append(ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]))
             Pj0, cj0 = start.value_function._nodes[tuple(np.asarray(phi).tolist())]
-            z0.extend(Pj0[iu].tolist())
-            zs.append(pv)
+            L0 = np.linalg.cholesky(Pj0 + 1e-14 * np.eye(n))
+            z0.extend(L0[il].tolist())
+            zlo.extend(np.where(diag, 0.0, -np.inf).tolist())
+            zs.append(lv)
             trSP = ca.sum1(ca.sum2(S * P))
             if gamma > 0:
                 cj = ca.SX.sym(f"c{j}")
                 cons.append(gamma * cj - q0j - ca.sum1(ca.sum2(Sj * P)))
                 zs.append(cj)
                 z0.append(cj0)
+                zlo.append(-np.inf)
             elif problem.terminal_cost is not None:
                 xb = np.concatenate([problem.domain.boundary_point(), phi])
                 Mxb = ca.substitute(s.M, ca.vertcat(s.x, s.phi), ca.DM(xb))
@@ -315,20 +323,19 @@ class RiccatiSolver(HJBSolver):
             sol = self.solve(problem, rho)
             if not sol.success:
                 return sol
-            P_nlp = np.zeros((n, n))
-            P_nlp[iu] = np.asarray(z[:nv]).ravel()
-            P_nlp = P_nlp + np.triu(P_nlp, 1).T
+            L = np.zeros((n, n))
+            L[il] = np.asarray(z[:nv]).ravel()
             P_ref = sol.value_function._nodes[tuple(np.asarray(nodes[0]).tolist())][0]
-            gap = float(np.max(np.abs(P_nlp - P_ref)) / max(1.0, np.max(np.abs(P_ref))))
+            gap = float(np.max(np.abs(L @ L.T - P_ref)) / max(1.0, np.max(np.abs(P_ref))))
             if gap > 1e-6:
                 return HJBSolution(problem, sol.rho, sol.integral_V, sol.grad_integral_V, sol.value_function,
                                    sol.residual, False, "not_stabilising",
-                                   f"the simultaneous NLP reached a non-stabilising Riccati solution "
-                                   f"(differs from the stabilising one by {gap:.2e})", sol.exact, self.name)
+                                   "the simultaneous NLP reached a Riccati solution that is not the stabilising "
+                                   f"one (they differ by {gap:.2e})", sol.exact, self.name)
             return sol
 
         return SimultaneousNLP(rho=s.rho, z=ca.vertcat(*zs), constraints=ca.vertcat(*cons),
-                               integral_V=integral, z0=np.array(z0), finish=finish)
+                               integral_V=integral, z0=np.array(z0), finish=finish, z_lower=np.array(zlo))
 
 
 class _NodeFailure(Exception):

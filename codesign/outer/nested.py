@@ -1,0 +1,84 @@
+"""The nested strategy: IPOPT on ρ, an inner HJB solve for each ρ it proposes.
+
+    min_ρ  w_p J_p(ρ) + w_c I(ρ),   ρ_lower ≤ ρ ≤ ρ_upper,
+
+where I(ρ) = ∫ωV(ρ, ·) comes from :class:`~codesign.outer.callback.InnerSolveCallback`.
+J_p stays symbolic; I and dI/dρ come from the inner solver. The Hessian is approximated
+by L-BFGS (the Callback supplies first derivatives only).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+
+from ..hjb.base import HJBSolver
+from ..problem import Problem
+from .callback import InnerSolveCallback
+from .result import CoDesignResult, ipopt_status
+
+__all__ = ["solve_nested"]
+
+
+def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
+                 max_iter: int = 200, ipopt_options: Optional[dict] = None,
+                 verbose: bool = False) -> CoDesignResult:
+    """Minimise J(ρ) with IPOPT, solving the HJB at each iterate.
+
+    Parameters
+    ----------
+    problem, solver
+        The co-design problem and the inner solver instance.
+    rho0
+        Start; defaults to ``problem.rho0``.
+    tol
+        IPOPT's ``tol``. Set it to the noise level of the inner solver's ∫ωV
+        (about 1e-10 for closed forms and Galerkin; larger for a PINN).
+    max_iter
+        IPOPT iterations.
+    ipopt_options
+        Extra IPOPT options (without the ``ipopt.`` prefix).
+    verbose
+        Print IPOPT's iteration log.
+    """
+    solver.check_applicable(problem)
+    t0 = time.perf_counter()
+    rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
+    cb = InnerSolveCallback(problem, solver)
+    rho = ca.MX.sym("rho", problem.l)
+    Jp = problem.symbolic.functions["design_cost"](rho)
+    objective = problem.w_p * Jp + problem.w_c * cb(rho)
+    opts = {
+        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.tol": tol,
+        "ipopt.acceptable_tol": max(tol, 1e-8) * 100,
+        "ipopt.max_iter": max_iter,
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+    }
+    for k, v in (ipopt_options or {}).items():
+        opts[f"ipopt.{k}"] = v
+    nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
+    sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
+    stats = nlp.stats()
+    success, status, message = ipopt_status(stats)
+    rho_star = np.asarray(sol["x"]).ravel()
+    inner = cb.solution_at(rho_star)
+    if not inner.success:
+        success, status = False, "inner_failed"
+        message = f"{message}; the inner solve at the final design failed: {inner.message}"
+    elif cb.last_error and not success:
+        message = f"{message}; last inner failure: {cb.last_error}"
+    J = inner.J if inner.success else float("nan")
+    return CoDesignResult(
+        rho=rho_star, fun=J, integral_V=float(inner.integral_V),
+        design_cost=problem.evaluate_design_cost(rho_star),
+        jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
+        success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
+        nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
+        wall_time=time.perf_counter() - t0, solution=inner,
+    )

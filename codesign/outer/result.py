@@ -1,0 +1,103 @@
+"""The result of a co-design run, shared by every strategy and solver."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..hjb.base import HJBSolution, HJBSolver
+from ..problem import Problem
+
+__all__ = ["CoDesignResult", "evaluate_design", "ipopt_status"]
+
+
+@dataclass(frozen=True, eq=False)
+class CoDesignResult:
+    """The outcome of a co-design run (scipy.optimize vocabulary where it fits).
+
+    Attributes
+    ----------
+    rho
+        The design reached, shape (l,).
+    fun
+        J(ρ) = w_p J_p(ρ) + w_c ∫ωV there.
+    integral_V, design_cost
+        ∫ωV and J_p(ρ).
+    jac
+        dJ/dρ there.
+    success, status, message
+        Whether the run met its tolerance; the optimiser's status word; a message.
+    nit
+        Outer iterations.
+    nfev
+        Inner HJB solves (nested) or NLP function evaluations (simultaneous).
+    strategy, solver
+        ``nested`` or ``simultaneous``; the solver's registry name.
+    history
+        Per-iteration records (rho, J, ...), JSON-serialisable.
+    wall_time
+        Seconds.
+    solution
+        The inner solution at ρ.
+    """
+
+    rho: np.ndarray
+    fun: float
+    integral_V: float
+    design_cost: float
+    jac: np.ndarray
+    success: bool
+    status: str
+    message: str
+    nit: int
+    nfev: int
+    strategy: str
+    solver: str
+    history: tuple = ()
+    wall_time: float = 0.0
+    solution: Optional[HJBSolution] = None
+    extra: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        pb = self.solution.problem if self.solution is not None else None
+        names = pb.rho_names if pb is not None else [f"rho{i + 1}" for i in range(len(self.rho))]
+        rho = ", ".join(f"{k} = {v:.10g}" for k, v in zip(names, self.rho))
+        lines = [
+            f"{self.strategy} / {self.solver}: {self.status} ({self.message})",
+            f"  {rho}",
+            f"  J = {self.fun:.12g}   (∫ωV = {self.integral_V:.12g}, J_p = {self.design_cost:.12g})",
+            f"  iterations {self.nit}, evaluations {self.nfev}, wall time {self.wall_time:.2f} s",
+        ]
+        if self.solution is not None and not self.solution.exact:
+            lines.append(f"  inner: {self.solution.message}")
+        return "\n".join(lines)
+
+
+def ipopt_status(stats: dict) -> tuple[bool, str, str]:
+    """(success, status, message) from IPOPT's stats."""
+    rs = stats.get("return_status", "unknown")
+    if rs == "Solve_Succeeded":
+        return True, "success", "IPOPT: optimal solution found"
+    if rs == "Solved_To_Acceptable_Level":
+        return True, "acceptable", "IPOPT: solved to acceptable level (the objective's noise floor was reached)"
+    return False, rs.lower(), f"IPOPT stopped with status {rs}"
+
+
+def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
+    """Solve the HJB at a fixed design and report J there, with no optimisation."""
+    t0 = time.perf_counter()
+    rho = problem.check_rho(rho)
+    sol = solver.solve(problem, rho)
+    ok = bool(sol.success)
+    J = sol.J if ok else float("nan")
+    jac = sol.grad_J if ok else np.full(problem.l, np.nan)
+    return CoDesignResult(
+        rho=rho, fun=J, integral_V=float(sol.integral_V), design_cost=problem.evaluate_design_cost(rho),
+        jac=jac, success=ok, status=sol.status, message=sol.message, nit=0, nfev=1,
+        strategy="evaluate", solver=solver.name,
+        history=({"rho": rho.tolist(), "J": J, "integral_V": float(sol.integral_V), "residual": sol.residual},),
+        wall_time=time.perf_counter() - t0, solution=sol,
+    )
