@@ -1,0 +1,118 @@
+"""Command line: ``codesign solve`` and ``codesign evaluate``.
+
+    codesign solve PROBLEM --solver lqr|galerkin|pinn|trajopt --strategy nested|simultaneous \\
+        [--param NAME=VALUE]... [--option NAME=VALUE]... [--seed N] [--out DIR]
+    codesign evaluate PROBLEM --solver S --rho V1[,V2...] [--param ...] [--option ...] [--out DIR]
+
+Exit status: 0 on success, 1 when the run finished without success (the status is in
+result.json), 2 for bad input (message, no traceback), 3 for an internal error,
+130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+from .errors import CodesignError, UsageError
+from .io import result_record, write_json_atomic
+from .loading import load_problem, parse_assignments
+from .registry import PLANNED, SOLVERS, make_solver
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    solvers = sorted(SOLVERS) + sorted(PLANNED)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("problem", help="path to a problem file, or a name in problems/ (planar, stochastic_lqr, ...)")
+    common.add_argument("--solver", required=True, choices=solvers, help="inner HJB solver")
+    common.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="problem parameter, e.g. d=10 (repeatable)")
+    common.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                        help="solver setting, e.g. linearize=true (repeatable)")
+    common.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    common.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY)")
+    common.add_argument("--verbose", action="store_true", help="print the optimiser's log")
+    common.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+
+    p = argparse.ArgumentParser(prog="codesign", description="Control co-design through HJB solutions.")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("solve", parents=[common], help="optimise the design ρ")
+    s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])
+    e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
+    e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
+                   help="a design: its components separated by commas (repeatable for several designs)")
+    return p
+
+
+def _parse_rho(text: str, problem) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--rho expects comma-separated numbers, got {text!r}") from None
+    if len(values) != problem.l:
+        raise UsageError(f"--rho {text!r} has {len(values)} value(s) but problem {problem.name!r} has "
+                         f"{problem.l} design parameter(s): {', '.join(problem.rho_names)}")
+    return values
+
+
+def _run(args) -> int:
+    from .outer import evaluate_design, solve_nested, solve_simultaneous
+
+    problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
+    solver, options = make_solver(args.solver, parse_assignments(args.option, "--option"), seed=args.seed)
+    solver.check_applicable(problem)
+    strategy = getattr(args, "strategy", "evaluate")
+    out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
+
+    if args.command == "solve":
+        run = solve_nested if strategy == "nested" else solve_simultaneous
+        result = run(problem, solver, verbose=args.verbose)
+        results = [result]
+    else:
+        designs = [_parse_rho(t, problem) for t in args.rho]
+        results = [evaluate_design(problem, solver, rho) for rho in designs]
+        ok = [r for r in results if r.success]
+        result = min(ok, key=lambda r: r.fun) if ok else results[0]
+
+    record = result_record(result, problem_name=problem.name, params=params, options=options, seed=args.seed)
+    if len(results) > 1:
+        record["evaluations"] = [
+            {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in results
+        ]
+    write_json_atomic(out / "result.json", record)
+    if result.solution is not None and result.solution.value_function is not None:
+        write_json_atomic(out / "solution.json", {
+            "problem": problem.name, "params": params, "solver": args.solver, "rho": result.rho.tolist(),
+            "value_function": result.solution.value_function.to_dict(),
+        })
+    for r in results:
+        print(r.summary())
+    print(f"wrote {out / 'result.json'}")
+    return 0 if all(r.success for r in results) else 1
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except CodesignError as e:
+        print(f"codesign: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("codesign: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # an internal error: say so, without the traceback unless asked
+        if args.debug:
+            traceback.print_exc()
+        print(f"codesign: internal error: {type(e).__name__}: {e}\n"
+              "(this is a bug; rerun with --debug for the traceback)", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

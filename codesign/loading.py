@@ -1,0 +1,148 @@
+"""Finding problem files and building problems from ``--param NAME=VALUE`` strings."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import pkgutil
+import sys
+from pathlib import Path
+
+from .errors import CodesignError, ProblemDefinitionError, UsageError
+from .problem import Problem
+
+__all__ = ["load_problem", "problem_factory", "available_problems", "parse_value", "parse_assignments"]
+
+
+def available_problems() -> list[str]:
+    """Names of the problem modules shipped in ``problems/``."""
+    try:
+        import problems
+    except ImportError:
+        return []
+    return sorted(m.name for m in pkgutil.iter_modules(problems.__path__) if not m.name.startswith("_"))
+
+
+def problem_factory(spec: str):
+    """The ``problem(**params)`` function of a problem file path or a name in ``problems/``.
+
+    Returns (factory, name).
+    """
+    path = Path(spec)
+    if spec.endswith(".py") or path.is_file():
+        if not path.is_file():
+            raise UsageError(f"problem file {spec!r} does not exist")
+        name = path.stem
+        mod_name = f"_codesign_problem_{name}"
+        try:
+            module_spec = importlib.util.spec_from_file_location(mod_name, path)
+            module = importlib.util.module_from_spec(module_spec)
+            sys.modules[mod_name] = module
+            module_spec.loader.exec_module(module)
+        except CodesignError:
+            raise
+        except Exception as e:
+            raise ProblemDefinitionError(f"problem file {spec!r} failed to import: {type(e).__name__}: {e}") from None
+    else:
+        name = spec
+        if not spec.isidentifier():
+            raise UsageError(f"unknown problem {spec!r}: give a path to a .py file or one of {available_problems()}")
+        try:
+            module = importlib.import_module(f"problems.{spec}")
+        except ModuleNotFoundError as e:
+            if e.name in (f"problems.{spec}", "problems"):
+                raise UsageError(
+                    f"unknown problem {spec!r}: give a path to a .py file or one of {available_problems()}"
+                ) from None
+            raise ProblemDefinitionError(f"problem {spec!r} failed to import: {e}") from None
+    factory = getattr(module, "problem", None)
+    if not callable(factory):
+        raise ProblemDefinitionError(
+            f"problem file {spec!r} must define a function problem(**params) that returns a codesign.Problem"
+        )
+    return factory, name
+
+
+def parse_value(text: str, kind, what: str):
+    """Parse a command-line string as ``kind`` (bool, int, float, str, tuple of ints/floats)."""
+    try:
+        if kind is bool:
+            low = text.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if kind is int:
+            return int(text)
+        if kind is float:
+            return float(text)
+        if kind in (tuple, "tuple[int, ...]"):
+            return tuple(int(v) for v in text.split(",") if v.strip())
+        if kind == "tuple[float, ...]":
+            return tuple(float(v) for v in text.split(",") if v.strip())
+        return str(text)
+    except ValueError:
+        name = getattr(kind, "__name__", str(kind))
+        raise UsageError(f"{what} expects a value of type {name}, got {text!r}") from None
+
+
+def parse_assignments(items, flag: str) -> dict[str, str]:
+    """``["a=1", "b=x"]`` → ``{"a": "1", "b": "x"}``, refusing malformed items and repeats."""
+    out: dict[str, str] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UsageError(f"{flag} expects NAME=VALUE, got {item!r}")
+        if name in out:
+            raise UsageError(f"{flag} {name} is given twice")
+        out[name] = value.strip()
+    return out
+
+
+def load_problem(spec: str, params: dict[str, str] | None = None) -> tuple[Problem, dict]:
+    """Build a problem from its file or name and string parameters.
+
+    Returns the problem and the typed parameters used (defaults filled in).
+    """
+    factory, name = problem_factory(spec)
+    sig = inspect.signature(factory)
+    accepted = {k: p for k, p in sig.parameters.items()
+                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        valid = ", ".join(f"{k} ({_type_name(p)}, default {p.default!r})" for k, p in accepted.items()) or "none"
+        raise UsageError(f"problem {name!r} has no parameter {', '.join(unknown)}; valid parameters: {valid}")
+    typed = {}
+    for k, p in accepted.items():
+        if k in params:
+            kind = p.annotation if p.annotation is not inspect.Parameter.empty else type(p.default)
+            kind = _resolve(kind)
+            typed[k] = parse_value(params[k], kind, f"--param {k}")
+        elif p.default is not inspect.Parameter.empty:
+            typed[k] = p.default
+    try:
+        pb = factory(**{k: v for k, v in typed.items() if k in params})
+    except CodesignError:
+        raise
+    except Exception as e:
+        raise ProblemDefinitionError(
+            f"building problem {name!r} with {params} failed: {type(e).__name__}: {e}"
+        ) from None
+    if not isinstance(pb, Problem):
+        raise ProblemDefinitionError(f"problem() in {spec!r} must return a codesign.Problem, got {type(pb).__name__}")
+    return pb, typed
+
+
+def _resolve(kind):
+    if isinstance(kind, str):
+        return {"int": int, "float": float, "bool": bool, "str": str}.get(kind, kind)
+    return kind
+
+
+def _type_name(p) -> str:
+    kind = _resolve(p.annotation) if p.annotation is not inspect.Parameter.empty else type(p.default)
+    return getattr(kind, "__name__", str(kind))

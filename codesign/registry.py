@@ -1,0 +1,69 @@
+"""The solver registry: the only place where solver names are strings.
+
+Solver settings come from ``--option NAME=VALUE`` and are checked against the solver
+dataclass's typed fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+
+from .errors import UsageError
+from .hjb.base import HJBSolver
+from .hjb.riccati import RiccatiSolver
+from .loading import parse_value
+
+__all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class"]
+
+SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver}
+
+#: Solvers named by the command line that are not yet built, with the issue that tracks them.
+PLANNED = {
+    "galerkin": "the polynomial Galerkin solver (successive Galerkin approximation)",
+    "pinn": "the PINN solver (paper Algorithm 1)",
+    "trajopt": "the open-loop trajectory-optimisation baseline",
+}
+
+
+def solver_class(name: str) -> type[HJBSolver]:
+    if name in SOLVERS:
+        return SOLVERS[name]
+    if name in PLANNED:
+        raise UsageError(f"solver {name!r} ({PLANNED[name]}) is not yet available; available now: {sorted(SOLVERS)}")
+    raise UsageError(f"unknown solver {name!r}; choose one of {sorted(SOLVERS) + sorted(PLANNED)}")
+
+
+def make_solver(name: str, options: dict[str, str], seed: int | None = None) -> tuple[HJBSolver, dict]:
+    """Build a solver from string options; returns it and the typed options used."""
+    cls = solver_class(name)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(options) - set(fields))
+    if unknown:
+        valid = ", ".join(f"{k} ({_name(hints[k])}, default {f.default!r})" for k, f in fields.items()) or "none"
+        raise UsageError(f"solver {name!r} has no option {', '.join(unknown)}; valid options: {valid}")
+    typed = {k: parse_value(v, _kind(hints[k]), f"--option {k}") for k, v in options.items()}
+    if seed is not None and "seed" in fields and "seed" not in typed:
+        typed["seed"] = seed
+    try:
+        solver = cls(**typed)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"solver {name!r}: {e}") from None
+    all_opts = {k: getattr(solver, k) for k in fields}
+    return solver, all_opts
+
+
+def _kind(hint):
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        return "tuple[float, ...]" if args and args[0] is float else "tuple[int, ...]"
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _kind(args[0]) if args else str
+    return hint
+
+
+def _name(hint) -> str:
+    return getattr(hint, "__name__", str(hint))
