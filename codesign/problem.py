@@ -212,8 +212,8 @@ class Problem:
         object.__setattr__(self, "uncertain", tuple(self.uncertain))
 
         sym = self.symbolic  # builds the CasADi expressions: checks shapes and callability
-        self._check_boundary_condition()
         self._check_finite_on_domain(sym)
+        self._check_boundary_condition()
 
     def _err(self, msg: str) -> ProblemDefinitionError:
         return ProblemDefinitionError(f"problem {self.name!r}: {msg}")

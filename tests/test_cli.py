@@ -1,0 +1,115 @@
+"""The command line: the acceptance commands, result files, and clear errors for bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from codesign.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "codesign", *args], capture_output=True, text=True,
+                          cwd=cwd or ROOT, timeout=300)
+
+
+REQUIRED_KEYS = {"problem", "params", "solver", "strategy", "options", "seed", "rho", "J", "integral_V",
+                 "status", "message", "wall_time_s", "history"}
+
+
+@pytest.mark.parametrize("strategy", ["nested", "simultaneous"])
+def test_acceptance_command_stochastic_lqr(tmp_path, strategy):
+    p = _run("solve", "problems/stochastic_lqr.py", "--solver", "lqr", "--strategy", strategy,
+             "--param", "d=5", "--param", "R=2", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert REQUIRED_KEYS <= set(rec)
+    assert abs(rec["rho"][0] - 0.97324755131957) < 1e-7
+    assert abs(rec["J"] - 2.76549088673297) < 1e-8
+    assert rec["params"]["d"] == 5 and rec["strategy"] == strategy and rec["status"] == "success"
+    sol = json.loads((tmp_path / "solution.json").read_text())
+    assert sol["value_function"]["kind"] == "quadratic"
+
+
+def test_acceptance_command_d10(tmp_path):
+    rc = main(["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested",
+               "--param", "d=10", "--param", "R=4", "--out", str(tmp_path)])
+    assert rc == 0
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert abs(rec["rho"][0] - 3.08770998709517) < 1e-7
+
+
+def test_evaluate_reports_J_and_integral(tmp_path):
+    rc = main(["evaluate", "mass_spring_damper", "--solver", "lqr", "--rho", "0.8,1.7", "--rho", "0.7,0.7",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    rec = json.loads((tmp_path / "result.json").read_text())
+    from codesign.hjb import RiccatiSolver
+    from codesign.loading import load_problem
+    pb = load_problem("mass_spring_damper")[0]
+    ref = RiccatiSolver().solve(pb, [0.7, 0.7])  # the better of the two designs
+    assert rec["rho"] == [0.7, 0.7] and abs(rec["J"] - ref.J) < 1e-12
+    assert abs(rec["integral_V"] - ref.integral_V) < 1e-12 and len(rec["evaluations"]) == 2
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested"], "linearize=true"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "nested"], "not yet available"),
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "foo=1"], "valid parameters: p"),
+    (["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=five"], "type int"),
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--option", "bogus=1"], "valid options"),
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--option", "linearize=maybe"], "type bool"),
+    (["solve", "no_such_problem", "--solver", "lqr", "--strategy", "nested"], "unknown problem"),
+    (["solve", "missing.py", "--solver", "lqr", "--strategy", "nested"], "does not exist"),
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "noequals"], "NAME=VALUE"),
+    (["evaluate", "mass_spring_damper", "--solver", "lqr", "--rho", "1.0"], "2 design parameter"),
+    (["evaluate", "stochastic_lqr", "--solver", "lqr", "--rho", "abc"], "comma-separated numbers"),
+    (["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=0"], "positive integer"),
+    (["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "R=-1"], "radius"),
+    (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "q=-1"], "positive definite"),
+])
+def test_bad_input_gets_a_clear_error(args, fragment, tmp_path, capsys):
+    rc = main(args + ["--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert fragment in err and "Traceback" not in err
+
+
+def test_bad_problem_file_gets_a_clear_error(tmp_path):
+    f = tmp_path / "broken.py"
+    f.write_text("def problem():\n    return 42\n")
+    p = _run("solve", str(f), "--solver", "lqr", "--strategy", "nested", "--out", str(tmp_path / "o"))
+    assert p.returncode == 2 and "must return a codesign.Problem" in p.stderr and "Traceback" not in p.stderr
+    f.write_text("import numpy as np\nraise RuntimeError('oops')\n")
+    p = _run("solve", str(f), "--solver", "lqr", "--strategy", "nested", "--out", str(tmp_path / "o"))
+    assert p.returncode == 2 and "failed to import" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_argparse_errors_exit_non_zero_without_traceback():
+    p = _run("solve", "planar", "--solver", "lqr", "--strategy", "sideways")
+    assert p.returncode == 2 and "invalid choice" in p.stderr and "Traceback" not in p.stderr
+
+
+_token = st.sampled_from(["planar", "stochastic_lqr", "mass_spring_damper", "x.py", "--param", "--option",
+                          "--rho", "--seed", "d=", "d=-3", "R=0", "q=nan", "linearize=2", "=", "a=b=c",
+                          "phi_order=0", "1,2,3", "--strategy", "nested", "--solver", "lqr", "galerkin"])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cmd=st.sampled_from(["solve", "evaluate"]), tokens=st.lists(_token, max_size=6))
+def test_random_malformed_arguments_never_give_a_traceback(cmd, tokens, tmp_path_factory, capsys):
+    out = tmp_path_factory.mktemp("h")
+    args = [cmd, "planar", "--solver", "lqr"] + tokens + ["--param", "q=-1", "--out", str(out)]
+    try:
+        rc = main(args)
+    except SystemExit as e:  # argparse's own usage errors
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc != 0
+    assert "Traceback" not in err and "internal error" not in err

@@ -1,0 +1,99 @@
+"""The outer loop: the Callback adapter, nested and simultaneous IPOPT, against references."""
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.optimize as so
+
+from codesign.hjb import RiccatiSolver
+from codesign.loading import load_problem
+from codesign.outer import InnerSolveCallback, solve_nested, solve_simultaneous
+from conftest import k_closed_form
+from tolerances import FD_GRADIENT_RTOL, J_STAR, RHO_STAR
+
+# Published optima, shared/REFERENCES.md §1 (p = q = γ = 1).
+SLQR_OPTIMA = {(5, 2.0): (0.97324755131957, 2.76549088673297), (10, 4.0): (3.08770998709517, 6.76289922497045)}
+PLANAR_LQR = (2.4234330425, 5.4926202356)
+
+
+def _closed_form_optimum(d, R):
+    """Independent check of the published numbers: minimise |ρ| + k(ρ) dR²/(d+2) by Brent."""
+    J = lambda r: r + k_closed_form(r) * d * R**2 / (d + 2)  # noqa: E731
+    r = so.minimize_scalar(J, bounds=(0.5, 10.0), method="bounded", options={"xatol": 1e-12})
+    return r.x, r.fun
+
+
+@pytest.mark.parametrize("d,R", sorted(SLQR_OPTIMA))
+def test_published_optima_agree_with_the_closed_form(d, R):
+    rho, J = _closed_form_optimum(d, R)
+    assert abs(rho - SLQR_OPTIMA[d, R][0]) < 1e-7 and abs(J - SLQR_OPTIMA[d, R][1]) < 1e-12
+
+
+@pytest.mark.parametrize("strategy", [solve_nested, solve_simultaneous])
+@pytest.mark.parametrize("d,R", sorted(SLQR_OPTIMA))
+def test_stochastic_lqr_optimum(strategy, d, R):
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
+    res = strategy(pb, RiccatiSolver())
+    rho_star, J_star = SLQR_OPTIMA[d, R]
+    assert res.success, res.message
+    assert abs(res.rho[0] - rho_star) < RHO_STAR
+    assert abs(res.fun - J_star) < J_STAR
+    assert res.solution.exact and res.wall_time > 0 and res.nit > 0 and res.history
+
+
+@pytest.mark.parametrize("strategy", [solve_nested, solve_simultaneous])
+def test_planar_linearisation_baseline(strategy, planar):
+    res = strategy(planar, RiccatiSolver(linearize=True))
+    assert res.success
+    assert abs(res.rho[0] - PLANAR_LQR[0]) < 1e-6
+    assert abs(res.fun - PLANAR_LQR[1]) < 1e-8
+    assert not res.solution.exact
+
+
+@pytest.mark.parametrize("strategy", [solve_nested, solve_simultaneous])
+def test_vector_design_optimum_against_dense_grid(strategy, msd):
+    res = strategy(msd, RiccatiSolver())
+    assert res.success
+    # independent check 1: a dense grid around the optimum, refined once
+    solver = RiccatiSolver()
+    J = lambda k, b: solver.solve(msd, [k, b]).J  # noqa: E731
+    ks, bs = np.linspace(0.3, 1.2, 31), np.linspace(0.3, 1.2, 31)
+    grid = np.array([[J(k, b) for b in bs] for k in ks])
+    i, j = np.unravel_index(np.argmin(grid), grid.shape)
+    assert abs(res.rho[0] - ks[i]) <= 0.03 and abs(res.rho[1] - bs[j]) <= 0.03
+    assert res.fun <= grid.min() + 1e-12
+    # independent check 2: the gradient vanishes there by central differences
+    h = 1e-5
+    fd = [(J(res.rho[0] + h, res.rho[1]) - J(res.rho[0] - h, res.rho[1])) / (2 * h),
+          (J(res.rho[0], res.rho[1] + h) - J(res.rho[0], res.rho[1] - h)) / (2 * h)]
+    assert np.max(np.abs(fd)) < 1e-7
+
+
+def test_callback_value_and_jacobian_match_finite_differences(msd):
+    cb = InnerSolveCallback(msd, RiccatiSolver())
+    rho = ca.MX.sym("rho", 2)
+    F = ca.Function("F", [rho], [cb(rho), ca.jacobian(cb(rho), rho)])
+    r0 = np.array([0.9, 1.4])
+    val, jac = (np.asarray(v) for v in F(r0))
+    assert abs(val.item() - RiccatiSolver().solve(msd, r0).integral_V) < 1e-14
+    h = 1e-5
+    fd = [(F(r0 + h * e)[0] - F(r0 - h * e)[0]).full().item() / (2 * h) for e in np.eye(2)]
+    np.testing.assert_allclose(jac.ravel(), fd, rtol=FD_GRADIENT_RTOL)
+    # cached: the value and the Jacobian at r0 cost one inner solve
+    before = cb.nsolves
+    F(r0)
+    assert cb.nsolves == before
+
+
+def test_callback_returns_nan_on_inner_failure_and_ipopt_recovers():
+    """A design where the Riccati solve fails gives NaN, which IPOPT backtracks from."""
+    from codesign import Problem
+    und = load_problem("mass_spring_damper", {"damping": "0.0"})[0]
+    fields = {f: getattr(und, f) for f in und.__dataclass_fields__}
+    fields.update(rho_lower=[0.01, -1.0], rho0=[1.0, 0.0])
+    pb = Problem(**fields)
+    cb = InnerSolveCallback(pb, RiccatiSolver())
+    assert np.isnan(float(cb(np.array([1.0, 0.0]))))
+    res = solve_nested(pb, RiccatiSolver(), rho0=[1.0, 0.5])
+    ref = solve_nested(load_problem("mass_spring_damper", {"damping": "0.0"})[0], RiccatiSolver())
+    assert res.success and abs(res.fun - ref.fun) < 1e-8

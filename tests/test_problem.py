@@ -1,0 +1,104 @@
+"""The problem model: one definition, three backends; validation of malformed problems."""
+
+import numpy as np
+import pytest
+import torch
+
+from codesign import Box, Problem, ProblemDefinitionError, UncertainParameter
+from codesign.loading import load_problem
+from tolerances import BACKEND_AGREEMENT
+
+
+def _planar_kwargs(**over):
+    kw = dict(
+        name="bad", n=2, m=1, domain=Box((-1, -1), (1, 1)),
+        drift=lambda x, rho, be: be.vector([-x[0] ** 3 - x[1], x[0] + x[1]]),
+        input_matrix=lambda x, rho, be: be.matrix([[0.0], [rho[0]]]),
+        state_cost=lambda x, rho, be: x[0] ** 2 + x[1] ** 2,
+        control_weight=[[1.0]], rho0=[1.0], rho_lower=[0.1], rho_upper=[10.0],
+    )
+    kw.update(over)
+    return kw
+
+
+@pytest.mark.parametrize("name,params", [
+    ("planar", {}), ("stochastic_lqr", {"d": "3", "R": "1.5"}), ("mass_spring_damper", {}),
+])
+def test_torch_and_casadi_evaluations_agree(name, params):
+    pb = load_problem(name, params)[0]
+    rng = np.random.default_rng(0)
+    X = pb.sample(rng, 17)
+    rho = rng.uniform(pb.rho_lower, pb.rho_upper, size=(17, pb.l))
+    tp = pb.torch(dtype=torch.float64)
+    Xt, Rt = torch.tensor(X), torch.tensor(rho)
+    pairs = [("drift", tp.drift), ("input_matrix", tp.input_matrix), ("state_cost", tp.state_cost)]
+    if pb.is_stochastic:
+        pairs += [("diffusion", tp.diffusion), ("terminal_cost", tp.terminal_cost)]
+    for fname, tf in pairs:
+        ref = pb.evaluate(fname, X, rho)
+        got = tf(Xt, Rt).numpy()
+        assert got.shape == ref.shape, fname
+        np.testing.assert_allclose(got, ref, atol=BACKEND_AGREEMENT, rtol=BACKEND_AGREEMENT, err_msg=fname)
+    # a shared design broadcasts like a per-point one
+    np.testing.assert_allclose(tp.state_cost(Xt, Rt[0]).numpy(), pb.evaluate("state_cost", X, rho[0]),
+                               atol=BACKEND_AGREEMENT)
+
+
+def test_torch_backend_supports_autograd_through_rho(slqr5):
+    tp = slqr5.torch(dtype=torch.float64)
+    X = torch.tensor(slqr5.sample(np.random.default_rng(0), 4))
+    rho = torch.tensor([1.3], dtype=torch.float64, requires_grad=True)
+    tp.state_cost(X, rho).sum().backward()
+    # L̂ = p‖x‖² − 2 k(ρ) d, so dL̂/dρ = −2 d k'(ρ) per point
+    from conftest import k_closed_form
+    h = 1e-6
+    dk = (k_closed_form(1.3 + h) - k_closed_form(1.3 - h)) / (2 * h)
+    assert abs(rho.grad.item() - 4 * (-2 * 5 * dk)) < 1e-6
+
+
+def test_linear_quadratic_detection(planar, slqr5, msd):
+    assert planar.linear_quadratic_defects == ("the drift f is nonlinear in x",)
+    assert slqr5.is_linear_quadratic and msd.is_linear_quadratic
+    d = planar.linear_quadratic_data([2.0])
+    np.testing.assert_array_equal(d.A, [[0, -1], [1, 1]])
+    np.testing.assert_array_equal(d.B, [[0], [2.0]])
+    np.testing.assert_array_equal(d.dB[..., 0], [[0], [1.0]])
+    other = Problem(**_planar_kwargs(state_cost=lambda x, rho, be: x[0] ** 2 + x[1] ** 4))
+    assert "the state cost L̂ is not quadratic in x" in other.linear_quadratic_defects
+
+
+def test_uncertain_parameters_augment_the_state():
+    pb = Problem(**_planar_kwargs(
+        drift=lambda x, rho, be: be.vector([-x[2] * x[0] ** 3 - x[1], x[0] + x[1]]),
+        uncertain=(UncertainParameter("a", 0.5, 1.5),)))
+    assert pb.n_aug == 3 and pb.aug_domain.lower == (-1.0, -1.0, 0.5)
+    X = np.array([[0.5, 0.0, 1.5]])
+    np.testing.assert_allclose(pb.evaluate("drift", X, [1.0]), [[-1.5 * 0.125, 0.5, 0.0]])
+    tp = pb.torch(dtype=torch.float64)
+    np.testing.assert_allclose(tp.drift(torch.tensor(X), torch.tensor([1.0])).numpy(), [[-1.5 * 0.125, 0.5, 0.0]])
+    assert tp.input_matrix(torch.tensor(X), torch.tensor([2.0])).shape == (1, 3, 1)
+
+
+@pytest.mark.parametrize("over,fragment", [
+    (dict(control_weight=[[-1.0]]), "positive definite"),
+    (dict(control_weight=[[1.0, 0.0]]), "shape (m, m)"),
+    (dict(rho0=[20.0]), "outside its bounds"),
+    (dict(rho_lower=[5.0], rho_upper=[1.0], rho0=[2.0]), "rho_lower < rho_upper"),
+    (dict(n=3), "dimension"),
+    (dict(drift=lambda x, rho, be: be.vector([x[0], x[1], x[0]])), "drift must return"),
+    (dict(drift=lambda x, rho, be: x[5]), "drift(x, rho, be) raised"),
+    (dict(input_matrix=lambda x, rho, be: be.matrix([[0.0, 1.0], [rho[0], 0.0]])), "input_matrix must return"),
+    (dict(state_cost=lambda x, rho, be: x), "state_cost must return a scalar"),
+    (dict(drift=lambda x, rho, be: be.vector([be.log(x[0]), x[1]])), "not finite"),
+    (dict(diffusion=lambda x, rho, be: be.eye(2)), "needs a deterministic problem"),
+    (dict(domain=Box((1, 1), (2, 2))), "origin inside the domain"),
+    (dict(drift=lambda x, rho, be: be.vector([x[0] + 1.0, x[1]])), "equilibrium"),
+    (dict(drift="not a function"), "must be a function"),
+    (dict(discount=-1.0), "discount"),
+    (dict(n=0), "positive integer"),
+])
+def test_malformed_problems_get_clear_errors(over, fragment):
+    with pytest.raises(ProblemDefinitionError) as e:
+        Problem(**_planar_kwargs(**over))
+    assert fragment in str(e.value)
+    assert "'bad'" in str(e.value)

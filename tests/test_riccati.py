@@ -1,0 +1,108 @@
+"""The closed-form LQR solver against closed forms and finite differences."""
+
+import numpy as np
+import pytest
+import scipy.integrate as si
+
+from codesign import Box, Problem, SolverNotApplicableError, UncertainParameter, linear_quadratic
+from codesign.hjb import RiccatiSolver
+from codesign.loading import load_problem
+from conftest import k_closed_form
+from tolerances import EXACT_RESIDUAL, FD_GRADIENT_RTOL, RICCATI_CLOSED_FORM
+
+
+@pytest.mark.parametrize("d,R", [(2, 1.0), (5, 2.0), (10, 4.0)])
+@pytest.mark.parametrize("rho", [0.3, 0.97, 3.1])
+def test_stochastic_lqr_matches_closed_form_k(d, R, rho):
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
+    sol = RiccatiSolver().solve(pb, [rho])
+    k = k_closed_form(rho)
+    P = np.array(sol.info["P"])
+    np.testing.assert_allclose(P, k * np.eye(d), atol=RICCATI_CLOSED_FORM, rtol=RICCATI_CLOSED_FORM)
+    assert abs(sol.info["c"]) < RICCATI_CLOSED_FORM
+    assert abs(sol.integral_V - k * d * R**2 / (d + 2)) < RICCATI_CLOSED_FORM * max(1, sol.integral_V)
+    assert sol.exact and sol.success and sol.residual < EXACT_RESIDUAL
+    X = pb.sample(np.random.default_rng(0), 50)
+    np.testing.assert_allclose(sol.value(X), pb.evaluate("exact_value", X, [rho]), rtol=1e-10)
+    np.testing.assert_allclose(sol.policy(X), -k * rho * X, rtol=1e-9, atol=1e-12)
+
+
+def _fd(fun, rho, h=1e-5):
+    rho = np.asarray(rho, float)
+    g = np.zeros_like(rho)
+    for i in range(len(rho)):
+        e = np.zeros_like(rho)
+        e[i] = h
+        g[i] = (fun(rho + e) - fun(rho - e)) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("name,params,rho,solver", [
+    ("stochastic_lqr", {"d": "5", "R": "2"}, [1.3], RiccatiSolver()),
+    ("stochastic_lqr", {"d": "3", "R": "1", "gamma": "0.3", "p": "2"}, [0.7], RiccatiSolver()),
+    ("mass_spring_damper", {}, [0.8, 1.7], RiccatiSolver()),
+    ("mass_spring_damper", {"damping": "0.0"}, [2.0, 0.3], RiccatiSolver()),
+    ("planar", {}, [2.2], RiccatiSolver(linearize=True)),
+])
+def test_gradient_matches_finite_differences(name, params, rho, solver):
+    pb = load_problem(name, params)[0]
+    sol = solver.solve(pb, rho)
+    fd = _fd(lambda r: solver.solve(pb, r).integral_V, rho)
+    np.testing.assert_allclose(sol.grad_integral_V, fd, rtol=FD_GRADIENT_RTOL, atol=1e-9)
+    fdJ = _fd(lambda r: solver.solve(pb, r).J, rho)
+    np.testing.assert_allclose(sol.grad_J, fdJ, rtol=FD_GRADIENT_RTOL, atol=1e-9)
+
+
+def _scalar_uncertain(low=0.5, high=1.5):
+    # ẋ = a x + ρ u, a ~ U[low, high], cost x² + u², V = P(a) x² with
+    # 2aP − ρ²P² + 1 = 0, P = (a + √(a² + ρ²)) / ρ².
+    return linear_quadratic(
+        A=lambda rho, be: be.matrix([[0.0]]), B=lambda rho, be: be.matrix([[rho[0]]]),
+        Q=lambda rho, be: be.eye(1), name="scalar_uncertain", n=1, m=1, domain=Box((-1.0,), (1.0,)),
+        control_weight=[[1.0]], rho0=[1.0], rho_lower=[0.1], rho_upper=[5.0],
+        uncertain=(UncertainParameter("a", low, high),),
+    )
+
+
+def test_uncertain_parameters_are_averaged_over_phi():
+    base = _scalar_uncertain()
+    # drift a·x with a the appended state component x[1]
+    pb = Problem(**{**{f: getattr(base, f) for f in base.__dataclass_fields__},
+                    "drift": lambda x, rho, be: be.vector([x[1] * x[0]])})
+    rho = 1.7
+    exact = si.quad(lambda a: (a + np.sqrt(a**2 + rho**2)) / rho**2, 0.5, 1.5)[0] / 1.0 * (1 / 3)
+    sol = RiccatiSolver(phi_order=12).solve(pb, [rho])
+    assert abs(sol.integral_V - exact) < 1e-12
+    X = np.array([[0.5, 0.8]])
+    assert abs(sol.value(X)[0] - 0.25 * (0.8 + np.sqrt(0.64 + rho**2)) / rho**2) < 1e-12
+    fd = _fd(lambda r: RiccatiSolver(phi_order=12).solve(pb, r).integral_V, [rho])
+    np.testing.assert_allclose(sol.grad_integral_V, fd, rtol=FD_GRADIENT_RTOL)
+
+
+def test_nonlinear_problem_is_refused_unless_linearized(planar):
+    with pytest.raises(SolverNotApplicableError, match="linearize=true"):
+        RiccatiSolver().solve(planar, [2.0])
+    sol = RiccatiSolver(linearize=True).solve(planar, [2.0])
+    assert not sol.exact and sol.status == "approximation" and "approximation" in sol.message
+    assert sol.residual > 0.1  # the linearisation does not solve the nonlinear HJB
+
+
+def test_inconsistent_dirichlet_data_is_refused():
+    base = load_problem("stochastic_lqr", {"d": "2", "R": "1"})[0]
+    fields = {f: getattr(base, f) for f in base.__dataclass_fields__}
+    fields["terminal_cost"] = lambda x, rho, be: 1.0 + 0.0 * rho[0]
+    pb = Problem(**fields)
+    with pytest.raises(SolverNotApplicableError, match="Dirichlet data"):
+        RiccatiSolver().solve(pb, [1.0])
+    approx = RiccatiSolver(linearize=True).solve(pb, [1.0])
+    assert not approx.exact
+
+
+def test_unstabilisable_design_is_a_failed_solution_not_a_crash():
+    # An undamped spring with no actuator (gain b = 0) cannot be stabilised.
+    und = load_problem("mass_spring_damper", {"damping": "0.0"})[0]
+    fields = {f: getattr(und, f) for f in und.__dataclass_fields__}
+    fields.update(rho_lower=[0.01, -1.0])
+    sol = RiccatiSolver().solve(Problem(**fields), [1.0, 0.0])
+    assert not sol.success and sol.status == "failed" and "stabilis" in sol.message
+    assert np.isnan(sol.integral_V)

@@ -1,0 +1,21 @@
+"""One table of test tolerances, each with its reason."""
+
+#: Closed-form Riccati values against closed forms: float64 round-off of a CARE solve.
+RICCATI_CLOSED_FORM = 1e-10
+
+#: Optimal design from IPOPT at tol=1e-10 (issue #2 acceptance: 1e-7 on ρ*, 1e-8 on J*).
+RHO_STAR = 1e-7
+J_STAR = 1e-8
+
+#: Central finite differences with h = 1e-5 on smooth float64 functions: O(h²) truncation
+#: plus O(ε/h) round-off, about 1e-9 relative; 1e-6 leaves margin.
+FD_GRADIENT_RTOL = 1e-6
+
+#: Agreement of the torch (vmap) and CasADi evaluations of one problem in float64.
+BACKEND_AGREEMENT = 1e-12
+
+#: Residual of an exact quadratic value function: round-off only.
+EXACT_RESIDUAL = 1e-10
+
+#: Monte Carlo moments with 200k samples: about 4 standard errors.
+MONTE_CARLO_MOMENT = 1e-2
