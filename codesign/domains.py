@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import ProblemDefinitionError
 
-__all__ = ["Box", "Ball", "gauss_legendre_box"]
+__all__ = ["Box", "Ball", "gauss_legendre_box", "ball_quadrature"]
 
 
 def _as_vector(values, what: str) -> tuple[float, ...]:
@@ -171,6 +171,48 @@ class Ball:
         p = np.array(self.center)
         p[0] += self.radius
         return p
+
+    def quadrature(self, order: int) -> tuple[np.ndarray, np.ndarray]:
+        """Product cubature for ∫ω(x) h(x) dx with ω uniform on the ball.
+
+        Radial Gauss–Jacobi (weight r^{n−1}) × hyperspherical Gauss–Gegenbauer levels ×
+        2·order equally spaced angles on the last circle. Exact for polynomials of total
+        degree ≤ 2·order − 1. Returns nodes (order^{n−1}·2·order, n) and weights summing to 1.
+        """
+        return ball_quadrature(self.dim, self.radius, self.center, order)
+
+
+def _sphere_rule(dim: int, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centrally symmetric product rule on the unit sphere S^{dim−1}, exact to degree 2·order − 1."""
+    from scipy.special import roots_jacobi
+
+    if dim == 1:
+        return np.array([[-1.0], [1.0]]), np.array([0.5, 0.5])
+    if dim == 2:
+        m = 2 * order
+        th = 2 * np.pi * (np.arange(m) + 0.5) / m
+        return np.stack([np.cos(th), np.sin(th)], axis=1), np.full(m, 1.0 / m)
+    a = (dim - 3) / 2
+    t, wt = roots_jacobi(order, a, a)
+    sub, wsub = _sphere_rule(dim - 1, order)
+    pts = np.concatenate([np.repeat(t, len(sub))[:, None],
+                          np.sqrt(1 - t**2).repeat(len(sub))[:, None] * np.tile(sub, (order, 1))], axis=1)
+    w = np.outer(wt, wsub).ravel()
+    return pts, w / w.sum()
+
+
+def ball_quadrature(dim: int, radius: float, center, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and probability weights of the uniform law on a ball (see Ball.quadrature)."""
+    from scipy.special import roots_jacobi
+
+    if order < 1:
+        raise ValueError(f"quadrature order must be ≥ 1, got {order}")
+    s, wr = roots_jacobi(order, 0.0, dim - 1.0)  # weight (1 + s)^{dim−1} on [−1, 1]
+    r = radius * (1 + s) / 2
+    dirs, wd = _sphere_rule(dim, order)
+    nodes = (r[:, None, None] * dirs[None, :, :]).reshape(-1, dim) + np.asarray(center, float)
+    w = np.outer(wr / wr.sum(), wd).ravel()
+    return nodes, w / w.sum()
 
 
 def gauss_legendre_box(lower, upper, order: int) -> tuple[np.ndarray, np.ndarray]:

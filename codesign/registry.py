@@ -11,16 +11,16 @@ import typing
 
 from .errors import UsageError
 from .hjb.base import HJBSolver
+from .hjb.galerkin import GalerkinSolver
 from .hjb.riccati import RiccatiSolver
 from .loading import parse_value
 
 __all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class"]
 
-SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver}
+SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver}
 
 #: Solvers named by the command line that are not yet built, with the issue that tracks them.
 PLANNED = {
-    "galerkin": "the polynomial Galerkin solver (successive Galerkin approximation)",
     "pinn": "the PINN solver (paper Algorithm 1)",
     "trajopt": "the open-loop trajectory-optimisation baseline",
 }
@@ -38,7 +38,7 @@ def make_solver(name: str, options: dict[str, str], seed: int | None = None) -> 
     """Build a solver from string options; returns it and the typed options used."""
     cls = solver_class(name)
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(options) - set(fields))
     if unknown:
         valid = ", ".join(f"{k} ({_name(hints[k])}, default {f.default!r})" for k, f in fields.items()) or "none"

@@ -1,6 +1,7 @@
 """Inner HJB solvers behind one interface (:class:`~codesign.hjb.base.HJBSolver`)."""
 
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual
+from .galerkin import GalerkinSolver, GalerkinValue
 from .riccati import QuadraticValue, RiccatiSolver
 
-__all__ = ["HJBSolution", "HJBSolver", "ValueFunction", "hjb_residual", "QuadraticValue", "RiccatiSolver"]
+__all__ = ["HJBSolution", "HJBSolver", "ValueFunction", "hjb_residual", "QuadraticValue", "RiccatiSolver", "GalerkinSolver", "GalerkinValue"]

@@ -167,6 +167,10 @@ class SimultaneousNLP:
     finish: object
     z_lower: Optional[np.ndarray] = None
     z_upper: Optional[np.ndarray] = None
+    #: Optional SX column q(ρ, z) ≥ 0 that excludes unwanted branches.
+    inequalities: object = None
+    #: IPOPT options that this formulation needs (the caller's options override them).
+    ipopt_options: dict = field(default_factory=dict)
 
 
 class HJBSolver(abc.ABC):

@@ -50,7 +50,13 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     nz = form.z.shape[0]
     lbx = np.concatenate([problem.rho_lower, form.z_lower if form.z_lower is not None else -np.inf * np.ones(nz)])
     ubx = np.concatenate([problem.rho_upper, form.z_upper if form.z_upper is not None else np.inf * np.ones(nz)])
-    ng = form.constraints.shape[0]
+    g = form.constraints
+    ng = g.shape[0]
+    lbg, ubg = np.zeros(ng), np.zeros(ng)
+    if form.inequalities is not None:
+        g = ca.vertcat(g, form.inequalities)
+        ni = form.inequalities.shape[0]
+        lbg, ubg = np.concatenate([lbg, np.zeros(ni)]), np.concatenate([ubg, np.full(ni, np.inf)])
     iterations: list[dict] = []
     opts = {
         "ipopt.tol": tol,
@@ -60,11 +66,11 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         "ipopt.sb": "yes",
         "print_time": False,
     }
-    for k, v in (ipopt_options or {}).items():
+    for k, v in {**form.ipopt_options, **(ipopt_options or {})}.items():
         opts[f"ipopt.{k}"] = v
     objective = problem.w_p * Jp + problem.w_c * form.integral_V
-    nlp = ca.nlpsol("simultaneous", "ipopt", {"x": w, "f": objective, "g": form.constraints}, opts)
-    sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
+    nlp = ca.nlpsol("simultaneous", "ipopt", {"x": w, "f": objective, "g": g}, opts)
+    sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
     x = np.asarray(sol["x"]).ravel()
