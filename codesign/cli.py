@@ -42,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", parents=[common], help="optimise the design ρ")
     s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])
+    s.add_argument("--ipopt", action="append", default=[], metavar="NAME=VALUE",
+                   help="IPOPT option for the outer NLP, e.g. max_iter=50 (repeatable)")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
@@ -59,6 +61,15 @@ def _parse_rho(text: str, problem) -> list[float]:
     return values
 
 
+def _number_or_text(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def _run(args) -> int:
     from .outer import evaluate_design, solve_nested, solve_simultaneous
 
@@ -70,7 +81,8 @@ def _run(args) -> int:
 
     if args.command == "solve":
         run = solve_nested if strategy == "nested" else solve_simultaneous
-        result = run(problem, solver, verbose=args.verbose)
+        ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
+        result = run(problem, solver, verbose=args.verbose, ipopt_options=ipopt)
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]

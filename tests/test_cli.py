@@ -113,3 +113,20 @@ def test_random_malformed_arguments_never_give_a_traceback(cmd, tokens, tmp_path
     err = capsys.readouterr().err
     assert rc != 0
     assert "Traceback" not in err and "internal error" not in err
+
+
+def test_evaluate_galerkin_on_planar(tmp_path):
+    p = _run("evaluate", "problems/planar.py", "--solver", "galerkin", "--rho", "2.0", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    rec = json.loads((tmp_path / "result.json").read_text())
+    # degree-8 Galerkin at ρ = 2; the converged value (REFERENCES §3b) is ∫V = 2.655 over the square
+    # degree 8 is 0.25% below the converged value (the basis truncation), so allow 0.4%
+    assert abs(4 * rec["integral_V"] - 2.655) < 0.01 and abs(rec["J"] - (2.0 + 4 * rec["integral_V"])) < 1e-12
+    assert "J = " in p.stdout and rec["options"]["degree"] == 8
+
+
+def test_optimiser_failure_status_goes_to_result_and_exit_code(tmp_path):
+    rc = main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=4",
+               "--ipopt", "max_iter=1", "--out", str(tmp_path)])
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rc == 1 and rec["status"] == "maximum_iterations_exceeded" and rec["success"] is False

@@ -117,14 +117,21 @@ class _System:
     exponents: list
     bubble_kind: str
     n_nodes: int
-    residual: ca.Function          # (c, ρ) -> r, I
-    derivatives: ca.Function       # (c, ρ) -> ∂r/∂c, ∂r/∂ρ, ∂I/∂c, ∂I/∂ρ
+    residual: ca.Function          # (c, ρ) -> r, I  (MX, for the simultaneous NLP)
     policy_evaluation: ca.Function  # (c, ρ, K) -> r_K (linear in c), ∂r_K/∂c
     values: ca.Function            # (c, ρ) -> V at the nodes
     value_fns: dict
-    rsym: object = None            # SX/MX pieces for the simultaneous NLP
-    c_sym: object = None
-    node_V: object = None
+    node_all: ca.Function          # per-node F, V and their c- and ρ-gradients, mapped over the nodes
+    nodes: np.ndarray              # (n_aug, N)
+    weights: np.ndarray            # (N,)
+    Psi: np.ndarray                # χ_n at the nodes, (nb, N)
+
+    def evaluate(self, c, rho):
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64, from one mapped evaluation."""
+        F, V, dFdc, dFdr, dVdr = (np.asarray(v) for v in self.node_all(self.nodes, rho, c))
+        Pw = self.Psi * self.weights
+        w = self.weights
+        return (Pw @ F.ravel(), Pw @ dFdc.T, Pw @ dFdr.T, float(w @ V.ravel()), self.Psi @ w, dVdr @ w)
 
 
 @dataclass(frozen=True)
@@ -279,6 +286,8 @@ class GalerkinSolver(HJBSolver):
         W = ca.DM(wq[None, :])
 
         node = ca.Function("node", [xa, rho, c], [F, V])
+        node_all = ca.Function("node_all", [xa, rho, c],
+                               [F, V, ca.gradient(F, c), ca.gradient(F, rho), ca.gradient(V, rho)]).map(N)
         node0 = ca.Function("node0", [xa, rho, c, K], [F0])
         cm, rm, Km = ca.MX.sym("c", len(exps)), ca.MX.sym("rho", problem.l), ca.MX.sym("K", problem.m, n)
         nodes = ca.DM(Xq.T)
@@ -288,8 +297,6 @@ class GalerkinSolver(HJBSolver):
         I = ca.mtimes(W, Vq.T)
         r0 = ca.mtimes(Psi_w, F0q.T)
         residual = ca.Function("galerkin_r", [cm, rm], [r, I])
-        derivatives = ca.Function("galerkin_d", [cm, rm],
-                                  [ca.jacobian(r, cm), ca.jacobian(r, rm), ca.gradient(I, cm), ca.gradient(I, rm)])
         policy_eval = ca.Function("galerkin_pe", [cm, rm, Km], [r0, ca.jacobian(r0, cm)])
         values = ca.Function("galerkin_V", [cm, rm], [Vq])
 
@@ -299,8 +306,8 @@ class GalerkinSolver(HJBSolver):
         value_fns = {"V": ca.Function("V", [xs, rho, c], [Vx]),
                      "dV": ca.Function("dV", [xs, rho, c], [ca.gradient(Vx, xs)]),
                      "d2V": ca.Function("d2V", [xs, rho, c], [Hx])}
-        return _System(exps, kind, N, residual, derivatives, policy_eval, values, value_fns,
-                       rsym=(r, I, rm), c_sym=cm, node_V=Vq)
+        return _System(exps, kind, N, residual, policy_eval, values, value_fns,
+                       node_all=node_all, nodes=Xq.T, weights=wq, Psi=Psi)
 
     # ------------------------------------------------------------------ solve
     def _initial_gain(self, problem: Problem, rho) -> np.ndarray:
@@ -343,17 +350,13 @@ class GalerkinSolver(HJBSolver):
                                "the generalised HJB of the initial control is singular on this basis: "
                                "the initial control is not admissible")
             self._check_admissible(problem, sysm, rho, c, "the initial LQR control")
-        scale = None
         rnorm = np.inf
+        scale = 1.0 + np.max(np.abs(sysm.evaluate(np.zeros(nb), rho)[0]))
         for it in range(1, self.max_iter + 1):
-            r, _ = sysm.residual(c, rho)
-            r = np.asarray(r).ravel()
-            if scale is None:
-                scale = 1.0 + np.max(np.abs(np.asarray(sysm.residual(np.zeros(nb), rho)[0])))
+            r, Jc = sysm.evaluate(c, rho)[:2]
             rnorm = float(np.max(np.abs(r)))
-            if not np.all(np.isfinite(r)):
+            if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jc)):
                 raise _Failure("diverged", f"the successive approximation diverged at iteration {it} (non-finite residual)")
-            Jc = np.asarray(sysm.derivatives(c, rho)[0])
             try:
                 step = np.linalg.solve(Jc, r)
             except np.linalg.LinAlgError:
@@ -363,8 +366,7 @@ class GalerkinSolver(HJBSolver):
                 raise _Failure("diverged", f"the successive approximation diverged at iteration {it}")
             if np.max(np.abs(step)) <= self.tol * (1 + np.max(np.abs(c))) * 10 and rnorm <= 1e3 * self.tol * scale:
                 self._check_admissible(problem, sysm, rho, c, "the converged value function")
-                r_final = float(np.max(np.abs(np.asarray(sysm.residual(c, rho)[0]))))
-                return c, it, r_final
+                return c, it, float(np.max(np.abs(sysm.evaluate(c, rho)[0])))
         raise _Failure("not_converged",
                        f"the successive approximation did not converge in {self.max_iter} iterations "
                        f"(projected residual {rnorm:.3e}); raise max_iter or lower the degree")
@@ -391,10 +393,9 @@ class GalerkinSolver(HJBSolver):
                            f"{np.round(np.linalg.eigvals(A_cl), 4).tolist()}")
 
     def _finish(self, problem, sysm, rho, c, nit, rnorm) -> HJBSolution:
-        r, I = sysm.residual(c, rho)
-        dr_dc, dr_drho, dI_dc, dI_drho = (np.asarray(v) for v in sysm.derivatives(c, rho))
-        lam = np.linalg.solve(dr_dc.T, dI_dc.ravel())
-        grad = dI_drho.ravel() - lam @ dr_drho
+        _, dr_dc, dr_drho, I, dI_dc, dI_drho = sysm.evaluate(c, rho)
+        lam = np.linalg.solve(dr_dc.T, dI_dc)
+        grad = dI_drho - lam @ dr_drho
         V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
         Xr = residual_samples(problem)
         res = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
@@ -402,7 +403,7 @@ class GalerkinSolver(HJBSolver):
                 "even_basis": self._use_even(problem), "degree": self.degree, "quadrature_order": self._order()}
         msg = (f"converged in {nit} iterations; {len(c)} basis functions, {sysm.n_nodes} quadrature nodes; "
                f"RMS HJB residual {res:.3g} on samples of ω")
-        return HJBSolution(problem, rho, float(np.asarray(I).item()), grad, V, res, True, "converged", msg,
+        return HJBSolution(problem, rho, I, grad, V, res, True, "converged", msg,
                            False, self.name, nit=nit, info=info)
 
     # ------------------------------------------------------------------ simultaneous
@@ -426,7 +427,7 @@ class GalerkinSolver(HJBSolver):
         r, I = sysm.residual(c, s.rho)
         # Precondition: r̃ = J0⁻¹ r with J0 = ∂r/∂c at the start. The feasible set is the
         # same, but the monomial basis's ill-conditioning no longer reaches IPOPT.
-        J0 = np.asarray(sysm.derivatives(start.value_function.coefficients, rho0)[0])
+        J0 = sysm.evaluate(start.value_function.coefficients, rho0)[1]
         r = ca.DM(np.linalg.inv(J0)) @ r
         z, z0, zlo, cons, ineq = c, list(start.value_function.coefficients), [-np.inf] * nb, [r], None
         if problem.is_regulator:

@@ -1,0 +1,141 @@
+"""The Galerkin solver against the published degree table, the Riccati solver and finite differences."""
+
+import numpy as np
+import pytest
+
+from codesign import Problem, SolverNotApplicableError
+from codesign.hjb import GalerkinSolver, RiccatiSolver
+from codesign.loading import load_problem
+from codesign.outer import solve_nested, solve_simultaneous
+from tolerances import FD_GRADIENT_RTOL
+
+# shared/REFERENCES.md §2: converged planar optima for even monomials up to each degree
+# (an independent re-implementation reproducing Hoshino's MATLAB results to 4 digits).
+HOSHINO_TABLE = {2: (1.940, 4.027), 4: (2.085, 4.507), 6: (2.117, 4.616), 8: (2.125, 4.639), 10: (2.127, 4.643)}
+#: Issue #3 acceptance: ρ* and J* within 0.003 of the table, which is given to 3 decimals.
+TABLE_TOL = 0.003
+#: Galerkin with a degree-2 basis contains the exact quadratic V of the stochastic LQR;
+#: the quadrature is exact for it, so only round-off remains (issue #3: 1e-8 relative).
+EXACT_IN_SPAN_RTOL = 1e-8
+
+
+@pytest.fixture(scope="module")
+def planar_results(planar):
+    out = {}
+    for D in HOSHINO_TABLE:
+        solver = GalerkinSolver(degree=D)
+        out[D, "nested"] = solve_nested(planar, solver)
+        out[D, "simultaneous"] = solve_simultaneous(planar, solver)
+    return out
+
+
+@pytest.mark.parametrize("strategy", ["nested", "simultaneous"])
+@pytest.mark.parametrize("degree", sorted(HOSHINO_TABLE))
+def test_planar_optimum_matches_published_table(planar_results, degree, strategy):
+    res = planar_results[degree, strategy]
+    rho_ref, J_ref = HOSHINO_TABLE[degree]
+    assert res.success, res.message
+    assert abs(res.rho[0] - rho_ref) <= TABLE_TOL
+    assert abs(res.fun - J_ref) <= TABLE_TOL
+
+
+def test_strategies_agree(planar_results):
+    for D in HOSHINO_TABLE:
+        a, b = planar_results[D, "nested"], planar_results[D, "simultaneous"]
+        assert abs(a.rho[0] - b.rho[0]) < 1e-6 and abs(a.fun - b.fun) < 1e-9
+
+
+def test_J_converges_as_the_degree_rises(planar_results):
+    J = [planar_results[D, "nested"].fun for D in sorted(HOSHINO_TABLE)]
+    gaps = np.abs(np.diff(J))
+    assert np.all(np.diff(J) > 0)  # a larger basis captures more of V (Hoshino's table rises)
+    assert np.all(gaps[1:] < gaps[:-1])  # and the increments shrink
+    assert gaps[-1] < 0.01
+
+
+def test_residual_falls_as_the_degree_rises(planar):
+    res = [GalerkinSolver(degree=D).solve(planar, [2.0]).residual for D in (2, 4, 6, 8)]
+    assert all(b < 0.5 * a for a, b in zip(res, res[1:]))
+
+
+def test_default_degree_is_accurate(planar, planar_results):
+    default = solve_nested(planar, GalerkinSolver())
+    assert abs(default.rho[0] - planar_results[10, "nested"].rho[0]) <= 0.005
+
+
+def test_integral_at_rho_2_matches_reference(planar):
+    # shared/REFERENCES.md §3b: at ρ = 2 the truth is ∫V = 2.655 over the square.
+    sol = GalerkinSolver(degree=10).solve(planar, [2.0])
+    assert abs(4 * sol.integral_V - 2.655) < 0.002
+
+
+@pytest.mark.parametrize("d", [2, 3, 4, 5])
+def test_stochastic_lqr_degree_2_is_exact(d):
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
+    for rho in (0.6, 1.4):
+        g = GalerkinSolver(degree=2).solve(pb, [rho])
+        e = RiccatiSolver().solve(pb, [rho])
+        X = np.vstack([pb.sample(np.random.default_rng(d), 200), pb.domain.sample_boundary(np.random.default_rng(1), 20)])
+        Vg, Ve = g.value(X), e.value(X)
+        assert np.linalg.norm(Vg - Ve) / np.linalg.norm(Ve) < EXACT_IN_SPAN_RTOL
+        assert abs(g.integral_V / e.integral_V - 1) < EXACT_IN_SPAN_RTOL
+        np.testing.assert_allclose(g.grad_integral_V, e.grad_integral_V, rtol=1e-8)
+        np.testing.assert_allclose(g.policy(X), e.policy(X), rtol=1e-7, atol=1e-9)
+
+
+def test_regulator_with_exact_quadratic_matches_riccati(msd):
+    g = solve_nested(msd, GalerkinSolver(degree=2))
+    e = solve_nested(msd, RiccatiSolver())
+    np.testing.assert_allclose(g.rho, e.rho, atol=1e-6)
+    assert abs(g.fun - e.fun) < 1e-10
+
+
+@pytest.mark.parametrize("name,params,rho,degree", [
+    ("planar", {}, [2.3], 6),
+    ("stochastic_lqr", {"d": "3", "R": "1.5"}, [0.8], 4),
+    ("mass_spring_damper", {}, [0.9, 1.2], 4),
+])
+def test_gradient_matches_finite_differences(name, params, rho, degree):
+    pb = load_problem(name, params)[0]
+    solver = GalerkinSolver(degree=degree)
+    sol = solver.solve(pb, rho)
+    h = 1e-5
+    fd = []
+    for i in range(pb.l):
+        e = np.zeros(pb.l)
+        e[i] = h
+        fd.append((solver.solve(pb, np.add(rho, e)).J - solver.solve(pb, np.subtract(rho, e)).J) / (2 * h))
+    np.testing.assert_allclose(sol.grad_J, fd, rtol=FD_GRADIENT_RTOL, atol=1e-8)
+
+
+def test_solution_exposes_value_gradient_and_feedback(planar):
+    sol = GalerkinSolver(degree=6).solve(planar, [2.0])
+    X = planar.sample(np.random.default_rng(0), 5)
+    h = 1e-6
+    fd = np.stack([(sol.value(X + h * e) - sol.value(X - h * e)) / (2 * h) for e in np.eye(2)], axis=1)
+    np.testing.assert_allclose(sol.value_gradient(X), fd, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(sol.policy(X)[:, 0], -0.5 * 2.0 * sol.value_gradient(X)[:, 1])
+    assert abs(sol.value(np.zeros((1, 2)))[0]) < 1e-14
+    assert sol.info["even_basis"] and sol.info["basis_size"] == 15
+
+
+def test_basis_too_large_is_refused():
+    pb = load_problem("stochastic_lqr", {"d": "10", "R": "4"})[0]
+    with pytest.raises(SolverNotApplicableError, match="basis functions"):
+        GalerkinSolver(degree=6).solve(pb, [1.0])
+
+
+def test_non_stabilisable_start_is_reported(planar):
+    # g(x) = [0, ρ x1²]ᵀ vanishes at 0: the linearisation cannot be stabilised.
+    fields = {f: getattr(planar, f) for f in planar.__dataclass_fields__}
+    fields["input_matrix"] = lambda x, rho, be: be.matrix([[0.0], [rho[0] * x[0] ** 2]])
+    sol = GalerkinSolver(degree=4).solve(Problem(**fields), [2.0])
+    assert not sol.success and sol.status == "not_stabilising"
+    assert "stabilis" in sol.message
+
+
+def test_bad_settings_are_refused(planar):
+    with pytest.raises(SolverNotApplicableError, match="degree"):
+        GalerkinSolver(degree=1).solve(planar, [2.0])
+    with pytest.raises(SolverNotApplicableError, match="basis"):
+        GalerkinSolver(basis="odd").solve(planar, [2.0])
