@@ -122,6 +122,9 @@ class Problem:
         Uncertain parameters φ appended to the state (paper Remark 1).
     exact_value
         ``V(x, rho, be) -> scalar`` where the exact value function is known.
+    weighting
+        ``h(x, be) -> scalar ≥ 0``: the density of ω relative to the uniform law on
+        𝕏 × Φ, up to a constant (ω = h / E_uniform[h]). None means ω uniform.
     params
         The parameters the problem was built with (recorded in results).
     description
@@ -148,6 +151,7 @@ class Problem:
     rho_names: Optional[tuple[str, ...]] = None
     uncertain: tuple[UncertainParameter, ...] = ()
     exact_value: Optional[PointFunction] = None
+    weighting: Optional[PointFunction] = None
     params: dict = field(default_factory=dict)
     description: str = ""
 
@@ -166,7 +170,7 @@ class Problem:
         for attr in ("drift", "input_matrix", "state_cost"):
             if not callable(getattr(self, attr)):
                 raise err(f"{attr} must be a function (x, rho, be) -> array; got {getattr(self, attr)!r}")
-        for attr in ("diffusion", "terminal_cost", "design_cost", "exact_value"):
+        for attr in ("diffusion", "terminal_cost", "design_cost", "exact_value", "weighting"):
             v = getattr(self, attr)
             if v is not None and not callable(v):
                 raise err(f"{attr} must be a function or None; got {v!r}")
@@ -257,6 +261,10 @@ class Problem:
         jp = self.evaluate_design_cost(self.rho0)
         if not np.isfinite(jp):
             raise self._err(f"design_cost is not finite at rho0 = {self.rho0.tolist()}")
+        if self.weighting is not None:
+            h = self.weight_density(X)
+            if not np.all(np.isfinite(h)) or np.any(h < 0) or not np.any(h > 0):
+                raise self._err("weighting h(x) must be finite, ≥ 0 on the domain and not identically zero")
 
     # ------------------------------------------------------------------ structure
     @property
@@ -298,6 +306,39 @@ class Problem:
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """Samples of ω on the augmented domain, shape (count, n_aug)."""
         return self.aug_domain.sample(rng, count)
+
+    def weight_density(self, X) -> np.ndarray:
+        """The unnormalised density h of ω relative to uniform at X (ones when ω is uniform), (N,)."""
+        X = np.atleast_2d(np.asarray(X, float))
+        if self.weighting is None:
+            return np.ones(len(X))
+        F = self.symbolic.functions["weighting"]
+        return np.asarray(F(X.T)).reshape(len(X))
+
+    @functools.cached_property
+    def omega_rule(self) -> tuple[np.ndarray, np.ndarray]:
+        """A quadrature rule for ω on 𝕏 × Φ: nodes (K, n_aug) and probability weights (K,).
+
+        Tensor Gauss–Legendre (box) or the product cubature (ball) with the highest order
+        that keeps K ≤ 2·10⁵, times h: exact for polynomial h·integrand up to that order.
+        """
+        dom = self.aug_domain
+        k = dom.dim
+        if isinstance(dom, Box):
+            order = max(2, min(24, int(2e5 ** (1 / k))))
+        else:
+            order = max(2, min(16, int((1e5) ** (1 / k))))
+        X, w = dom.quadrature(order)
+        w = w * self.weight_density(X)
+        return X, w / w.sum()
+
+    def second_moment(self) -> np.ndarray:
+        """E_ω[x xᵀ] of the physical state, (n, n): closed form for uniform ω, else :attr:`omega_rule`."""
+        if self.weighting is None:
+            return self.domain.second_moment()
+        X, w = self.omega_rule
+        x = X[:, : self.n]
+        return np.einsum("k,ki,kj->ij", w, x, x)
 
     def clip_rho(self, rho) -> np.ndarray:
         return np.clip(np.asarray(rho, dtype=float), self.rho_lower, self.rho_upper)
@@ -459,6 +500,16 @@ class SymbolicProblem:
         if self.V_exact is not None:
             fns["exact_value"] = ca.Function("exact_value", args, [self.V_exact])
         fns["design_cost"] = ca.Function("design_cost", [rho], [self.Jp])
+        if pb.weighting is not None:
+            try:
+                h = ca.SX(pb.weighting(xa, be))
+            except Exception as e:
+                raise ProblemDefinitionError(
+                    f"problem {pb.name!r}: weighting(x, be) raised {type(e).__name__}: {e}") from None
+            if h.shape != (1, 1) or ca.depends_on(h, rho):
+                raise ProblemDefinitionError(
+                    f"problem {pb.name!r}: weighting must return a scalar of x alone, got shape {h.shape}")
+            fns["weighting"] = ca.Function("weighting", [xa], [h])
         fns["design_cost_grad"] = ca.Function("design_cost_grad", [rho], [ca.gradient(self.Jp, rho)])
 
         z = ca.DM.zeros(n)

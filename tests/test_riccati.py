@@ -106,3 +106,18 @@ def test_unstabilisable_design_is_a_failed_solution_not_a_crash():
     sol = RiccatiSolver().solve(Problem(**fields), [1.0, 0.0])
     assert not sol.success and sol.status == "failed" and "stabilis" in sol.message
     assert np.isnan(sol.integral_V)
+
+
+def test_non_uniform_weighting_uses_its_moments(msd):
+    # ω ∝ x1² on [−1, 1]²: E_ω[x1²] = E[x1⁴]/E[x1²] = 3/5, E_ω[x2²] = 1/3, E_ω[x1x2] = 0.
+    fields = {f: getattr(msd, f) for f in msd.__dataclass_fields__}
+    fields["weighting"] = lambda x, be: x[0] ** 2
+    pb = Problem(**fields)
+    np.testing.assert_allclose(pb.second_moment(), np.diag([0.6, 1 / 3]), atol=1e-13)
+    sol = RiccatiSolver().solve(pb, [0.8, 1.1])
+    P = np.array(sol.info["P"])
+    assert abs(sol.integral_V - (0.6 * P[0, 0] + P[1, 1] / 3)) < 1e-13
+    from codesign.hjb import GalerkinSolver
+    g = GalerkinSolver(degree=2).solve(pb, [0.8, 1.1])
+    assert abs(g.integral_V - sol.integral_V) < 1e-11
+    np.testing.assert_allclose(g.grad_integral_V, sol.grad_integral_V, rtol=1e-8)

@@ -123,14 +123,15 @@ class _System:
     value_fns: dict
     node_all: ca.Function          # per-node F, V and their c- and ρ-gradients, mapped over the nodes
     nodes: np.ndarray              # (n_aug, N)
-    weights: np.ndarray            # (N,)
+    weights: np.ndarray            # (N,) projection weights (uniform law)
+    omega_weights: np.ndarray      # (N,) weights of ω, for ∫ωV
     Psi: np.ndarray                # χ_n at the nodes, (nb, N)
 
     def evaluate(self, c, rho):
         """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64, from one mapped evaluation."""
         F, V, dFdc, dFdr, dVdr = (np.asarray(v) for v in self.node_all(self.nodes, rho, c))
         Pw = self.Psi * self.weights
-        w = self.weights
+        w = self.omega_weights
         return (Pw @ F.ravel(), Pw @ dFdc.T, Pw @ dFdr.T, float(w @ V.ravel()), self.Psi @ w, dVdr @ w)
 
 
@@ -280,10 +281,13 @@ class GalerkinSolver(HJBSolver):
             Xq = np.hstack([np.repeat(Xq, len(Pq), axis=0), np.tile(Pq, (len(wq), 1))])
             wq = np.outer(wq, wp).ravel()
         N = len(wq)
+        # ∫ω V uses ω = h·uniform; the projection ⟨·,·⟩ keeps the uniform weights.
+        wI = wq * problem.weight_density(Xq)
+        wI = wI / wI.sum()
         chi_f = ca.Function("chi", [xa], [chi])
         Psi = np.asarray(chi_f(Xq.T))  # (nb, N)
         Psi_w = ca.DM(Psi * wq[None, :])
-        W = ca.DM(wq[None, :])
+        W = ca.DM(wI[None, :])
 
         node = ca.Function("node", [xa, rho, c], [F, V])
         node_all = ca.Function("node_all", [xa, rho, c],
@@ -307,7 +311,7 @@ class GalerkinSolver(HJBSolver):
                      "dV": ca.Function("dV", [xs, rho, c], [ca.gradient(Vx, xs)]),
                      "d2V": ca.Function("d2V", [xs, rho, c], [Hx])}
         return _System(exps, kind, N, residual, policy_eval, values, value_fns,
-                       node_all=node_all, nodes=Xq.T, weights=wq, Psi=Psi)
+                       node_all=node_all, nodes=Xq.T, weights=wq, omega_weights=wI, Psi=Psi)
 
     # ------------------------------------------------------------------ solve
     def _initial_gain(self, problem: Problem, rho) -> np.ndarray:

@@ -138,6 +138,10 @@ class RiccatiSolver(HJBSolver):
             )
         if self.phi_order < 1:
             raise SolverNotApplicableError(f"phi_order must be ≥ 1, got {self.phi_order}")
+        if problem.uncertain and problem.weighting is not None:
+            raise SolverNotApplicableError(
+                "the lqr solver averages over φ with the uniform law; a non-uniform weighting together with "
+                "uncertain parameters is not supported by it (use the galerkin solver)")
 
     # ------------------------------------------------------------------ one φ node
     def _solve_node(self, problem: Problem, rho, phi, with_gradient=True) -> _NodeSolution:
@@ -158,7 +162,7 @@ class RiccatiSolver(HJBSolver):
         if np.max(np.linalg.eigvals(A_cl).real) >= 0:
             raise _NodeFailure(f"the Riccati solution at rho = {rho.tolist()} is not stabilising")
         res = Ag.T @ P + P @ Ag - P @ d.B @ K + d.Q
-        S = problem.domain.second_moment()
+        S = problem.second_moment()
 
         # The constant c and the weight W with ∫ωV = tr(P W) + const.
         tr_sig = float(np.sum(d.Sigma * P))
@@ -277,7 +281,7 @@ class RiccatiSolver(HJBSolver):
         n, gamma = problem.n, problem.discount
         A, B, Q, q0, Sig = s.lq_expressions
         nodes, weights = self._phi_rule(problem)
-        S = ca.DM(problem.domain.second_moment())
+        S = ca.DM(problem.second_moment())
         R_inv = ca.DM(np.linalg.inv(problem.control_weight))
         il = np.tril_indices(n)
         iu = np.triu_indices(n)
