@@ -97,10 +97,16 @@ def _run(args) -> int:
         ]
     write_json_atomic(out / "result.json", record)
     if result.solution is not None and result.solution.value_function is not None:
+        vf = result.solution.value_function
         write_json_atomic(out / "solution.json", {
             "problem": problem.name, "params": params, "solver": args.solver, "rho": result.rho.tolist(),
-            "value_function": result.solution.value_function.to_dict(),
+            "value_function": vf.to_dict(),
         })
+        if hasattr(vf, "save"):
+            vf.save(out)
+    if any("epoch" in h for h in result.history):
+        from .plots import plot_training_history
+        plot_training_history(result.history, out, problem.rho_names)
     for r in results:
         print(r.summary())
     print(f"wrote {out / 'result.json'}")

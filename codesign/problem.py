@@ -606,16 +606,22 @@ class TorchProblem:
         self.ops = TorchOps(self.dtype, self.device)
         self.R = torch.as_tensor(problem.control_weight, dtype=self.dtype, device=self.device)
         self.R_inv = torch.linalg.inv(self.R)
+        self._vmapped = {}
+
+    def _mapped(self, fname, per_point_rho: bool):
+        key = (fname, per_point_rho)
+        if key not in self._vmapped:
+            fn, ops = getattr(self.problem, fname), self.ops
+
+            def point(x, r):
+                return ops._t(fn(x, r, ops))
+
+            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if per_point_rho else None))
+        return self._vmapped[key]
 
     def _map(self, fname, X, rho, pad_rows: bool):
-        torch, pb, ops = self.torch, self.problem, self.ops
-        fn = getattr(pb, fname)
-
-        def point(x, r):
-            return ops._t(fn(x, r, ops))
-
-        rho_dims = 0 if rho.ndim == 2 else None
-        out = torch.func.vmap(point, in_dims=(0, rho_dims))(X, rho)
+        torch, pb = self.torch, self.problem
+        out = self._mapped(fname, rho.ndim == 2)(X, rho)
         if pad_rows and pb.p:
             pad = torch.zeros(out.shape[0], pb.p, *out.shape[2:], dtype=out.dtype, device=out.device)
             out = torch.cat([out, pad], dim=1)

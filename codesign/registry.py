@@ -12,16 +12,16 @@ import typing
 from .errors import UsageError
 from .hjb.base import HJBSolver
 from .hjb.galerkin import GalerkinSolver
+from .hjb.pinn import PINNSolver
 from .hjb.riccati import RiccatiSolver
 from .loading import parse_value
 
 __all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class"]
 
-SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver}
+SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver}
 
 #: Solvers named by the command line that are not yet built, with the issue that tracks them.
 PLANNED = {
-    "pinn": "the PINN solver (paper Algorithm 1)",
     "trajopt": "the open-loop trajectory-optimisation baseline",
 }
 

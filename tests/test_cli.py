@@ -60,7 +60,9 @@ def test_evaluate_reports_J_and_integral(tmp_path):
 
 @pytest.mark.parametrize("args,fragment", [
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested"], "linearize=true"),
-    (["solve", "planar", "--solver", "pinn", "--strategy", "nested"], "not yet available"),
+    (["solve", "planar", "--solver", "trajopt", "--strategy", "nested"], "not yet available"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "device=cuda:0"], "no CUDA device"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "hidden=0,4"], "positive widths"),
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "foo=1"], "valid parameters: p"),
     (["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=five"], "type int"),
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--option", "bogus=1"], "valid options"),

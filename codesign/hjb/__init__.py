@@ -2,6 +2,7 @@
 
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual
 from .galerkin import GalerkinSolver, GalerkinValue
+from .pinn import PINNSolver, PINNValue
 from .riccati import QuadraticValue, RiccatiSolver
 
-__all__ = ["HJBSolution", "HJBSolver", "ValueFunction", "hjb_residual", "QuadraticValue", "RiccatiSolver", "GalerkinSolver", "GalerkinValue"]
+__all__ = ["HJBSolution", "HJBSolver", "ValueFunction", "hjb_residual", "QuadraticValue", "RiccatiSolver", "GalerkinSolver", "GalerkinValue", "PINNSolver", "PINNValue"]

@@ -190,6 +190,10 @@ class HJBSolver(abc.ABC):
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
         """Solve the HJB equation at the design ρ; ``warm_start`` is a previous solution."""
 
+    def nested_ipopt_options(self) -> dict:
+        """IPOPT options that suit this solver's accuracy in the nested strategy."""
+        return {}
+
     def simultaneous_formulation(self, problem: Problem, rho0) -> Optional[SimultaneousNLP]:
         """The NLP pieces for the simultaneous strategy (see :mod:`codesign.outer.simultaneous`).
 

@@ -60,7 +60,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         "ipopt.sb": "yes",
         "print_time": False,
     }
-    for k, v in (ipopt_options or {}).items():
+    for k, v in {**solver.nested_ipopt_options(), **(ipopt_options or {})}.items():
         opts[f"ipopt.{k}"] = v
     nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
     sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)

@@ -1,0 +1,151 @@
+"""The value network V̂(ρ, x; θ) and an exact forward pass for its x-derivatives.
+
+The network is an MLP on normalised inputs (ρ̃, x̃) with x̃ = (x − c)/s mapping the
+domain to [−1, 1]ⁿ (or the unit ball) and ρ̃ mapping the design bounds to [−1, 1]
+(paper Fig. 1: the PINN takes (ρ, x) and returns V̂). The output is
+``value_scale · softplus(o)`` (paper §IV-A) or ``value_scale · o``.
+
+:func:`ValueNetwork.derivatives` propagates, with plain tensor operations, the value,
+its first derivatives along k directions d_j in x-space, and the weighted sum of second
+derivatives Σ_j w_j d_jᵀ ∂²V̂ d_j through every layer at once ("forward Laplacian",
+Li et al., Nat. Mach. Intell. 2024). With d_j the unit vectors it gives ∂ₓV̂; with
+d_j the columns of σ and w_j = 1 it gives tr(σσᵀ ∂²V̂). It is exact, needs no double
+backward, and is differentiable in θ by ordinary autograd.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["ValueNetwork"]
+
+
+class ValueNetwork(nn.Module):
+    """MLP V̂(ρ, x; θ) with input normalisation and a positive (softplus) or linear output.
+
+    Parameters
+    ----------
+    n_in
+        Dimension of the (augmented) state x.
+    l
+        Dimension of ρ.
+    hidden
+        Widths of the hidden layers.
+    x_center, x_scale
+        x̃ = (x − x_center) / x_scale, each of length n_in.
+    rho_center, rho_scale
+        ρ̃ = (ρ − rho_center) / rho_scale, each of length l.
+    value_scale
+        Output scale (a typical size of V).
+    output
+        ``softplus``, ``linear`` or ``quadratic``. The quadratic head, for regulators,
+        is V̂ = value_scale · ‖A_θ(ρ, x̃) ξ‖² with ξ = x_phys / x_scale and A_θ an (n_quad × n_quad)
+        matrix output: V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold exactly, and the Hessian at 0,
+        2AᵀA, can be any positive semidefinite matrix (the Riccati solution of the
+        linearisation is the exact one).
+    n_quad
+        Physical state dimension, for the quadratic head.
+    """
+
+    def __init__(self, n_in: int, l: int, hidden=(64, 64, 64), *, x_center, x_scale, rho_center, rho_scale,
+                 value_scale: float = 1.0, output: str = "softplus", n_quad: int = 0):
+        super().__init__()
+        self.n_in, self.l, self.output, self.n_quad = n_in, l, output, n_quad
+        widths = [l + n_in, *hidden, n_quad * n_quad if output == "quadratic" else 1]
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.register_buffer("x_center", torch.as_tensor(x_center, dtype=torch.get_default_dtype()))
+        self.register_buffer("x_scale", torch.as_tensor(x_scale, dtype=torch.get_default_dtype()))
+        self.register_buffer("rho_center", torch.as_tensor(rho_center, dtype=torch.get_default_dtype()))
+        self.register_buffer("rho_scale", torch.as_tensor(rho_scale, dtype=torch.get_default_dtype()))
+        self.register_buffer("value_scale", torch.as_tensor(float(value_scale), dtype=torch.get_default_dtype()))
+
+    def config(self) -> dict:
+        """Constructor arguments, to rebuild the network from a saved state dict."""
+        return {"n_in": self.n_in, "l": self.l, "hidden": [layer.out_features for layer in self.layers[:-1]],
+                "x_center": self.x_center.tolist(), "x_scale": self.x_scale.tolist(),
+                "rho_center": self.rho_center.tolist(), "rho_scale": self.rho_scale.tolist(),
+                "value_scale": float(self.value_scale), "output": self.output, "n_quad": self.n_quad}
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "ValueNetwork":
+        cfg = dict(cfg)
+        return cls(cfg.pop("n_in"), cfg.pop("l"), tuple(cfg.pop("hidden")), **cfg)
+
+    def _inputs(self, rho, x):
+        rho = rho.expand(x.shape[0], -1) if rho.ndim == 1 or rho.shape[0] == 1 else rho
+        return torch.cat([(rho - self.rho_center) / self.rho_scale, (x - self.x_center) / self.x_scale], dim=1)
+
+    def forward(self, rho, x):
+        """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,)."""
+        z = self._inputs(rho, x)
+        for layer in self.layers[:-1]:
+            z = torch.tanh(layer(z))
+        o = self.layers[-1](z)
+        if self.output == "quadratic":
+            q = self.n_quad
+            xi = x[:, :q] / self.x_scale[:q]
+            y = torch.einsum("nkj,nj->nk", o.reshape(-1, q, q), xi)
+            return self.value_scale * (y * y).sum(1)
+        o = o.squeeze(-1)
+        if self.output == "softplus":
+            return self.value_scale * nn.functional.softplus(o)
+        return self.value_scale * o
+
+    def derivatives(self, rho, x, directions, weights=None):
+        """V̂, its derivatives along ``directions`` and a weighted sum of second derivatives.
+
+        Parameters
+        ----------
+        rho, x
+            As in :meth:`forward`.
+        directions
+            (k, n_in) shared or (N, k, n_in) per-point directions d_j in x-space.
+        weights
+            None (no second derivatives), or (k,) / (N, k) weights w_j.
+
+        Returns
+        -------
+        V (N,), D (N, k) with D_j = d_jᵀ ∂ₓV̂, and Lap (N,) = Σ_j w_j d_jᵀ ∂²ₓV̂ d_j (zeros if
+        weights is None).
+        """
+        if self.output == "quadratic":
+            raise NotImplementedError("the forward derivative pass supports the softplus and linear heads")
+        z = self._inputs(rho, x)
+        N = z.shape[0]
+        if directions.ndim == 2:
+            directions = directions.unsqueeze(0).expand(N, -1, -1)
+        k = directions.shape[1]
+        # derivative of the normalised input along each direction (ρ̃ columns do not move)
+        dx = directions / self.x_scale
+        D = torch.cat([dx.new_zeros(N, k, self.l), dx], dim=2)
+        second = weights is not None
+        if second:
+            w = weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1)
+            L = z.new_zeros(N, z.shape[1])
+        for layer in self.layers[:-1]:
+            # one matmul for the value row and the k direction rows (and the second-order row)
+            rows = [z.unsqueeze(1), D] + ([L.unsqueeze(1)] if second else [])
+            Y = torch.cat(rows, dim=1) @ layer.weight.t()
+            a = Y[:, 0] + layer.bias
+            Da = Y[:, 1:k + 1]
+            h = torch.tanh(a)
+            s1 = 1 - h * h
+            if second:
+                L = s1 * Y[:, k + 1] - 2 * h * s1 * torch.einsum("nk,nkh->nh", w, Da * Da)
+            D = s1.unsqueeze(1) * Da
+            z = h
+        last = self.layers[-1]
+        o = last(z).squeeze(-1)
+        Do = (D @ last.weight.t()).squeeze(-1)
+        Lo = (L @ last.weight.t()).squeeze(-1) if second else None
+        if self.output == "softplus":
+            sig = torch.sigmoid(o)
+            V = self.value_scale * nn.functional.softplus(o)
+            DV = self.value_scale * sig.unsqueeze(1) * Do
+            LV = (self.value_scale * (sig * Lo + sig * (1 - sig) * torch.einsum("nk,nk->n", w, Do * Do))
+                  if second else V.new_zeros(N))
+        else:
+            V, DV = self.value_scale * o, self.value_scale * Do
+            LV = self.value_scale * Lo if second else V.new_zeros(N)
+        return V, DV, LV

@@ -1,0 +1,589 @@
+"""PINN inner solver and the paper's simultaneous Algorithm 1.
+
+The network V̂(ρ, x; θ) (:class:`~codesign.hjb.network.ValueNetwork`) is trained on
+
+    L_PINN = μ_h L_HJB + μ_b L_bdry                                  (paper eqs. (13)–(15))
+
+with interior samples (ρ_i, x_i), ρ_i = ρ + ε_i, and boundary samples on ∂𝕏 (Dirichlet
+data M) or at x = 0 (regulators, V(ρ, 0) = 0). Every ρ-dependent term is evaluated at
+each sample's own ρ_i.
+
+Two formulations of L_HJB:
+
+* ``residual`` (default): the HJB residual with the minimising control substituted
+  (paper eq. (14)), F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂.
+* ``policy_iteration``: the residual of the *generalised* HJB of a fixed policy,
+  F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂ with u = −½ R⁻¹ gᵀ ∂V̂_target from a
+  frozen copy refreshed every ``policy_update_every`` epochs, starting from the LQR of the
+  linearisation (Beard's successive approximation carried into the PINN; Meng et al.,
+  ICML 2024). Each stage is linear, but the lag makes it slower to converge.
+
+The regulator HJB with only V(ρ, 0) = 0 has spurious solutions that a residual can
+reach with a small loss (shared/REFERENCES.md §3b: the paper's softplus output with an
+origin penalty ends 24% low). For regulators the default output is therefore the
+quadratic head V̂ = s‖A_θ(ρ, x) ξ‖² (:class:`~codesign.hjb.network.ValueNetwork`):
+V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold exactly and the Hessian at 0 is positive
+semidefinite, and the only PSD solution of the Riccati equation of the linearisation is
+the stabilising one, so the spurious branches are excluded by construction. The paper's
+formulation stays available as ``output=softplus`` (with the origin penalty).
+
+The diffusion term is computed exactly by a forward pass of first and second
+directional derivatives (no loop of backward passes, no double backward).
+
+Algorithm 1 (:meth:`PINNSolver.solve_simultaneous`): each epoch one Adam step on θ;
+every ``rho_update_every`` epochs one Adam step on ρ for L_r = w_p J_p(ρ) + w_c mean V̂(ρ, x_k),
+x_k ~ ω (paper eq. (17)). The two gradients are taken with ``torch.autograd.grad`` on
+their own variables, so neither leaks into the other's step, and ρ is projected onto
+its bounds after every step.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..errors import SolverNotApplicableError
+from ..problem import Problem
+from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_samples
+from .riccati import RiccatiSolver
+
+__all__ = ["PINNSolver", "PINNValue"]
+
+
+class PINNValue(ValueFunction):
+    """A trained network at a fixed design, evaluated in float64 on the CPU."""
+
+    def __init__(self, net, rho, config: dict):
+        import torch
+
+        self.net = copy.deepcopy(net).to(device="cpu", dtype=torch.float64).eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.rho = torch.as_tensor(np.asarray(rho, float))
+        self.config = dict(config)
+        self.n_in = self.net.n_in
+
+    def _x(self, X):
+        import torch
+        return torch.as_tensor(np.atleast_2d(np.asarray(X, float)))
+
+    def value(self, X):
+        import torch
+        with torch.no_grad():
+            return self.net(self.rho, self._x(X)).numpy()
+
+    def gradient(self, X):
+        import torch
+        x = self._x(X).requires_grad_(True)
+        with torch.enable_grad():
+            return torch.autograd.grad(self.net(self.rho, x).sum(), x)[0].numpy()
+
+    def hessian(self, X):
+        import torch
+        x = self._x(X).requires_grad_(True)
+        with torch.enable_grad():
+            g = torch.autograd.grad(self.net(self.rho, x).sum(), x, create_graph=True)[0]
+            rows = [torch.autograd.grad(g[:, i].sum(), x, retain_graph=True)[0] for i in range(self.n_in)]
+        return torch.stack(rows, dim=1).detach().numpy()
+
+    def to_dict(self):
+        return {"kind": "pinn", "rho": self.rho.tolist(), "config": self.config, "network": self.net.config(),
+                "weights_file": "model.pt"}
+
+    def save(self, out_dir) -> None:
+        """Write the trained network to ``out_dir/model.pt`` (atomically)."""
+        import os
+        from pathlib import Path
+
+        import torch
+
+        path = Path(out_dir) / "model.pt"
+        tmp = path.with_name(".model.pt.tmp")
+        torch.save({"network": self.net.config(), "state_dict": self.net.state_dict(),
+                    "rho": self.rho.tolist(), "config": self.config}, tmp)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path) -> "PINNValue":
+        import torch
+
+        from .network import ValueNetwork
+
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        net = ValueNetwork.from_config(data["network"]).to(torch.float64)
+        net.load_state_dict(data["state_dict"])
+        return cls(net, data["rho"], data["config"])
+
+
+@dataclass(frozen=True)
+class PINNSolver(HJBSolver):
+    """Physics-informed network for the HJB equation, parametric in ρ.
+
+    Parameters
+    ----------
+    hidden
+        Hidden-layer widths (paper: three layers of 64 tanh units).
+    output
+        ``auto`` (``quadratic`` for regulators, ``softplus`` otherwise), ``softplus``
+        (paper), ``linear`` or ``quadratic`` (see :class:`~codesign.hjb.network.ValueNetwork`:
+        V(0) = 0 exactly, so no boundary loss is needed for regulators).
+    formulation
+        ``residual`` (default; the paper's eqs. (13)–(15)) or ``policy_iteration``.
+    epochs
+        Epochs of Algorithm 1 (simultaneous strategy).
+    nested_epochs
+        Epochs per inner solve in the nested strategy (warm-started from the last design).
+    policy_update_every
+        Epochs between refreshes of the frozen policy network (policy iteration).
+    policy_warmup
+        With ``formulation=residual``: epochs of policy evaluation of the LQR control of
+        the linearisation before the HJB residual takes over. The network then starts
+        from the cost of a stabilising policy, in the basin of the right solution.
+    lr, lr_final
+        Adam learning rate of θ, decayed by a cosine schedule to ``lr_final``.
+    n_interior, n_boundary
+        Samples per epoch inside 𝕏 (N_h) and on the boundary (N_b).
+    mu_h, mu_b
+        Loss weights.
+    rho_lr, rho_lr_final
+        Adam learning rate of ρ, cosine-decayed.
+    rho_update_every
+        N_up: epochs between ρ steps.
+    rho_warmup
+        Epochs of θ training before the first ρ step, so that ρ does not follow the
+        gradient of an untrained network.
+    n_rho
+        N_r: samples of ω in the ρ loss.
+    noise, noise_scale
+        Exploration noise on ρ: ``gaussian`` (standard deviation σ_n), ``uniform``
+        (on [−a, a]) or ``none``.
+    dtype, device
+        ``float32`` or ``float64``; ``cpu`` or ``cuda``.
+    seed
+        Seeds the initialisation and every sample.
+    threads
+        torch threads (0: leave torch's setting).
+    history_stride
+        Epochs between history records.
+    """
+
+    hidden: tuple[int, ...] = (64, 64, 64)
+    output: str = "auto"
+    formulation: str = "residual"
+    epochs: int = 12000
+    nested_epochs: int = 2000
+    policy_update_every: int = 1000
+    policy_warmup: int = 0
+    lr: float = 3e-3
+    lr_final: float = 1e-4
+    n_interior: int = 1000
+    n_boundary: int = 100
+    origin_weight: float = 0.05
+    mu_h: float = 1.0
+    mu_b: float = 1.0
+    rho_lr: float = 2e-2
+    rho_lr_final: float = 1e-3
+    rho_update_every: int = 1
+    rho_warmup: int = 1000
+    n_rho: int = 1000
+    noise: str = "gaussian"
+    noise_scale: float = 0.1
+    dtype: str = "float32"
+    device: str = "cpu"
+    seed: int = 0
+    threads: int = 0
+    history_stride: int = 100
+    verbose: bool = False
+
+    name = "pinn"
+
+    def nested_ipopt_options(self) -> dict:
+        """A trained network's ∫ωV̂ is noisy at the 1e-4 level: stop IPOPT there."""
+        return {"tol": 1e-4, "acceptable_tol": 1e-3, "acceptable_iter": 3, "max_iter": 40}
+
+    # ------------------------------------------------------------------ checks
+    def check_applicable(self, problem: Problem) -> None:
+        bad = SolverNotApplicableError
+        if self.formulation not in ("residual", "policy_iteration"):
+            raise bad(f"pinn: formulation must be residual or policy_iteration, got {self.formulation!r}")
+        if self.output not in ("auto", "softplus", "linear", "quadratic"):
+            raise bad(f"pinn: output must be auto, softplus, linear or quadratic, got {self.output!r}")
+        if self.output == "quadratic" and not problem.is_regulator:
+            raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
+        if self.noise not in ("gaussian", "uniform", "none"):
+            raise bad(f"pinn: noise must be gaussian, uniform or none, got {self.noise!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise bad(f"pinn: dtype must be float32 or float64, got {self.dtype!r}")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
+        for name in ("epochs", "nested_epochs", "policy_update_every", "n_interior", "n_boundary", "n_rho",
+                     "rho_update_every", "history_stride"):
+            if int(getattr(self, name)) < 1:
+                raise bad(f"pinn: {name} must be ≥ 1, got {getattr(self, name)!r}")
+        if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
+            raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
+        self._torch_device()
+
+    def _torch_device(self):
+        import torch
+
+        dev = str(self.device)
+        if dev.startswith("cuda"):
+            if not torch.cuda.is_available():
+                raise SolverNotApplicableError(
+                    f"pinn: device {dev!r} was asked for, but torch sees no CUDA device on this machine "
+                    "(torch.cuda.is_available() is False); use --option device=cpu")
+        elif dev != "cpu":
+            raise SolverNotApplicableError(f"pinn: device must be cpu or cuda[:N], got {dev!r}")
+        return torch.device(dev)
+
+    # ------------------------------------------------------------------ interface
+    def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
+        """Train V̂ around the fixed design ρ (``nested_epochs`` epochs) and report ∫ωV̂."""
+        self.check_applicable(problem)
+        rho = problem.check_rho(rho)
+        tr = _Trainer(self, problem, rho)
+        if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
+            tr.load_network(warm_start.value_function.net)
+        t0 = time.perf_counter()
+        tr.run(self.nested_epochs, update_rho=False)
+        return tr.solution(time.perf_counter() - t0)
+
+    def solve_simultaneous(self, problem: Problem, rho0, **_):
+        """Algorithm 1 of the paper: θ and ρ updated together."""
+        from ..outer.result import CoDesignResult
+
+        self.check_applicable(problem)
+        rho0 = problem.check_rho(rho0)
+        t0 = time.perf_counter()
+        tr = _Trainer(self, problem, rho0)
+        tr.run(self.epochs, update_rho=True)
+        wall = time.perf_counter() - t0
+        sol = tr.solution(wall)
+        ok = sol.success
+        return CoDesignResult(
+            rho=sol.rho, fun=sol.J if ok else float("nan"), integral_V=sol.integral_V,
+            design_cost=problem.evaluate_design_cost(sol.rho), jac=sol.grad_J if ok else np.full(problem.l, np.nan),
+            success=ok, status="success" if ok else sol.status,
+            message=f"Algorithm 1 ({self.formulation}): {self.epochs} epochs, N_up = {self.rho_update_every}",
+            nit=self.epochs, nfev=self.epochs, strategy="simultaneous", solver=self.name,
+            history=tuple(tr.history), wall_time=wall, solution=sol,
+            extra={k: v for k, v in sol.info.items() if k.endswith("_error")},
+        )
+
+
+class _Trainer:
+    """All the state of one training run: network, policy copy, optimisers, ρ, samples."""
+
+    def __init__(self, solver: PINNSolver, problem: Problem, rho0: np.ndarray):
+        import torch
+
+        self.torch = torch
+        self.s, self.pb = solver, problem
+        if solver.threads:
+            torch.set_num_threads(int(solver.threads))
+        self.dtype = torch.float32 if solver.dtype == "float32" else torch.float64
+        self.device = solver._torch_device()
+        self.tp = problem.torch(dtype=self.dtype, device=self.device)
+        self.rng = np.random.default_rng(solver.seed)
+        n, na = problem.n, problem.n_aug
+        dom = problem.aug_domain
+        if hasattr(dom, "lower"):
+            lo, hi = np.array(dom.lower), np.array(dom.upper)
+            xc, xs = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        else:
+            xc, xs = np.array(dom.center), np.full(na, dom.radius)
+        rc = 0.5 * (problem.rho_lower + problem.rho_upper)
+        rs = 0.5 * (problem.rho_upper - problem.rho_lower)
+        self.lqr = self._lqr(rho0)
+        scale = 1.0
+        if self.lqr is not None:
+            Xs = problem.sample(np.random.default_rng(0), 512)
+            scale = float(np.mean(np.abs(self.lqr.value(Xs)))) or 1.0
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(solver.seed)
+            self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
+        self.target = _frozen_copy(self.net)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=solver.lr)
+        self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
+        self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
+        self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
+        self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
+        self.eye = torch.eye(na, dtype=self.dtype, device=self.device)[:n]
+        self.R = self.tp.R
+        self.R_inv = self.tp.R_inv
+        self.iso = _isotropic_diffusion(problem)
+        self.epoch = 0
+        self.policy_round = 0
+        self.policy_epochs = solver.policy_warmup
+        self.history: list[dict] = []
+        self.last = {}
+
+    # --------------------------------------------------------------- helpers
+    def _lqr(self, rho):
+        try:
+            sol = RiccatiSolver(linearize=True).solve(self.pb, rho)
+        except Exception:
+            return None
+        return sol if sol.success else None
+
+    def load_network(self, net):
+        self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
+        self.target = _frozen_copy(self.net)
+        self.policy_round = 1
+        self.policy_epochs = 0  # a trained network needs no warm-up
+
+    def _t(self, a):
+        return self.torch.as_tensor(a, dtype=self.dtype, device=self.device)
+
+    def _sample_rho(self, count):
+        s = self.s
+        base = self.rho.detach()
+        if s.noise == "gaussian":
+            eps = self.rng.standard_normal((count, self.pb.l)) * s.noise_scale
+        elif s.noise == "uniform":
+            eps = self.rng.uniform(-s.noise_scale, s.noise_scale, (count, self.pb.l))
+        else:
+            eps = np.zeros((count, self.pb.l))
+        return self.torch.clamp(base + self._t(eps), self.lo, self.hi)
+
+    def _boundary_points(self, count):
+        pb = self.pb
+        if pb.is_regulator:
+            X = np.zeros((count, pb.n_aug))
+            if pb.p:
+                X[:, pb.n:] = pb.sample(self.rng, count)[:, pb.n:]
+            return X
+        Xb = pb.domain.sample_boundary(self.rng, count)
+        if pb.p:
+            Xb = np.hstack([Xb, pb.sample(self.rng, count)[:, pb.n:]])
+        return Xb
+
+    def _policy_gradient(self, rho_i, X):
+        """∂ₓV of the frozen policy network (or of the LQR quadratic in round 0), (N, n)."""
+        torch = self.torch
+        with torch.no_grad():
+            if self.policy_round == 0 and self.lqr is not None:
+                return self._t(self.lqr.value_gradient(X.cpu().numpy())[:, : self.pb.n])
+            if self.policy_round == 0:
+                return X.new_zeros(X.shape[0], self.pb.n)
+        with torch.enable_grad():
+            Xg = X.detach().requires_grad_(True)
+            return torch.autograd.grad(self.target(rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
+
+    def _hjb_residual(self, rho_i, X):
+        torch, pb, tp = self.torch, self.pb, self.tp
+        n = pb.n
+        if not pb.is_stochastic:
+            # first derivatives only: double backward is cheaper here than the forward pass
+            Xg = X.detach().requires_grad_(True)
+            V = self.net(rho_i, Xg)
+            D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
+            lap = 0.0
+        elif self.iso is not None:
+            V, D, lap = self.net.derivatives(rho_i, X, self.eye, self._t(np.full(n, self.iso)))
+        else:
+            sig = tp.diffusion(X, rho_i)  # (N, n_aug, w)
+            dirs = torch.cat([self.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)
+            w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
+            V, D, lap = self.net.derivatives(rho_i, X, dirs, w)
+            D = D[:, :n]
+        dV = D[:, :n]
+        f = tp.drift(X, rho_i)[:, :n]
+        g = tp.input_matrix(X, rho_i)[:, :n]
+        L = tp.state_cost(X, rho_i)
+        if self.s.formulation == "policy_iteration" or self.epoch < self.policy_epochs:
+            gTdVt = torch.einsum("nim,ni->nm", g, self._policy_gradient(rho_i, X))
+            u = -0.5 * gTdVt @ self.R_inv.T
+            F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + torch.einsum("nm,mk,nk->n", u, self.R, u)
+        else:
+            gTdV = torch.einsum("nim,ni->nm", g, dV)
+            F = (f * dV).sum(1) - 0.25 * torch.einsum("nm,mk,nk->n", gTdV, self.R_inv, gTdV) + L
+        F = F + 0.5 * lap
+        if pb.discount:
+            F = F - pb.discount * V
+        return F
+
+    def _lr(self, lr0, lr1, t, T):
+        return lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * min(t, T) / T))
+
+    # --------------------------------------------------------------- training
+    def theta_step(self, total):
+        torch, s, pb = self.torch, self.s, self.pb
+        for group in self.opt.param_groups:
+            group["lr"] = self._lr(s.lr, s.lr_final, self.epoch, total)
+        X = self._t(pb.sample(self.rng, s.n_interior))
+        rho_i = self._sample_rho(s.n_interior)
+        F = self._hjb_residual(rho_i, X)
+        if pb.is_regulator and s.origin_weight > 0:
+            # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
+            # (its Hessian at 0, which every characteristic inherits) is barely fitted.
+            xi = X[:, : pb.n] / self.net.x_scale[: pb.n]
+            F = F / ((xi * xi).sum(1) + s.origin_weight)
+        loss_h = (F * F).mean()
+        if self.net.output == "quadratic":
+            loss_b = torch.zeros((), dtype=self.dtype, device=self.device)  # V(0) = 0 holds exactly
+        else:
+            Xb = self._t(self._boundary_points(s.n_boundary))
+            rho_b = self._sample_rho(s.n_boundary)
+            Vb = self.net(rho_b, Xb)
+            target = self.tp.terminal_cost(Xb, rho_b) if not pb.is_regulator else torch.zeros_like(Vb)
+            loss_b = ((Vb - target) ** 2).mean()
+        loss = s.mu_h * loss_h + s.mu_b * loss_b
+        params = list(self.net.parameters())
+        grads = torch.autograd.grad(loss, params)
+        self.opt.zero_grad(set_to_none=True)
+        for p, g in zip(params, grads):
+            p.grad = g
+        self.opt.step()
+        return loss_h.item(), loss_b.item()
+
+    def rho_loss(self, rho, X, h):
+        pb = self.pb
+        V = self.net(rho, X)
+        return pb.w_p * self.tp.design_cost(rho) + pb.w_c * (h * V).sum() / h.sum()
+
+    def rho_step(self, total):
+        torch, s, pb = self.torch, self.s, self.pb
+        warm = min(s.rho_warmup, total - 1)
+        for group in self.rho_opt.param_groups:
+            group["lr"] = self._lr(s.rho_lr, s.rho_lr_final, self.epoch - warm, total - warm)
+        Xn = pb.sample(self.rng, s.n_rho)
+        X, h = self._t(Xn), self._t(pb.weight_density(Xn))
+        Lr = self.rho_loss(self.rho, X, h)
+        (grad,) = torch.autograd.grad(Lr, [self.rho])
+        self.rho_opt.zero_grad(set_to_none=True)
+        self.rho.grad = grad
+        self.rho_opt.step()
+        with torch.no_grad():
+            self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
+        return Lr.item()
+
+    def run(self, epochs: int, update_rho: bool):
+        s = self.s
+        t0 = time.perf_counter()
+        Lr = float("nan")
+        show = s.verbose and sys.stderr.isatty()
+        for k in range(epochs):
+            self.epoch = k
+            if k > 0 and k % s.policy_update_every == 0 and s.formulation == "policy_iteration":
+                # refresh the frozen policy (policy iteration)
+                self.target.load_state_dict(self.net.state_dict())
+                self.policy_round += 1
+                if self.policy_round == 1 and update_rho:
+                    self.lqr = None
+            lh, lb = self.theta_step(epochs)
+            if not (math.isfinite(lh) and math.isfinite(lb)):
+                raise _Diverged(k, lh, lb)
+            if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
+                Lr = self.rho_step(epochs)
+            if k % s.history_stride == 0 or k == epochs - 1:
+                rec = {"epoch": k, "rho": self.rho.detach().cpu().numpy().tolist(), "L_HJB": lh, "L_bdry": lb,
+                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": Lr, "wall_time_s": time.perf_counter() - t0}
+                self.history.append(rec)
+                if show:
+                    print(f"\r[{k + 1}/{epochs}] rho={rec['rho']} L_PINN={rec['L_PINN']:.3e}", end="", file=sys.stderr)
+        if show:
+            print(file=sys.stderr)
+        self.last = {"L_HJB": lh, "L_bdry": lb}
+
+    # --------------------------------------------------------------- results
+    def solution(self, wall_time: float) -> HJBSolution:
+        torch, pb = self.torch, self.pb
+        rho = self.rho.detach().cpu().numpy().astype(float)
+        V = PINNValue(self.net, rho, {"hidden": list(self.s.hidden), "output": self.s.output})
+        X, w = _omega_points(pb)
+        net64 = V.net
+        r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
+        Xt = torch.as_tensor(X)
+        wt = torch.as_tensor(w)
+        with torch.enable_grad():
+            integral = (wt * net64(r64, Xt)).sum()
+            (grad,) = torch.autograd.grad(integral, [r64])
+        Xr = residual_samples(pb)
+        res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, Xr) ** 2)))
+        info = {"epochs": self.epoch + 1, "L_HJB": self.last.get("L_HJB"), "L_bdry": self.last.get("L_bdry"),
+                "formulation": self.s.formulation, "wall_time_s": wall_time}
+        if pb.exact_value is not None:
+            Xe = pb.sample(np.random.default_rng(2024), 4096)
+            Ve = pb.evaluate("exact_value", Xe, rho)
+            info["value_rel_l2_error"] = float(np.linalg.norm(V.value(Xe) - Ve) / np.linalg.norm(Ve))
+            ue = _policy(pb, rho, Xe, pb.symbolic.functions, exact=True)
+            uh = _policy(pb, rho, Xe, V)
+            info["control_rel_l2_error"] = float(np.linalg.norm(uh - ue) / max(np.linalg.norm(ue), 1e-300))
+        ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
+        msg = (f"trained {self.epoch + 1} epochs ({self.s.formulation}); final L_HJB {self.last.get('L_HJB', 0):.3g}, "
+               f"RMS HJB residual {res:.3g} on samples of ω")
+        return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
+                           "trained" if ok else "failed", msg, False, self.s.name, nit=self.epoch + 1, info=info)
+
+
+class _Diverged(Exception):
+    def __init__(self, epoch, lh, lb):
+        super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
+        self.epoch = epoch
+
+
+def _frozen_copy(net):
+    target = copy.deepcopy(net)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target
+
+
+def _output(problem, solver) -> str:
+    if solver.output != "auto":
+        return solver.output
+    return "quadratic" if problem.is_regulator else "softplus"
+
+
+def _network(problem, solver, xc, xs, rc, rs, scale):
+    from .network import ValueNetwork
+    return ValueNetwork(problem.n_aug, problem.l, tuple(int(h) for h in solver.hidden), x_center=xc, x_scale=xs,
+                        rho_center=rc, rho_scale=rs, value_scale=scale, output=_output(problem, solver),
+                        n_quad=problem.n)
+
+
+def _isotropic_diffusion(problem: Problem) -> Optional[float]:
+    """s² when σσᵀ = s² I is constant in x and ρ (then one set of directions serves ∂V and ΔV)."""
+    import casadi as ca
+
+    if not problem.is_stochastic:
+        return None
+    s = problem.symbolic
+    if ca.depends_on(s.sigma_phys, ca.vertcat(s.xa, s.rho)):
+        return None
+    S = np.asarray(ca.Function("S", [], [s.sigma_phys @ s.sigma_phys.T])()["o0"])
+    s2 = float(np.trace(S) / problem.n)
+    return s2 if np.allclose(S, s2 * np.eye(problem.n), rtol=1e-12, atol=1e-14) else None
+
+
+def _omega_points(problem: Problem):
+    """Fixed points and weights for ∫ω: the quadrature rule of ω up to 4 dimensions, else 2¹⁶ samples."""
+    if problem.n_aug <= 4:
+        return problem.omega_rule
+    X = problem.sample(np.random.default_rng(99), 2**16)
+    w = problem.weight_density(X)
+    return X, w / w.sum()
+
+
+def _policy(problem, rho, X, V, exact=False):
+    """u = −½ R⁻¹ gᵀ ∂ₓV for a ValueFunction, or for the problem's exact value (CasADi gradient)."""
+    import casadi as ca
+
+    if exact:
+        s = problem.symbolic
+        key = "_exact_grad"
+        if key not in s.functions:
+            s.functions[key] = ca.Function("exact_grad", [s.xa, s.rho], [ca.gradient(s.V_exact, s.xa)])
+        dV = np.asarray(s.functions[key](X.T, rho)).T
+    else:
+        dV = V.gradient(X)
+    g = problem.evaluate("input_matrix", X, rho)
+    return -0.5 * np.einsum("nim,ni->nm", g, dV) @ np.linalg.inv(problem.control_weight).T
