@@ -627,6 +627,21 @@ class TorchProblem:
             out = torch.cat([out, pad], dim=1)
         return out
 
+    def drift_input_cost(self, X, rho):
+        """(f, g, L̂) of the physical state in one vmapped call: (N, n), (N, n, m), (N,)."""
+        key = ("_fgL", rho.ndim == 2)
+        if key not in self._vmapped:
+            pb, ops = self.problem, self.ops
+
+            def point(x, r):
+                return (ops._t(pb.drift(x, r, ops)), ops._t(pb.input_matrix(x, r, ops)),
+                        ops._t(pb.state_cost(x, r, ops)))
+
+            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
+        f, g, L = self._vmapped[key](X, rho)
+        N, pb = X.shape[0], self.problem
+        return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
+
     def drift(self, X, rho):
         """f, (N, n_aug)."""
         return self._map("drift", X, rho, True).reshape(X.shape[0], -1)

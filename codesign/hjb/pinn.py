@@ -10,22 +10,27 @@ each sample's own ρ_i.
 
 Two formulations of L_HJB:
 
-* ``residual`` (default): the HJB residual with the minimising control substituted
-  (paper eq. (14)), F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂.
-* ``policy_iteration``: the residual of the *generalised* HJB of a fixed policy,
-  F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂ with u = −½ R⁻¹ gᵀ ∂V̂_target from a
-  frozen copy refreshed every ``policy_update_every`` epochs, starting from the LQR of the
-  linearisation (Beard's successive approximation carried into the PINN; Meng et al.,
-  ICML 2024). Each stage is linear, but the lag makes it slower to converge.
+* ``policy_iteration`` (default): the residual of the *generalised* HJB of a fixed policy,
 
-The regulator HJB with only V(ρ, 0) = 0 has spurious solutions that a residual can
-reach with a small loss (shared/REFERENCES.md §3b: the paper's softplus output with an
-origin penalty ends 24% low). For regulators the default output is therefore the
-quadratic head V̂ = s‖A_θ(ρ, x) ξ‖² (:class:`~codesign.hjb.network.ValueNetwork`):
-V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold exactly and the Hessian at 0 is positive
-semidefinite, and the only PSD solution of the Riccati equation of the linearisation is
-the stabilising one, so the spurious branches are excluded by construction. The paper's
-formulation stays available as ``output=softplus`` (with the origin penalty).
+      F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂,   u = −½ R⁻¹ gᵀ ∂V̂_target,
+
+  with V̂_target a frozen copy of the network refreshed every ``policy_update_every``
+  epochs and the first policy the LQR of the linearisation at 0: Beard's successive
+  approximation carried into the PINN (cf. Meng et al., ICML 2024). Each stage is a
+  linear PDE whose solution is the cost of a stabilising policy, so training cannot
+  settle on a spurious solution of the nonlinear HJB.
+* ``residual``: the paper's HJB residual with the minimising control substituted
+  (eq. (14)), F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂. The regulator HJB
+  with only V(ρ, 0) = 0 has spurious solutions that this residual reaches with a small
+  loss, more so while ρ moves (shared/REFERENCES.md §3b; measured here: ∫V̂ 25–30% low
+  in Algorithm 1 on the planar problem, against 0.3–0.7% with policy iteration).
+
+For regulators the default output is the quadratic head V̂ = s‖A_θ(ρ, x) ξ‖²
+(:class:`~codesign.hjb.network.ValueNetwork`): V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold
+exactly, so no origin penalty is needed. Near the origin the residual is O(‖x‖²) and
+would hardly constrain the local behaviour that every characteristic inherits, so it
+is divided by ‖ξ‖² + ``origin_weight``. The paper's network (softplus output with an
+origin penalty) is ``output=softplus, origin_weight=0, formulation=residual``.
 
 The diffusion term is computed exactly by a forward pass of first and second
 directional derivatives (no loop of backward passes, no double backward).
@@ -134,7 +139,7 @@ class PINNSolver(HJBSolver):
         (paper), ``linear`` or ``quadratic`` (see :class:`~codesign.hjb.network.ValueNetwork`:
         V(0) = 0 exactly, so no boundary loss is needed for regulators).
     formulation
-        ``residual`` (default; the paper's eqs. (13)–(15)) or ``policy_iteration``.
+        ``policy_iteration`` (default) or ``residual`` (the paper's eqs. (13)–(15)).
     epochs
         Epochs of Algorithm 1 (simultaneous strategy).
     nested_epochs
@@ -143,12 +148,15 @@ class PINNSolver(HJBSolver):
         Epochs between refreshes of the frozen policy network (policy iteration).
     policy_warmup
         With ``formulation=residual``: epochs of policy evaluation of the LQR control of
-        the linearisation before the HJB residual takes over. The network then starts
-        from the cost of a stabilising policy, in the basin of the right solution.
+        the linearisation before the HJB residual takes over.
+    origin_weight
+        Regulators: the residual is divided by ‖ξ‖² + origin_weight (0 turns this off).
     lr, lr_final
         Adam learning rate of θ, decayed by a cosine schedule to ``lr_final``.
     n_interior, n_boundary
         Samples per epoch inside 𝕏 (N_h) and on the boundary (N_b).
+    resample_every
+        Epochs for which an interior batch, with its ρ_i, f, g, L̂ and policy, is reused.
     mu_h, mu_b
         Loss weights.
     rho_lr, rho_lr_final
@@ -160,9 +168,12 @@ class PINNSolver(HJBSolver):
         gradient of an untrained network.
     n_rho
         N_r: samples of ω in the ρ loss.
-    noise, noise_scale
+    noise, noise_scale, noise_relative
         Exploration noise on ρ: ``gaussian`` (standard deviation σ_n), ``uniform``
-        (on [−a, a]) or ``none``.
+        (on [−a, a]) or ``none``. With ``noise_relative`` σ_n (or a) is
+        ``noise_scale·|ρ|`` per component, so one default suits designs of any size; the
+        network learns ∂V̂/∂ρ from this spread, and 15% gives ∂∫V̂/∂ρ to about 1% on the
+        planar problem (σ_n = 0.1 absolute, as in the paper, biases it by about 10%).
     dtype, device
         ``float32`` or ``float64``; ``cpu`` or ``cuda``.
     seed
@@ -175,25 +186,27 @@ class PINNSolver(HJBSolver):
 
     hidden: tuple[int, ...] = (64, 64, 64)
     output: str = "auto"
-    formulation: str = "residual"
-    epochs: int = 12000
+    formulation: str = "policy_iteration"
+    epochs: int = 7000
     nested_epochs: int = 2000
     policy_update_every: int = 1000
     policy_warmup: int = 0
     lr: float = 3e-3
     lr_final: float = 1e-4
     n_interior: int = 1000
+    resample_every: int = 4
     n_boundary: int = 100
     origin_weight: float = 0.05
     mu_h: float = 1.0
     mu_b: float = 1.0
-    rho_lr: float = 2e-2
-    rho_lr_final: float = 1e-3
+    rho_lr: float = 2e-3
+    rho_lr_final: float = 1e-4
     rho_update_every: int = 1
     rho_warmup: int = 1000
-    n_rho: int = 1000
+    n_rho: int = 256
     noise: str = "gaussian"
-    noise_scale: float = 0.1
+    noise_scale: float = 0.15
+    noise_relative: bool = True
     dtype: str = "float32"
     device: str = "cpu"
     seed: int = 0
@@ -223,6 +236,7 @@ class PINNSolver(HJBSolver):
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
         for name in ("epochs", "nested_epochs", "policy_update_every", "n_interior", "n_boundary", "n_rho",
+                     "resample_every",
                      "rho_update_every", "history_stride"):
             if int(getattr(self, name)) < 1:
                 raise bad(f"pinn: {name} must be ≥ 1, got {getattr(self, name)!r}")
@@ -299,8 +313,12 @@ class _Trainer:
             xc, xs = 0.5 * (lo + hi), 0.5 * (hi - lo)
         else:
             xc, xs = np.array(dom.center), np.full(na, dom.radius)
-        rc = 0.5 * (problem.rho_lower + problem.rho_upper)
-        rs = 0.5 * (problem.rho_upper - problem.rho_lower)
+        # ρ̃ = (ρ − ρ0)/s with s ≈ |ρ0|: over the bounds (often a decade) the explored
+        # window would be a sliver of the input, and the tanh network's smoothness would
+        # flatten ∂V̂/∂ρ, which is what drives ρ.
+        half = 0.5 * (problem.rho_upper - problem.rho_lower)
+        rc = np.asarray(rho0, float)
+        rs = np.minimum(half, np.maximum(np.abs(rc), 0.1 * half))
         self.lqr = self._lqr(rho0)
         scale = 1.0
         if self.lqr is not None:
@@ -310,7 +328,7 @@ class _Trainer:
             torch.manual_seed(solver.seed)
             self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
         self.target = _frozen_copy(self.net)
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=solver.lr)
+        self.opt = _adam(self.net.parameters(), solver.lr, self.device)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
         self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
@@ -322,6 +340,7 @@ class _Trainer:
         self.epoch = 0
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
+        self._cache = None
         self.history: list[dict] = []
         self.last = {}
 
@@ -345,10 +364,11 @@ class _Trainer:
     def _sample_rho(self, count):
         s = self.s
         base = self.rho.detach()
+        scale = s.noise_scale * (np.maximum(np.abs(base.cpu().numpy()), 1e-3) if s.noise_relative else 1.0)
         if s.noise == "gaussian":
-            eps = self.rng.standard_normal((count, self.pb.l)) * s.noise_scale
+            eps = self.rng.standard_normal((count, self.pb.l)) * scale
         elif s.noise == "uniform":
-            eps = self.rng.uniform(-s.noise_scale, s.noise_scale, (count, self.pb.l))
+            eps = self.rng.uniform(-1.0, 1.0, (count, self.pb.l)) * scale
         else:
             eps = np.zeros((count, self.pb.l))
         return self.torch.clamp(base + self._t(eps), self.lo, self.hi)
@@ -377,9 +397,33 @@ class _Trainer:
             Xg = X.detach().requires_grad_(True)
             return torch.autograd.grad(self.target(rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
 
-    def _hjb_residual(self, rho_i, X):
-        torch, pb, tp = self.torch, self.pb, self.tp
+    def _batch(self):
+        """Interior samples with everything about them that θ does not change, reused for
+        ``resample_every`` epochs: ρ_i, f, g, L̂, σ and (policy iteration) the policy."""
+        torch, pb, tp, s = self.torch, self.pb, self.tp, self.s
+        stale = self._cache is None or self.epoch - self._cache["epoch"] >= s.resample_every
+        uses_policy = s.formulation == "policy_iteration" or self.epoch < self.policy_epochs
+        if not stale and uses_policy and self._cache["policy_round"] != self.policy_round:
+            stale = True
+        if not stale:
+            return self._cache
+        X = self._t(pb.sample(self.rng, s.n_interior))
+        rho_i = self._sample_rho(s.n_interior)
+        f, g, L = tp.drift_input_cost(X, rho_i)
+        batch = {"epoch": self.epoch, "policy_round": self.policy_round, "X": X, "rho": rho_i,
+                 "f": f, "g": g, "L": L, "sigma": None, "u": None}
+        if pb.is_stochastic and self.iso is None:
+            batch["sigma"] = tp.diffusion(X, rho_i)
+        if uses_policy:
+            gTdVt = torch.einsum("nim,ni->nm", g, self._policy_gradient(rho_i, X))
+            batch["u"] = -0.5 * gTdVt @ self.R_inv.T
+        self._cache = batch
+        return batch
+
+    def _hjb_residual(self, b):
+        torch, pb = self.torch, self.pb
         n = pb.n
+        X, rho_i = b["X"], b["rho"]
         if not pb.is_stochastic:
             # first derivatives only: double backward is cheaper here than the forward pass
             Xg = X.detach().requires_grad_(True)
@@ -389,18 +433,13 @@ class _Trainer:
         elif self.iso is not None:
             V, D, lap = self.net.derivatives(rho_i, X, self.eye, self._t(np.full(n, self.iso)))
         else:
-            sig = tp.diffusion(X, rho_i)  # (N, n_aug, w)
+            sig = b["sigma"]  # (N, n_aug, w)
             dirs = torch.cat([self.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)
             w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
             V, D, lap = self.net.derivatives(rho_i, X, dirs, w)
-            D = D[:, :n]
         dV = D[:, :n]
-        f = tp.drift(X, rho_i)[:, :n]
-        g = tp.input_matrix(X, rho_i)[:, :n]
-        L = tp.state_cost(X, rho_i)
-        if self.s.formulation == "policy_iteration" or self.epoch < self.policy_epochs:
-            gTdVt = torch.einsum("nim,ni->nm", g, self._policy_gradient(rho_i, X))
-            u = -0.5 * gTdVt @ self.R_inv.T
+        f, g, L, u = b["f"], b["g"], b["L"], b["u"]
+        if u is not None:
             F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + torch.einsum("nm,mk,nk->n", u, self.R, u)
         else:
             gTdV = torch.einsum("nim,ni->nm", g, dV)
@@ -418,9 +457,9 @@ class _Trainer:
         torch, s, pb = self.torch, self.s, self.pb
         for group in self.opt.param_groups:
             group["lr"] = self._lr(s.lr, s.lr_final, self.epoch, total)
-        X = self._t(pb.sample(self.rng, s.n_interior))
-        rho_i = self._sample_rho(s.n_interior)
-        F = self._hjb_residual(rho_i, X)
+        b = self._batch()
+        X = b["X"]
+        F = self._hjb_residual(b)
         if pb.is_regulator and s.origin_weight > 0:
             # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
             # (its Hessian at 0, which every characteristic inherits) is barely fitted.
@@ -528,6 +567,14 @@ class _Diverged(Exception):
     def __init__(self, epoch, lh, lb):
         super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
         self.epoch = epoch
+
+
+def _adam(params, lr, device):
+    import torch
+    try:  # the fused kernel is about twice as fast on CPU and CUDA
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr)
 
 
 def _frozen_copy(net):
