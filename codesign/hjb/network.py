@@ -102,7 +102,8 @@ class ValueNetwork(nn.Module):
         directions
             (k, n_in) shared or (N, k, n_in) per-point directions d_j in x-space.
         weights
-            None (no second derivatives), or (k,) / (N, k) weights w_j.
+            None (no second derivatives), a float (the same w for every direction), or
+            (k,) / (N, k) weights w_j.
 
         Returns
         -------
@@ -120,19 +121,22 @@ class ValueNetwork(nn.Module):
         dx = directions / self.x_scale
         D = torch.cat([dx.new_zeros(N, k, self.l), dx], dim=2)
         second = weights is not None
+        scalar_w = second and not torch.is_tensor(weights)
         if second:
-            w = weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1)
+            w = weights if scalar_w else (weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1))
             L = z.new_zeros(N, z.shape[1])
+
+        def wsum(A):  # Σ_j w_j A_j over the direction axis
+            return w * A.sum(1) if scalar_w else torch.einsum("nk,nk...->n...", w, A)
+
         for layer in self.layers[:-1]:
-            # one matmul for the value row and the k direction rows (and the second-order row)
-            rows = [z.unsqueeze(1), D] + ([L.unsqueeze(1)] if second else [])
-            Y = torch.cat(rows, dim=1) @ layer.weight.t()
-            a = Y[:, 0] + layer.bias
-            Da = Y[:, 1:k + 1]
+            Wt = layer.weight.t()
+            a = torch.addmm(layer.bias, z, Wt)
+            Da = (D.reshape(N * k, -1) @ Wt).reshape(N, k, -1)
             h = torch.tanh(a)
             s1 = 1 - h * h
             if second:
-                L = s1 * Y[:, k + 1] - 2 * h * s1 * torch.einsum("nk,nkh->nh", w, Da * Da)
+                L = s1 * (L @ Wt - 2 * h * wsum(Da * Da))
             D = s1.unsqueeze(1) * Da
             z = h
         last = self.layers[-1]
@@ -143,8 +147,7 @@ class ValueNetwork(nn.Module):
             sig = torch.sigmoid(o)
             V = self.value_scale * nn.functional.softplus(o)
             DV = self.value_scale * sig.unsqueeze(1) * Do
-            LV = (self.value_scale * (sig * Lo + sig * (1 - sig) * torch.einsum("nk,nk->n", w, Do * Do))
-                  if second else V.new_zeros(N))
+            LV = self.value_scale * (sig * Lo + sig * (1 - sig) * wsum(Do * Do)) if second else V.new_zeros(N)
         else:
             V, DV = self.value_scale * o, self.value_scale * Do
             LV = self.value_scale * Lo if second else V.new_zeros(N)

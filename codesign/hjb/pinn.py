@@ -431,7 +431,7 @@ class _Trainer:
             D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
             lap = 0.0
         elif self.iso is not None:
-            V, D, lap = self.net.derivatives(rho_i, X, self.eye, self._t(np.full(n, self.iso)))
+            V, D, lap = self.net.derivatives(rho_i, X, self.eye, float(self.iso))
         else:
             sig = b["sigma"]  # (N, n_aug, w)
             dirs = torch.cat([self.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)

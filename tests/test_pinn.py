@@ -1,0 +1,141 @@
+"""The PINN solver: exact derivatives, Galerkin agreement, Algorithm 1 mechanics, determinism."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from codesign import SolverNotApplicableError
+from codesign.cli import main
+from codesign.hjb import GalerkinSolver, PINNSolver, PINNValue
+from codesign.hjb.network import ValueNetwork
+from codesign.hjb.pinn import _Trainer
+from codesign.loading import load_problem
+from codesign.outer import solve_simultaneous
+
+#: Issue #4: relative L² difference of V on a grid between the PINN and Galerkin (degree 10).
+AGREEMENT_RTOL = 0.03
+
+
+def _grid(n=41):
+    g = np.linspace(-1, 1, n)
+    return np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic"])
+def test_network_derivatives_are_exact(output):
+    torch.manual_seed(0)
+    net = ValueNetwork(3, 2, (16, 16), x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
+                       rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3).double()
+    x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
+    r = torch.rand(7, 2, dtype=torch.float64)
+    V = net(r, x)
+    g = torch.autograd.grad(V.sum(), x, create_graph=True)[0]
+    H = torch.stack([torch.autograd.grad(g[:, i].sum(), x, retain_graph=True)[0] for i in range(3)], 1)
+    if output == "quadratic":
+        assert torch.all(V >= 0)
+        assert abs(net(r, torch.zeros(7, 3, dtype=torch.float64)).abs().max().item()) == 0.0
+        return
+    sig = torch.randn(7, 3, 2, dtype=torch.float64)
+    V2, D, L = net.derivatives(r, x, sig.transpose(1, 2), torch.ones(2, dtype=torch.float64))
+    _, D2, L2 = net.derivatives(r, x, torch.eye(3, dtype=torch.float64), 2.0)
+    torch.testing.assert_close(V2, V)
+    torch.testing.assert_close(D2, g)
+    torch.testing.assert_close(L, torch.einsum("niw,nij,njw->n", sig, H, sig))
+    torch.testing.assert_close(L2, 2 * torch.einsum("nii->n", H))
+
+
+@pytest.fixture(scope="module")
+def planar_pinn_at_2(planar):
+    torch.set_num_threads(2)
+    return PINNSolver(nested_epochs=3000, seed=0).solve(planar, [2.0])
+
+
+def test_galerkin_and_pinn_agree_on_planar(planar, planar_pinn_at_2):
+    ref = GalerkinSolver(degree=10).solve(planar, [2.0])
+    X = _grid()
+    Vp, Vg = planar_pinn_at_2.value(X), ref.value(X)
+    assert np.linalg.norm(Vp - Vg) / np.linalg.norm(Vg) <= AGREEMENT_RTOL
+    assert abs(planar_pinn_at_2.integral_V / ref.integral_V - 1) <= AGREEMENT_RTOL
+    # the learned sensitivity drives ρ: within 10% of the implicit Galerkin gradient
+    assert abs(planar_pinn_at_2.grad_integral_V[0] / ref.grad_integral_V[0] - 1) < 0.1
+
+
+def test_solution_is_populated_and_reloadable(planar, planar_pinn_at_2, tmp_path):
+    sol = planar_pinn_at_2
+    assert sol.success and np.isfinite(sol.residual) and sol.info["epochs"] == 3000
+    X = _grid(5)
+    assert sol.policy(X).shape == (25, 1)
+    sol.value_function.save(tmp_path)
+    again = PINNValue.load(tmp_path / "model.pt")
+    np.testing.assert_array_equal(again.value(X), sol.value(X))
+
+
+def test_same_seed_gives_the_same_result(planar):
+    a = PINNSolver(nested_epochs=150, seed=3).solve(planar, [2.0])
+    b = PINNSolver(nested_epochs=150, seed=3).solve(planar, [2.0])
+    c = PINNSolver(nested_epochs=150, seed=4).solve(planar, [2.0])
+    assert a.integral_V == b.integral_V and np.array_equal(a.grad_integral_V, b.grad_integral_V)
+    assert a.integral_V != c.integral_V
+
+
+def test_theta_and_rho_gradients_stay_separate(planar):
+    tr = _Trainer(PINNSolver(seed=0), planar, np.array([1.5]))
+    tr.theta_step(100)
+    assert tr.rho.grad is None  # the θ step leaves nothing on ρ
+    before = [p.grad.clone() for p in tr.net.parameters()]
+    tr.rho_step(100)
+    for p, g in zip(tr.net.parameters(), before):
+        assert torch.equal(p.grad, g)  # the ρ step leaks nothing into θ's gradients
+    grad_rho = tr.rho.grad.clone()
+    tr.rho_step(100)
+    assert not torch.equal(tr.rho.grad, grad_rho + grad_rho)  # cleared, not accumulated
+
+
+@pytest.mark.parametrize("noise", ["gaussian", "uniform"])
+def test_exploration_noise_is_zero_mean_and_inside_the_bounds(planar, noise):
+    tr = _Trainer(PINNSolver(noise=noise, seed=0), planar, np.array([2.0]))
+    r = tr._sample_rho(200_000).numpy().ravel()
+    assert abs(r.mean() - 2.0) < 3e-3  # σ = 0.3: standard error 7e-4
+    tr_edge = _Trainer(PINNSolver(noise=noise, noise_scale=1.0, seed=0), planar, np.array([0.12]))
+    r = tr_edge._sample_rho(10_000).numpy()
+    assert r.min() >= planar.rho_lower[0] and r.max() <= planar.rho_upper[0]
+
+
+def test_unavailable_device_is_refused(planar):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    with pytest.raises(SolverNotApplicableError, match="no CUDA device"):
+        PINNSolver(device="cuda").solve(planar, [2.0])
+
+
+def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
+               "--option", "rho_warmup=100", "--seed", "1", "--out", str(tmp_path)])
+    assert rc == 0
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rec["seed"] == 1 and rec["options"]["seed"] == 1 and rec["strategy"] == "simultaneous"
+    assert rec["history"][0]["epoch"] == 0 and "L_HJB" in rec["history"][-1]
+    for f in ("model.pt", "rho.png", "loss.png", "solution.json"):
+        assert (tmp_path / f).is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_planar_algorithm_1_reaches_the_galerkin_optimum(planar, seed):
+    """Issue #4 acceptance: |ρ − ρ*(Galerkin, 10)| ≤ 0.03 and ∫V̂ within 2% (defaults)."""
+    res = solve_simultaneous(planar, PINNSolver(seed=seed))
+    assert abs(res.rho[0] - 2.1274) <= 0.03
+    ref = GalerkinSolver(degree=10).solve(planar, res.rho)
+    assert abs(res.integral_V / ref.integral_V - 1) <= 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stochastic_lqr_d5_algorithm_1(seed):
+    """Issue #4 acceptance: ρ within 1% of 0.97324755 and V̂ relative L² error ≤ 1%."""
+    pb = load_problem("stochastic_lqr", {"d": "5", "R": "2"})[0]
+    res = solve_simultaneous(pb, PINNSolver(seed=seed))
+    assert abs(res.rho[0] / 0.97324755131957 - 1) <= 0.01
+    assert res.extra["value_rel_l2_error"] <= 0.01
