@@ -139,3 +139,21 @@ def test_stochastic_lqr_d5_algorithm_1(seed):
     res = solve_simultaneous(pb, PINNSolver(seed=seed))
     assert abs(res.rho[0] / 0.97324755131957 - 1) <= 0.01
     assert res.extra["value_rel_l2_error"] <= 0.01
+
+
+def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatch):
+    # Force a non-finite loss at epoch 20 to exercise the failure path end to end.
+    real = _Trainer.theta_step
+
+    def poisoned(self, total):
+        lh, lb = real(self, total)
+        return (float("nan"), lb) if self.epoch >= 20 else (lh, lb)
+
+    monkeypatch.setattr(_Trainer, "theta_step", poisoned)
+    res = solve_simultaneous(planar, PINNSolver(epochs=50, rho_warmup=10, seed=0))
+    assert not res.success and res.status == "diverged" and "epoch 20" in res.message
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=50",
+               "--out", str(tmp_path)])
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rc == 1 and rec["status"] == "diverged"
+    assert not PINNSolver(nested_epochs=30, seed=0).solve(planar, [2.0]).success

@@ -266,7 +266,11 @@ class PINNSolver(HJBSolver):
         if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
             tr.load_network(warm_start.value_function.net)
         t0 = time.perf_counter()
-        tr.run(self.nested_epochs, update_rho=False)
+        try:
+            tr.run(self.nested_epochs, update_rho=False)
+        except _Diverged as e:
+            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
+                               False, "diverged", str(e), False, self.name, nit=e.epoch)
         return tr.solution(time.perf_counter() - t0)
 
     def solve_simultaneous(self, problem: Problem, rho0, **_):
@@ -277,7 +281,16 @@ class PINNSolver(HJBSolver):
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
         tr = _Trainer(self, problem, rho0)
-        tr.run(self.epochs, update_rho=True)
+        try:
+            tr.run(self.epochs, update_rho=True)
+        except _Diverged as e:
+            rho = tr.rho.detach().cpu().numpy().astype(float)
+            return CoDesignResult(
+                rho=rho, fun=float("nan"), integral_V=float("nan"), design_cost=problem.evaluate_design_cost(rho),
+                jac=np.full(problem.l, np.nan), success=False, status="diverged",
+                message=f"Algorithm 1: {e}; lower lr or rho_lr", nit=e.epoch, nfev=e.epoch,
+                strategy="simultaneous", solver=self.name, history=tuple(tr.history),
+                wall_time=time.perf_counter() - t0, solution=None)
         wall = time.perf_counter() - t0
         sol = tr.solution(wall)
         ok = sol.success
