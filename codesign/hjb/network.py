@@ -44,8 +44,11 @@ class ValueNetwork(nn.Module):
         matrix output: V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold exactly, and the Hessian at 0,
         2AᵀA, can be any positive semidefinite matrix (the Riccati solution of the
         linearisation is the exact one).
+        ``ball_bubble``, for exit-time problems on a ball, returns the correction
+        C = value_scale · (1 − ‖ξ‖²) · o with ξ = (x_phys − center)/R, which vanishes on the
+        sphere; the caller adds the Dirichlet data M, so V̂ = M + C meets V = M exactly.
     n_quad
-        Physical state dimension, for the quadratic head.
+        Physical state dimension, for the quadratic and bubble heads.
     """
 
     def __init__(self, n_in: int, l: int, hidden=(64, 64, 64), *, x_center, x_scale, rho_center, rho_scale,
@@ -90,6 +93,9 @@ class ValueNetwork(nn.Module):
         o = o.squeeze(-1)
         if self.output == "softplus":
             return self.value_scale * nn.functional.softplus(o)
+        if self.output == "ball_bubble":
+            xi = (x[:, : self.n_quad] - self.x_center[: self.n_quad]) / self.x_scale[: self.n_quad]
+            return self.value_scale * (1 - (xi * xi).sum(1)) * o
         return self.value_scale * o
 
     def derivatives(self, rho, x, directions, weights=None):
@@ -112,7 +118,7 @@ class ValueNetwork(nn.Module):
         """
         if self.output == "quadratic":
             raise NotImplementedError("the forward derivative pass supports the softplus and linear heads")
-        z = self._inputs(rho, x)
+        z = z0 = self._inputs(rho, x)
         N = z.shape[0]
         if directions.ndim == 2:
             directions = directions.unsqueeze(0).expand(N, -1, -1)
@@ -148,6 +154,20 @@ class ValueNetwork(nn.Module):
             V = self.value_scale * nn.functional.softplus(o)
             DV = self.value_scale * sig.unsqueeze(1) * Do
             LV = self.value_scale * (sig * Lo + sig * (1 - sig) * wsum(Do * Do)) if second else V.new_zeros(N)
+        elif self.output == "ball_bubble":
+            q = self.n_quad
+            xi = z0[:, self.l:self.l + q]                      # (x − c)/R, physical part
+            dxi = dx[:, :, :q]                                  # directions in ξ
+            B = 1 - (xi * xi).sum(1)
+            dB = -2 * torch.einsum("ni,nki->nk", xi, dxi)
+            s = self.value_scale
+            V = s * B * o
+            DV = s * (dB * o.unsqueeze(1) + B.unsqueeze(1) * Do)
+            if second:
+                d2B = -2 * (dxi * dxi).sum(2)
+                LV = s * (wsum(d2B) * o + 2 * wsum(dB * Do) + B * Lo)
+            else:
+                LV = V.new_zeros(N)
         else:
             V, DV = self.value_scale * o, self.value_scale * Do
             LV = self.value_scale * Lo if second else V.new_zeros(N)

@@ -53,6 +53,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..domains import Ball
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_samples
@@ -64,7 +65,7 @@ __all__ = ["PINNSolver", "PINNValue"]
 class PINNValue(ValueFunction):
     """A trained network at a fixed design, evaluated in float64 on the CPU."""
 
-    def __init__(self, net, rho, config: dict):
+    def __init__(self, net, rho, config: dict, problem: Optional[Problem] = None):
         import torch
 
         self.net = copy.deepcopy(net).to(device="cpu", dtype=torch.float64).eval()
@@ -73,27 +74,39 @@ class PINNValue(ValueFunction):
         self.rho = torch.as_tensor(np.asarray(rho, float))
         self.config = dict(config)
         self.n_in = self.net.n_in
+        self._M = None
+        if self.net.output == "ball_bubble":
+            if problem is None:
+                raise ValueError("a ball_bubble network needs its problem (for the Dirichlet data M)")
+            self._M = problem.torch(dtype=torch.float64).terminal_cost
 
     def _x(self, X):
         import torch
         return torch.as_tensor(np.atleast_2d(np.asarray(X, float)))
 
+    def torch_value(self, rho, x):
+        """V̂(ρ, x) as a differentiable torch expression (float64)."""
+        V = self.net(rho, x)
+        if self._M is not None:
+            V = V + self._M(x, rho.expand(x.shape[0], -1) if rho.ndim == 1 else rho)
+        return V
+
     def value(self, X):
         import torch
         with torch.no_grad():
-            return self.net(self.rho, self._x(X)).numpy()
+            return self.torch_value(self.rho, self._x(X)).numpy()
 
     def gradient(self, X):
         import torch
         x = self._x(X).requires_grad_(True)
         with torch.enable_grad():
-            return torch.autograd.grad(self.net(self.rho, x).sum(), x)[0].numpy()
+            return torch.autograd.grad(self.torch_value(self.rho, x).sum(), x)[0].numpy()
 
     def hessian(self, X):
         import torch
         x = self._x(X).requires_grad_(True)
         with torch.enable_grad():
-            g = torch.autograd.grad(self.net(self.rho, x).sum(), x, create_graph=True)[0]
+            g = torch.autograd.grad(self.torch_value(self.rho, x).sum(), x, create_graph=True)[0]
             rows = [torch.autograd.grad(g[:, i].sum(), x, retain_graph=True)[0] for i in range(self.n_in)]
         return torch.stack(rows, dim=1).detach().numpy()
 
@@ -115,7 +128,8 @@ class PINNValue(ValueFunction):
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path) -> "PINNValue":
+    def load(cls, path, problem: Optional[Problem] = None) -> "PINNValue":
+        """Rebuild from ``model.pt``; a bubble-head network also needs its problem."""
         import torch
 
         from .network import ValueNetwork
@@ -123,7 +137,7 @@ class PINNValue(ValueFunction):
         data = torch.load(path, map_location="cpu", weights_only=True)
         net = ValueNetwork.from_config(data["network"]).to(torch.float64)
         net.load_state_dict(data["state_dict"])
-        return cls(net, data["rho"], data["config"])
+        return cls(net, data["rho"], data["config"], problem)
 
 
 @dataclass(frozen=True)
@@ -225,8 +239,10 @@ class PINNSolver(HJBSolver):
         bad = SolverNotApplicableError
         if self.formulation not in ("residual", "policy_iteration"):
             raise bad(f"pinn: formulation must be residual or policy_iteration, got {self.formulation!r}")
-        if self.output not in ("auto", "softplus", "linear", "quadratic"):
-            raise bad(f"pinn: output must be auto, softplus, linear or quadratic, got {self.output!r}")
+        if self.output not in ("auto", "softplus", "linear", "quadratic", "ball_bubble"):
+            raise bad(f"pinn: output must be auto, softplus, linear, quadratic or ball_bubble, got {self.output!r}")
+        if self.output == "ball_bubble" and (problem.is_regulator or not isinstance(problem.domain, Ball)):
+            raise bad("pinn: the ball_bubble output is for exit-time problems on a ball")
         if self.output == "quadratic" and not problem.is_regulator:
             raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
         if self.noise not in ("gaussian", "uniform", "none"):
@@ -350,6 +366,8 @@ class _Trainer:
         self.R = self.tp.R
         self.R_inv = self.tp.R_inv
         self.iso = _isotropic_diffusion(problem)
+        self.M_depends_on_x = problem.terminal_cost is not None and bool(
+            __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
@@ -373,6 +391,36 @@ class _Trainer:
 
     def _t(self, a):
         return self.torch.as_tensor(a, dtype=self.dtype, device=self.device)
+
+    def value(self, net, rho, X):
+        """V̂ = network output (+ the Dirichlet data M for the bubble head)."""
+        V = net(rho, X)
+        if net.output == "ball_bubble":
+            V = V + self.tp.terminal_cost(X, rho.expand(X.shape[0], -1) if rho.ndim == 1 else rho)
+        return V
+
+    def _terminal_derivatives(self, X, rho_i, sigma):
+        """M, its derivatives along the residual's directions and its weighted second derivatives
+        (the bubble head's V̂ = M + C), detached: they do not depend on θ."""
+        torch, pb = self.torch, self.pb
+        n = pb.n
+        if not self.M_depends_on_x:
+            M = self.tp.terminal_cost(X, rho_i)
+            return M, X.new_zeros(X.shape[0], n), X.new_zeros(X.shape[0])
+        with torch.enable_grad():
+            Xg = X.detach().requires_grad_(True)
+            M = self.tp.terminal_cost(Xg, rho_i)
+            gM = torch.autograd.grad(M.sum(), Xg, create_graph=True)[0]
+            H = torch.stack([torch.autograd.grad(gM[:, i].sum(), Xg, retain_graph=True)[0] for i in range(n)], 1)
+        H = H[:, :n, :n].detach()
+        if not pb.is_stochastic:
+            lap = X.new_zeros(X.shape[0])
+        elif self.iso is not None:
+            lap = self.iso * torch.einsum("nii->n", H)
+        else:
+            s = sigma[:, :n]
+            lap = torch.einsum("niw,nij,njw->n", s, H, s)
+        return M.detach(), gM[:, :n].detach(), lap
 
     def _sample_rho(self, count):
         s = self.s
@@ -408,7 +456,7 @@ class _Trainer:
                 return X.new_zeros(X.shape[0], self.pb.n)
         with torch.enable_grad():
             Xg = X.detach().requires_grad_(True)
-            return torch.autograd.grad(self.target(rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
+            return torch.autograd.grad(self.value(self.target, rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
 
     def _batch(self):
         """Interior samples with everything about them that θ does not change, reused for
@@ -427,6 +475,8 @@ class _Trainer:
                  "f": f, "g": g, "L": L, "sigma": None, "u": None}
         if pb.is_stochastic and self.iso is None:
             batch["sigma"] = tp.diffusion(X, rho_i)
+        batch["M"] = (self._terminal_derivatives(X, rho_i, batch["sigma"]) if self.net.output == "ball_bubble"
+                      else None)
         if uses_policy:
             gTdVt = torch.einsum("nim,ni->nm", g, self._policy_gradient(rho_i, X))
             batch["u"] = -0.5 * gTdVt @ self.R_inv.T
@@ -451,6 +501,9 @@ class _Trainer:
             w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
             V, D, lap = self.net.derivatives(rho_i, X, dirs, w)
         dV = D[:, :n]
+        if b["M"] is not None:
+            M, dM, lapM = b["M"]
+            V, dV, lap = V + M, dV + dM, lap + lapM
         f, g, L, u = b["f"], b["g"], b["L"], b["u"]
         if u is not None:
             F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + torch.einsum("nm,mk,nk->n", u, self.R, u)
@@ -479,8 +532,9 @@ class _Trainer:
             xi = X[:, : pb.n] / self.net.x_scale[: pb.n]
             F = F / ((xi * xi).sum(1) + s.origin_weight)
         loss_h = (F * F).mean()
-        if self.net.output == "quadratic":
-            loss_b = torch.zeros((), dtype=self.dtype, device=self.device)  # V(0) = 0 holds exactly
+        if self.net.output in ("quadratic", "ball_bubble"):
+            # V(0) = 0, or V = M on the sphere, holds exactly
+            loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
             Xb = self._t(self._boundary_points(s.n_boundary))
             rho_b = self._sample_rho(s.n_boundary)
@@ -498,7 +552,7 @@ class _Trainer:
 
     def rho_loss(self, rho, X, h):
         pb = self.pb
-        V = self.net(rho, X)
+        V = self.value(self.net, rho, X)
         return pb.w_p * self.tp.design_cost(rho) + pb.w_c * (h * V).sum() / h.sum()
 
     def rho_step(self, total):
@@ -549,14 +603,13 @@ class _Trainer:
     def solution(self, wall_time: float) -> HJBSolution:
         torch, pb = self.torch, self.pb
         rho = self.rho.detach().cpu().numpy().astype(float)
-        V = PINNValue(self.net, rho, {"hidden": list(self.s.hidden), "output": self.s.output})
+        V = PINNValue(self.net, rho, {"hidden": list(self.s.hidden), "output": self.net.output}, pb)
         X, w = _omega_points(pb)
-        net64 = V.net
         r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
         Xt = torch.as_tensor(X)
         wt = torch.as_tensor(w)
         with torch.enable_grad():
-            integral = (wt * net64(r64, Xt)).sum()
+            integral = (wt * V.torch_value(r64, Xt)).sum()
             (grad,) = torch.autograd.grad(integral, [r64])
         Xr = residual_samples(pb)
         res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, Xr) ** 2)))
@@ -600,7 +653,9 @@ def _frozen_copy(net):
 def _output(problem, solver) -> str:
     if solver.output != "auto":
         return solver.output
-    return "quadratic" if problem.is_regulator else "softplus"
+    if problem.is_regulator:
+        return "quadratic"
+    return "ball_bubble" if isinstance(problem.domain, Ball) else "softplus"
 
 
 def _network(problem, solver, xc, xs, rc, rs, scale):
