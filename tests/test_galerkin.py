@@ -139,3 +139,17 @@ def test_bad_settings_are_refused(planar):
         GalerkinSolver(degree=1).solve(planar, [2.0])
     with pytest.raises(SolverNotApplicableError, match="basis"):
         GalerkinSolver(basis="odd").solve(planar, [2.0])
+
+
+def test_uncertain_parameter_augmentation_matches_averaged_solves():
+    """Paper Remark 1: Galerkin on the augmented state (x, a) against solves at fixed a,
+    averaged with an 8-node Gauss–Legendre rule in a (an independent computation)."""
+    pu = load_problem("planar_uncertain")[0]
+    aug = GalerkinSolver(degree=6, phi_degree=2).solve(pu, [2.0])
+    t, w = np.polynomial.legendre.leggauss(8)
+    fixed = [GalerkinSolver(degree=6).solve(load_problem("planar", {"a": str(1.0 + 0.5 * ti)})[0], [2.0]) for ti in t]
+    avg = np.dot(w / 2, [s.integral_V for s in fixed])
+    avg_grad = np.dot(w / 2, [s.grad_integral_V[0] for s in fixed])
+    # the φ-degree-2 basis truncates the dependence on a: 1.5e-6 measured (2e-9 at degree 4)
+    assert abs(aug.integral_V / avg - 1) < 1e-5
+    assert abs(aug.grad_integral_V[0] / avg_grad - 1) < 1e-5

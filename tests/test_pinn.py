@@ -157,3 +157,25 @@ def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatc
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "diverged"
     assert not PINNSolver(nested_epochs=30, seed=0).solve(planar, [2.0]).success
+
+
+def test_uncertain_parameter_enters_the_network_and_matches_galerkin():
+    """Paper Remark 1: the cubic coefficient a ~ U[0.5, 1.5] is a network input; checked
+    against the augmented Galerkin solution, itself checked against averaged fixed-a solves."""
+    pu = load_problem("planar_uncertain")[0]
+    sol = PINNSolver(nested_epochs=3000, seed=0).solve(pu, [2.0])
+    ref = GalerkinSolver(degree=8, phi_degree=4).solve(pu, [2.0])
+    X = pu.sample(np.random.default_rng(0), 4000)
+    assert sol.value_function.n_in == 3
+    assert np.linalg.norm(sol.value(X) - ref.value(X)) / np.linalg.norm(ref.value(X)) <= AGREEMENT_RTOL
+    assert abs(sol.integral_V / ref.integral_V - 1) <= AGREEMENT_RTOL
+
+
+def test_stochastic_lqr_fixed_design_matches_the_closed_form():
+    """Exit-time problem on a ball: bubble head (V = M on the sphere exactly), exact Laplacian."""
+    pb = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
+    sol = PINNSolver(nested_epochs=1500, seed=0).solve(pb, [1.2])
+    assert sol.value_function.net.output == "ball_bubble"
+    assert sol.info["value_rel_l2_error"] <= 0.01 and sol.info["control_rel_l2_error"] <= 0.03
+    Xb = pb.domain.sample_boundary(np.random.default_rng(0), 50)
+    np.testing.assert_allclose(sol.value(Xb), pb.evaluate("terminal_cost", Xb, [1.2]), rtol=1e-12)

@@ -368,7 +368,10 @@ class GalerkinSolver(HJBSolver):
             c = c - step
             if not np.all(np.isfinite(c)) or np.max(np.abs(c)) > 1e12:
                 raise _Failure("diverged", f"the successive approximation diverged at iteration {it}")
-            if np.max(np.abs(step)) <= self.tol * (1 + np.max(np.abs(c))) * 10 and rnorm <= 1e3 * self.tol * scale:
+            small_step = np.max(np.abs(step)) <= self.tol * (1 + np.max(np.abs(c))) * 10
+            # An ill-conditioned basis leaves round-off in the step; a residual at the
+            # round-off level is converged whatever the step says.
+            if rnorm <= 1e3 * self.tol * scale and (small_step or rnorm <= self.tol * scale):
                 self._check_admissible(problem, sysm, rho, c, "the converged value function")
                 return c, it, float(np.max(np.abs(sysm.evaluate(c, rho)[0])))
         raise _Failure("not_converged",

@@ -57,7 +57,6 @@ from ..domains import Ball
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_samples
-from .riccati import RiccatiSolver
 
 __all__ = ["PINNSolver", "PINNValue"]
 
@@ -156,8 +155,9 @@ class PINNSolver(HJBSolver):
         ``policy_iteration`` (default) or ``residual`` (the paper's eqs. (13)–(15)).
     epochs
         Epochs of Algorithm 1 (simultaneous strategy).
-    nested_epochs
-        Epochs per inner solve in the nested strategy (warm-started from the last design).
+    nested_epochs, nested_warm_epochs
+        Epochs of an inner solve in the nested strategy from a fresh network, and from
+        the previous design's network (warm start).
     policy_update_every
         Epochs between refreshes of the frozen policy network (policy iteration).
     policy_warmup
@@ -202,7 +202,8 @@ class PINNSolver(HJBSolver):
     output: str = "auto"
     formulation: str = "policy_iteration"
     epochs: int = 7000
-    nested_epochs: int = 2000
+    nested_epochs: int = 4000
+    nested_warm_epochs: int = 1000
     policy_update_every: int = 1000
     policy_warmup: int = 0
     lr: float = 3e-3
@@ -231,8 +232,8 @@ class PINNSolver(HJBSolver):
     name = "pinn"
 
     def nested_ipopt_options(self) -> dict:
-        """A trained network's ∫ωV̂ is noisy at the 1e-4 level: stop IPOPT there."""
-        return {"tol": 1e-4, "acceptable_tol": 1e-3, "acceptable_iter": 3, "max_iter": 40}
+        """A trained network's dJ/dρ is noisy at about the 1e-2 level: stop IPOPT there."""
+        return {"tol": 1e-3, "acceptable_tol": 2e-2, "acceptable_iter": 2, "max_iter": 25}
 
     # ------------------------------------------------------------------ checks
     def check_applicable(self, problem: Problem) -> None:
@@ -251,7 +252,7 @@ class PINNSolver(HJBSolver):
             raise bad(f"pinn: dtype must be float32 or float64, got {self.dtype!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
-        for name in ("epochs", "nested_epochs", "policy_update_every", "n_interior", "n_boundary", "n_rho",
+        for name in ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary", "n_rho",
                      "resample_every",
                      "rho_update_every", "history_stride"):
             if int(getattr(self, name)) < 1:
@@ -279,15 +280,17 @@ class PINNSolver(HJBSolver):
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
         tr = _Trainer(self, problem, rho)
+        epochs = self.nested_epochs
         if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
             tr.load_network(warm_start.value_function.net)
+            epochs = self.nested_warm_epochs
         t0 = time.perf_counter()
         try:
-            tr.run(self.nested_epochs, update_rho=False)
+            tr.run(epochs, update_rho=False)
         except _Diverged as e:
             return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
                                False, "diverged", str(e), False, self.name, nit=e.epoch)
-        return tr.solution(time.perf_counter() - t0)
+        return tr.solution(time.perf_counter() - t0, rho=rho)
 
     def solve_simultaneous(self, problem: Problem, rho0, **_):
         """Algorithm 1 of the paper: θ and ρ updated together."""
@@ -351,8 +354,8 @@ class _Trainer:
         self.lqr = self._lqr(rho0)
         scale = 1.0
         if self.lqr is not None:
-            Xs = problem.sample(np.random.default_rng(0), 512)
-            scale = float(np.mean(np.abs(self.lqr.value(Xs)))) or 1.0
+            Xs = problem.sample(np.random.default_rng(0), 512)[:, :n]
+            scale = float(np.mean(np.abs(np.einsum("ni,ij,nj->n", Xs, self.lqr, Xs)))) or 1.0
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(solver.seed)
             self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
@@ -377,11 +380,17 @@ class _Trainer:
 
     # --------------------------------------------------------------- helpers
     def _lqr(self, rho):
+        """P of the LQR of the linearisation at 0 (at the mid-point of Φ), or None."""
+        import scipy.linalg as sla
+
+        pb = self.pb
+        d = pb.linear_quadratic_data(rho, [0.5 * (u.low + u.high) for u in pb.uncertain])
         try:
-            sol = RiccatiSolver(linearize=True).solve(self.pb, rho)
-        except Exception:
+            P = sla.solve_continuous_are(d.A - 0.5 * pb.discount * np.eye(pb.n), d.B,
+                                         d.Q + 1e-12 * np.eye(pb.n), pb.control_weight)
+        except (np.linalg.LinAlgError, ValueError):
             return None
-        return sol if sol.success else None
+        return 0.5 * (P + P.T) if np.all(np.isfinite(P)) else None
 
     def load_network(self, net):
         self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
@@ -451,7 +460,7 @@ class _Trainer:
         torch = self.torch
         with torch.no_grad():
             if self.policy_round == 0 and self.lqr is not None:
-                return self._t(self.lqr.value_gradient(X.cpu().numpy())[:, : self.pb.n])
+                return 2.0 * X[:, : self.pb.n] @ self._t(self.lqr)
             if self.policy_round == 0:
                 return X.new_zeros(X.shape[0], self.pb.n)
         with torch.enable_grad():
@@ -600,9 +609,10 @@ class _Trainer:
         self.last = {"L_HJB": lh, "L_bdry": lb}
 
     # --------------------------------------------------------------- results
-    def solution(self, wall_time: float) -> HJBSolution:
+    def solution(self, wall_time: float, rho=None) -> HJBSolution:
+        """The solution at ρ (default: the trained ρ, which float32 training has rounded)."""
         torch, pb = self.torch, self.pb
-        rho = self.rho.detach().cpu().numpy().astype(float)
+        rho = self.rho.detach().cpu().numpy().astype(float) if rho is None else np.asarray(rho, float)
         V = PINNValue(self.net, rho, {"hidden": list(self.s.hidden), "output": self.net.output}, pb)
         X, w = _omega_points(pb)
         r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
