@@ -179,3 +179,12 @@ def test_stochastic_lqr_fixed_design_matches_the_closed_form():
     assert sol.info["value_rel_l2_error"] <= 0.01 and sol.info["control_rel_l2_error"] <= 0.03
     Xb = pb.domain.sample_boundary(np.random.default_rng(0), 50)
     np.testing.assert_allclose(sol.value(Xb), pb.evaluate("terminal_cost", Xb, [1.2]), rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_nested_pinn_reaches_the_planar_optimum(planar):
+    """Issue #4 acceptance: nested IPOPT with the PINN inner solver reaches ρ* within 0.05
+    (measured: ρ = 2.1375 after 19 inner solves)."""
+    from codesign.outer import solve_nested
+    res = solve_nested(planar, PINNSolver(seed=0))
+    assert res.success and abs(res.rho[0] - 2.1274) <= 0.05
