@@ -22,8 +22,9 @@ Two formulations of L_HJB:
 * ``residual``: the paper's HJB residual with the minimising control substituted
   (eq. (14)), F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂. The regulator HJB
   with only V(ρ, 0) = 0 has spurious solutions that this residual reaches with a small
-  loss, more so while ρ moves (shared/REFERENCES.md §3b; measured here: ∫V̂ 25–30% low
-  in Algorithm 1 on the planar problem, against 0.3–0.7% with policy iteration).
+  loss, more so while ρ moves (shared/REFERENCES.md §3b; measured here in Algorithm 1 on
+  the planar problem: ∫V̂ 14–30% low depending on the ρ-step settings, against under 1%
+  with policy iteration; benchmarks/results/pinn_planar.md).
 
 For regulators the default output is the quadratic head V̂ = s‖A_θ(ρ, x) ξ‖²
 (:class:`~codesign.hjb.network.ValueNetwork`): V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold

@@ -18,7 +18,7 @@ import numpy as np
 from ..hjb.base import HJBSolver
 from ..problem import Problem
 from .callback import InnerSolveCallback
-from .result import CoDesignResult, ipopt_status
+from .result import CoDesignResult, ipopt_settings, ipopt_status
 
 __all__ = ["solve_nested"]
 
@@ -51,17 +51,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     rho = ca.MX.sym("rho", problem.l)
     Jp = problem.symbolic.functions["design_cost"](rho)
     objective = problem.w_p * Jp + problem.w_c * cb(rho)
-    opts = {
-        "ipopt.hessian_approximation": "limited-memory",
-        "ipopt.tol": tol,
-        "ipopt.acceptable_tol": max(tol, 1e-8) * 100,
-        "ipopt.max_iter": max_iter,
-        "ipopt.print_level": 5 if verbose else 0,
-        "ipopt.sb": "yes",
-        "print_time": False,
-    }
-    for k, v in {**solver.nested_ipopt_options(), **(ipopt_options or {})}.items():
-        opts[f"ipopt.{k}"] = v
+    opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
+                          solver.nested_ipopt_options(), ipopt_options)
     nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
     sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
     stats = nlp.stats()

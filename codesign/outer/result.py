@@ -11,7 +11,7 @@ import numpy as np
 from ..hjb.base import HJBSolution, HJBSolver
 from ..problem import Problem
 
-__all__ = ["CoDesignResult", "evaluate_design", "ipopt_status"]
+__all__ = ["CoDesignResult", "evaluate_design", "ipopt_status", "ipopt_settings"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +74,22 @@ class CoDesignResult:
         if self.solution is not None and not self.solution.exact:
             lines.append(f"  inner: {self.solution.message}")
         return "\n".join(lines)
+
+
+def ipopt_settings(tol: float, max_iter: int, verbose: bool, *overrides: Optional[dict]) -> dict:
+    """``nlpsol`` options: quiet IPOPT with ``tol`` (acceptable at 100·tol), then the overrides in order."""
+    opts = {
+        "ipopt.tol": tol,
+        "ipopt.acceptable_tol": max(tol, 1e-8) * 100,
+        "ipopt.max_iter": max_iter,
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+    }
+    for extra in overrides:
+        for k, v in (extra or {}).items():
+            opts[f"ipopt.{k}"] = v
+    return opts
 
 
 def ipopt_status(stats: dict) -> tuple[bool, str, str]:

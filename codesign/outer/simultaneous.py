@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import SolverNotApplicableError
 from ..hjb.base import HJBSolver
 from ..problem import Problem
-from .result import CoDesignResult, ipopt_status
+from .result import CoDesignResult, ipopt_settings, ipopt_status
 
 __all__ = ["solve_simultaneous"]
 
@@ -58,16 +58,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         ni = form.inequalities.shape[0]
         lbg, ubg = np.concatenate([lbg, np.zeros(ni)]), np.concatenate([ubg, np.full(ni, np.inf)])
     iterations: list[dict] = []
-    opts = {
-        "ipopt.tol": tol,
-        "ipopt.acceptable_tol": max(tol, 1e-8) * 100,
-        "ipopt.max_iter": max_iter,
-        "ipopt.print_level": 5 if verbose else 0,
-        "ipopt.sb": "yes",
-        "print_time": False,
-    }
-    for k, v in {**form.ipopt_options, **(ipopt_options or {})}.items():
-        opts[f"ipopt.{k}"] = v
+    opts = ipopt_settings(tol, max_iter, verbose, form.ipopt_options, ipopt_options)
     objective = problem.w_p * Jp + problem.w_c * form.integral_V
     nlp = ca.nlpsol("simultaneous", "ipopt", {"x": w, "f": objective, "g": g}, opts)
     sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
