@@ -110,12 +110,25 @@ def _run(args) -> int:
     for r in results:
         print(r.summary())
     print(f"wrote {out / 'result.json'}")
+    if any(r.status == "interrupted" for r in results):
+        return 130
     return 0 if all(r.success for r in results) else 1
+
+
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        # SIGTERM ends a long run the way Ctrl-C does: the solver stops at the next safe
+        # point and the partial result is written (atomically) with status "interrupted".
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         return _run(args)
     except CodesignError as e:

@@ -288,6 +288,8 @@ class PINNSolver(HJBSolver):
         t0 = time.perf_counter()
         try:
             tr.run(epochs, update_rho=False)
+            if tr.interrupted:
+                raise KeyboardInterrupt
         except _Diverged as e:
             return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
                                False, "diverged", str(e), False, self.name, nit=e.epoch)
@@ -313,13 +315,17 @@ class PINNSolver(HJBSolver):
                 wall_time=time.perf_counter() - t0, solution=None)
         wall = time.perf_counter() - t0
         sol = tr.solution(wall)
-        ok = sol.success
+        ok = sol.success and not tr.interrupted
+        done = tr.epoch + 1
+        message = f"Algorithm 1 ({self.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        if tr.interrupted:
+            message = f"interrupted after {done} of {self.epochs} epochs; " + message
         return CoDesignResult(
-            rho=sol.rho, fun=sol.J if ok else float("nan"), integral_V=sol.integral_V,
-            design_cost=problem.evaluate_design_cost(sol.rho), jac=sol.grad_J if ok else np.full(problem.l, np.nan),
-            success=ok, status="success" if ok else sol.status,
-            message=f"Algorithm 1 ({self.formulation}): {self.epochs} epochs, N_up = {self.rho_update_every}",
-            nit=self.epochs, nfev=self.epochs, strategy="simultaneous", solver=self.name,
+            rho=sol.rho, fun=sol.J if sol.success else float("nan"), integral_V=sol.integral_V,
+            design_cost=problem.evaluate_design_cost(sol.rho),
+            jac=sol.grad_J if sol.success else np.full(problem.l, np.nan),
+            success=ok, status="interrupted" if tr.interrupted else ("success" if ok else sol.status),
+            message=message, nit=done, nfev=done, strategy="simultaneous", solver=self.name,
             history=tuple(tr.history), wall_time=wall, solution=sol,
             extra={k: v for k, v in sol.info.items() if k.endswith("_error")},
         )
@@ -378,6 +384,7 @@ class _Trainer:
         self._cache = None
         self.history: list[dict] = []
         self.last = {}
+        self.interrupted = False
 
     # --------------------------------------------------------------- helpers
     def _lqr(self, rho):
@@ -582,10 +589,21 @@ class _Trainer:
         return Lr.item()
 
     def run(self, epochs: int, update_rho: bool):
+        """Train; an interrupt stops after the current epoch and leaves the state usable."""
         s = self.s
         t0 = time.perf_counter()
-        Lr = float("nan")
         show = s.verbose and sys.stderr.isatty()
+        self.interrupted = False
+        try:
+            self._epochs(epochs, update_rho, t0, show)
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through the CLI: keep what was learned
+            self.interrupted = True
+        if show:
+            print(file=sys.stderr)
+
+    def _epochs(self, epochs, update_rho, t0, show):
+        s = self.s
+        Lr = float("nan")
         for k in range(epochs):
             self.epoch = k
             if k > 0 and k % s.policy_update_every == 0 and s.formulation == "policy_iteration":
@@ -605,9 +623,7 @@ class _Trainer:
                 self.history.append(rec)
                 if show:
                     print(f"\r[{k + 1}/{epochs}] rho={rec['rho']} L_PINN={rec['L_PINN']:.3e}", end="", file=sys.stderr)
-        if show:
-            print(file=sys.stderr)
-        self.last = {"L_HJB": lh, "L_bdry": lb}
+            self.last = {"L_HJB": lh, "L_bdry": lb}
 
     # --------------------------------------------------------------- results
     def solution(self, wall_time: float, rho=None) -> HJBSolution:
