@@ -48,10 +48,12 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     paths.append(out_dir / "rho.png")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for key, label in (("L_PINN", "L_PINN"), ("L_HJB", "L_HJB"), ("L_bdry", "L_bdry")):
-        vals = np.array([h.get(key, np.nan) for h in rows], dtype=float)
-        ax.semilogy(ep, np.maximum(vals, 1e-300), label=label)
+        vals = np.array([h.get(key, np.nan) if h.get(key) is not None else np.nan for h in rows], dtype=float)
+        if not np.any(vals > 0):  # e.g. L_bdry when the boundary condition is built into V̂
+            continue
+        ax.semilogy(ep, np.where(vals > 0, vals, np.nan), label=label)
     ax.set_xlabel("epoch")
-    ax.set_ylabel("loss (squared cost rate)")
+    ax.set_ylabel("loss (mean squared residual)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     _save(fig, out_dir / "loss.png")
