@@ -197,6 +197,8 @@ class PINNSolver(HJBSolver):
         torch threads (0: leave torch's setting).
     history_stride
         Epochs between history records.
+    verbose
+        Show a progress line on a terminal.
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
