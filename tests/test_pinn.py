@@ -208,3 +208,11 @@ def test_sigterm_writes_a_partial_result(tmp_path):
     assert rec["status"] == "interrupted" and "interrupted after" in rec["message"]
     assert len(rec["history"]) >= 2 and rec["success"] is False
     assert (tmp_path / "model.pt").is_file() and "Traceback" not in err
+
+
+def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
+    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.01, rho_lr=1.0), planar, np.array([2.0]))
+    for _ in range(3):
+        before = tr.rho.item()
+        tr.rho_step(100)
+        assert abs(tr.rho.item() - before) <= 0.01 * 0.15 * abs(before) * (1 + 1e-6)

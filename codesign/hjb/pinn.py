@@ -181,6 +181,9 @@ class PINNSolver(HJBSolver):
     rho_warmup
         Epochs of θ training before the first ρ step, so that ρ does not follow the
         gradient of an untrained network.
+    rho_max_step
+        If > 0, each ρ step is clipped to rho_max_step times the exploration width σ_n,
+        so that ρ cannot outrun the network's training window (0: no clipping).
     n_rho
         N_r: samples of ω in the ρ loss.
     noise, noise_scale, noise_relative
@@ -221,6 +224,7 @@ class PINNSolver(HJBSolver):
     rho_lr_final: float = 1e-4
     rho_update_every: int = 1
     rho_warmup: int = 1000
+    rho_max_step: float = 0.0
     n_rho: int = 256
     noise: str = "gaussian"
     noise_scale: float = 0.15
@@ -585,8 +589,13 @@ class _Trainer:
         (grad,) = torch.autograd.grad(Lr, [self.rho])
         self.rho_opt.zero_grad(set_to_none=True)
         self.rho.grad = grad
+        before = self.rho.detach().clone()
         self.rho_opt.step()
         with torch.no_grad():
+            if s.rho_max_step > 0:
+                width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
+                cap = s.rho_max_step * width
+                self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()
 
