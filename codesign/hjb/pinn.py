@@ -182,8 +182,11 @@ class PINNSolver(HJBSolver):
         Epochs of θ training before the first ρ step, so that ρ does not follow the
         gradient of an untrained network.
     rho_max_step
-        If > 0, each ρ step is clipped to rho_max_step times the exploration width σ_n,
-        so that ρ cannot outrun the network's training window (0: no clipping).
+        Each ρ step is clipped to rho_max_step times the exploration width σ_n, so that
+        ρ cannot outrun the network's training window (0: no clipping). Without it, on
+        the stochastic LQR with d = 10, ρ ran from 1 to 2.2 in 1000 epochs, the network
+        lost track (L_HJB rose from 9e-3 to 2) and ρ stalled at 2.35 instead of 3.09;
+        with 0.002 it reached 3.0859.
     n_rho
         N_r: samples of ω in the ρ loss.
     noise, noise_scale, noise_relative
@@ -207,7 +210,7 @@ class PINNSolver(HJBSolver):
     hidden: tuple[int, ...] = (64, 64, 64)
     output: str = "auto"
     formulation: str = "policy_iteration"
-    epochs: int = 7000
+    epochs: int = 10000
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
     policy_update_every: int = 1000
@@ -224,7 +227,7 @@ class PINNSolver(HJBSolver):
     rho_lr_final: float = 1e-4
     rho_update_every: int = 1
     rho_warmup: int = 1000
-    rho_max_step: float = 0.0
+    rho_max_step: float = 0.002
     n_rho: int = 256
     noise: str = "gaussian"
     noise_scale: float = 0.15
