@@ -44,10 +44,23 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])
     s.add_argument("--ipopt", action="append", default=[], metavar="NAME=VALUE",
                    help="IPOPT option for the outer NLP, e.g. max_iter=50 (repeatable)")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from the checkpoint in --out (same options and seed)")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
     return p
+
+
+#: Checkpoint names inside the result folder, by strategy.
+CHECKPOINT = {"simultaneous": "checkpoint.pt", "nested": "inner_solves"}
+
+
+def resumable(solver, strategy: str) -> bool:
+    """Whether runs of this solver and strategy write checkpoints and accept --resume."""
+    if strategy == "simultaneous":
+        return hasattr(solver, "solve_simultaneous")
+    return bool(getattr(solver, "checkpointed_nested", False))
 
 
 def _parse_rho(text: str, problem) -> list[float]:
@@ -82,7 +95,13 @@ def _run(args) -> int:
     if args.command == "solve":
         run = solve_nested if strategy == "nested" else solve_simultaneous
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
-        result = run(problem, solver, verbose=args.verbose, ipopt_options=ipopt)
+        kwargs = {}
+        if resumable(solver, strategy):
+            kwargs = {"checkpoint": out / CHECKPOINT[strategy], "resume": args.resume}
+        elif args.resume:
+            raise UsageError(f"--resume: the {args.solver} solver's {strategy} runs are not checkpointed "
+                             "(they are short); run without --resume")
+        result = run(problem, solver, verbose=args.verbose, ipopt_options=ipopt, **kwargs)
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]

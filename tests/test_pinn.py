@@ -201,26 +201,6 @@ def test_nested_pinn_reaches_the_planar_optimum(planar):
     assert res.success and abs(res.rho[0] - 2.1274) <= 0.05
 
 
-def test_sigterm_writes_a_partial_result(tmp_path):
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    proc = subprocess.Popen([sys.executable, "-m", "codesign", "solve", "planar", "--solver", "pinn",
-                             "--strategy", "simultaneous", "--option", "epochs=1000000", "--option", "rho_warmup=50",
-                             "--option", "history_stride=10", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(12)
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    rec = json.loads((tmp_path / "result.json").read_text())
-    assert rec["status"] == "interrupted" and "interrupted after" in rec["message"]
-    assert len(rec["history"]) >= 2 and rec["success"] is False
-    assert (tmp_path / "model.pt").is_file() and "Traceback" not in err
-
-
 def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
     tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.01, rho_lr=1.0), planar, np.array([2.0]))
     for _ in range(3):

@@ -45,18 +45,24 @@ its bounds after every step.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import dataclasses
+import functools
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ..domains import Ball
-from ..errors import SolverNotApplicableError
+from ..errors import SolverNotApplicableError, UsageError
 from ..problem import Problem
+from ..progress import ProgressBar
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_samples
 
 __all__ = ["PINNSolver", "PINNValue"]
@@ -203,8 +209,13 @@ class PINNSolver(HJBSolver):
         torch threads (0: leave torch's setting).
     history_stride
         Epochs between history records.
+    checkpoint_every
+        Epochs between checkpoints, when the run is given a checkpoint file (the CLI
+        writes ``checkpoint.pt`` in the result folder). An interrupt writes one too.
+    progress
+        ``auto`` (a progress bar when stderr is a terminal), ``on`` or ``off``.
     verbose
-        Show a progress line on a terminal.
+        Show the progress bar even when stderr is not a terminal.
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
@@ -237,6 +248,8 @@ class PINNSolver(HJBSolver):
     seed: int = 0
     threads: int = 0
     history_stride: int = 100
+    checkpoint_every: int = 500
+    progress: str = "auto"
     verbose: bool = False
 
     name = "pinn"
@@ -258,13 +271,15 @@ class PINNSolver(HJBSolver):
             raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
         if self.noise not in ("gaussian", "uniform", "none"):
             raise bad(f"pinn: noise must be gaussian, uniform or none, got {self.noise!r}")
+        if self.progress not in ("auto", "on", "off"):
+            raise bad(f"pinn: progress must be auto, on or off, got {self.progress!r}")
         if self.dtype not in ("float32", "float64"):
             raise bad(f"pinn: dtype must be float32 or float64, got {self.dtype!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
         for name in ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary", "n_rho",
                      "resample_every",
-                     "rho_update_every", "history_stride"):
+                     "rho_update_every", "history_stride", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise bad(f"pinn: {name} must be ≥ 1, got {getattr(self, name)!r}")
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
@@ -304,31 +319,56 @@ class PINNSolver(HJBSolver):
                                False, "diverged", str(e), False, self.name, nit=e.epoch)
         return tr.solution(time.perf_counter() - t0, rho=rho)
 
-    def solve_simultaneous(self, problem: Problem, rho0, **_):
-        """Algorithm 1 of the paper: θ and ρ updated together."""
+    def solve_simultaneous(self, problem: Problem, rho0, checkpoint=None, resume: bool = False, **_):
+        """Algorithm 1 of the paper: θ and ρ updated together.
+
+        Parameters
+        ----------
+        problem, rho0
+            The problem and the start design.
+        checkpoint
+            A file for the training state, written every ``checkpoint_every`` epochs, on
+            an interrupt and at the end (atomically). None: no checkpoints.
+        resume
+            Continue from ``checkpoint`` when it exists. The run then ends exactly where
+            the uninterrupted run with the same options and seed would have ended.
+        """
         from ..outer.result import CoDesignResult
 
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
         tr = _Trainer(self, problem, rho0)
+        start = 0
+        if resume:
+            if checkpoint is None:
+                raise UsageError("resume needs a checkpoint file")
+            if Path(checkpoint).is_file():
+                start = tr.load_checkpoint(checkpoint, rho0)
+        tr.checkpoint = None if checkpoint is None else Path(checkpoint)
         try:
-            tr.run(self.epochs, update_rho=True)
+            tr.run(self.epochs, update_rho=True, start=start)
         except _Diverged as e:
             rho = tr.rho.detach().cpu().numpy().astype(float)
+            kept = f"; the last good checkpoint ({tr.checkpoint_epoch} epochs) is kept in {tr.checkpoint}" \
+                if tr.checkpoint_epoch else ""
             return CoDesignResult(
                 rho=rho, fun=float("nan"), integral_V=float("nan"), design_cost=problem.evaluate_design_cost(rho),
                 jac=np.full(problem.l, np.nan), success=False, status="diverged",
-                message=f"Algorithm 1: {e}; lower lr or rho_lr", nit=e.epoch, nfev=e.epoch,
+                message=f"Algorithm 1: {e}; lower lr or rho_lr{kept}", nit=e.epoch, nfev=e.epoch,
                 strategy="simultaneous", solver=self.name, history=tuple(tr.history),
-                wall_time=time.perf_counter() - t0, solution=None)
-        wall = time.perf_counter() - t0
+                wall_time=tr.elapsed_before + time.perf_counter() - t0, solution=None)
+        wall = tr.elapsed_before + time.perf_counter() - t0
         sol = tr.solution(wall)
         ok = sol.success and not tr.interrupted
         done = tr.epoch + 1
         message = f"Algorithm 1 ({self.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        if start:
+            message += f", resumed at epoch {start}"
         if tr.interrupted:
             message = f"interrupted after {done} of {self.epochs} epochs; " + message
+            if tr.checkpoint is not None:
+                message += f"; continue with --resume (checkpoint {tr.checkpoint})"
         return CoDesignResult(
             rho=sol.rho, fun=sol.J if sol.success else float("nan"), integral_V=sol.integral_V,
             design_cost=problem.evaluate_design_cost(sol.rho),
@@ -336,8 +376,22 @@ class PINNSolver(HJBSolver):
             success=ok, status="interrupted" if tr.interrupted else ("success" if ok else sol.status),
             message=message, nit=done, nfev=done, strategy="simultaneous", solver=self.name,
             history=tuple(tr.history), wall_time=wall, solution=sol,
-            extra={k: v for k, v in sol.info.items() if k.endswith("_error")},
+            extra={**{k: v for k, v in sol.info.items() if k.endswith("_error")}, "resumed_at_epoch": start},
         )
+
+    def fingerprint(self, problem: Problem, rho0) -> dict:
+        """What a checkpoint must match to be resumed: every option that changes the
+        numbers, and the problem's functions at fixed points."""
+        skip = {"verbose", "progress", "threads", "checkpoint_every", "history_stride"}
+        opts = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
+        opts["hidden"] = [int(h) for h in self.hidden]
+        X = problem.sample(np.random.default_rng(7), 4)
+        names = ["drift", "input_matrix", "state_cost"] + (["diffusion"] if problem.is_stochastic else []) + \
+            ([] if problem.is_regulator else ["terminal_cost"])
+        probe = [problem.evaluate(k, X, rho0).ravel().tolist() for k in names]
+        return {"options": opts, "problem": problem.name, "n": problem.n, "l": problem.l, "n_aug": problem.n_aug,
+                "rho0": [float(v) for v in rho0], "R": np.asarray(problem.control_weight, float).tolist(),
+                "discount": float(problem.discount), "probe": probe}
 
 
 class _Trainer:
@@ -393,7 +447,15 @@ class _Trainer:
         self._cache = None
         self.history: list[dict] = []
         self.last = {}
+        self.Lr = float("nan")
         self.interrupted = False
+        self.checkpoint: Optional[Path] = None
+        self.checkpoint_epoch = 0
+        self.elapsed_before = 0.0
+        self._stop_requested = False
+        self._done_saved = False
+        self._t_run = time.perf_counter()
+        self.rho0 = np.array(rho0, float)
 
     # --------------------------------------------------------------- helpers
     def _lqr(self, rho):
@@ -602,23 +664,57 @@ class _Trainer:
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()
 
-    def run(self, epochs: int, update_rho: bool):
-        """Train; an interrupt stops after the current epoch and leaves the state usable."""
-        s = self.s
-        t0 = time.perf_counter()
-        show = s.verbose and sys.stderr.isatty()
-        self.interrupted = False
-        try:
-            self._epochs(epochs, update_rho, t0, show)
-        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through the CLI: keep what was learned
-            self.interrupted = True
-        if show:
-            print(file=sys.stderr)
+    def run(self, epochs: int, update_rho: bool, start: int = 0):
+        """Train epochs ``start, …, epochs − 1``.
 
-    def _epochs(self, epochs, update_rho, t0, show):
+        Ctrl-C or SIGTERM stops after the current epoch (a second one stops at once), so
+        the state stays consistent: it is checkpointed, and ``interrupted`` is set.
+        """
         s = self.s
-        Lr = float("nan")
-        for k in range(epochs):
+        self._t_run = time.perf_counter()
+        show = s.progress == "on" or (s.progress == "auto" and (s.verbose or sys.stderr.isatty()))
+        self.bar = ProgressBar(epochs, start=start, enabled=show)
+        self.interrupted = False
+        self._stop_requested = False
+        try:
+            with self._deferred_interrupts():
+                self._epochs(epochs, update_rho, start)
+        except KeyboardInterrupt:  # a second signal, or one outside the main thread
+            self.interrupted = True
+        finally:
+            self.bar.close()
+        if self.checkpoint is not None and (self.interrupted or self.epoch + 1 == epochs):
+            if not self._done_saved:
+                self.save_checkpoint(self.checkpoint, self.epoch + 1)
+
+    @contextlib.contextmanager
+    def _deferred_interrupts(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def request_stop(signum, frame):
+            if self._stop_requested:
+                raise KeyboardInterrupt
+            self._stop_requested = True
+
+        sigs = [signal.SIGINT, signal.SIGTERM]
+        old = {sig: signal.getsignal(sig) for sig in sigs}
+        for sig in sigs:
+            signal.signal(sig, request_stop)
+        try:
+            yield
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+    def _epochs(self, epochs, update_rho, start):
+        s = self.s
+        self._done_saved = False
+        for k in range(start, epochs):
             self.epoch = k
             if k > 0 and k % s.policy_update_every == 0 and s.formulation == "policy_iteration":
                 # refresh the frozen policy (policy iteration)
@@ -630,14 +726,98 @@ class _Trainer:
             if not (math.isfinite(lh) and math.isfinite(lb)):
                 raise _Diverged(k, lh, lb)
             if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
-                Lr = self.rho_step(epochs)
+                self.Lr = self.rho_step(epochs)
+            rho = self.rho.detach().cpu().numpy().tolist()
             if k % s.history_stride == 0 or k == epochs - 1:
-                rec = {"epoch": k, "rho": self.rho.detach().cpu().numpy().tolist(), "L_HJB": lh, "L_bdry": lb,
-                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": Lr, "wall_time_s": time.perf_counter() - t0}
+                rec = {"epoch": k, "rho": rho, "L_HJB": lh, "L_bdry": lb,
+                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": self.Lr, "wall_time_s": self.elapsed()}
                 self.history.append(rec)
-                if show:
-                    print(f"\r[{k + 1}/{epochs}] rho={rec['rho']} L_PINN={rec['L_PINN']:.3e}", end="", file=sys.stderr)
             self.last = {"L_HJB": lh, "L_bdry": lb}
+            self.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")
+            if self.checkpoint is not None and (k + 1) % s.checkpoint_every == 0:
+                self.save_checkpoint(self.checkpoint, k + 1)
+                self._done_saved = k + 1 == epochs
+            if self._stop_requested:
+                self.interrupted = True
+                return
+
+    @functools.cached_property
+    def fingerprint(self) -> dict:
+        return self.s.fingerprint(self.pb, self.rho0)
+
+    def elapsed(self) -> float:
+        return self.elapsed_before + time.perf_counter() - self._t_run
+
+    # --------------------------------------------------------------- checkpoints
+    def state_dict(self, next_epoch: int) -> dict:
+        """Everything the remaining epochs depend on (tensors and plain values only)."""
+        torch = self.torch
+        cache = None
+        if self._cache is not None:
+            cache = dict(self._cache)
+            cache["M"] = None if cache["M"] is None else list(cache["M"])
+        return {
+            "format": 1, "next_epoch": int(next_epoch), "fingerprint": self.fingerprint,
+            "net": self.net.state_dict(), "target": self.target.state_dict(),
+            "opt": self.opt.state_dict(), "rho": self.rho.detach().clone(), "rho_opt": self.rho_opt.state_dict(),
+            "rng": self.rng.bit_generator.state, "policy_round": self.policy_round,
+            "policy_epochs": self.policy_epochs,
+            "lqr": None if self.lqr is None else torch.as_tensor(self.lqr, dtype=torch.float64),
+            "cache": cache, "history": list(self.history), "last": dict(self.last), "Lr": self.Lr,
+            "elapsed": self.elapsed(),
+        }
+
+    def save_checkpoint(self, path, next_epoch: int) -> None:
+        """Write the training state atomically (temporary file, fsync, rename)."""
+        torch = self.torch
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as fh:
+            torch.save(self.state_dict(next_epoch), fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        self.checkpoint_epoch = int(next_epoch)
+
+    def load_checkpoint(self, path, rho0) -> int:
+        """Restore the state saved by :meth:`save_checkpoint`; returns the next epoch."""
+        torch = self.torch
+        try:
+            st = torch.load(path, map_location=self.device, weights_only=True)
+        except Exception as e:
+            raise UsageError(f"cannot read the checkpoint {path}: {type(e).__name__}: {e}; "
+                             "delete it to start afresh") from None
+        if not isinstance(st, dict) or st.get("format") != 1:
+            raise UsageError(f"{path} is not a codesign PINN checkpoint; delete it to start afresh")
+        mine = self.fingerprint
+        theirs = st["fingerprint"]
+        if theirs != mine:
+            diff = [k for k in mine if mine[k] != theirs.get(k)]
+            if "options" in diff:
+                diff.remove("options")
+                diff += [f"option {k} ({theirs['options'].get(k)!r} → {v!r})"
+                         for k, v in mine["options"].items() if theirs["options"].get(k) != v]
+            raise UsageError(f"the checkpoint {path} was written by a different run: {', '.join(diff)} differ; "
+                             "resume with the same problem, parameters, options and seed, or delete it")
+        self.net.load_state_dict(st["net"])
+        self.target.load_state_dict(st["target"])
+        self.opt.load_state_dict(st["opt"])
+        with torch.no_grad():
+            self.rho.copy_(st["rho"])
+        self.rho_opt.load_state_dict(st["rho_opt"])
+        self.rng.bit_generator.state = st["rng"]
+        self.policy_round, self.policy_epochs = int(st["policy_round"]), int(st["policy_epochs"])
+        self.lqr = None if st["lqr"] is None else st["lqr"].numpy()
+        cache = st["cache"]
+        if cache is not None and cache["M"] is not None:
+            cache["M"] = tuple(cache["M"])
+        self._cache = cache
+        self.history, self.last, self.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
+        self.elapsed_before = float(st["elapsed"])
+        self.epoch = int(st["next_epoch"]) - 1
+        self.checkpoint_epoch = int(st["next_epoch"])
+        return int(st["next_epoch"])
 
     # --------------------------------------------------------------- results
     def solution(self, wall_time: float, rho=None) -> HJBSolution:
@@ -674,6 +854,10 @@ class _Diverged(Exception):
     def __init__(self, epoch, lh, lb):
         super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
         self.epoch = epoch
+
+
+def _short(values) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
 
 def _adam(params, lr, device):

@@ -1,0 +1,71 @@
+"""Issue #8: a PINN run killed partway and resumed ends exactly where the uninterrupted run ends."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from codesign.cli import main
+
+#: A small network and short run, single-threaded so that two processes compute bit-identical numbers.
+OPTIONS = ["epochs=1500", "rho_warmup=100", "hidden=16,16", "n_interior=200", "policy_update_every=300",
+           "checkpoint_every=200", "history_stride=10", "threads=1"]
+
+
+def _args(out, *extra, epochs=1500):
+    args = ["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--seed", "3", "--out", str(out)]
+    for o in OPTIONS:
+        args += ["--option", o.replace("epochs=1500", f"epochs={epochs}")]
+    return args + list(extra)
+
+
+def _strip(record):
+    """The result without wall times and the resume bookkeeping."""
+    drop = {"wall_time_s", "message", "resumed_at_epoch", "inner"}
+    rec = {k: v for k, v in record.items() if k not in drop}
+    rec["history"] = [{k: v for k, v in h.items() if k != "wall_time_s"} for h in record["history"]]
+    return rec
+
+
+def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert main(_args(whole)) == 0
+    reference = json.loads((whole / "result.json").read_text())
+
+    proc = subprocess.Popen([sys.executable, "-m", "codesign", *_args(parts)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (parts / "checkpoint.pt").exists():  # the first periodic checkpoint (epoch 200)
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its first checkpoint"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # mid-epoch: the run finishes that epoch, checkpoints and stops
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    partial = json.loads((parts / "result.json").read_text())
+    assert partial["status"] == "interrupted" and "--resume" in partial["message"] and not partial["success"]
+    assert (parts / "model.pt").is_file()
+    stopped = partial["nit"]
+    assert 200 <= stopped < 1500
+
+    assert main(_args(parts, "--resume")) == 0
+    resumed = json.loads((parts / "result.json").read_text())
+    assert resumed["resumed_at_epoch"] == stopped
+    assert _strip(resumed) == _strip(reference)  # bit for bit: ρ, J, ∫V and the whole history
+
+
+def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):
+    assert main(_args(tmp_path, epochs=200)) in (0, 1)
+    assert main(_args(tmp_path, "--resume")) == 2
+    err = capsys.readouterr().err
+    assert "option epochs (200 → 1500)" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(("problem", "solver"), [("stochastic_lqr", "lqr"), ("planar", "galerkin")])
+def test_resume_is_refused_where_runs_are_not_checkpointed(tmp_path, capsys, problem, solver):
+    code = main(["solve", problem, "--solver", solver, "--strategy", "simultaneous", "--resume",
+                 "--out", str(tmp_path)])
+    assert code == 2 and "not checkpointed" in capsys.readouterr().err
