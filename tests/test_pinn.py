@@ -207,3 +207,11 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
         before = tr.rho.item()
         tr.rho_step(100)
         assert abs(tr.rho.item() - before) <= 0.01 * 0.15 * abs(before) * (1 + 1e-6)
+
+
+def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
+    budget = PINNSolver(nested_epochs=600, hidden=(16, 16), n_interior=200, threads=1).solve(planar, [2.0])
+    tol = 2 * budget.info["L_HJB"]  # reachable: the full budget ends at half of it
+    early = PINNSolver(nested_epochs=600, nested_tol=tol, hidden=(16, 16), n_interior=200, threads=1).solve(
+        planar, [2.0])
+    assert 100 <= early.nit < 600 and early.success

@@ -69,3 +69,35 @@ def test_resume_is_refused_where_runs_are_not_checkpointed(tmp_path, capsys, pro
     code = main(["solve", problem, "--solver", solver, "--strategy", "simultaneous", "--resume",
                  "--out", str(tmp_path)])
     assert code == 2 and "not checkpointed" in capsys.readouterr().err
+
+
+NESTED = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "--option", "hidden=16,16",
+          "--option", "n_interior=200", "--option", "policy_update_every=100", "--option", "threads=1",
+          "--ipopt", "max_iter=4"]
+
+
+def test_killed_and_resumed_nested_run_equals_the_uninterrupted_run(tmp_path):
+    """The journal of inner solves is replayed, IPOPT retraces its steps and the run goes on."""
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    base = ["solve", "planar", "--solver", "pinn", "--strategy", "nested", *NESTED]
+    main([*base, "--out", str(whole)])
+    reference = json.loads((whole / "result.json").read_text())
+    assert reference["nfev"] >= 4
+
+    proc = subprocess.Popen([sys.executable, "-m", "codesign", *base, "--out", str(parts)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (parts / "inner_solves" / "0001").exists():  # two inner solves journalled
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its second solve"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    partial = json.loads((parts / "result.json").read_text())
+    assert partial["status"] == "interrupted" and "--resume" in partial["message"]
+    assert 2 <= partial["nfev"] < reference["nfev"]
+
+    main([*base, "--out", str(parts), "--resume"])
+    resumed = json.loads((parts / "result.json").read_text())
+    assert resumed["replayed_inner_solves"] >= 2
+    assert _strip(resumed) == _strip({**reference, "replayed_inner_solves": resumed["replayed_inner_solves"]})

@@ -165,6 +165,9 @@ class PINNSolver(HJBSolver):
     nested_epochs, nested_warm_epochs
         Epochs of an inner solve in the nested strategy from a fresh network, and from
         the previous design's network (warm start).
+    nested_tol
+        Nested strategy: an inner solve also stops once the running mean of L_HJB (over
+        about 50 epochs, after at least 100) falls below this (0: the epoch budget alone).
     policy_update_every
         Epochs between refreshes of the frozen policy network (policy iteration).
     policy_warmup
@@ -224,6 +227,7 @@ class PINNSolver(HJBSolver):
     epochs: int = 10000
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
+    nested_tol: float = 0.0
     policy_update_every: int = 1000
     policy_warmup: int = 0
     lr: float = 3e-3
@@ -253,6 +257,16 @@ class PINNSolver(HJBSolver):
     verbose: bool = False
 
     name = "pinn"
+    #: Nested runs keep a journal of inner solves and can be resumed.
+    checkpointed_nested = True
+
+    def save_journalled(self, sol: HJBSolution, folder) -> None:
+        """Save an inner solution's network for the nested journal."""
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        sol.value_function.save(folder)
+
+    def load_journalled(self, folder, problem: Problem) -> "PINNValue":
+        return PINNValue.load(Path(folder) / "model.pt", problem)
 
     def nested_ipopt_options(self) -> dict:
         """A trained network's dJ/dρ is noisy at about the 1e-2 level: stop IPOPT there."""
@@ -282,6 +296,8 @@ class PINNSolver(HJBSolver):
                      "rho_update_every", "history_stride", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise bad(f"pinn: {name} must be ≥ 1, got {getattr(self, name)!r}")
+        if not self.nested_tol >= 0:
+            raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
             raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
         self._torch_device()
@@ -725,6 +741,14 @@ class _Trainer:
             lh, lb = self.theta_step(epochs)
             if not (math.isfinite(lh) and math.isfinite(lb)):
                 raise _Diverged(k, lh, lb)
+            if not update_rho and s.nested_tol > 0:
+                self._ema = lh if k == start else 0.96 * self._ema + 0.04 * lh
+                if k - start >= 100 and self._ema <= s.nested_tol:
+                    self.history.append({"epoch": k, "rho": self.rho.detach().cpu().numpy().tolist(), "L_HJB": lh,
+                                         "L_bdry": lb, "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": self.Lr,
+                                         "wall_time_s": self.elapsed(), "stopped": "nested_tol"})
+                    self.last = {"L_HJB": lh, "L_bdry": lb}
+                    return
             if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
                 self.Lr = self.rho_step(epochs)
             rho = self.rho.detach().cpu().numpy().tolist()

@@ -10,17 +10,29 @@ called first and ``construct`` last; the Jacobian Callback is kept referenced by
 parent for as long as the parent lives (casadi issue #3217); a failed inner solve
 returns NaN, which IPOPT treats as an invalid point and backtracks from, instead of an
 exception through CasADi's C++ layer.
+
+Long inner solves (the PINN) can be journalled: with ``journal=DIR`` every solve's
+result is appended to ``DIR/solves.json`` (atomically) and its trained model saved
+beside it. With ``resume=True`` the journal is replayed: IPOPT, fed the same numbers,
+proposes the same designs, which are answered from the journal until the first design
+not in it, which is solved warm-started from the last journalled model, exactly as the
+uninterrupted run would have. An interrupt (Ctrl-C, SIGTERM) inside a solve marks the
+callback ``interrupted``; later evaluations return NaN at once and
+:meth:`InnerSolveCallback.iteration_callback` stops IPOPT.
 """
 
 from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from ..errors import UsageError
 from ..hjb.base import HJBSolution, HJBSolver
+from ..io import read_json, write_json_atomic
 from ..problem import Problem
 
 __all__ = ["InnerSolveCallback"]
@@ -37,6 +49,10 @@ class InnerSolveCallback(ca.Callback):
         The CasADi function name.
     cache_size
         Number of recent solutions kept.
+    journal
+        A folder for the journal of inner solves (None: no journal).
+    resume
+        Replay the journal found in ``journal``.
 
     Attributes
     ----------
@@ -46,18 +62,75 @@ class InnerSolveCallback(ca.Callback):
         Number of inner solves performed.
     """
 
-    def __init__(self, problem: Problem, solver: HJBSolver, name: str = "inner_solve", cache_size: int = 8):
+    def __init__(self, problem: Problem, solver: HJBSolver, name: str = "inner_solve", cache_size: int = 8,
+                 journal=None, resume: bool = False):
         ca.Callback.__init__(self)
         self.problem = problem
         self.solver = solver
         self.history: list[dict] = []
         self.nsolves = 0
+        self.replayed = 0
         self.last_error: str | None = None
+        self.interrupted = False
         self._cache: OrderedDict[bytes, HJBSolution] = OrderedDict()
         self._cache_size = cache_size
         self._warm: HJBSolution | None = None
         self._jacobian_callback = None
+        self.journal = None if journal is None else Path(journal)
+        self._records: list[dict] = []
+        self._replay: dict[bytes, dict] = {}
+        if self.journal is not None:
+            self._open_journal(resume)
         self.construct(name, {})
+
+    # ---------------------------------------------------------------- the journal
+    def _open_journal(self, resume: bool) -> None:
+        index = self.journal / "solves.json"
+        fingerprint = self.solver.fingerprint(self.problem, self.problem.rho0)
+        if resume and index.is_file():
+            try:
+                data = read_json(index)
+                records = data["solves"]
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise UsageError(f"cannot read the journal {index}: {e}; delete {self.journal} to start afresh") \
+                    from None
+            if data.get("fingerprint") != fingerprint:
+                raise UsageError(f"the journal {index} was written by a different run (problem, parameters, "
+                                 f"options or seed differ); resume with the same ones, or delete {self.journal}")
+            self._records = records
+            self._replay = {np.array([float.fromhex(v) for v in r["rho_hex"]]).tobytes(): r for r in records}
+        self._fingerprint = fingerprint
+        self._write_journal()
+
+    def _write_journal(self) -> None:
+        write_json_atomic(self.journal / "solves.json", {"fingerprint": self._fingerprint, "solves": self._records})
+
+    def _from_record(self, rec: dict) -> HJBSolution:
+        vf = None
+        if rec.get("model"):
+            vf = self.solver.load_journalled(self.journal / rec["model"], self.problem)
+        nan = float("nan")
+        return HJBSolution(
+            self.problem, np.array([float.fromhex(v) for v in rec["rho_hex"]]),
+            float.fromhex(rec["integral_V_hex"]) if rec["success"] else nan,
+            np.array([float.fromhex(v) for v in rec["grad_hex"]]) if rec["success"] else np.full(self.problem.l, nan),
+            vf, rec["residual"] if rec["residual"] is not None else nan, rec["success"], rec["status"],
+            rec["message"], False, self.solver.name, nit=rec.get("nit", 0), info=rec.get("info", {}))
+
+    def _journal(self, rho, sol: HJBSolution, ok: bool) -> None:
+        k = len(self._records)
+        model = None
+        if ok and sol.value_function is not None:
+            model = f"{k:04d}"
+            self.solver.save_journalled(sol, self.journal / model)
+        self._records.append({
+            "rho_hex": [float(v).hex() for v in rho], "rho": rho.tolist(), "success": bool(ok),
+            "integral_V_hex": float(sol.integral_V).hex() if ok else None,
+            "grad_hex": [float(v).hex() for v in sol.grad_integral_V] if ok else None,
+            "residual": float(sol.residual), "status": sol.status, "message": sol.message, "nit": sol.nit,
+            "info": sol.info, "model": model, "wall_time_s": self.history[-1]["wall_time_s"],
+        })
+        self._write_journal()
 
     # ---------------------------------------------------------------- the solves
     def solution_at(self, rho) -> HJBSolution:
@@ -68,7 +141,14 @@ class InnerSolveCallback(ca.Callback):
             self._cache.move_to_end(key)
             return self._cache[key]
         t0 = time.perf_counter()
-        sol = self.solver.solve(self.problem, rho, warm_start=self._warm)
+        rec = self._replay.get(key)
+        if rec is not None:
+            sol = self._from_record(rec)
+            self.replayed += 1
+            wall = rec.get("wall_time_s", 0.0)
+        else:
+            sol = self.solver.solve(self.problem, rho, warm_start=self._warm)
+            wall = time.perf_counter() - t0
         self.nsolves += 1
         ok = sol.success and np.isfinite(sol.integral_V)
         if ok:
@@ -81,20 +161,41 @@ class InnerSolveCallback(ca.Callback):
             "integral_V": float(sol.integral_V),
             "residual": float(sol.residual),
             "success": bool(ok),
-            "wall_time_s": time.perf_counter() - t0,
+            "wall_time_s": wall,
         })
+        if self.journal is not None and rec is None:
+            self._journal(rho, sol, ok)
         self._cache[key] = sol
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return sol
 
+    def _guarded(self, rho) -> HJBSolution | None:
+        if self.interrupted:
+            return None
+        try:
+            return self.solution_at(rho)
+        except KeyboardInterrupt:
+            self.interrupted = True
+            return None
+
     def _value(self, rho) -> float:
-        sol = self.solution_at(rho)
-        return float(sol.integral_V) if sol.success else float("nan")
+        sol = self._guarded(rho)
+        return float(sol.integral_V) if sol is not None and sol.success else float("nan")
 
     def _gradient(self, rho) -> np.ndarray:
-        sol = self.solution_at(rho)
-        return np.asarray(sol.grad_integral_V, float) if sol.success else np.full(self.problem.l, np.nan)
+        sol = self._guarded(rho)
+        ok = sol is not None and sol.success
+        return np.asarray(sol.grad_integral_V, float) if ok else np.full(self.problem.l, np.nan)
+
+    def last_good(self) -> HJBSolution | None:
+        """The most recent successful inner solution."""
+        return self._warm
+
+    def iteration_callback(self) -> "_StopCallback":
+        """An IPOPT ``iteration_callback`` that stops the solve once the callback is interrupted."""
+        self._stop_callback = _StopCallback(self)
+        return self._stop_callback
 
     # ---------------------------------------------------------------- CasADi API
     def get_n_in(self):
@@ -148,3 +249,39 @@ class _JacobianCallback(ca.Callback):
 
     def eval(self, arg):
         return [ca.DM(self.parent._gradient(np.asarray(arg[0])).reshape(1, -1))]
+
+
+class _StopCallback(ca.Callback):
+    """Called by nlpsol at every iteration; returning 1 stops IPOPT (User_Requested_Stop)."""
+
+    def __init__(self, parent: InnerSolveCallback):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct("stop_when_interrupted", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.parent.problem.l)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        try:
+            return [1 if self.parent.interrupted else 0]
+        except KeyboardInterrupt:
+            self.parent.interrupted = True
+            return [1]

@@ -25,7 +25,7 @@ __all__ = ["solve_nested"]
 
 def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                  max_iter: int = 200, ipopt_options: Optional[dict] = None,
-                 verbose: bool = False) -> CoDesignResult:
+                 verbose: bool = False, checkpoint=None, resume: bool = False) -> CoDesignResult:
     """Minimise J(ρ) with IPOPT, solving the HJB at each iterate.
 
     Parameters
@@ -43,20 +43,30 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         Extra IPOPT options (without the ``ipopt.`` prefix).
     verbose
         Print IPOPT's iteration log.
+    checkpoint
+        A folder for the journal of inner solves (solvers with ``checkpointed_nested``,
+        the PINN): see :class:`~codesign.outer.callback.InnerSolveCallback`.
+    resume
+        Replay the journal in ``checkpoint`` and continue: the run ends where the
+        uninterrupted one would have.
     """
     solver.check_applicable(problem)
     t0 = time.perf_counter()
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
-    cb = InnerSolveCallback(problem, solver)
+    journal = checkpoint if getattr(solver, "checkpointed_nested", False) else None
+    cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
     rho = ca.MX.sym("rho", problem.l)
     Jp = problem.symbolic.functions["design_cost"](rho)
     objective = problem.w_p * Jp + problem.w_c * cb(rho)
     opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                           solver.nested_ipopt_options(), ipopt_options)
+    opts["iteration_callback"] = cb.iteration_callback()
     nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
     sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
+    if cb.interrupted:
+        return _interrupted(problem, solver, cb, stats, t0, journal)
     rho_star = np.asarray(sol["x"]).ravel()
     inner = cb.solution_at(rho_star)
     if not inner.success:
@@ -72,4 +82,23 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
+        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {},
+    )
+
+
+def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
+    """The partial result of an interrupted run: the last design solved successfully."""
+    last = cb.last_good()
+    rho = np.asarray(last.rho if last is not None else problem.rho0, float)
+    nan = float("nan")
+    more = f"; continue with --resume (journal {journal})" if journal is not None else ""
+    return CoDesignResult(
+        rho=rho, fun=last.J if last is not None else nan, integral_V=last.integral_V if last is not None else nan,
+        design_cost=problem.evaluate_design_cost(rho),
+        jac=last.grad_J if last is not None else np.full(problem.l, nan), success=False, status="interrupted",
+        message=f"interrupted after {cb.nsolves} inner solves ({int(stats.get('iter_count', 0))} IPOPT "
+                f"iterations); the design is the last one solved{more}",
+        nit=int(stats.get("iter_count", 0)), nfev=cb.nsolves, strategy="nested", solver=solver.name,
+        history=tuple(cb.history), wall_time=time.perf_counter() - t0, solution=last,
+        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {},
     )
