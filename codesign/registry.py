@@ -14,16 +14,16 @@ from .hjb.base import HJBSolver
 from .hjb.galerkin import GalerkinSolver
 from .hjb.pinn import PINNSolver
 from .hjb.riccati import RiccatiSolver
+from .hjb.trajopt import TrajoptSolver
 from .loading import parse_value
 
 __all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class"]
 
-SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver}
+SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
+                                       "trajopt": TrajoptSolver}
 
 #: Solvers named by the command line that are not yet built, with the issue that tracks them.
-PLANNED = {
-    "trajopt": "the open-loop trajectory-optimisation baseline",
-}
+PLANNED: dict[str, str] = {}
 
 
 def solver_class(name: str) -> type[HJBSolver]:

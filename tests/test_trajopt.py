@@ -1,0 +1,69 @@
+"""The open-loop trajectory-optimisation baseline (issue #5)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from codesign import SolverNotApplicableError
+from codesign.cli import main
+from codesign.hjb import GalerkinSolver, RiccatiSolver, TrajoptSolver
+from codesign.outer import solve_nested, solve_simultaneous
+
+from tolerances import FD_GRADIENT_RTOL
+
+#: Issue #5 acceptance: planar trajopt against the degree-10 Galerkin optimum.
+PLANAR_RHO_TOL = 0.005
+PLANAR_J_TOL = 0.005
+#: Hermite–Simpson with 50 graded intervals on [0, 10] against the exact LQR cost of an
+#: LQ problem (deterministic: open loop = closed loop); measured 1e-7 relative.
+LQ_RTOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def galerkin10(planar):
+    return solve_nested(planar, GalerkinSolver(degree=10))
+
+
+@pytest.mark.parametrize("strategy", ["nested", "simultaneous"])
+def test_planar_trajopt_reaches_the_galerkin_optimum(planar, galerkin10, strategy):
+    run = solve_nested if strategy == "nested" else solve_simultaneous
+    res = run(planar, TrajoptSolver())
+    assert res.success, res.message
+    assert abs(res.rho[0] - galerkin10.rho[0]) <= PLANAR_RHO_TOL
+    assert abs(res.fun - galerkin10.fun) <= PLANAR_J_TOL
+
+
+def test_envelope_gradient_matches_finite_differences(planar):
+    s = TrajoptSolver(intervals=30, nodes_per_dim=4)
+    h = 1e-5
+    g = s.solve(planar, [1.7]).grad_integral_V[0]
+    fd = (s.solve(planar, [1.7 + h]).integral_V - s.solve(planar, [1.7 - h]).integral_V) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e3 * FD_GRADIENT_RTOL)  # IPOPT's tol 1e-10 bounds the FD noise
+
+
+def test_linear_quadratic_open_loop_cost_is_the_riccati_cost(msd):
+    """Deterministic LQ: the optimal open-loop cost from x0 is x0ᵀPx0, and ∫ωV = tr(P)/3."""
+    rho = [0.7, 0.8]
+    exact = RiccatiSolver().solve(msd, rho)
+    ol = TrajoptSolver().solve(msd, rho)
+    assert ol.success
+    X = ol.value_function.nodes
+    np.testing.assert_allclose(ol.value_function.values, exact.value_function.value(X), rtol=LQ_RTOL)
+    assert ol.integral_V == pytest.approx(exact.integral_V, rel=LQ_RTOL)
+    np.testing.assert_allclose(ol.grad_integral_V, exact.grad_integral_V, rtol=1e-4)
+
+
+def test_exit_time_problems_are_refused(slqr5, tmp_path, capsys):
+    with pytest.raises(SolverNotApplicableError, match="exit-time"):
+        TrajoptSolver().check_applicable(slqr5)
+    code = main(["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested", "--out", str(tmp_path)])
+    assert code == 2 and "exit-time" in capsys.readouterr().err
+
+
+def test_cli_writes_the_open_loop_solution(tmp_path):
+    assert main(["solve", "planar", "--solver", "trajopt", "--strategy", "nested", "--option", "nodes_per_dim=3",
+                 "--option", "intervals=20", "--out", str(tmp_path)]) == 0
+    sol = json.loads((tmp_path / "solution.json").read_text())
+    vf = sol["value_function"]
+    assert vf["kind"] == "trajopt" and len(vf["nodes"]) == 9 and len(vf["controls"][0]) == 21
