@@ -3,6 +3,7 @@
     codesign solve PROBLEM --solver lqr|galerkin|pinn|trajopt --strategy nested|simultaneous \\
         [--param NAME=VALUE]... [--option NAME=VALUE]... [--seed N] [--out DIR]
     codesign evaluate PROBLEM --solver S --rho V1[,V2...] [--param ...] [--option ...] [--out DIR]
+    codesign simulate RESULT_DIR [--samples N] [--seed N] [--dt DT] [--horizon T]
 
 Exit status: 0 on success, 1 when the run finished without success (the status is in
 result.json), 2 for bad input (message, no traceback), 3 for an internal error,
@@ -12,9 +13,12 @@ result.json), 2 for bad input (message, no traceback), 3 for an internal error,
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 from pathlib import Path
+
+import numpy as np
 
 from .errors import CodesignError, UsageError
 from .io import result_record, write_json_atomic
@@ -46,6 +50,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="IPOPT option for the outer NLP, e.g. max_iter=50 (repeatable)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from the checkpoint in --out (same options and seed)")
+    m = sub.add_parser("simulate", help="run a result's control law in closed loop and compare J with the prediction")
+    m.add_argument("result_dir", type=Path, help="the --out folder of a codesign solve run")
+    m.add_argument("--samples", type=int, default=2000, help="Monte Carlo paths for stochastic problems (default 2000)")
+    m.add_argument("--seed", type=int, default=0, help="seed of the initial states and the noise (default 0)")
+    m.add_argument("--dt", type=float, default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
+    m.add_argument("--horizon", type=float, default=None, help="final time (default: see codesign.simulate)")
+    m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
@@ -83,9 +94,32 @@ def _number_or_text(text: str):
     return text
 
 
+def _simulate(args) -> int:
+    from .io import write_json_atomic
+    from .simulate import load_run, plot_simulation, simulate
+
+    if args.samples < 2:
+        raise UsageError(f"--samples must be at least 2, got {args.samples}")
+    if not args.dt > 0:
+        raise UsageError(f"--dt must be positive, got {args.dt}")
+    problem, record, vf = load_run(args.result_dir)
+    rho = np.asarray(record["rho"], float)
+    res = simulate(problem, rho, vf, J_predicted=record.get("J"), samples=args.samples, seed=args.seed, dt=args.dt,
+                   horizon=args.horizon)
+    out = dict(res.to_dict(), problem=record["problem"], solver=record["solver"], strategy=record["strategy"],
+               rho=rho.tolist(), seed=args.seed, samples=args.samples)
+    write_json_atomic(args.result_dir / "simulation.json", out)
+    plot_simulation(problem, rho, vf, res, args.result_dir / "trajectories.png")
+    print(res.summary())
+    print(f"wrote {args.result_dir / 'simulation.json'} and trajectories.png")
+    return 0 if res.fraction_diverged == 0 else 1
+
+
 def _run(args) -> int:
     from .outer import evaluate_design, solve_nested, solve_simultaneous
 
+    if args.command == "simulate":
+        return _simulate(args)
     problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
     solver, options = make_solver(args.solver, parse_assignments(args.option, "--option"), seed=args.seed)
     solver.check_applicable(problem)
@@ -110,6 +144,8 @@ def _run(args) -> int:
         result = min(ok, key=lambda r: r.fun) if ok else results[0]
 
     record = result_record(result, problem_name=problem.name, params=params, options=options, seed=args.seed)
+    spec = Path(args.problem)
+    record["problem_spec"] = str(spec.resolve()) if spec.is_file() else args.problem
     if len(results) > 1:
         record["evaluations"] = [
             {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in results
@@ -156,6 +192,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("codesign: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a command that stopped reading (head)
+        sys.stderr = open(os.devnull, "w")  # noqa: SIM115
+        return 0
     except Exception as e:  # an internal error: say so, without the traceback unless asked
         if args.debug:
             traceback.print_exc()

@@ -215,3 +215,18 @@ def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
     early = PINNSolver(nested_epochs=600, nested_tol=tol, hidden=(16, 16), n_interior=200, threads=1).solve(
         planar, [2.0])
     assert 100 <= early.nit < 600 and early.success
+
+
+def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
+    """Issue #5: the closed loop of u = −½R⁻¹gᵀ∂V̂ costs what the PINN predicts (within 1%), and
+    what the converged optimal cost at ρ = 2 is (the open-loop optimum, trajopt, within 1%)."""
+    from codesign.hjb import TrajoptSolver
+    from codesign.simulate import simulate
+
+    sol = planar_pinn_at_2
+    sim = simulate(planar, [2.0], sol.value_function, J_predicted=sol.J)
+    assert sim.fraction_reached_origin == 1.0 and sim.fraction_diverged == 0
+    assert abs(sim.relative_difference) <= 0.01
+    optimum = TrajoptSolver().solve(planar, [2.0]).J
+    assert optimum <= sim.J_sim * (1 + 1e-6)  # no feedback beats the optimum
+    assert sim.J_sim / optimum - 1 <= 0.01

@@ -70,6 +70,37 @@ def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0) -> 
     return out
 
 
+def _value_expression(problem: Problem, exps, c):
+    """V = M + Σ c_j β(x) x^{e_j} as SX in (xa, ρ, c), the basis χ = β·x^e and the bubble kind."""
+    s = problem.symbolic
+    x, dom = s.x, problem.domain
+    mono = ca.vertcat(*[_monomial(s.xa, e) for e in exps])
+    if problem.is_regulator:
+        bubble, kind = ca.SX(1.0), "none"
+    elif isinstance(dom, Ball):
+        xc = x - ca.DM(dom.center)
+        bubble, kind = dom.radius**2 - ca.dot(xc, xc), "ball"
+    else:
+        bubble = ca.SX(1.0)
+        for i in range(problem.n):
+            bubble = bubble * (x[i] - dom.lower[i]) * (dom.upper[i] - x[i])
+        kind = "box"
+    chi = bubble * mono
+    V = ca.dot(c, chi) + (s.M if s.M is not None else 0)
+    return V, chi, kind
+
+
+def _value_functions(problem: Problem, V, c) -> dict:
+    """Compiled V, ∂ₓV and ∂²ₓV of (X, ρ, c), X the augmented state."""
+    s = problem.symbolic
+    xs = ca.SX.sym("X", problem.n_aug)
+    Vx = ca.substitute(V, s.xa, xs) if problem.p else ca.substitute(V, s.x, xs)
+    Hx = ca.hessian(Vx, xs)[0]
+    return {"V": ca.Function("V", [xs, s.rho, c], [Vx]),
+            "dV": ca.Function("dV", [xs, s.rho, c], [ca.gradient(Vx, xs)]),
+            "d2V": ca.Function("d2V", [xs, s.rho, c], [Hx])}
+
+
 def _count_monomials(n, degrees) -> int:
     return sum(math.comb(d + n - 1, n - 1) for d in set(degrees))
 
@@ -108,6 +139,16 @@ class GalerkinValue(ValueFunction):
     def to_dict(self):
         return {"kind": "galerkin", "rho": self.rho.tolist(), "coefficients": self.coefficients.tolist(),
                 "exponents": [list(e) for e in self.exponents], "bubble": self.bubble_kind}
+
+    @classmethod
+    def from_dict(cls, d: dict, problem: Problem) -> "GalerkinValue":
+        """Rebuild from :meth:`to_dict` (the basis is rebuilt from the exponents)."""
+        exps = [tuple(e) for e in d["exponents"]]
+        c = ca.SX.sym("c", len(exps))
+        V, _, kind = _value_expression(problem, exps, c)
+        if kind != d["bubble"]:
+            raise ValueError(f"the saved Galerkin solution has a {d['bubble']!r} bubble, this problem needs {kind!r}")
+        return cls(problem, d["rho"], d["coefficients"], exps, kind, _value_functions(problem, V, c))
 
 
 @dataclass
@@ -243,21 +284,9 @@ class GalerkinSolver(HJBSolver):
         even = self._use_even(problem)
         exps = monomial_exponents(n, self._degrees(problem, even), p, self.phi_degree if p else 0)
         xa, x, rho = s.xa, s.x, s.rho
-        mono = ca.vertcat(*[_monomial(xa, e) for e in exps])
         dom = problem.domain
-        if problem.is_regulator:
-            bubble, kind = ca.SX(1.0), "none"
-        elif isinstance(dom, Ball):
-            xc = x - ca.DM(dom.center)
-            bubble, kind = dom.radius**2 - ca.dot(xc, xc), "ball"
-        else:
-            bubble = ca.SX(1.0)
-            for i in range(n):
-                bubble = bubble * (x[i] - dom.lower[i]) * (dom.upper[i] - x[i])
-            kind = "box"
-        chi = bubble * mono
         c = ca.SX.sym("c", len(exps))
-        V = ca.dot(c, chi) + (s.M if s.M is not None else 0)
+        V, chi, kind = _value_expression(problem, exps, c)
         dV = ca.gradient(V, x)
         Rinv = ca.DM(np.linalg.inv(problem.control_weight))
         G = s.g_phys @ Rinv @ s.g_phys.T
@@ -304,12 +333,7 @@ class GalerkinSolver(HJBSolver):
         policy_eval = ca.Function("galerkin_pe", [cm, rm, Km], [r0, ca.jacobian(r0, cm)])
         values = ca.Function("galerkin_V", [cm, rm], [Vq])
 
-        xs = ca.SX.sym("X", problem.n_aug)
-        Vx = ca.substitute(V, xa, xs) if p else ca.substitute(V, x, xs)
-        Hx = ca.hessian(Vx, xs)[0]
-        value_fns = {"V": ca.Function("V", [xs, rho, c], [Vx]),
-                     "dV": ca.Function("dV", [xs, rho, c], [ca.gradient(Vx, xs)]),
-                     "d2V": ca.Function("d2V", [xs, rho, c], [Hx])}
+        value_fns = _value_functions(problem, V, c)
         return _System(exps, kind, N, residual, policy_eval, values, value_fns,
                        node_all=node_all, nodes=Xq.T, weights=wq, omega_weights=wI, Psi=Psi)
 

@@ -93,6 +93,18 @@ class QuadraticValue(ValueFunction):
         return {"kind": "quadratic", "n": self.n,
                 "nodes": [{"phi": list(k), "P": P.tolist(), "c": float(c)} for k, (P, c) in self._nodes.items()]}
 
+    @classmethod
+    def from_dict(cls, d: dict, solve_node=None) -> "QuadraticValue":
+        """Rebuild from :meth:`to_dict`; φ off the saved nodes need ``solve_node``."""
+        nodes = {tuple(e["phi"]): (np.array(e["P"], float), float(e["c"])) for e in d["nodes"]}
+
+        def missing(phi):
+            if solve_node is None:
+                raise ValueError(f"φ = {list(phi)} is not among the saved Riccati nodes")
+            return solve_node(phi)
+
+        return cls(int(d["n"]), missing, nodes)
+
 
 @dataclass(frozen=True)
 class _NodeSolution:
