@@ -4,6 +4,7 @@
         [--param NAME=VALUE]... [--option NAME=VALUE]... [--seed N] [--out DIR]
     codesign evaluate PROBLEM --solver S --rho V1[,V2...] [--param ...] [--option ...] [--out DIR]
     codesign simulate RESULT_DIR [--samples N] [--seed N] [--dt DT] [--horizon T]
+    codesign compare PROBLEM [--solvers a,b,...] [--strategies nested,simultaneous] [--param ...] [--out DIR]
 
 Exit status: 0 on success, 1 when the run finished without success (the status is in
 result.json), 2 for bad input (message, no traceback), 3 for an internal error,
@@ -57,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dt", type=float, default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
     m.add_argument("--horizon", type=float, default=None, help="final time (default: see codesign.simulate)")
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
+    c.add_argument("problem", help="path to a problem file, or a name in problems/")
+    c.add_argument("--solvers", default=",".join(solvers), help=f"comma-separated (default {','.join(solvers)})")
+    c.add_argument("--strategies", default="nested,simultaneous", help="comma-separated (default both)")
+    c.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
+    c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    c.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-compare)")
+    c.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
@@ -115,11 +124,33 @@ def _simulate(args) -> int:
     return 0 if res.fraction_diverged == 0 else 1
 
 
+def _compare(args) -> int:
+    from .compare import STRATEGIES, compare
+
+    names = [v.strip() for v in args.solvers.split(",") if v.strip()]
+    strategies = [v.strip() for v in args.strategies.split(",") if v.strip()]
+    bad = [v for v in names if v not in SOLVERS]
+    if bad or not names:
+        raise UsageError(f"--solvers: unknown {', '.join(bad) or '(none given)'}; choose from {sorted(SOLVERS)}")
+    bad = [v for v in strategies if v not in STRATEGIES]
+    if bad or not strategies:
+        raise UsageError(f"--strategies: unknown {', '.join(bad) or '(none given)'}; choose from {list(STRATEGIES)}")
+    problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
+    out = args.out or Path("runs") / f"{problem.name}-compare"
+    rows = compare(problem, args.problem, out, solvers=names, strategies=strategies, params=params, seed=args.seed)
+    print((out / "comparison.md").read_text())
+    print(f"wrote {out / 'comparison.md'}, comparison.csv and comparison.png")
+    ran = [r for r in rows if r.status != "not applicable"]
+    return 0 if ran and all(r.status == "success" for r in ran) else 1
+
+
 def _run(args) -> int:
     from .outer import evaluate_design, solve_nested, solve_simultaneous
 
     if args.command == "simulate":
         return _simulate(args)
+    if args.command == "compare":
+        return _compare(args)
     problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
     solver, options = make_solver(args.solver, parse_assignments(args.option, "--option"), seed=args.seed)
     solver.check_applicable(problem)
@@ -143,18 +174,31 @@ def _run(args) -> int:
         ok = [r for r in results if r.success]
         result = min(ok, key=lambda r: r.fun) if ok else results[0]
 
-    record = result_record(result, problem_name=problem.name, params=params, options=options, seed=args.seed)
-    spec = Path(args.problem)
-    record["problem_spec"] = str(spec.resolve()) if spec.is_file() else args.problem
-    if len(results) > 1:
+    save_run(out, result, problem, params, options, args.seed, args.problem, args.solver,
+             evaluations=results if len(results) > 1 else None)
+    for r in results:
+        print(r.summary())
+    print(f"wrote {out / 'result.json'}")
+    if any(r.status == "interrupted" for r in results):
+        return 130
+    return 0 if all(r.success for r in results) else 1
+
+
+def save_run(out, result, problem, params, options, seed, spec, solver_name, evaluations=None) -> Path:
+    """Write a run's folder: result.json, solution.json (+ model.pt), rho.png and loss.png."""
+    out = Path(out)
+    record = result_record(result, problem_name=problem.name, params=params, options=options, seed=seed)
+    spec_path = Path(spec)
+    record["problem_spec"] = str(spec_path.resolve()) if spec_path.is_file() else spec
+    if evaluations:
         record["evaluations"] = [
-            {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in results
+            {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in evaluations
         ]
     write_json_atomic(out / "result.json", record)
     if result.solution is not None and result.solution.value_function is not None:
         vf = result.solution.value_function
         write_json_atomic(out / "solution.json", {
-            "problem": problem.name, "params": params, "solver": args.solver, "rho": result.rho.tolist(),
+            "problem": problem.name, "params": params, "solver": solver_name, "rho": result.rho.tolist(),
             "value_function": vf.to_dict(),
         })
         if hasattr(vf, "save"):
@@ -162,12 +206,7 @@ def _run(args) -> int:
     if any("epoch" in h for h in result.history):
         from .plots import plot_training_history
         plot_training_history(result.history, out, problem.rho_names)
-    for r in results:
-        print(r.summary())
-    print(f"wrote {out / 'result.json'}")
-    if any(r.status == "interrupted" for r in results):
-        return 130
-    return 0 if all(r.success for r in results) else 1
+    return out
 
 
 def _sigterm_as_interrupt(signum, frame):

@@ -1,0 +1,235 @@
+"""Every solver with every strategy on one problem: ``codesign compare``.
+
+Each applicable (solver, strategy) pair runs with its default options, its result
+folder is written as ``codesign solve`` would write it, its control law is simulated
+(:func:`codesign.simulate.simulate`), and its V at its own ρ* is set against a
+reference V at the same ρ* on a common grid: the problem's exact value where it has
+one, else the degree-10 Galerkin solution (n_aug ≤ 3), else none. A pair that does not
+apply is listed with the reason. The LQR on a nonlinear problem runs with
+``linearize=true`` and is labelled as the linearisation.
+
+Outputs in the comparison folder: ``comparison.md``, ``comparison.csv``,
+``comparison.json``, ``comparison.png`` and one folder per pair.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .errors import CodesignError
+from .io import write_json_atomic
+from .problem import Problem
+
+__all__ = ["compare", "ComparisonRow"]
+
+STRATEGIES = ("nested", "simultaneous")
+
+
+@dataclass
+class ComparisonRow:
+    solver: str
+    strategy: str
+    label: str
+    status: str
+    rho: Optional[list] = None
+    J: Optional[float] = None
+    J_sim: Optional[float] = None
+    J_sim_ci95: Optional[list] = None
+    wall_time_s: Optional[float] = None
+    inner_evaluations: Optional[int] = None
+    V_rel_diff: Optional[float] = None
+    note: str = ""
+
+
+def _reference(problem: Problem):
+    """(name, solve(ρ) → ValueFunction) of the reference V, or None."""
+    if problem.exact_value is not None:
+        def exact(rho):
+            class _Exact:
+                def value(self, X):
+                    return problem.evaluate("exact_value", X, rho)
+            return _Exact()
+        return "exact V", exact
+    if problem.n_aug <= 3:
+        from .hjb.galerkin import GalerkinSolver
+
+        g = GalerkinSolver(degree=10)
+        try:
+            g.check_applicable(problem)
+        except CodesignError:
+            return None
+
+        def galerkin(rho):
+            sol = g.solve(problem, rho)
+            return sol.value_function if sol.success else None
+        return "Galerkin degree 10", galerkin
+    return None
+
+
+def _grid(problem: Problem):
+    from .simulate import _rule
+
+    rule = _rule(problem, max_nodes=1000)
+    return rule if rule is not None else (problem.sample(np.random.default_rng(5), 4096), None)
+
+
+def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATEGIES, params=None, seed: int = 0,
+            simulate_samples: int = 2000, log=print) -> list[ComparisonRow]:
+    """Run every (solver, strategy) pair; write the tables and the figure into ``out``."""
+    from .cli import save_run
+    from .outer import solve_nested, solve_simultaneous
+    from .registry import SOLVERS, make_solver
+    from .simulate import simulate
+
+    out = Path(out)
+    solvers = list(solvers or SOLVERS)
+    params = params or {}
+    ref = _reference(problem)
+    Xg, _ = _grid(problem)
+    rows: list[ComparisonRow] = []
+    for name in solvers:
+        options = {}
+        label = name
+        if name == "lqr" and not problem.is_linear_quadratic:
+            options, label = {"linearize": "true"}, "lqr (linearisation)"
+        for strategy in strategies:
+            row = ComparisonRow(name, strategy, label, "not run")
+            rows.append(row)
+            try:
+                solver, opts = make_solver(name, options, seed=seed)
+                solver.check_applicable(problem)
+            except CodesignError as e:
+                row.status, row.note = "not applicable", str(e)
+                log(f"{label:>22} {strategy:<12} not applicable: {e}")
+                continue
+            run = solve_nested if strategy == "nested" else solve_simultaneous
+            t0 = time.perf_counter()
+            try:
+                res = run(problem, solver)
+            except CodesignError as e:
+                row.status, row.note = "failed", str(e)
+                log(f"{label:>22} {strategy:<12} failed: {e}")
+                continue
+            row.wall_time_s = time.perf_counter() - t0
+            row.status, row.rho, row.J = res.status, [float(v) for v in res.rho], _f(res.fun)
+            row.inner_evaluations = int(res.nfev)
+            folder = out / f"{name}-{strategy}"
+            save_run(folder, res, problem, params, opts, seed, spec, name)
+            sol = res.solution
+            if sol is not None and sol.value_function is not None and np.isfinite(res.fun):
+                try:
+                    sim = simulate(problem, res.rho, sol.value_function, J_predicted=res.fun,
+                                   samples=simulate_samples, seed=seed)
+                    row.J_sim, row.J_sim_ci95 = _f(sim.J_sim), [_f(v) for v in sim.J_sim_ci95]
+                    write_json_atomic(folder / "simulation.json", sim.to_dict())
+                except (CodesignError, ValueError, np.linalg.LinAlgError) as e:
+                    row.note = f"simulation failed: {e}"
+                row.V_rel_diff = _agreement(problem, ref, sol.value_function, res.rho, Xg)
+            if not res.success:
+                row.note = (row.note + "; " if row.note else "") + res.message
+            log(f"{label:>22} {strategy:<12} {row.status}: ρ = {np.round(res.rho, 5).tolist()}, J = {res.fun:.6g}, "
+                f"J_sim = {row.J_sim if row.J_sim is None else round(row.J_sim, 6)}, {row.wall_time_s:.1f} s")
+    write_tables(rows, out, problem, ref[0] if ref else None)
+    plot_comparison(rows, out / "comparison.png", problem)
+    return rows
+
+
+def _f(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _agreement(problem, ref, vf, rho, Xg) -> Optional[float]:
+    """Relative L² difference of V against the reference at the same ρ, on the grid (trajopt: its nodes)."""
+    from .hjb.trajopt import OpenLoopValue
+
+    if ref is None:
+        return None
+    rv = ref[1](np.asarray(rho, float))
+    if rv is None:
+        return None
+    X = vf.nodes if isinstance(vf, OpenLoopValue) else Xg
+    a, b = vf.value(X), rv.value(X)
+    return _f(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+
+def write_tables(rows, out, problem, reference_name) -> None:
+    out = Path(out)
+    head = ["solver", "strategy", "status", "rho*", "J*", "J_sim", "J_sim 95% interval", "wall time [s]",
+            "inner evaluations", f"V rel. L2 diff. vs {reference_name or 'reference'}", "note"]
+
+    def cells(r):
+        fmt = (lambda v, p=6: "" if v is None else f"{v:.{p}g}")
+        return [r.label, r.strategy, r.status, "" if r.rho is None else ", ".join(f"{v:.6g}" for v in r.rho),
+                fmt(r.J, 7), fmt(r.J_sim, 7),
+                "" if not r.J_sim_ci95 or None in r.J_sim_ci95 else f"[{r.J_sim_ci95[0]:.6g}, {r.J_sim_ci95[1]:.6g}]",
+                fmt(r.wall_time_s, 3), "" if r.inner_evaluations is None else str(r.inner_evaluations),
+                "" if r.V_rel_diff is None else f"{r.V_rel_diff:.2e}", r.note.replace("|", "/").replace("\n", " ")]
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(head)
+    for r in rows:
+        w.writerow(cells(r))
+    out.mkdir(parents=True, exist_ok=True)
+    _write_text(out / "comparison.csv", buf.getvalue())
+    md = [f"# {problem.name}: every solver with every strategy", "",
+          "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    md += ["| " + " | ".join(cells(r)) + " |" for r in rows]
+    md += ["", "J_sim: the control law run in closed loop (trajopt: its open-loop controls replayed), see "
+           "`codesign simulate`. Wall time includes the solve only."]
+    _write_text(out / "comparison.md", "\n".join(md) + "\n")
+    write_json_atomic(out / "comparison.json", {"problem": problem.name, "reference": reference_name,
+                                                "rows": [asdict(r) for r in rows]})
+
+
+def _write_text(path: Path, text: str) -> None:
+    import os
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def plot_comparison(rows, path, problem) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import _save
+
+    done = [r for r in rows if r.rho is not None and r.J is not None]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    labels = [f"{r.label}\n{r.strategy}" for r in done]
+    x = np.arange(len(done))
+    for i in range(problem.l):
+        a1.plot(x, [r.rho[i] for r in done], "o", label=problem.rho_names[i])
+    a1.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
+    a1.set_ylabel("optimal design ρ* (design units)")
+    a1.set_title("ρ* by solver and strategy", fontsize=9)
+    a1.legend(fontsize=7)
+    a1.grid(alpha=0.3)
+    a2.plot(x - 0.1, [r.J for r in done], "o", label="J* predicted by the solver")
+    js = [r.J_sim if r.J_sim is not None else np.nan for r in done]
+    err = np.array([[r.J_sim - r.J_sim_ci95[0], r.J_sim_ci95[1] - r.J_sim] if r.J_sim is not None and r.J_sim_ci95
+                    and None not in r.J_sim_ci95 else [np.nan, np.nan] for r in done]).T
+    a2.errorbar(x + 0.1, js, yerr=err if len(done) else None, fmt="s", capsize=3,
+                label="J simulated (95% interval)")
+    a2.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
+    a2.set_ylabel("co-design objective J (cost units)")
+    a2.set_title("predicted and realised J", fontsize=9)
+    a2.legend(fontsize=7)
+    a2.grid(alpha=0.3)
+    fig.suptitle(f"{problem.name}: nested and simultaneous strategies", fontsize=10)
+    path = Path(path)
+    _save(fig, path)
+    plt.close(fig)
+    return path
