@@ -60,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
     c.add_argument("problem", help="path to a problem file, or a name in problems/")
-    c.add_argument("--solvers", default=",".join(solvers), help=f"comma-separated (default {','.join(solvers)})")
+    everything = ",".join(SOLVERS)
+    c.add_argument("--solvers", default=everything, help=f"comma-separated (default {everything})")
     c.add_argument("--strategies", default="nested,simultaneous", help="comma-separated (default both)")
     c.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
     c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -141,7 +142,7 @@ def _compare(args) -> int:
     print((out / "comparison.md").read_text())
     print(f"wrote {out / 'comparison.md'}, comparison.csv and comparison.png")
     ran = [r for r in rows if r.status != "not applicable"]
-    return 0 if ran and all(r.status == "success" for r in ran) else 1
+    return 0 if ran and all(r.success for r in ran) else 1
 
 
 def _run(args) -> int:

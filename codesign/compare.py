@@ -39,6 +39,7 @@ class ComparisonRow:
     strategy: str
     label: str
     status: str
+    success: bool = False
     rho: Optional[list] = None
     J: Optional[float] = None
     J_sim: Optional[float] = None
@@ -120,6 +121,7 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
                 continue
             row.wall_time_s = time.perf_counter() - t0
             row.status, row.rho, row.J = res.status, [float(v) for v in res.rho], _f(res.fun)
+            row.success = bool(res.success)
             row.inner_evaluations = int(res.nfev)
             folder = out / f"{name}-{strategy}"
             save_run(folder, res, problem, params, opts, seed, spec, name)

@@ -120,6 +120,8 @@ def _open_loop(problem: Problem, rho, ol):
     def u(X, t, idx):
         if t <= t_grid[-1]:
             k = min(np.searchsorted(t_grid, t, side="right") - 1, len(t_grid) - 2)
+            if ol.piecewise_constant:  # held on each shooting step
+                return U[idx, k]
             a = (t - t_grid[k]) / (t_grid[k + 1] - t_grid[k])
             return (1 - a) * U[idx, k] + a * U[idx, k + 1]
         out = np.empty((len(X), problem.m))
@@ -438,7 +440,8 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
             X0 = np.repeat(X0, reps, axis=0)
             w0 = np.repeat(w0, reps) / reps
             U_rep = np.repeat(value_function.controls, reps, axis=0)
-            ol = OpenLoopValue(rho, X0, w0, np.repeat(value_function.values, reps), value_function.times, U_rep)
+            ol = OpenLoopValue(rho, X0, w0, np.repeat(value_function.values, reps), value_function.times, U_rep,
+                               value_function.piecewise_constant)
             base = _open_loop(problem, rho, ol)
         law = base
         tail_value = None

@@ -60,8 +60,7 @@ def test_evaluate_reports_J_and_integral(tmp_path):
 
 @pytest.mark.parametrize("args,fragment", [
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested"], "linearize=true"),
-    (["solve", "planar", "--solver", "trajopt", "--strategy", "nested", "--option", "intervals=0"], "intervals must"),
-    (["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested"], "exit-time problem"),
+    (["solve", "planar", "--solver", "trajopt", "--strategy", "nested", "--option", "intervals=-1"], "intervals must"),
     (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "device=cuda:0"], "no CUDA device"),
     (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "hidden=0,4"], "positive widths"),
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "foo=1"], "valid parameters: p"),

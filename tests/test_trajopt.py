@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-from codesign import SolverNotApplicableError
 from codesign.cli import main
 from codesign.hjb import GalerkinSolver, RiccatiSolver, TrajoptSolver
 from codesign.outer import solve_nested, solve_simultaneous
@@ -54,11 +53,47 @@ def test_linear_quadratic_open_loop_cost_is_the_riccati_cost(msd):
     np.testing.assert_allclose(ol.grad_integral_V, exact.grad_integral_V, rtol=1e-4)
 
 
-def test_exit_time_problems_are_refused(slqr5, tmp_path, capsys):
-    with pytest.raises(SolverNotApplicableError, match="exit-time"):
-        TrajoptSolver().check_applicable(slqr5)
-    code = main(["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested", "--out", str(tmp_path)])
-    assert code == 2 and "exit-time" in capsys.readouterr().err
+def _deterministic_lq_ball(d=2, R=2.0, gamma=1.0):
+    """ẋ = ρu in a ball, cost ‖x‖² + ‖u‖², boundary cost kR²: V = k‖x‖² (paths never exit)."""
+    from codesign import Ball, Problem
+
+    def k(r, be):
+        return (be.sqrt(gamma**2 + 4 * r[0] ** 2) - gamma) / (2 * r[0] ** 2)
+
+    return Problem(name="det_lq_ball", n=d, m=d, domain=Ball(dim=d, radius=R), drift=lambda x, r, be: be.zeros(d),
+                   input_matrix=lambda x, r, be: r[0] * be.eye(d), state_cost=lambda x, r, be: be.sum(x * x),
+                   terminal_cost=lambda x, r, be: k(r, be) * R**2, control_weight=np.eye(d).tolist(),
+                   discount=gamma, rho0=[1.0], rho_lower=[0.1], rho_upper=[5.0],
+                   exact_value=lambda x, r, be: k(r, be) * be.sum(x * x))
+
+
+#: RK4 shooting with 150 piecewise-constant controls on [0, 3]: measured 4e-6 relative.
+SHOOTING_RTOL = 1e-4
+
+
+def test_exit_time_shooting_matches_the_closed_form():
+    pb = _deterministic_lq_ball()
+    s = TrajoptSolver(nodes_per_dim=4)
+    sol = s.solve(pb, [1.3])
+    assert sol.success and "RK4" in sol.message
+    X = sol.value_function.nodes
+    np.testing.assert_allclose(sol.value_function.values, pb.evaluate("exact_value", X, [1.3]), rtol=SHOOTING_RTOL)
+    h = 1e-5
+    fd = (s.solve(pb, [1.3 + h]).integral_V - s.solve(pb, [1.3 - h]).integral_V) / (2 * h)
+    assert sol.grad_integral_V[0] == pytest.approx(fd, rel=1e-4)
+
+
+def test_stochastic_sample_average_gradient_matches_finite_differences():
+    """The open-loop sample average on the stochastic LQR (d = 2): L-BFGS to tol 1e-8, so 1e-3."""
+    from codesign.loading import load_problem
+
+    pb = load_problem("stochastic_lqr", {"d": "2", "R": "1"})[0]
+    s = TrajoptSolver(n_states=4, n_scenarios=3, intervals=60)
+    sol = s.solve(pb, [0.8])
+    assert sol.success and "Euler–Maruyama" in sol.message and sol.info["n_scenarios"] == 3
+    h = 1e-4
+    fd = (s.solve(pb, [0.8 + h]).integral_V - s.solve(pb, [0.8 - h]).integral_V) / (2 * h)
+    assert sol.grad_integral_V[0] == pytest.approx(fd, rel=1e-3)
 
 
 def test_cli_writes_the_open_loop_solution(tmp_path):

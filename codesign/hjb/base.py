@@ -147,7 +147,8 @@ class SimultaneousNLP:
     Attributes
     ----------
     rho, z
-        CasADi SX symbols; ``rho`` is the problem's ``symbolic.rho``.
+        CasADi symbols: SX with ``rho`` the problem's ``symbolic.rho``, or MX (then J_p
+        is applied to ``rho`` through its compiled function).
     constraints
         h(ρ, z), SX column.
     integral_V

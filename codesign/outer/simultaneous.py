@@ -45,7 +45,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     form = solver.simultaneous_formulation(problem, rho0)
     if form is None:
         raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
-    Jp = problem.symbolic.Jp
+    Jp = problem.symbolic.functions["design_cost"](form.rho) if isinstance(form.rho, ca.MX) else problem.symbolic.Jp
     w = ca.vertcat(form.rho, form.z)
     nz = form.z.shape[0]
     lbx = np.concatenate([problem.rho_lower, form.z_lower if form.z_lower is not None else -np.inf * np.ones(nz)])
