@@ -3,10 +3,9 @@
 Planar problem, nested strategy. The reference is the converged open-loop optimum (the
 largest setting, which for a deterministic problem is the optimal feedback cost); the
 Galerkin degree-10 solve is timed in the same run as the baseline for the ratios.
-A stochastic variant (planar with additive noise σ = 0.2 and discount γ = 0.5) shows the
-open-loop weakness the paper points out: the sample-average V_ol against the cost that
-its controls realise under fresh noise (``codesign.simulate``), and against the closed
-loop of the Galerkin feedback of the same problem.
+The stochastic LQR (d = 5, R = 2) shows the open-loop weakness the paper points out:
+the sample-average V_ol over S noise scenarios per initial state against the cost its
+controls realise under fresh noise (``codesign.simulate``), against the exact optimum.
 """
 
 from __future__ import annotations
@@ -19,19 +18,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine, median_time, write  # noqa: E402
 
-from codesign import Box, Problem  # noqa: E402
-from codesign.hjb import GalerkinSolver, TrajoptSolver  # noqa: E402
+from codesign.hjb import GalerkinSolver, RiccatiSolver, TrajoptSolver  # noqa: E402
 from codesign.loading import load_problem  # noqa: E402
 from codesign.outer import solve_nested  # noqa: E402
 from codesign.simulate import simulate  # noqa: E402
-
-
-def noisy_planar(sigma=0.2, gamma=0.5) -> Problem:
-    base = load_problem("planar")[0]
-    return Problem(name="planar_noisy", n=2, m=1, domain=Box((-1.0, -1.0), (1.0, 1.0)), drift=base.drift,
-                   input_matrix=base.input_matrix, state_cost=base.state_cost, control_weight=[[1.0]],
-                   diffusion=lambda x, rho, be: be.matrix([[sigma, 0.0], [0.0, sigma]]), discount=gamma,
-                   rho0=[1.0], rho_lower=[0.1], rho_upper=[10.0], design_cost=base.design_cost, w_p=1.0, w_c=4.0)
 
 
 def main():
@@ -56,25 +46,32 @@ def main():
               f"nested, in the same run: ρ* = {g10.rho[0]:.5f}, J* = {g10.fun:.5f}, {base_t:.2f} s (median of 3).")
 
     # stochastic: the sample-average open-loop value against what its controls realise
-    nz = noisy_planar()
+    sl = load_problem("stochastic_lqr")[0]
+    rho = [0.97324755131957]
+    exact = RiccatiSolver().solve(sl, rho)
     srows = []
     for S in (1, 4, 16):
-        sol = TrajoptSolver(n_states=16, n_scenarios=S, horizon=8.0, intervals=80, grading=0.0).solve(nz, [2.0])
-        sim = simulate(nz, [2.0], sol.value_function, J_predicted=sol.J, samples=4000, seed=1, dt=1e-3)
+        t0 = time.perf_counter()
+        sol = TrajoptSolver(n_states=16, n_scenarios=S).solve(sl, rho)
+        t = time.perf_counter() - t0
+        sim = simulate(sl, rho, sol.value_function, J_predicted=sol.J, samples=4000, seed=1)
         srows.append({"scenarios": S, "J_open_loop_predicted": sol.J, "J_open_loop_realised": sim.J_sim,
-                      "ci95": list(sim.J_sim_ci95)})
+                      "ci95": list(sim.J_sim_ci95), "wall_s": t})
         print(srows[-1], flush=True)
-    g = GalerkinSolver(degree=8).solve(nz, [2.0])
-    gsim = simulate(nz, [2.0], g.value_function, J_predicted=g.J, samples=4000, seed=1, dt=1e-3)
-    md += ["", f"Stochastic planar (σ = 0.2, γ = 0.5) at ρ = 2, 16 initial states, Euler–Maruyama dt = T/80:", "",
-           "| noise scenarios | J predicted by the open-loop NLP | J realised by its controls (95% interval) |",
-           "|---|---|---|"]
+    t0 = time.perf_counter()
+    co = solve_nested(sl, TrajoptSolver())
+    tco = time.perf_counter() - t0
+    md += ["", f"Stochastic LQR (d = 5, R = 2) at ρ* = {rho[0]:.6f}, 16 initial states, 150 Euler–Maruyama steps "
+           f"on [0, 3]; exact J = {exact.J:.5f}:", "",
+           "| noise scenarios S | J predicted by the open-loop NLP | J realised by its controls (95% interval, 4000 "
+           "paths) | wall [s] |", "|---|---|---|---|"]
     md += [f"| {r['scenarios']} | {r['J_open_loop_predicted']:.4f} | {r['J_open_loop_realised']:.4f} "
-           f"[{r['ci95'][0]:.4f}, {r['ci95'][1]:.4f}] |" for r in srows]
-    md.append(f"\nThe Galerkin (degree 8) feedback of the same problem: predicted {g.J:.4f}, realised "
-              f"{gsim.J_sim:.4f} [{gsim.J_sim_ci95[0]:.4f}, {gsim.J_sim_ci95[1]:.4f}] (4000 paths from ω).")
+           f"[{r['ci95'][0]:.4f}, {r['ci95'][1]:.4f}] | {r['wall_s']:.1f} |" for r in srows]
+    md.append(f"\nOpen-loop co-design (nested, default options: 16 states × 8 scenarios): ρ* = {co.rho[0]:.4f} "
+              f"(exact {rho[0]:.4f}), J = {co.fun:.4f}, {tco:.0f} s, status {co.status}.")
     write("trajopt_tradeoff", {"machine": machine(), "galerkin10_s": base_t, "rows": rows, "stochastic": srows,
-                               "galerkin_feedback": {"J": g.J, "J_sim": gsim.J_sim, "ci95": list(gsim.J_sim_ci95)}},
+                               "exact_J": exact.J, "open_loop_codesign": {"rho": co.rho.tolist(), "J": co.fun,
+                                                                           "wall_s": tco, "status": co.status}},
           "\n".join(md) + "\n")
 
 

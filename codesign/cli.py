@@ -5,6 +5,7 @@
     codesign evaluate PROBLEM --solver S --rho V1[,V2...] [--param ...] [--option ...] [--out DIR]
     codesign simulate RESULT_DIR [--samples N] [--seed N] [--dt DT] [--horizon T]
     codesign compare PROBLEM [--solvers a,b,...] [--strategies nested,simultaneous] [--param ...] [--out DIR]
+    codesign sweep PROBLEM --seeds N [--workers W] [--executor process|dask] [--option ...] [--out DIR]
 
 Exit status: 0 on success, 1 when the run finished without success (the status is in
 result.json), 2 for bad input (message, no traceback), 3 for an internal error,
@@ -67,6 +68,21 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     c.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-compare)")
     c.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    w = sub.add_parser("sweep", help="repeat a run over seeds in parallel; summary table and ±1 std figures")
+    w.add_argument("problem", help="path to a problem file, or a name in problems/")
+    w.add_argument("--seeds", type=int, required=True, help="number of seeds (runs seeds 0 … N−1)")
+    w.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    w.add_argument("--workers", type=int, default=2, help="parallel runs (default 2); each gets cores/workers threads")
+    w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask")
+    w.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (default: a LocalCluster)")
+    w.add_argument("--solver", default="pinn", choices=sorted(SOLVERS), help="inner solver (default pinn)")
+    w.add_argument("--strategy", default="simultaneous", choices=["nested", "simultaneous"])
+    w.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
+    w.add_argument("--option", action="append", default=[], metavar="NAME=VALUE", help="solver setting")
+    w.add_argument("--no-simulate", action="store_true", help="skip the closed-loop simulation of each seed")
+    w.add_argument("--samples", type=int, default=2000, help="simulation paths for stochastic problems")
+    w.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY-sweep)")
+    w.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
@@ -125,6 +141,25 @@ def _simulate(args) -> int:
     return 0 if res.fraction_diverged == 0 else 1
 
 
+def _sweep(args) -> int:
+    from .sweep import FINISHED, sweep
+
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")
+    params = parse_assignments(args.param, "--param")
+    options = parse_assignments(args.option, "--option")
+    problem, _ = load_problem(args.problem, params)
+    make_solver(args.solver, options)  # check the options before starting workers
+    out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{args.strategy}-sweep"
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    rows = sweep(args.problem, seeds, out, solver=args.solver, strategy=args.strategy, options=options,
+                 params=params, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
+                 simulate=not args.no_simulate, samples=args.samples)
+    print((out / "summary.md").read_text())
+    print(f"wrote {out / 'summary.md'}, summary.csv, rho_band.png and loss_band.png")
+    return 0 if all(r["status"] in FINISHED for r in rows) else 1
+
+
 def _compare(args) -> int:
     from .compare import STRATEGIES, compare
 
@@ -152,6 +187,8 @@ def _run(args) -> int:
         return _simulate(args)
     if args.command == "compare":
         return _compare(args)
+    if args.command == "sweep":
+        return _sweep(args)
     problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
     solver, options = make_solver(args.solver, parse_assignments(args.option, "--option"), seed=args.seed)
     solver.check_applicable(problem)

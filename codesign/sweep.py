@@ -1,0 +1,357 @@
+"""Repeated experiments over seeds: ``codesign sweep``.
+
+Each seed runs as ``codesign solve`` would, in its own folder ``OUT/seed-K/`` (result,
+solution, model, checkpoint), and its control law is then simulated
+(``simulation.json``). The sweep writes ``summary.md``, ``summary.csv`` and
+``summary.json`` (mean and standard deviation of the final ρ, J and simulated J) and
+two figures with ±1 std bands, ``rho_band.png`` and ``loss_band.png``.
+
+Executors:
+
+* ``process`` (default): a local process pool of ``workers`` processes, each given
+  ``cores // workers`` torch threads so that parallel runs do not fight over cores.
+* ``dask``: a Dask distributed cluster (``pip install -e ".[dask]"``): a
+  ``LocalCluster`` by default, or an existing scheduler given by its address.
+
+Sweeps are resumable: a seed whose folder holds a finished result (and simulation) is
+skipped; an interrupted seed continues from its checkpoint (PINN runs). Ctrl-C or
+SIGTERM asks every running seed to checkpoint and stop, then writes the summary of the
+finished seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UsageError
+from .io import read_json, write_json_atomic
+
+__all__ = ["SweepJob", "run_seed", "sweep", "summarize"]
+
+FINISHED = ("success", "acceptable")
+
+
+@dataclass(frozen=True)
+class SweepJob:
+    """One seed of a sweep; plain data so that it travels to any worker."""
+
+    spec: str
+    params: dict
+    solver: str
+    strategy: str
+    options: dict
+    seed: int
+    out: str
+    threads: int = 1
+    simulate: bool = True
+    samples: int = 2000
+    extra: dict = field(default_factory=dict)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _worker_init():
+    # Own process group: a terminal's Ctrl-C reaches only the parent, which forwards one
+    # SIGTERM to each worker. A worker turns SIGTERM into KeyboardInterrupt, which a PINN
+    # run answers by finishing its epoch, checkpointing and returning a partial result.
+    os.setpgrp()
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _done(folder: Path, want_sim: bool) -> dict | None:
+    try:
+        rec = read_json(folder / "result.json")
+    except (OSError, ValueError):
+        return None
+    if rec.get("status") not in FINISHED:
+        return None
+    sim = None
+    if want_sim:
+        try:
+            sim = read_json(folder / "simulation.json")
+        except (OSError, ValueError):
+            return None
+    return _row(rec, sim, skipped=True)
+
+
+def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
+    return {"seed": rec.get("seed"), "status": rec.get("status"), "rho": rec.get("rho"), "J": rec.get("J"),
+            "J_sim": None if sim is None else sim.get("J_sim"),
+            "J_sim_ci95": None if sim is None else sim.get("J_sim_ci95"),
+            "wall_time_s": rec.get("wall_time_s"), "skipped": skipped,
+            "history": rec.get("history", [])}
+
+
+def run_seed(job: SweepJob) -> dict:
+    """Run (or resume, or skip) one seed; returns its summary row."""
+    from .cli import CHECKPOINT, resumable, save_run
+    from .loading import load_problem
+    from .outer import solve_nested, solve_simultaneous
+    from .registry import make_solver
+
+    folder = Path(job.out)
+    done = _done(folder, job.simulate)
+    if done is not None:
+        return done
+    import torch
+
+    torch.set_num_threads(max(1, int(job.threads)))
+    problem, params = load_problem(job.spec, {k: str(v) for k, v in job.params.items()})
+    opts = dict(job.options)
+    solver, typed = make_solver(job.solver, opts, seed=job.seed)
+    if "threads" in typed and "threads" not in opts:
+        solver, typed = make_solver(job.solver, {**opts, "threads": str(job.threads)}, seed=job.seed)
+    solver.check_applicable(problem)
+    run = solve_nested if job.strategy == "nested" else solve_simultaneous
+    kwargs = {"checkpoint": folder / CHECKPOINT[job.strategy], "resume": True} \
+        if resumable(solver, job.strategy) else {}
+    try:
+        result = run(problem, solver, **kwargs)
+    except KeyboardInterrupt:
+        return {"seed": job.seed, "status": "interrupted", "rho": None, "J": None, "J_sim": None,
+                "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
+    save_run(folder, result, problem, params, typed, job.seed, job.spec, job.solver)
+    rec = read_json(folder / "result.json")
+    sim = None
+    if job.simulate and result.status in FINISHED and result.solution is not None \
+            and result.solution.value_function is not None:
+        from .simulate import simulate
+
+        res = simulate(problem, result.rho, result.solution.value_function, J_predicted=result.fun,
+                       samples=job.samples, seed=job.seed)
+        sim = res.to_dict()
+        write_json_atomic(folder / "simulation.json", sim)
+    return _row(rec, sim)
+
+
+def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simultaneous", options=None,
+          params=None, workers: int = 2, executor: str = "process", scheduler: str | None = None,
+          simulate: bool = True, samples: int = 2000, log=print) -> list[dict]:
+    """Run ``seeds`` in parallel, resumably; write the summary and the band figures into ``out``."""
+    from .loading import load_problem
+
+    out = Path(out)
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise UsageError("sweep: no seeds given (--seeds N runs seeds 0 … N−1)")
+    if workers < 1:
+        raise UsageError(f"sweep: --workers must be ≥ 1, got {workers}")
+    problem, params = load_problem(spec, {k: str(v) for k, v in (params or {}).items()})
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    jobs = [SweepJob(spec, params, solver, strategy, dict(options or {}), s, str(out / f"seed-{s}"), threads,
+                     simulate, samples) for s in seeds]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if executor == "process":
+        rows, interrupted = _run_processes(jobs, workers, log)
+    elif executor == "dask":
+        rows, interrupted = _run_dask(jobs, workers, scheduler, log)
+    else:
+        raise UsageError(f"sweep: --executor must be process or dask, got {executor!r}")
+    rows.sort(key=lambda r: r["seed"])
+    summarize(rows, out, problem, {"solver": solver, "strategy": strategy, "options": options or {},
+                                   "params": params, "workers": workers, "executor": executor,
+                                   "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted})
+    if interrupted:
+        raise KeyboardInterrupt
+    return rows
+
+
+def _run_processes(jobs, workers, log):
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    rows, interrupted = [], False
+    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked torch or CasADi state
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    futures = {ex.submit(run_seed, j): j for j in jobs}
+    try:
+        for fut in cf.as_completed(futures):
+            rows.append(_collect(fut, futures[fut], log))
+    except KeyboardInterrupt:
+        interrupted = True
+        log("sweep: interrupted; asking the running seeds to checkpoint and stop", flush=True)
+        for f in futures:
+            f.cancel()
+        for p in list(getattr(ex, "_processes", {}).values()):
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
+                pass
+        done, _ = cf.wait([f for f in futures if not f.cancelled()], timeout=600)
+        seen = {r["seed"] for r in rows}
+        for f in done:
+            if futures[f].seed not in seen:
+                rows.append(_collect(f, futures[f], log))
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+    return rows, interrupted
+
+
+def _run_dask(jobs, workers, scheduler, log):
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise UsageError("sweep --executor dask needs Dask: pip install -e \".[dask]\"") from None
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    rows, interrupted = [], False
+    try:
+        futures = {client.submit(run_seed, j, pure=False): j for j in jobs}
+        by_key = {f.key: j for f, j in futures.items()}
+        try:
+            for fut in as_completed(list(futures)):
+                rows.append(_collect(fut, by_key[fut.key], log))
+        except KeyboardInterrupt:
+            interrupted = True
+            client.cancel(list(futures))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return rows, interrupted
+
+
+def _collect(fut, job, log) -> dict:
+    try:
+        row = fut.result()
+    except Exception as e:  # a failed seed is reported, not fatal to the sweep
+        row = {"seed": job.seed, "status": "failed", "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
+               "wall_time_s": None, "skipped": False, "history": [], "error": f"{type(e).__name__}: {e}"}
+    what = "skipped (finished earlier)" if row.get("skipped") else row["status"]
+    log(f"seed {row['seed']}: {what}, ρ = {row['rho']}, J = {row['J']}, J_sim = {row['J_sim']}", flush=True)
+    return row
+
+
+def _stats(values):
+    v = np.array([x for x in values if x is not None and np.all(np.isfinite(x))], dtype=float)
+    if not len(v):
+        return None, None, 0
+    return v.mean(axis=0), (v.std(axis=0, ddof=1) if len(v) > 1 else np.zeros_like(v[0])), len(v)
+
+
+def summarize(rows, out, problem, meta) -> dict:
+    """Write summary.{md,csv,json} and the ±1 std band figures."""
+    out = Path(out)
+    ok = [r for r in rows if r["status"] in FINISHED]
+    rho_m, rho_s, n_ok = _stats([r["rho"] for r in ok])
+    J_m, J_s, _ = _stats([r["J"] for r in ok])
+    S_m, S_s, n_sim = _stats([r["J_sim"] for r in ok])
+    names = list(problem.rho_names)
+    summary = {"problem": problem.name, **meta, "seeds": [r["seed"] for r in rows], "finished": n_ok,
+               "rho_mean": None if rho_m is None else np.atleast_1d(rho_m).tolist(),
+               "rho_std": None if rho_s is None else np.atleast_1d(rho_s).tolist(),
+               "J_mean": None if J_m is None else float(J_m), "J_std": None if J_s is None else float(J_s),
+               "J_sim_mean": None if S_m is None else float(S_m), "J_sim_std": None if S_s is None else float(S_s),
+               "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]}
+    write_json_atomic(out / "summary.json", summary)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["seed", "status", *names, "J", "J_sim", "J_sim_ci95_low", "J_sim_ci95_high", "wall_time_s"])
+    for r in rows:
+        ci = r.get("J_sim_ci95") or [None, None]
+        w.writerow([r["seed"], r["status"], *(r["rho"] or [None] * len(names)), r["J"], r["J_sim"], ci[0], ci[1],
+                    r["wall_time_s"]])
+    _atomic_text(out / "summary.csv", buf.getvalue())
+
+    def pm(m, s, p=5):
+        return "–" if m is None else f"{m:.{p}g} ± {s:.2g}"
+
+    md = [f"# sweep: {problem.name}, {meta['solver']} / {meta['strategy']}, {len(rows)} seeds "
+          f"({n_ok} finished)", "", "| quantity | mean ± std |", "|---|---|"]
+    for i, name in enumerate(names):
+        md.append(f"| {name} | {pm(None if rho_m is None else np.atleast_1d(rho_m)[i], None if rho_s is None else np.atleast_1d(rho_s)[i])} |")
+    md += [f"| J | {pm(J_m, J_s)} |", f"| J simulated ({n_sim} seeds) | {pm(S_m, S_s)} |", "",
+           "| seed | status | " + " | ".join(names) + " | J | J simulated | wall time [s] |",
+           "|---|---|" + "---|" * len(names) + "---|---|---|"]
+    for r in rows:
+        rho = r["rho"] or [None] * len(names)
+        md.append(f"| {r['seed']} | {r['status']} | " + " | ".join("–" if v is None else f"{v:.5f}" for v in rho)
+                  + f" | {_fmt(r['J'])} | {_fmt(r['J_sim'])} | {_fmt(r['wall_time_s'], 3)} |")
+    _atomic_text(out / "summary.md", "\n".join(md) + "\n")
+    plot_bands(ok, out, names)
+    return summary
+
+
+def _fmt(v, p=6):
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{p}g}"
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _aligned(rows, key):
+    """(x, values (seeds, points)) on the epochs that every seed's history shares."""
+    series = []
+    for r in rows:
+        h = [e for e in r.get("history", []) if e.get(key) is not None]
+        if not h:
+            continue
+        x = [e.get("epoch", i) for i, e in enumerate(h)]
+        series.append(dict(zip(x, [e[key] for e in h])))
+    if not series:
+        return None, None
+    common = sorted(set.intersection(*[set(s) for s in series]))
+    return np.array(common), np.array([[s[c] for c in common] for s in series], dtype=float)
+
+
+def plot_bands(rows, out, names) -> list[Path]:
+    """ρ and L_PINN against epochs: the mean over seeds with a ±1 std band (paper Figs. 2 and 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import _save
+
+    out = Path(out)
+    paths = []
+    x, rho = _aligned(rows, "rho")
+    if x is not None and len(x):
+        epoch_axis = any("epoch" in e for r in rows for e in r.get("history", []))
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        rho = rho.reshape(rho.shape[0], rho.shape[1], -1)
+        for i in range(rho.shape[2]):
+            m, s = rho[:, :, i].mean(0), rho[:, :, i].std(0, ddof=1) if len(rho) > 1 else 0 * rho[0, :, i]
+            ax.plot(x, m, label=f"{names[i] if i < len(names) else f'rho{i + 1}'}: mean of {len(rho)} seeds")
+            ax.fill_between(x, m - s, m + s, alpha=0.3, label="± 1 std")
+        ax.set_xlabel("epoch" if epoch_axis else "inner solve")
+        ax.set_ylabel("design parameter ρ (design units)")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        _save(fig, out / "rho_band.png")
+        plt.close(fig)
+        paths.append(out / "rho_band.png")
+    x, loss = _aligned(rows, "L_PINN")
+    if x is not None and len(x):
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        lg = np.log10(np.maximum(loss, 1e-300))
+        m, s = lg.mean(0), lg.std(0, ddof=1) if len(lg) > 1 else 0 * lg[0]
+        ax.semilogy(x, 10**m, label=f"L_PINN: geometric mean of {len(lg)} seeds")
+        ax.fill_between(x, 10 ** (m - s), 10 ** (m + s), alpha=0.3, label="± 1 std (of log10)")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("L_PINN (mean squared residual)")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+        _save(fig, out / "loss_band.png")
+        plt.close(fig)
+        paths.append(out / "loss_band.png")
+    return paths
