@@ -191,8 +191,9 @@ class PINNSolver(HJBSolver):
         Epochs of θ training before the first ρ step, so that ρ does not follow the
         gradient of an untrained network.
     rho_max_step
-        Each ρ step is clipped to rho_max_step times the exploration width σ_n, so that
-        ρ cannot outrun the network's training window (0: no clipping). Without it, on
+        Each ρ step is clipped to rho_max_step · N_up times the exploration width σ_n (a
+        speed limit per epoch of training), so that ρ cannot outrun the network's
+        training window (0: no clipping). Without it, on
         the stochastic LQR with d = 10, ρ ran from 1 to 2.2 in 1000 epochs, the network
         lost track (L_HJB rose from 9e-3 to 2) and ρ stalled at 2.35 instead of 3.09;
         with 0.002 it reached 3.0859.
@@ -675,7 +676,7 @@ class _Trainer:
         with torch.no_grad():
             if s.rho_max_step > 0:
                 width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
-                cap = s.rho_max_step * width
+                cap = s.rho_max_step * width * s.rho_update_every  # a speed limit per epoch of training
                 self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()

@@ -1,0 +1,99 @@
+"""The experiment of the paper's §IV-A: exploration noise on/off × N_up = 1 / 500, ten seeds each.
+
+Planar problem, PINN Algorithm 1 with the default options except the two factors.
+Each configuration is a resumable ``codesign sweep`` (rerunning the script skips the
+finished seeds). Writes benchmarks/results/paper_iv_a/{table.md, rho_bands.png,
+loss_bands.png} and one sweep folder per configuration.
+
+    python benchmarks/paper_iv_a.py [--seeds 10] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine  # noqa: E402
+
+from codesign.io import write_json_atomic  # noqa: E402
+from codesign.sweep import _aligned, sweep  # noqa: E402
+
+CONFIGS = {
+    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": "1"},
+    "no noise, N_up = 1": {"noise": "none", "rho_update_every": "1"},
+    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": "500"},
+    "no noise, N_up = 500": {"noise": "none", "rho_update_every": "500"},
+}
+GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
+
+
+def main(seeds=10, workers=2):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from codesign.plots import _save
+
+    out = RESULTS / "paper_iv_a"
+    results = {}
+    for label, opts in CONFIGS.items():
+        folder = out / label.replace(" ", "").replace(",", "_").replace("=", "")
+        rows = sweep("planar", range(seeds), folder, options=opts, workers=workers)
+        results[label] = rows
+    md = ["| configuration | seeds finished | ρ final (mean ± std) | J (mean ± std) | J simulated (mean ± std) |",
+          "|---|---|---|---|---|"]
+    summary = {}
+    fig_r, ax_r = plt.subplots(figsize=(7, 4))
+    fig_l, ax_l = plt.subplots(figsize=(7, 4))
+    for i, (label, rows) in enumerate(results.items()):
+        ok = [r for r in rows if r["status"] in ("success", "acceptable")]
+        rho = np.array([r["rho"][0] for r in ok])
+        J = np.array([r["J"] for r in ok])
+        Js = np.array([r["J_sim"] for r in ok if r["J_sim"] is not None])
+        sd = (lambda v: v.std(ddof=1) if len(v) > 1 else 0.0)
+        md.append(f"| {label} | {len(ok)}/{len(rows)} | {rho.mean():.4f} ± {sd(rho):.4f} | {J.mean():.4f} ± "
+                  f"{sd(J):.4f} | {Js.mean():.4f} ± {sd(Js):.4f} |")
+        summary[label] = {"rho": rho.tolist(), "J": J.tolist(), "J_sim": Js.tolist()}
+        x, R = _aligned(ok, "rho")
+        R = R.reshape(len(R), -1)
+        m, s = R.mean(0), R.std(0, ddof=1)
+        ax_r.plot(x, m, color=f"C{i}", label=label)
+        ax_r.fill_between(x, m - s, m + s, color=f"C{i}", alpha=0.25)
+        x, L = _aligned(ok, "L_PINN")
+        lg = np.log10(L)
+        ax_l.semilogy(x, 10 ** lg.mean(0), color=f"C{i}", label=label)
+        ax_l.fill_between(x, 10 ** (lg.mean(0) - lg.std(0, ddof=1)), 10 ** (lg.mean(0) + lg.std(0, ddof=1)),
+                          color=f"C{i}", alpha=0.25)
+    ax_r.axhline(GALERKIN_10, color="k", ls="--", lw=0.8, label="ρ* (Galerkin degree 10)")
+    ax_r.set_xlabel("epoch")
+    ax_r.set_ylabel("design parameter ρ")
+    ax_r.set_title(f"planar, Algorithm 1: mean ± std over {seeds} seeds", fontsize=9)
+    ax_r.legend(fontsize=8)
+    ax_r.grid(alpha=0.3)
+    ax_l.set_xlabel("epoch")
+    ax_l.set_ylabel("L_PINN (mean squared residual)")
+    ax_l.set_title(f"planar, Algorithm 1: geometric mean ± std of log10 over {seeds} seeds", fontsize=9)
+    ax_l.legend(fontsize=8)
+    ax_l.grid(alpha=0.3, which="both")
+    _save(fig_r, out / "rho_bands.png")
+    _save(fig_l, out / "loss_bands.png")
+    md.append(f"\nρ* (Galerkin degree 10) = {GALERKIN_10}. Command: `python benchmarks/paper_iv_a.py --seeds {seeds} "
+              f"--workers {workers}`.")
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    write_json_atomic(out / "table.json", {"machine": machine(), "seeds": seeds, "configs": CONFIGS,
+                                           "results": summary})
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args()
+    main(a.seeds, a.workers)
