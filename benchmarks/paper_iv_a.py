@@ -33,10 +33,7 @@ GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
 
 
 def main(seeds=10, workers=2):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from codesign.plots import _save
 
@@ -49,8 +46,10 @@ def main(seeds=10, workers=2):
     md = ["| configuration | seeds finished | ρ final (mean ± std) | J (mean ± std) | J simulated (mean ± std) |",
           "|---|---|---|---|---|"]
     summary = {}
-    fig_r, ax_r = plt.subplots(figsize=(7, 4))
-    fig_l, ax_l = plt.subplots(figsize=(7, 4))
+    fig_r = Figure(figsize=(7, 4))
+    ax_r = fig_r.subplots()
+    fig_l = Figure(figsize=(7, 4))
+    ax_l = fig_l.subplots()
     for i, (label, rows) in enumerate(results.items()):
         ok = [r for r in rows if r["status"] in ("success", "acceptable")]
         rho = np.array([r["rho"][0] for r in ok])

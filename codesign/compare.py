@@ -200,16 +200,15 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def plot_comparison(rows, path, problem) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_comparison(rows, path, problem):
+    """ρ* and J (predicted, simulated) by pair; saved to ``path`` when given; returns the Figure."""
+    from matplotlib.figure import Figure
 
     from .plots import _save
 
     done = [r for r in rows if r.rho is not None and r.J is not None]
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig = Figure(figsize=(10, 3.8))
+    (a1, a2) = fig.subplots(1, 2)
     labels = [f"{r.label}\n{r.strategy}" for r in done]
     x = np.arange(len(done))
     for i in range(problem.l):
@@ -231,7 +230,6 @@ def plot_comparison(rows, path, problem) -> Path:
     a2.legend(fontsize=7)
     a2.grid(alpha=0.3)
     fig.suptitle(f"{problem.name}: nested and simultaneous strategies", fontsize=10)
-    path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    if path is not None:
+        _save(fig, Path(path))
+    return fig

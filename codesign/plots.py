@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_training_history"]
+__all__ = ["plot_training_history", "plot_value", "plot_history"]
 
 
 def _save(fig, path: Path):
@@ -21,10 +21,7 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
 
     Writes ``rho.png`` and ``loss.png`` into ``out_dir``; returns their paths.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = [h for h in history if "epoch" in h]
     if not rows:
@@ -33,7 +30,8 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     ep = np.array([h["epoch"] for h in rows])
     rho = np.array([h["rho"] for h in rows], dtype=float)
     paths = []
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     for i in range(rho.shape[1]):
         ax.plot(ep, rho[:, i], label=rho_names[i] if i < len(rho_names) else f"rho{i + 1}")
     if rho_reference is not None:
@@ -44,9 +42,9 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     ax.legend()
     ax.grid(alpha=0.3)
     _save(fig, out_dir / "rho.png")
-    plt.close(fig)
     paths.append(out_dir / "rho.png")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     for key, label in (("L_PINN", "L_PINN"), ("L_HJB", "L_HJB"), ("L_bdry", "L_bdry")):
         vals = np.array([h.get(key, np.nan) if h.get(key) is not None else np.nan for h in rows], dtype=float)
         if not np.any(vals > 0):  # e.g. L_bdry when the boundary condition is built into V̂
@@ -57,6 +55,53 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     _save(fig, out_dir / "loss.png")
-    plt.close(fig)
     paths.append(out_dir / "loss.png")
     return paths
+
+
+def plot_value(problem, rho, value_function, n_grid: int = 61, title: str | None = None):
+    """Contours of V̂(ρ, ·) in the (x1, x2) plane (other states 0, φ at its mid-point); returns the Figure."""
+    from matplotlib.figure import Figure
+
+    from .domains import Box
+
+    dom = problem.domain
+    lo = np.asarray(dom.lower) if isinstance(dom, Box) else np.asarray(dom.center) - dom.radius
+    hi = np.asarray(dom.upper) if isinstance(dom, Box) else np.asarray(dom.center) + dom.radius
+    g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], n_grid), np.linspace(lo[1], hi[1], n_grid))
+    X = np.zeros((g1.size, problem.n_aug))
+    X[:, 0], X[:, 1] = g1.ravel(), g2.ravel()
+    if problem.p:
+        X[:, problem.n:] = [0.5 * (u.low + u.high) for u in problem.uncertain]
+    V = value_function.value(X).reshape(g1.shape)
+    if not isinstance(dom, Box):
+        V = np.where(g1**2 + g2**2 <= dom.radius**2, V, np.nan)
+    fig = Figure(figsize=(5.4, 4.4))
+    ax = fig.subplots()
+    cs = ax.contourf(g1, g2, V, levels=20, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="V (cost units)")
+    ax.set_xlabel("x1 (state units)")
+    ax.set_ylabel("x2 (state units)")
+    ax.set_title(title or f"V at ρ = {np.round(np.atleast_1d(rho), 4).tolist()}", fontsize=9)
+    return fig
+
+
+def plot_history(histories: dict, key: str = "rho", reference=None, ylabel: str | None = None):
+    """One curve per labelled training history (``{label: history}``) of ``key`` against epoch."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.subplots()
+    for label, hist in histories.items():
+        rows = [h for h in hist if "epoch" in h and h.get(key) is not None]
+        y = np.array([np.atleast_1d(h[key])[0] for h in rows], dtype=float)
+        x = np.array([h["epoch"] for h in rows])
+        (ax.semilogy if key.startswith("L_") else ax.plot)(x, y, label=label)
+    if reference is not None:
+        for label, v in (reference.items() if isinstance(reference, dict) else [("reference", reference)]):
+            ax.axhline(v, ls="--", lw=0.8, color="k" if label == "reference" else None, label=label)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(ylabel or key)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig

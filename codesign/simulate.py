@@ -563,19 +563,19 @@ def value_function_from_dict(d: dict, problem: Problem, folder=None, record=None
     raise UsageError(f"unknown value-function kind {kind!r} in solution.json")
 
 
-def plot_simulation(problem: Problem, rho, value_function, result: SimulationResult, path) -> Path:
-    """Sample trajectories in the (x1, x2) plane over the closed-loop vector field."""
-    import matplotlib
+def plot_simulation(problem: Problem, rho, value_function, result: SimulationResult, path=None):
+    """Sample trajectories in the (x1, x2) plane over the closed-loop vector field.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Saves to ``path`` when given; returns the matplotlib Figure.
+    """
+    from matplotlib.figure import Figure
 
     from .hjb.trajopt import OpenLoopValue
     from .plots import _save
 
-    path = Path(path)
     ts, paths = result.sample_paths
-    fig, ax = plt.subplots(figsize=(5.6, 4.8))
+    fig = Figure(figsize=(5.6, 4.8))
+    ax = fig.subplots()
     n = problem.n
     if n >= 2:
         dom = problem.domain
@@ -614,6 +614,6 @@ def plot_simulation(problem: Problem, rho, value_function, result: SimulationRes
         title += f"\nJ predicted = {result.J_predicted:.4g}"
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    if path is not None:
+        _save(fig, Path(path))
+    return fig

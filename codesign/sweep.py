@@ -315,10 +315,7 @@ def _aligned(rows, key):
 
 def plot_bands(rows, out, names) -> list[Path]:
     """ρ and L_PINN against epochs: the mean over seeds with a ±1 std band (paper Figs. 2 and 3)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from .plots import _save
 
@@ -327,7 +324,8 @@ def plot_bands(rows, out, names) -> list[Path]:
     x, rho = _aligned(rows, "rho")
     if x is not None and len(x):
         epoch_axis = any("epoch" in e for r in rows for e in r.get("history", []))
-        fig, ax = plt.subplots(figsize=(6, 3.6))
+        fig = Figure(figsize=(6, 3.6))
+        ax = fig.subplots()
         rho = rho.reshape(rho.shape[0], rho.shape[1], -1)
         for i in range(rho.shape[2]):
             m, s = rho[:, :, i].mean(0), rho[:, :, i].std(0, ddof=1) if len(rho) > 1 else 0 * rho[0, :, i]
@@ -338,11 +336,11 @@ def plot_bands(rows, out, names) -> list[Path]:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         _save(fig, out / "rho_band.png")
-        plt.close(fig)
         paths.append(out / "rho_band.png")
     x, loss = _aligned(rows, "L_PINN")
     if x is not None and len(x):
-        fig, ax = plt.subplots(figsize=(6, 3.6))
+        fig = Figure(figsize=(6, 3.6))
+        ax = fig.subplots()
         lg = np.log10(np.maximum(loss, 1e-300))
         m, s = lg.mean(0), lg.std(0, ddof=1) if len(lg) > 1 else 0 * lg[0]
         ax.semilogy(x, 10**m, label=f"L_PINN: geometric mean of {len(lg)} seeds")
@@ -352,6 +350,5 @@ def plot_bands(rows, out, names) -> list[Path]:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, which="both")
         _save(fig, out / "loss_band.png")
-        plt.close(fig)
         paths.append(out / "loss_band.png")
     return paths

@@ -6,8 +6,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from codesign.cli import main
 
 TINY = ["--option", "epochs=600", "--option", "rho_warmup=100", "--option", "hidden=16,16",
@@ -54,7 +52,6 @@ def test_sweep_writes_the_summary_and_figures_and_resumes_after_an_interrupt(tmp
 
 
 def test_dask_executor_runs_a_two_seed_sweep_on_a_local_cluster(tmp_path):
-    pytest.importorskip("dask.distributed")
     assert main(_sweep(tmp_path, 2, "--executor", "dask", "--no-simulate")) == 0
     rows = _rows(tmp_path)
     assert sorted(rows) == [0, 1] and all(r["status"] == "success" for r in rows.values())

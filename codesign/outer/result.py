@@ -85,6 +85,9 @@ def ipopt_settings(tol: float, max_iter: int, verbose: bool, *overrides: Optiona
         "ipopt.print_level": 5 if verbose else 0,
         "ipopt.sb": "yes",
         "print_time": False,
+        # a failed inner solve returns NaN, which IPOPT backtracks from; the failure is in
+        # the run's history, so CasADi's per-evaluation warning is only noise (unless verbose)
+        "show_eval_warnings": bool(verbose),
     }
     for extra in overrides:
         for k, v in (extra or {}).items():
