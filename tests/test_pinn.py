@@ -230,3 +230,20 @@ def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
     optimum = TrajoptSolver().solve(planar, [2.0]).J
     assert optimum <= sim.J_sim * (1 + 1e-6)  # no feedback beats the optimum
     assert sim.J_sim / optimum - 1 <= 0.01
+
+
+def test_reference_solver_differences_are_reported(planar, tmp_path):
+    """Issue #4: without an exact V, the difference from a named reference solver goes in result.json."""
+    assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
+                 "--option", "rho_warmup=100", "--option", "hidden=16,16", "--option", "reference=galerkin",
+                 "--out", str(tmp_path)]) in (0, 1)
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rec["reference"] == "galerkin"
+    assert 0 < rec["value_rel_l2_difference"] < 1 and 0 < rec["control_rel_l2_difference"]
+    # the same number, recomputed independently from the saved model and a fresh Galerkin solve
+    from codesign.simulate import load_run
+    pb, record, vf = load_run(tmp_path)
+    ref = GalerkinSolver().solve(pb, record["rho"]).value_function
+    X = pb.sample(np.random.default_rng(2024), 4096)
+    d = np.linalg.norm(vf.value(X) - ref.value(X)) / np.linalg.norm(ref.value(X))
+    assert d == pytest.approx(rec["value_rel_l2_difference"], rel=1e-6)

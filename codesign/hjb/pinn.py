@@ -67,6 +67,9 @@ from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_
 
 __all__ = ["PINNSolver", "PINNValue"]
 
+#: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension.
+HUTCHINSON_ABOVE = 20
+
 
 class PINNValue(ValueFunction):
     """A trained network at a fixed design, evaluated in float64 on the CPU."""
@@ -205,6 +208,14 @@ class PINNSolver(HJBSolver):
         ``noise_scale·|ρ|`` per component, so one default suits designs of any size; the
         network learns ∂V̂/∂ρ from this spread, and 15% gives ∂∫V̂/∂ρ to about 1% on the
         planar problem (σ_n = 0.1 absolute, as in the paper, biases it by about 10%).
+    laplacian
+        The diffusion term ½ tr(σσᵀ∂²V̂): ``exact`` (a forward pass carrying first and
+        second derivatives along the n coordinate directions, or the columns of σ),
+        ``hutchinson`` (∂V̂ by reverse mode, and the trace by Rademacher probes σv in two
+        independent groups of ``probes``, so that the product of the two residual estimates
+        is unbiased for the squared residual), or ``auto`` (exact up to n = 20).
+    probes
+        Hutchinson probes per group.
     dtype, device
         ``float32`` or ``float64``; ``cpu`` or ``cuda``.
     seed
@@ -213,6 +224,11 @@ class PINNSolver(HJBSolver):
         torch threads (0: leave torch's setting).
     history_stride
         Epochs between history records.
+    reference
+        A solver name (``galerkin``, ``lqr``, ``trajopt``) to compare V̂ and its control with
+        at the final ρ, for problems without an exact value: ``value_rel_l2_difference``
+        and ``control_rel_l2_difference`` on samples of ω (trajopt: at its initial states,
+        values only). Empty: none.
     checkpoint_every
         Epochs between checkpoints, when the run is given a checkpoint file (the CLI
         writes ``checkpoint.pt`` in the result folder). An interrupt writes one too.
@@ -248,11 +264,14 @@ class PINNSolver(HJBSolver):
     noise: str = "gaussian"
     noise_scale: float = 0.15
     noise_relative: bool = True
+    laplacian: str = "auto"
+    probes: int = 8
     dtype: str = "float32"
     device: str = "cpu"
     seed: int = 0
     threads: int = 0
     history_stride: int = 100
+    reference: str = ""
     checkpoint_every: int = 500
     progress: str = "auto"
     verbose: bool = False
@@ -286,6 +305,10 @@ class PINNSolver(HJBSolver):
             raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
         if self.noise not in ("gaussian", "uniform", "none"):
             raise bad(f"pinn: noise must be gaussian, uniform or none, got {self.noise!r}")
+        if self.laplacian not in ("auto", "exact", "hutchinson"):
+            raise bad(f"pinn: laplacian must be auto, exact or hutchinson, got {self.laplacian!r}")
+        if int(self.probes) < 1:
+            raise bad(f"pinn: probes must be ≥ 1, got {self.probes!r}")
         if self.progress not in ("auto", "on", "off"):
             raise bad(f"pinn: progress must be auto, on or off, got {self.progress!r}")
         if self.dtype not in ("float32", "float64"):
@@ -393,13 +416,14 @@ class PINNSolver(HJBSolver):
             success=ok, status="interrupted" if tr.interrupted else ("success" if ok else sol.status),
             message=message, nit=done, nfev=done, strategy="simultaneous", solver=self.name,
             history=tuple(tr.history), wall_time=wall, solution=sol,
-            extra={**{k: v for k, v in sol.info.items() if k.endswith("_error")}, "resumed_at_epoch": start},
+            extra={**{k: v for k, v in sol.info.items() if k.endswith(("_error", "_difference")) or k == "reference"},
+                   "resumed_at_epoch": start},
         )
 
     def fingerprint(self, problem: Problem, rho0) -> dict:
         """What a checkpoint must match to be resumed: every option that changes the
         numbers, and the problem's functions at fixed points."""
-        skip = {"verbose", "progress", "threads", "checkpoint_every", "history_stride"}
+        skip = {"verbose", "progress", "threads", "checkpoint_every", "history_stride", "reference"}
         opts = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
         opts["hidden"] = [int(h) for h in self.hidden]
         X = problem.sample(np.random.default_rng(7), 4)
@@ -425,6 +449,7 @@ class _Trainer:
         self.device = solver._torch_device()
         self.tp = problem.torch(dtype=self.dtype, device=self.device)
         self.rng = np.random.default_rng(solver.seed)
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(int(solver.seed) + 7919)  # Hutchinson probes
         n, na = problem.n, problem.n_aug
         dom = problem.aug_domain
         if hasattr(dom, "lower"):
@@ -456,6 +481,8 @@ class _Trainer:
         self.R = self.tp.R
         self.R_inv = self.tp.R_inv
         self.iso = _isotropic_diffusion(problem)
+        self.hutchinson = problem.is_stochastic and (
+            solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > HUTCHINSON_ABOVE))
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
             __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
@@ -589,9 +616,19 @@ class _Trainer:
         return batch
 
     def _hjb_residual(self, b):
+        """F at the batch; with the Hutchinson Laplacian, two independent estimates (F1, F2)."""
         torch, pb = self.torch, self.pb
         n = pb.n
         X, rho_i = b["X"], b["rho"]
+        if self.hutchinson:
+            Xg = X.detach().requires_grad_(True)
+            V = self.net(rho_i, Xg)
+            D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
+            laps = []
+            for _ in range(2):
+                dirs, w = self._probes(X, b["sigma"])
+                laps.append(self.net.derivatives(rho_i, X, dirs, w)[2])
+            return tuple(self._residual_from(b, V, D, lap) for lap in laps)
         if not pb.is_stochastic:
             # first derivatives only: double backward is cheaper here than the forward pass
             Xg = X.detach().requires_grad_(True)
@@ -605,6 +642,24 @@ class _Trainer:
             dirs = torch.cat([self.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)
             w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
             V, D, lap = self.net.derivatives(rho_i, X, dirs, w)
+        return self._residual_from(b, V, D, lap)
+
+    def _probes(self, X, sigma):
+        """Rademacher probes d = σv (N, k, n_aug) with weights 1/k: E[Σ w dᵀHd] = tr(σσᵀH)."""
+        torch = self.torch
+        k, N = int(self.s.probes), X.shape[0]
+        if sigma is None:  # isotropic σσᵀ = s² I on the physical coordinates
+            v = torch.randint(0, 2, (N, k, self.pb.n), generator=self.torch_gen, device="cpu").to(X) * 2 - 1
+            d = X.new_zeros(N, k, X.shape[1])
+            d[:, :, : self.pb.n] = v * math.sqrt(self.iso)
+        else:
+            v = torch.randint(0, 2, (N, k, sigma.shape[2]), generator=self.torch_gen, device="cpu").to(X) * 2 - 1
+            d = torch.einsum("niw,nkw->nki", sigma, v)
+        return d, X.new_full((k,), 1.0 / k)
+
+    def _residual_from(self, b, V, D, lap):
+        torch, pb = self.torch, self.pb
+        n = pb.n
         dV = D[:, :n]
         if b["M"] is not None:
             M, dM, lapM = b["M"]
@@ -631,12 +686,15 @@ class _Trainer:
         b = self._batch()
         X = b["X"]
         F = self._hjb_residual(b)
-        if pb.is_regulator and s.origin_weight > 0:
-            # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
-            # (its Hessian at 0, which every characteristic inherits) is barely fitted.
-            xi = X[:, : pb.n] / self.net.x_scale[: pb.n]
-            F = F / ((xi * xi).sum(1) + s.origin_weight)
-        loss_h = (F * F).mean()
+        if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
+            loss_h = (F[0] * F[1]).mean()
+        else:
+            if pb.is_regulator and s.origin_weight > 0:
+                # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
+                # (its Hessian at 0, which every characteristic inherits) is barely fitted.
+                xi = X[:, : pb.n] / self.net.x_scale[: pb.n]
+                F = F / ((xi * xi).sum(1) + s.origin_weight)
+            loss_h = (F * F).mean()
         if self.net.output in ("quadratic", "ball_bubble"):
             # V(0) = 0, or V = M on the sphere, holds exactly
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
@@ -785,7 +843,8 @@ class _Trainer:
             "format": 1, "next_epoch": int(next_epoch), "fingerprint": self.fingerprint,
             "net": self.net.state_dict(), "target": self.target.state_dict(),
             "opt": self.opt.state_dict(), "rho": self.rho.detach().clone(), "rho_opt": self.rho_opt.state_dict(),
-            "rng": self.rng.bit_generator.state, "policy_round": self.policy_round,
+            "rng": self.rng.bit_generator.state, "torch_gen": self.torch_gen.get_state(),
+            "policy_round": self.policy_round,
             "policy_epochs": self.policy_epochs,
             "lqr": None if self.lqr is None else torch.as_tensor(self.lqr, dtype=torch.float64),
             "cache": cache, "history": list(self.history), "last": dict(self.last), "Lr": self.Lr,
@@ -832,6 +891,7 @@ class _Trainer:
             self.rho.copy_(st["rho"])
         self.rho_opt.load_state_dict(st["rho_opt"])
         self.rng.bit_generator.state = st["rng"]
+        self.torch_gen.set_state(st["torch_gen"].cpu())
         self.policy_round, self.policy_epochs = int(st["policy_round"]), int(st["policy_epochs"])
         self.lqr = None if st["lqr"] is None else st["lqr"].numpy()
         cache = st["cache"]
@@ -868,11 +928,42 @@ class _Trainer:
             ue = _policy(pb, rho, Xe, pb.symbolic.functions, exact=True)
             uh = _policy(pb, rho, Xe, V)
             info["control_rel_l2_error"] = float(np.linalg.norm(uh - ue) / max(np.linalg.norm(ue), 1e-300))
+        if self.s.reference:
+            info.update(self._reference_differences(rho, V))
         ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
         msg = (f"trained {self.epoch + 1} epochs ({self.s.formulation}); final L_HJB {self.last.get('L_HJB', 0):.3g}, "
                f"RMS HJB residual {res:.3g} on samples of ω")
         return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
                            "trained" if ok else "failed", msg, False, self.s.name, nit=self.epoch + 1, info=info)
+
+
+    def _reference_differences(self, rho, V) -> dict:
+        """Relative L² differences of V̂ and its control from a named reference solver at ρ."""
+        from ..errors import CodesignError
+        from ..registry import make_solver
+        from .trajopt import OpenLoopValue
+
+        pb = self.pb
+        try:
+            ref_solver, _ = make_solver(self.s.reference, {})
+            ref_solver.check_applicable(pb)
+            ref = ref_solver.solve(pb, rho)
+        except CodesignError as e:
+            return {"reference": self.s.reference, "reference_error": str(e)}
+        if not ref.success:
+            return {"reference": self.s.reference, "reference_error": ref.message}
+        rv = ref.value_function
+        out = {"reference": self.s.reference}
+        if isinstance(rv, OpenLoopValue):
+            X = rv.nodes
+            out["value_rel_l2_difference"] = float(np.linalg.norm(V.value(X) - rv.values) / np.linalg.norm(rv.values))
+            return out
+        X = pb.sample(np.random.default_rng(2024), 4096)
+        Vr = rv.value(X)
+        out["value_rel_l2_difference"] = float(np.linalg.norm(V.value(X) - Vr) / np.linalg.norm(Vr))
+        ur, uh = _policy(pb, rho, X, rv), _policy(pb, rho, X, V)
+        out["control_rel_l2_difference"] = float(np.linalg.norm(uh - ur) / max(np.linalg.norm(ur), 1e-300))
+        return out
 
 
 class _Diverged(Exception):

@@ -1,0 +1,107 @@
+"""PINN training-step time of the three ways to get the diffusion term (issue #7).
+
+For the stochastic LQR in d ∈ {2, 5, 10, 20, 50, 100} and N ∈ {1000, 10000} samples, one
+full θ step of Algorithm 1 (residual, loss, backward, Adam) with
+
+* ``exact``: the forward pass carrying first and second derivatives along the n
+  coordinate directions (the default up to n = 20);
+* ``hutchinson``: ∂V̂ by reverse mode and the trace by 2 × 8 Rademacher probes, the
+  product of two independent estimates being unbiased for the squared residual;
+* ``naive``: the baseline, ∂V̂ by reverse mode and then one backward pass per coordinate
+  for the Hessian diagonal (create_graph, so the loss can be differentiated).
+
+Each (method, d, N) runs in its own process (so that its peak resident memory can be
+read), 2 warm-up steps and the median of 5; the naive loop is the baseline in the same
+run, and every time is also given as a ratio to it.
+
+    python benchmarks/laplacian.py [--dims 2,5,10,20,50,100] [--samples 1000,10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import machine, write  # noqa: E402
+
+
+def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> dict:
+    import numpy as np
+    import torch
+
+    from codesign.hjb.pinn import PINNSolver, _Trainer
+    from codesign.loading import load_problem
+
+    torch.set_num_threads(threads)
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
+    lap = "exact" if method == "naive" else method
+    tr = _Trainer(PINNSolver(laplacian=lap, n_interior=N, seed=0), pb, np.array([1.0]))
+    if method == "naive":
+        def naive(b):
+            X, rho_i = b["X"], b["rho"]
+            Xg = X.detach().requires_grad_(True)
+            V = tr.net(rho_i, Xg)
+            D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
+            diag = [torch.autograd.grad(D[:, i].sum(), Xg, create_graph=True)[0][:, i] for i in range(pb.n)]
+            lap_ = tr.iso * torch.stack(diag, 1).sum(1)
+            return tr._residual_from(b, V, D, lap_)
+        tr._hjb_residual = naive
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    times = []
+    for k in range(2 + steps):
+        tr._cache = None  # a fresh batch each step: sampling is part of neither method's cost
+        tr._batch()
+        t0 = time.perf_counter()
+        tr.theta_step(10)
+        times.append(time.perf_counter() - t0)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"method": method, "d": d, "N": N, "median_s": statistics.median(times[2:]),
+            "peak_rss_mb": peak / 1024, "rss_growth_mb": (peak - base) / 1024}
+
+
+def main(dims, samples):
+    rows = []
+    for N in samples:
+        for d in dims:
+            for method in ("naive", "exact", "hutchinson"):
+                cmd = [sys.executable, __file__, "--worker", method, str(d), str(N)]
+                try:
+                    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=True).stdout
+                    row = json.loads(out.strip().splitlines()[-1])
+                except (subprocess.SubprocessError, ValueError) as e:
+                    row = {"method": method, "d": d, "N": N, "median_s": None, "error": str(e)[:200]}
+                rows.append(row)
+                print(row, flush=True)
+    md = ["| N | d | naive loop [s] | exact forward [s] | × faster | Hutchinson [s] | × faster | "
+          "peak RSS naive / exact / Hutchinson [MB] |", "|---|---|---|---|---|---|---|---|"]
+    for N in samples:
+        for d in dims:
+            r = {x["method"]: x for x in rows if x["d"] == d and x["N"] == N}
+            nv, ex, hu = (r.get(m, {}).get("median_s") for m in ("naive", "exact", "hutchinson"))
+            ratio = (lambda a, b: f"{a / b:.1f}" if a and b else "–")
+            mem = " / ".join(f"{r.get(m, {}).get('peak_rss_mb', float('nan')):.0f}" for m in ("naive", "exact", "hutchinson"))
+            md.append(f"| {N} | {d} | {nv or float('nan'):.4f} | {ex or float('nan'):.4f} | {ratio(nv, ex)} | "
+                      f"{hu or float('nan'):.4f} | {ratio(nv, hu)} | {mem} |")
+    md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (network 3 × 64 tanh, bubble head), median of 5 "
+              "after 2 warm-ups, 2 torch threads, each cell in its own process. Command: "
+              "`python benchmarks/laplacian.py`.")
+    write("laplacian", {"machine": machine(), "rows": rows}, "\n".join(md) + "\n")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        print(json.dumps(measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))))
+    else:
+        ap = argparse.ArgumentParser()
+        ap.add_argument("--dims", default="2,5,10,20,50,100")
+        ap.add_argument("--samples", default="1000,10000")
+        a = ap.parse_args()
+        main([int(v) for v in a.dims.split(",")], [int(v) for v in a.samples.split(",")])
