@@ -129,6 +129,11 @@ def test_planar_algorithm_1_reaches_the_galerkin_optimum(planar, seed):
     assert abs(res.rho[0] - 2.1274) <= 0.03
     ref = GalerkinSolver(degree=10).solve(planar, res.rho)
     assert abs(res.integral_V / ref.integral_V - 1) <= 0.02
+    # issue #5: the feedback's simulated J within 1% of the predicted J and of Galerkin-10's J*
+    from codesign.simulate import simulate
+    sim = simulate(planar, res.rho, res.solution.value_function, J_predicted=res.fun)
+    assert abs(sim.relative_difference) <= 0.01
+    assert abs(sim.J_sim / 4.6433 - 1) <= 0.01
 
 
 @pytest.mark.slow
