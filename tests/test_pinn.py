@@ -158,9 +158,13 @@ def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatc
     res = solve_simultaneous(planar, PINNSolver(epochs=50, rho_warmup=10, seed=0))
     assert not res.success and res.status == "diverged" and "epoch 20" in res.message
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=50",
-               "--out", str(tmp_path)])
+               "--option", "checkpoint_every=10", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "diverged"
+    # issue #8: the last good checkpoint (after epoch 19) is kept and named in the message
+    assert "checkpoint (20 epochs)" in rec["message"]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["next_epoch"] == 20 and all(torch.isfinite(v).all() for v in state["net"].values())
     assert not PINNSolver(nested_epochs=30, seed=0).solve(planar, [2.0]).success
 
 

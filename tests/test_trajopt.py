@@ -102,3 +102,10 @@ def test_cli_writes_the_open_loop_solution(tmp_path):
     sol = json.loads((tmp_path / "solution.json").read_text())
     vf = sol["value_function"]
     assert vf["kind"] == "trajopt" and len(vf["nodes"]) == 9 and len(vf["controls"][0]) == 21
+
+
+def test_an_nlp_too_large_to_build_is_refused(slqr5, tmp_path, capsys):
+    code = main(["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested", "--option",
+                 "n_states=5000", "--option", "n_scenarios=64", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "NLP variables" in err and "lower" in err and "Traceback" not in err
