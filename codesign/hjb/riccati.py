@@ -36,6 +36,26 @@ from .base import HJBSolution, HJBSolver, SimultaneousNLP, ValueFunction, hjb_re
 __all__ = ["RiccatiSolver", "QuadraticValue"]
 
 
+def riccati_constraints(A, B, Q, R_inv, gamma: float, name: str, sym=ca.SX):
+    """The discounted Riccati equation as NLP constraints on P = LLᵀ.
+
+    L is lower triangular with its entries (row-major ``np.tril_indices`` order) the new
+    symbols ``lv``; with diag(L) ≥ 0 (``lower``) P is positive semidefinite, which for
+    (Q^½, A) detectable selects the stabilising solution. Returns (lv, P, residual, lower),
+    the residual being the upper triangle of (A − γ/2)ᵀP + P(A − γ/2) − PBR⁻¹BᵀP + Q.
+    """
+    n = A.shape[0]
+    il, iu = np.tril_indices(n), np.triu_indices(n)
+    lv = sym.sym(name, len(il[0]))
+    L = sym.zeros(n, n)
+    for k, (a, b) in enumerate(zip(*il)):
+        L[a, b] = lv[k]
+    P = L @ L.T
+    Ag = A - 0.5 * gamma * ca.DM.eye(n)
+    Ric = Ag.T @ P + P @ Ag - P @ B @ R_inv @ B.T @ P + Q
+    return lv, P, ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]), np.where(il[0] == il[1], 0.0, -np.inf)
+
+
 class QuadraticValue(ValueFunction):
     """V(x, φ) = xᵀP(φ)x + c(φ); without uncertain parameters P and c are constant.
 
@@ -296,7 +316,6 @@ class RiccatiSolver(HJBSolver):
         S = ca.DM(problem.second_moment())
         R_inv = ca.DM(np.linalg.inv(problem.control_weight))
         il = np.tril_indices(n)
-        iu = np.triu_indices(n)
         nv = len(il[0])
         diag = il[0] == il[1]
         start = self.solve(problem, rho0)
@@ -307,14 +326,8 @@ class RiccatiSolver(HJBSolver):
         for j, (phi, w) in enumerate(zip(nodes, weights)):
             sub = (lambda e: ca.substitute(e, s.phi, ca.DM(phi))) if problem.p else (lambda e: e)
             Aj, Bj, Qj, q0j, Sj = (sub(e) for e in (A, B, Q, q0, Sig))
-            lv = ca.SX.sym(f"L{j}", nv)
-            L = ca.SX.zeros(n, n)
-            for k, (a, b) in enumerate(zip(*il)):
-                L[a, b] = lv[k]
-            P = L @ L.T
-            Ag = Aj - 0.5 * gamma * ca.DM.eye(n)
-            Ric = Ag.T @ P + P @ Ag - P @ Bj @ R_inv @ Bj.T @ P + Qj
-            cons.append(ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]))
+            lv, P, ric, _ = riccati_constraints(Aj, Bj, Qj, R_inv, gamma, f"L{j}")
+            cons.append(ric)
             Pj0, cj0 = start.value_function._nodes[tuple(np.asarray(phi).tolist())]
             L0 = np.linalg.cholesky(Pj0 + 1e-14 * np.eye(n))
             z0.extend(L0[il].tolist())

@@ -51,6 +51,7 @@ from ..domains import Ball, gauss_legendre_box
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
 from .base import HJBSolution, HJBSolver, SimultaneousNLP, ValueFunction
+from .riccati import riccati_constraints
 
 __all__ = ["TrajoptSolver", "OpenLoopValue"]
 
@@ -257,7 +258,6 @@ class TrajoptSolver(HJBSolver):
 
         # Riccati: one P = LLᵀ per distinct φ node
         A, B, Q, q0, Sig = s.lq_expressions
-        il, iu = np.tril_indices(n), np.triu_indices(n)
         R_inv = ca.DM(np.linalg.inv(problem.control_weight))
         distinct = {tuple(ph): None for ph in phis}
         w_all, g_all, P_of = [], [], {}
@@ -266,17 +266,11 @@ class TrajoptSolver(HJBSolver):
             sub = (lambda e: ca.substitute(ca.substitute(e, s.rho, rho), s.phi, ca.DM(ph))) if p else \
                 (lambda e: ca.substitute(e, s.rho, rho))
             Aj, Bj, Qj = (sub(e) for e in (A, B, Q))
-            lv = ca.SX.sym(f"L{j}", len(il[0]))
-            L = ca.SX.zeros(n, n)
-            for k, (a, b) in enumerate(zip(*il)):
-                L[a, b] = lv[k]
-            P = L @ L.T
-            Ag = Aj - 0.5 * gamma * ca.DM.eye(n)
-            Ric = Ag.T @ P + P @ Ag - P @ Bj @ R_inv @ Bj.T @ P + Qj
-            g_all.append(ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]))
+            lv, P, ric, lower = riccati_constraints(Aj, Bj, Qj, R_inv, gamma, f"L{j}")
+            g_all.append(ric)
             w_all.append(lv)
-            lbw += np.where(il[0] == il[1], 0.0, -np.inf).tolist()
-            ubw += [np.inf] * len(il[0])
+            lbw += lower.tolist()
+            ubw += [np.inf] * len(lower)
             P_of[ph] = P
 
         node_costs = []
@@ -389,21 +383,14 @@ class TrajoptSolver(HJBSolver):
         if closure:
             s = problem.symbolic
             lq = ca.Function("lq", ([s.phi] if problem.p else []) + [s.rho], list(s.lq_expressions))
-            il, iu = np.tril_indices(n), np.triu_indices(n)
             R_inv = ca.DM(np.linalg.inv(problem.control_weight))
             for j, ph in enumerate(distinct):
                 A, B, Q, q0, Sig = lq(*(([ca.DM(ph)] if problem.p else []) + [rho]))
-                lv = ca.MX.sym(f"L{j}", len(il[0]))
-                L = ca.MX.zeros(n, n)
-                for k, (a, b) in enumerate(zip(*il)):
-                    L[a, b] = lv[k]
-                P = L @ L.T
-                Ag = A - 0.5 * gamma * ca.DM.eye(n)
-                Ric = Ag.T @ P + P @ Ag - P @ B @ R_inv @ B.T @ P + Q
-                g_all.append(ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]))
+                lv, P, ric, lower = riccati_constraints(A, B, Q, R_inv, gamma, f"L{j}", sym=ca.MX)
+                g_all.append(ric)
                 w_all.append(lv)
-                lbw += np.where(il[0] == il[1], 0.0, -np.inf).tolist()
-                ubw += [np.inf] * len(il[0])
+                lbw += lower.tolist()
+                ubw += [np.inf] * len(lower)
                 Pc[ph] = (ca.vec(P), (q0 + ca.sum1(ca.sum2(Sig * P))) / gamma)
         else:
             Pc = {ph: (ca.MX.zeros(n * n), ca.MX(0)) for ph in distinct}
