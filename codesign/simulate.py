@@ -10,9 +10,10 @@ with a 95% confidence interval, beside the predicted J.
 
 * Deterministic problems: initial states are the nodes of a tensor Gauss rule of ω (up
   to n_aug = 4; samples beyond), integrated as one batched ODE with the cost as extra
-  states (scipy's DOP853, rtol 1e-10). Regulators run until every state is below 1e-8
-  (or t = ``horizon``); the tail e^{−γT}V̂(x_T) is added and, with the integrator's
-  tolerance, bounds the error: the "confidence interval" of a quadrature is this bound.
+  states (scipy's DOP853, rtol 1e-10). Regulators run until every state is below 1e-8,
+  or the remaining cost e^{−γt}V̂(x_t) of every trajectory is below 1e-10 of its cost so
+  far (or t = ``horizon``); that tail is added and, with the integrator's tolerance,
+  bounds the error: the "confidence interval" of a quadrature is this bound.
   Exit-time problems are integrated one trajectory at a time with a terminal event.
 * Stochastic problems: Euler–Maruyama with step ``dt`` (default 1e-3) on ``samples``
   paths, initial states sampled from ω. A path exits at the first crossing of ∂𝕏,
@@ -197,10 +198,15 @@ def _deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
         ts.extend(sol.t.tolist())
         paths.extend(Y[:, :, :na])
         t0 = t1
-        X = y.reshape(N, na + 1)[:, :na]
+        Y = y.reshape(N, na + 1)
+        X = Y[:, :na]
         r = np.linalg.norm(X[:, : problem.n], axis=1)
         if t0 >= horizon or np.all(r < 1e-8) or np.any(~np.isfinite(r)) or np.any(r > 1e6):
             break
+        if tail_value is not None:  # the rest of every cost is below 1e-10 of it: stop
+            tail = math.exp(-gamma * t0) * np.abs(tail_value(X))
+            if np.all(tail <= 1e-10 * (1 + np.abs(Y[:, na]))):
+                break
     Y = y.reshape(N, na + 1)
     X = Y[:, :na]
     cost = Y[:, na].copy()
@@ -210,11 +216,13 @@ def _deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
     if tail_value is not None:
         ok = ~diverged
         tail[ok] = math.exp(-gamma * t0) * tail_value(X[ok])
+    reached = (r < 1e-6) | (np.abs(tail) <= 1e-10 * (1 + np.abs(cost)))  # at the origin, or its cost is spent
     cost = cost + tail
     cost[diverged] = np.inf
+    reached &= ~diverged
     info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
             "integrator": f"DOP853 rtol {rtol:g}"}
-    return cost, r < 1e-6, diverged, np.array(ts), np.stack(paths, 0), info
+    return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
 
 
 def _deterministic_exit(problem, rho, u_of, X0, horizon, rtol):

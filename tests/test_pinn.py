@@ -256,3 +256,14 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
     X = pb.sample(np.random.default_rng(2024), 4096)
     d = np.linalg.norm(vf.value(X) - ref.value(X)) / np.linalg.norm(ref.value(X))
     assert d == pytest.approx(rec["value_rel_l2_difference"], rel=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
+def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
+    """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults."""
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
+    exact = solve_simultaneous(pb, __import__("codesign").hjb.RiccatiSolver())
+    res = solve_simultaneous(pb, PINNSolver(seed=0))
+    assert abs(res.rho[0] / exact.rho[0] - 1) <= 0.02
+    assert res.extra["value_rel_l2_error"] <= 0.03
