@@ -164,54 +164,78 @@ def _rule(problem: Problem, max_nodes: int = 400):
 
 # ---------------------------------------------------------------------- deterministic
 def _deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
+    """All trajectories as one ODE, in chunks of 5 time units. A trajectory that leaves
+    100 domain widths is stopped by an event and marked diverged; the rest go on."""
     from scipy.integrate import solve_ivp
 
     N, na = X0.shape
     gamma = problem.discount
     Rm = np.asarray(problem.control_weight, float)
-    all_rows = np.arange(N)
+    dom = problem.domain
+    scale = float(np.max(np.abs(np.concatenate([dom.lower, dom.upper])))) if isinstance(dom, Box) else \
+        float(np.max(np.abs(dom.center)) + dom.radius)
+    bound = 100.0 * scale
 
-    def rhs(t, y):
-        Y = y.reshape(N, na + 1)
-        X = Y[:, :na]
-        U = u_of(X, t, all_rows)
-        f = problem.evaluate("drift", X, rho)
-        g = problem.evaluate("input_matrix", X, rho)
-        dx = f + np.einsum("nim,nm->ni", g, U)
-        L = problem.evaluate("state_cost", X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
-        return np.hstack([dx, (math.exp(-gamma * t) * L)[:, None]]).ravel()
+    def rhs_for(rows):
+        M = len(rows)
 
-    y0 = np.hstack([X0, np.zeros((N, 1))]).ravel()
+        def rhs(t, y):
+            Y = y.reshape(M, na + 1)
+            X = Y[:, :na]
+            U = u_of(X, t, rows)
+            f = problem.evaluate("drift", X, rho)
+            g = problem.evaluate("input_matrix", X, rho)
+            dx = f + np.einsum("nim,nm->ni", g, U)
+            L = problem.evaluate("state_cost", X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+            return np.hstack([dx, (math.exp(-gamma * t) * L)[:, None]]).ravel()
+
+        def escape(t, y):  # crosses zero when some trajectory leaves the bound
+            return bound - np.max(np.abs(y.reshape(M, na + 1)[:, : problem.n]))
+
+        escape.terminal = True
+        return rhs, escape
+
+    Y = np.hstack([X0, np.zeros((N, 1))])
+    active = np.arange(N)
+    diverged = np.zeros(N, bool)
     t0, chunk = 0.0, 5.0
     ts, paths = [0.0], [X0.copy()]
-    y = y0
     nfev = 0
-    while True:
+    while len(active) and t0 < horizon:
         t1 = min(t0 + chunk, horizon)
-        sol = solve_ivp(rhs, (t0, t1), y, method="DOP853", rtol=rtol, atol=rtol * 1e-2, dense_output=False,
-                        t_eval=np.linspace(t0, t1, 26)[1:])
+        rhs, escape = rhs_for(active)
+        sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method="DOP853", rtol=rtol, atol=rtol * 1e-2,
+                        t_eval=np.linspace(t0, t1, 26)[1:], events=escape)
         nfev += sol.nfev
-        if not sol.success:
+        t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else t0
+        y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else Y[active].ravel())
+        Y[active] = y_end.reshape(len(active), na + 1)
+        for k, tk in enumerate(sol.t):
+            frame = paths[-1].copy()
+            frame[active] = sol.y[:, k].reshape(len(active), na + 1)[:, :na]
+            ts.append(float(tk))
+            paths.append(frame)
+        if sol.status == -1 or not np.all(np.isfinite(Y[active])):  # the integrator failed
+            diverged[active[~np.all(np.isfinite(Y[active]), 1)]] = True
             break
-        y = sol.y[:, -1]
-        Y = sol.y.T.reshape(len(sol.t), N, na + 1)
-        ts.extend(sol.t.tolist())
-        paths.extend(Y[:, :, :na])
-        t0 = t1
-        Y = y.reshape(N, na + 1)
-        X = Y[:, :na]
-        r = np.linalg.norm(X[:, : problem.n], axis=1)
-        if t0 >= horizon or np.all(r < 1e-8) or np.any(~np.isfinite(r)) or np.any(r > 1e6):
+        r = np.max(np.abs(Y[active, : problem.n]), axis=1)
+        out = r >= bound * (1 - 1e-9)
+        diverged[active[out]] = True
+        active = active[~out]
+        t0 = t_end
+        if sol.status == 1:
+            continue  # go on with the others from the event time
+        X = Y[active, :na]
+        if len(active) and np.all(np.linalg.norm(X[:, : problem.n], axis=1) < 1e-8):
             break
-        if tail_value is not None:  # the rest of every cost is below 1e-10 of it: stop
+        if len(active) and tail_value is not None:  # the rest of every cost is below 1e-10 of it
             tail = math.exp(-gamma * t0) * np.abs(tail_value(X))
-            if np.all(tail <= 1e-10 * (1 + np.abs(Y[:, na]))):
+            if np.all(tail <= 1e-10 * (1 + np.abs(Y[active, na]))):
                 break
-    Y = y.reshape(N, na + 1)
     X = Y[:, :na]
     cost = Y[:, na].copy()
     r = np.linalg.norm(X[:, : problem.n], axis=1)
-    diverged = ~np.isfinite(cost) | ~np.isfinite(r) | (r > 1e3)
+    diverged |= ~np.isfinite(cost) | ~np.isfinite(r)
     tail = np.zeros(N)
     if tail_value is not None:
         ok = ~diverged
@@ -221,7 +245,7 @@ def _deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
     cost[diverged] = np.inf
     reached &= ~diverged
     info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
-            "integrator": f"DOP853 rtol {rtol:g}"}
+            "integrator": f"DOP853 rtol {rtol:g}", "divergence_bound": bound}
     return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
 
 
