@@ -55,9 +55,13 @@ def main(seeds=10, workers=2):
         rho = np.array([r["rho"][0] for r in ok])
         J = np.array([r["J"] for r in ok])
         Js = np.array([r["J_sim"] for r in ok if r["J_sim"] is not None])
+        n_div = sum(1 for r in ok if r.get("fraction_diverged") or r["J_sim"] is None)
         sd = (lambda v: v.std(ddof=1) if len(v) > 1 else 0.0)
+        sim = f"{Js.mean():.4f} ± {sd(Js):.4f}" if len(Js) else "–"
+        if n_div:
+            sim += f" ({n_div} seed(s) with diverging closed-loop trajectories left out)"
         md.append(f"| {label} | {len(ok)}/{len(rows)} | {rho.mean():.4f} ± {sd(rho):.4f} | {J.mean():.4f} ± "
-                  f"{sd(J):.4f} | {Js.mean():.4f} ± {sd(Js):.4f} |")
+                  f"{sd(J):.4f} | {sim} |")
         summary[label] = {"rho": rho.tolist(), "J": J.tolist(), "J_sim": Js.tolist()}
         x, R = _aligned(ok, "rho")
         R = R.reshape(len(R), -1)

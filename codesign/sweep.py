@@ -89,6 +89,7 @@ def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
     return {"seed": rec.get("seed"), "status": rec.get("status"), "rho": rec.get("rho"), "J": rec.get("J"),
             "J_sim": None if sim is None else sim.get("J_sim"),
             "J_sim_ci95": None if sim is None else sim.get("J_sim_ci95"),
+            "fraction_diverged": None if sim is None else sim.get("fraction_diverged"),
             "wall_time_s": rec.get("wall_time_s"), "skipped": skipped,
             "history": rec.get("history", [])}
 
@@ -276,16 +277,25 @@ def summarize(rows, out, problem, meta) -> dict:
           f"({n_ok} finished)", "", "| quantity | mean ± std |", "|---|---|"]
     for i, name in enumerate(names):
         md.append(f"| {name} | {pm(None if rho_m is None else np.atleast_1d(rho_m)[i], None if rho_s is None else np.atleast_1d(rho_s)[i])} |")
-    md += [f"| J | {pm(J_m, J_s)} |", f"| J simulated ({n_sim} seeds) | {pm(S_m, S_s)} |", "",
+    n_div = sum(1 for r in ok if r.get("fraction_diverged"))
+    md += [f"| J | {pm(J_m, J_s)} |",
+           f"| J simulated ({n_sim} seeds{f'; {n_div} more with diverging trajectories' if n_div else ''}) | "
+           f"{pm(S_m, S_s)} |", "",
            "| seed | status | " + " | ".join(names) + " | J | J simulated | wall time [s] |",
            "|---|---|" + "---|" * len(names) + "---|---|---|"]
     for r in rows:
         rho = r["rho"] or [None] * len(names)
         md.append(f"| {r['seed']} | {r['status']} | " + " | ".join("–" if v is None else f"{v:.5f}" for v in rho)
-                  + f" | {_fmt(r['J'])} | {_fmt(r['J_sim'])} | {_fmt(r['wall_time_s'], 3)} |")
+                  + f" | {_fmt(r['J'])} | {_sim_cell(r)} | {_fmt(r['wall_time_s'], 3)} |")
     _atomic_text(out / "summary.md", "\n".join(md) + "\n")
     plot_bands(ok, out, names)
     return summary
+
+
+def _sim_cell(r) -> str:
+    if r.get("fraction_diverged"):
+        return f"∞ ({100 * r['fraction_diverged']:.1f}% of trajectories diverge)"
+    return _fmt(r["J_sim"])
 
 
 def _fmt(v, p=6):
