@@ -23,7 +23,7 @@ def _grid(n=41):
     return np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
 
 
-@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic"])
+@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic", "ball_bubble"])
 def test_network_derivatives_are_exact(output):
     torch.manual_seed(0)
     net = ValueNetwork(3, 2, (16, 16), x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],

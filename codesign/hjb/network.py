@@ -120,12 +120,12 @@ class ValueNetwork(nn.Module):
             raise NotImplementedError("the forward derivative pass supports the softplus and linear heads")
         z = z0 = self._inputs(rho, x)
         N = z.shape[0]
-        if directions.ndim == 2:
-            directions = directions.unsqueeze(0).expand(N, -1, -1)
-        k = directions.shape[1]
+        shared = directions.ndim == 2  # the same directions at every point (e.g. the coordinate axes)
+        k = directions.shape[-2]
         # derivative of the normalised input along each direction (ρ̃ columns do not move)
         dx = directions / self.x_scale
-        D = torch.cat([dx.new_zeros(N, k, self.l), dx], dim=2)
+        if not shared:
+            D = torch.cat([dx.new_zeros(N, k, self.l), dx], dim=2)
         second = weights is not None
         scalar_w = second and not torch.is_tensor(weights)
         if second:
@@ -135,10 +135,13 @@ class ValueNetwork(nn.Module):
         def wsum(A):  # Σ_j w_j A_j over the direction axis
             return w * A.sum(1) if scalar_w else torch.einsum("nk,nk...->n...", w, A)
 
-        for layer in self.layers[:-1]:
+        for i, layer in enumerate(self.layers[:-1]):
             Wt = layer.weight.t()
             a = torch.addmm(layer.bias, z, Wt)
-            Da = (D.reshape(N * k, -1) @ Wt).reshape(N, k, -1)
+            if i == 0 and shared:  # the first layer's directional derivative is the same at every point
+                Da = (dx @ Wt[self.l:]).unsqueeze(0).expand(N, -1, -1)
+            else:
+                Da = (D.reshape(N * k, -1) @ Wt).reshape(N, k, -1)
             h = torch.tanh(a)
             s1 = 1 - h * h
             if second:
@@ -157,7 +160,7 @@ class ValueNetwork(nn.Module):
         elif self.output == "ball_bubble":
             q = self.n_quad
             xi = z0[:, self.l:self.l + q]                      # (x − c)/R, physical part
-            dxi = dx[:, :, :q]                                  # directions in ξ
+            dxi = (dx.expand(N, -1, -1) if shared else dx)[:, :, :q]  # directions in ξ
             B = 1 - (xi * xi).sum(1)
             dB = -2 * torch.einsum("ni,nki->nk", xi, dxi)
             s = self.value_scale
