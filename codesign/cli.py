@@ -124,11 +124,7 @@ def _simulate(args) -> int:
     from .io import write_json_atomic
     from .simulate import load_run, plot_simulation, simulate
 
-    if args.samples < 2:
-        raise UsageError(f"--samples must be at least 2, got {args.samples}")
-    if not args.dt > 0:
-        raise UsageError(f"--dt must be positive, got {args.dt}")
-    problem, record, vf = load_run(args.result_dir)
+    problem, record, vf = load_run(args.result_dir)  # simulate() checks --samples and --dt
     rho = np.asarray(record["rho"], float)
     res = simulate(problem, rho, vf, J_predicted=record.get("J"), samples=args.samples, seed=args.seed, dt=args.dt,
                    horizon=args.horizon)

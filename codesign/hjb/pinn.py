@@ -803,26 +803,30 @@ class _Trainer:
             if not update_rho and s.nested_tol > 0:
                 self._ema = lh if k == start else 0.96 * self._ema + 0.04 * lh
                 if k - start >= 100 and self._ema <= s.nested_tol:
-                    self.history.append({"epoch": k, "rho": self.rho.detach().cpu().numpy().tolist(), "L_HJB": lh,
-                                         "L_bdry": lb, "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": self.Lr,
-                                         "wall_time_s": self.elapsed(), "stopped": "nested_tol"})
+                    self._record(k, lh, lb, stopped="nested_tol")
                     self.last = {"L_HJB": lh, "L_bdry": lb}
                     return
             if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
                 self.Lr = self.rho_step(epochs)
-            rho = self.rho.detach().cpu().numpy().tolist()
             if k % s.history_stride == 0 or k == epochs - 1:
-                rec = {"epoch": k, "rho": rho, "L_HJB": lh, "L_bdry": lb,
-                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": self.Lr, "wall_time_s": self.elapsed()}
-                self.history.append(rec)
+                self._record(k, lh, lb)
             self.last = {"L_HJB": lh, "L_bdry": lb}
-            self.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")
+            if self.bar.enabled:
+                rho = self.rho.detach().cpu().numpy().tolist()
+                self.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")
             if self.checkpoint is not None and (k + 1) % s.checkpoint_every == 0:
                 self.save_checkpoint(self.checkpoint, k + 1)
                 self._done_saved = k + 1 == epochs
             if self._stop_requested:
                 self.interrupted = True
                 return
+
+    def _record(self, k, lh, lb, **extra) -> None:
+        """One history record: epoch, ρ, the losses and the wall time."""
+        s = self.s
+        self.history.append({"epoch": k, "rho": self.rho.detach().cpu().numpy().tolist(), "L_HJB": lh, "L_bdry": lb,
+                             "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": self.Lr, "wall_time_s": self.elapsed(),
+                             **extra})
 
     @functools.cached_property
     def fingerprint(self) -> dict:
