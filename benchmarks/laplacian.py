@@ -8,7 +8,13 @@ full θ step of Algorithm 1 (residual, loss, backward, Adam) with
 * ``hutchinson``: ∂V̂ by reverse mode and the trace by 2 × 8 Rademacher probes, the
   product of two independent estimates being unbiased for the squared residual;
 * ``naive``: the baseline, ∂V̂ by reverse mode and then one backward pass per coordinate
-  for the Hessian diagonal (create_graph, so the loss can be differentiated).
+  for the Hessian diagonal (create_graph, so the loss can be differentiated);
+* ``exact+compile``: the exact forward pass through ``torch.compile`` (option
+  ``compile=True``); its compile time (the first step less a plain step) is reported
+  separately, with the number of steps after which it has paid for itself.
+
+A second table gives the thread count's effect (1 and 2 torch threads) on the exact and
+Hutchinson steps.
 
 Each (method, d, N) runs in its own process (so that its peak resident memory can be
 read), 2 warm-up steps and the median of 5; the naive loop is the baseline in the same
@@ -42,8 +48,9 @@ def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> di
 
     torch.set_num_threads(threads)
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
-    lap = "exact" if method == "naive" else method
-    tr = _Trainer(PINNSolver(laplacian=lap, n_interior=N, seed=0), pb, np.array([1.0]))
+    lap = "exact" if method in ("naive", "exact+compile") else method
+    tr = _Trainer(PINNSolver(laplacian=lap, n_interior=N, seed=0, compile=method == "exact+compile"), pb,
+                  np.array([1.0]))
     if method == "naive":
         def naive(b):
             X, rho_i = b["X"], b["rho"]
@@ -63,45 +70,62 @@ def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> di
         tr.theta_step(10)
         times.append(time.perf_counter() - t0)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"method": method, "d": d, "N": N, "median_s": statistics.median(times[2:]),
+    med = statistics.median(times[2:])
+    return {"method": method, "d": d, "N": N, "threads": threads, "median_s": med, "first_step_s": times[0],
+            "compile_s": times[0] - med if method == "exact+compile" else None,
             "peak_rss_mb": peak / 1024, "rss_growth_mb": (peak - base) / 1024}
 
 
-def main(dims, samples):
-    rows = []
-    for N in samples:
-        for d in dims:
-            for method in ("naive", "exact", "hutchinson"):
-                cmd = [sys.executable, __file__, "--worker", method, str(d), str(N)]
-                try:
-                    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=True).stdout
-                    row = json.loads(out.strip().splitlines()[-1])
-                except (subprocess.SubprocessError, ValueError) as e:
-                    row = {"method": method, "d": d, "N": N, "median_s": None, "error": str(e)[:200]}
-                rows.append(row)
-                print(row, flush=True)
+METHODS = ("naive", "exact", "hutchinson", "exact+compile")
+
+
+def cell(method, d, N, threads=2):
+    cmd = [sys.executable, __file__, "--worker", method, str(d), str(N), str(threads)]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=True).stdout
+        row = json.loads(out.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, ValueError) as e:
+        row = {"method": method, "d": d, "N": N, "threads": threads, "median_s": None, "error": str(e)[:200]}
+    print(row, flush=True)
+    return row
+
+
+def main(dims, samples, compile_dims):
+    rows = [cell(m, d, N) for N in samples for d in dims for m in METHODS
+            if m != "exact+compile" or d in compile_dims]
+    threads = [cell(m, d, 1000, t) for m, d in (("exact", 10), ("hutchinson", 100)) for t in (1, 2)]
+    ratio = (lambda a, b: f"{a / b:.1f}" if a and b else "–")
+    num = (lambda v: "–" if v is None else f"{v:.4f}")
     md = ["| N | d | naive loop [s] | exact forward [s] | × faster | Hutchinson [s] | × faster | "
-          "peak RSS naive / exact / Hutchinson [MB] |", "|---|---|---|---|---|---|---|---|"]
+          "exact + torch.compile [s] | × faster | compile time [s] (pays off after) | "
+          "peak RSS naive / exact / Hutchinson [MB] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for N in samples:
         for d in dims:
             r = {x["method"]: x for x in rows if x["d"] == d and x["N"] == N}
-            nv, ex, hu = (r.get(m, {}).get("median_s") for m in ("naive", "exact", "hutchinson"))
-            ratio = (lambda a, b: f"{a / b:.1f}" if a and b else "–")
-            mem = " / ".join(f"{r.get(m, {}).get('peak_rss_mb', float('nan')):.0f}" for m in ("naive", "exact", "hutchinson"))
-            md.append(f"| {N} | {d} | {nv or float('nan'):.4f} | {ex or float('nan'):.4f} | {ratio(nv, ex)} | "
-                      f"{hu or float('nan'):.4f} | {ratio(nv, hu)} | {mem} |")
+            nv, ex, hu, co = (r.get(m, {}).get("median_s") for m in METHODS)
+            c = r.get("exact+compile", {}).get("compile_s")
+            pays = f"{c:.0f} ({c / (ex - co):.0f} steps)" if c and ex and co and ex > co else ("–" if c is None else f"{c:.0f} (never)")
+            mem = " / ".join(f"{r.get(m, {}).get('peak_rss_mb', float('nan')):.0f}" for m in METHODS[:3])
+            md.append(f"| {N} | {d} | {num(nv)} | {num(ex)} | {ratio(nv, ex)} | {num(hu)} | {ratio(nv, hu)} | "
+                      f"{num(co)} | {ratio(nv, co)} | {pays} | {mem} |")
     md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (network 3 × 64 tanh, bubble head), median of 5 "
-              "after 2 warm-ups, 2 torch threads, each cell in its own process. Command: "
-              "`python benchmarks/laplacian.py`.")
-    write("laplacian", {"machine": machine(), "rows": rows}, "\n".join(md) + "\n")
+              "after 2 warm-ups, 2 torch threads, each cell in its own process.\n")
+    md += ["| method | d | N | 1 thread [s] | 2 threads [s] | speed-up |", "|---|---|---|---|---|---|"]
+    for m, d in (("exact", 10), ("hutchinson", 100)):
+        t1, t2 = (next(x["median_s"] for x in threads if x["method"] == m and x["threads"] == t) for t in (1, 2))
+        md.append(f"| {m} | {d} | 1000 | {num(t1)} | {num(t2)} | {ratio(t1, t2)} |")
+    md.append("\nCommand: `python benchmarks/laplacian.py`.")
+    write("laplacian", {"machine": machine(), "rows": rows, "threads": threads}, "\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":
-        print(json.dumps(measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))))
+        print(json.dumps(measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), threads=int(sys.argv[5]))))
     else:
         ap = argparse.ArgumentParser()
         ap.add_argument("--dims", default="2,5,10,20,50,100")
         ap.add_argument("--samples", default="1000,10000")
+        ap.add_argument("--compile-dims", default="2,5,10,20")
         a = ap.parse_args()
-        main([int(v) for v in a.dims.split(",")], [int(v) for v in a.samples.split(",")])
+        main([int(v) for v in a.dims.split(",")], [int(v) for v in a.samples.split(",")],
+             [int(v) for v in a.compile_dims.split(",")])

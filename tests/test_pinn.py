@@ -23,10 +23,14 @@ def _grid(n=41):
     return np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
 
 
+@pytest.mark.parametrize("hidden", [(16,), (16, 16), (8, 12, 16)])
 @pytest.mark.parametrize("output", ["softplus", "linear", "quadratic", "ball_bubble"])
-def test_network_derivatives_are_exact(output):
+def test_network_derivatives_are_exact(output, hidden):
+    """The forward pass's derivatives against autograd's Hessian: per-point directions (the
+    columns of σ), the shared coordinate axes with a scalar weight, and shared directions
+    with per-direction weights, for one to three hidden layers."""
     torch.manual_seed(0)
-    net = ValueNetwork(3, 2, (16, 16), x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
+    net = ValueNetwork(3, 2, hidden, x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
                        rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3).double()
     x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
     r = torch.rand(7, 2, dtype=torch.float64)
@@ -40,10 +44,19 @@ def test_network_derivatives_are_exact(output):
     sig = torch.randn(7, 3, 2, dtype=torch.float64)
     V2, D, L = net.derivatives(r, x, sig.transpose(1, 2), torch.ones(2, dtype=torch.float64))
     _, D2, L2 = net.derivatives(r, x, torch.eye(3, dtype=torch.float64), 2.0)
+    S = torch.randn(4, 3, dtype=torch.float64)
+    w = torch.rand(4, dtype=torch.float64)
+    _, D3, L3 = net.derivatives(r, x, S, w)
+    _, D4, L4 = net.derivatives(r, x, S)
     torch.testing.assert_close(V2, V)
+    torch.testing.assert_close(D, torch.einsum("ni,niw->nw", g, sig))
     torch.testing.assert_close(D2, g)
+    torch.testing.assert_close(D3, g @ S.t())
+    torch.testing.assert_close(D4, g @ S.t())
     torch.testing.assert_close(L, torch.einsum("niw,nij,njw->n", sig, H, sig))
     torch.testing.assert_close(L2, 2 * torch.einsum("nii->n", H))
+    torch.testing.assert_close(L3, torch.einsum("k,ki,nij,kj->n", w, S, H, S))
+    assert torch.count_nonzero(L4) == 0
 
 
 @pytest.fixture(scope="module")
@@ -216,6 +229,15 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
         before = tr.rho.item()
         tr.rho_step(100)
         assert abs(tr.rho.item() - before) <= 0.01 * 0.15 * abs(before) * (1 + 1e-6)
+
+
+@pytest.mark.parametrize(("relative", "rho0"), [(True, 2.0), (True, 0.5), (False, 2.0)])
+def test_rho_learning_rate_is_relative_to_the_design(planar, relative, rho0):
+    # Adam's first step is exactly lr per component (m̂/√v̂ = ±1); a relative rate scales it by |ρ|.
+    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.0, rho_lr=1e-2, rho_warmup=0, rho_lr_relative=relative),
+                  planar, np.array([rho0]))
+    tr.rho_step(100)
+    assert abs(tr.rho.item() - rho0) == pytest.approx(1e-2 * (rho0 if relative else 1.0), rel=1e-5)
 
 
 def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):

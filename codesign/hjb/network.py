@@ -118,40 +118,59 @@ class ValueNetwork(nn.Module):
         """
         if self.output == "quadratic":
             raise NotImplementedError("the forward derivative pass supports the softplus and linear heads")
-        z = z0 = self._inputs(rho, x)
-        N = z.shape[0]
+        z0 = self._inputs(rho, x)
+        N = z0.shape[0]
         shared = directions.ndim == 2  # the same directions at every point (e.g. the coordinate axes)
         k = directions.shape[-2]
-        # derivative of the normalised input along each direction (ρ̃ columns do not move)
-        dx = directions / self.x_scale
-        if not shared:
-            D = torch.cat([dx.new_zeros(N, k, self.l), dx], dim=2)
+        dx = directions / self.x_scale  # derivatives of the normalised input (ρ̃ does not move)
         second = weights is not None
         scalar_w = second and not torch.is_tensor(weights)
-        if second:
-            w = weights if scalar_w else (weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1))
-            L = z.new_zeros(N, z.shape[1])
+        if second and not scalar_w:
+            w = weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1)
+        elif second:
+            w = weights
 
-        def wsum(A):  # Σ_j w_j A_j over the direction axis
+        def wsum(A):  # Σ_j w_j A_j over the direction axis 1 of (N, k, ...)
             return w * A.sum(1) if scalar_w else torch.einsum("nk,nk...->n...", w, A)
 
-        for i, layer in enumerate(self.layers[:-1]):
-            Wt = layer.weight.t()
-            a = torch.addmm(layer.bias, z, Wt)
-            if i == 0 and shared:  # the first layer's directional derivative is the same at every point
-                Da = (dx @ Wt[self.l:]).unsqueeze(0).expand(N, -1, -1)
+        # Layer by layer, with h = tanh(a) and s = 1 − h²:
+        #   ∂_j h = s ⊙ ∂_j a,   Σ_j w_j ∂_j² h = s ⊙ (Σ_j w_j ∂_j² a − 2 h ⊙ Σ_j w_j (∂_j a)²).
+        # The input is affine in x, so ∂_j z0 = dx_j and ∂_j² z0 = 0. With shared directions
+        # the first layer's ∂_j a = A_j is the same at every point: the (N, k, H) tensor
+        # s ⊙ A is never formed, and the next layer's ∂_j a = (s ⊙ A_j) W becomes one matmul
+        # s @ M with M[p, (j, q)] = A_jp W_pq. The last hidden layer's ∂_j h is contracted
+        # with the output weights directly.
+        hidden, last = self.layers[:-1], self.layers[-1]
+        first = hidden[0]
+        h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
+        s = 1 - h * h
+        A = dx @ first.weight[:, self.l:].t()  # (k, H) shared, or (N, k, H)
+        if second:
+            if not shared:
+                q2 = wsum(A * A)
             else:
-                Da = (D.reshape(N * k, -1) @ Wt).reshape(N, k, -1)
-            h = torch.tanh(a)
-            s1 = 1 - h * h
+                q2 = w * (A * A).sum(0) if scalar_w else w @ (A * A)
+            L = -2 * s * h * q2
+        Da = A  # ∂_j a of the current layer; ∂_j h = s ⊙ Da
+        factored = shared
+        for layer in hidden[1:]:
+            Wt = layer.weight.t()
+            if factored:
+                M = (Da.t().unsqueeze(2) * Wt.unsqueeze(1)).reshape(Wt.shape[0], -1)  # (H_in, k·H_out)
+                Da_next = (s @ M).view(N, k, -1)
+                factored = False
+            else:
+                Da_next = ((s.unsqueeze(1) * Da).reshape(N * k, -1) @ Wt).view(N, k, -1)
+            h_next = torch.tanh(torch.addmm(layer.bias, h, Wt))
+            s_next = 1 - h_next * h_next
             if second:
-                L = s1 * (L @ Wt - 2 * h * wsum(Da * Da))
-            D = s1.unsqueeze(1) * Da
-            z = h
-        last = self.layers[-1]
-        o = last(z).squeeze(-1)
-        Do = (D @ last.weight.t()).squeeze(-1)
-        Lo = (L @ last.weight.t()).squeeze(-1) if second else None
+                L = s_next * (L @ Wt - 2 * h_next * wsum(Da_next * Da_next))
+            Da, h, s = Da_next, h_next, s_next
+        w_out = last.weight[0]
+        o = torch.addmv(last.bias, h, w_out)
+        sw = s * w_out
+        Do = sw @ Da.t() if factored else torch.bmm(Da, sw.unsqueeze(2)).squeeze(2)  # (N, k)
+        Lo = L @ w_out if second else None
         if self.output == "softplus":
             sig = torch.sigmoid(o)
             V = self.value_scale * nn.functional.softplus(o)
@@ -159,16 +178,20 @@ class ValueNetwork(nn.Module):
             LV = self.value_scale * (sig * Lo + sig * (1 - sig) * wsum(Do * Do)) if second else V.new_zeros(N)
         elif self.output == "ball_bubble":
             q = self.n_quad
-            xi = z0[:, self.l:self.l + q]                      # (x − c)/R, physical part
-            dxi = (dx.expand(N, -1, -1) if shared else dx)[:, :, :q]  # directions in ξ
+            xi = z0[:, self.l:self.l + q]  # (x − c)/R, physical part
+            dxi = dx[..., :q]              # directions in ξ
             B = 1 - (xi * xi).sum(1)
-            dB = -2 * torch.einsum("ni,nki->nk", xi, dxi)
-            s = self.value_scale
-            V = s * B * o
-            DV = s * (dB * o.unsqueeze(1) + B.unsqueeze(1) * Do)
-            if second:
+            if shared:
+                dB = -2 * xi @ dxi.t()
+                d2B = (-2 * (dxi * dxi).sum(1)).expand(N, -1)
+            else:
+                dB = -2 * torch.einsum("ni,nki->nk", xi, dxi)
                 d2B = -2 * (dxi * dxi).sum(2)
-                LV = s * (wsum(d2B) * o + 2 * wsum(dB * Do) + B * Lo)
+            vs = self.value_scale
+            V = vs * B * o
+            DV = vs * (dB * o.unsqueeze(1) + B.unsqueeze(1) * Do)
+            if second:
+                LV = vs * (wsum(d2B) * o + 2 * wsum(dB * Do) + B * Lo)
             else:
                 LV = V.new_zeros(N)
         else:

@@ -8,9 +8,10 @@ with interior samples (ρ_i, x_i), ρ_i = ρ + ε_i, and boundary samples on ∂
 data M) or at x = 0 (regulators, V(ρ, 0) = 0). Every ρ-dependent term is evaluated at
 each sample's own ρ_i.
 
-Two formulations of L_HJB:
+Two formulations of L_HJB (``formulation=auto`` picks the first for regulators and
+deterministic problems, the second for stochastic exit-time problems):
 
-* ``policy_iteration`` (default): the residual of the *generalised* HJB of a fixed policy,
+* ``policy_iteration``: the residual of the *generalised* HJB of a fixed policy,
 
       F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂,   u = −½ R⁻¹ gᵀ ∂V̂_target,
 
@@ -24,7 +25,11 @@ Two formulations of L_HJB:
   with only V(ρ, 0) = 0 has spurious solutions that this residual reaches with a small
   loss, more so while ρ moves (shared/REFERENCES.md §3b; measured here in Algorithm 1 on
   the planar problem: ∫V̂ 14–30% low depending on the ρ-step settings, against under 1%
-  with policy iteration; benchmarks/results/pinn_planar.md).
+  with policy iteration; benchmarks/results/pinn_planar.md). With Dirichlet data on ∂𝕏
+  and a non-degenerate diffusion the HJB has one solution, and there this residual is
+  the better choice: the policy of a frozen copy lags a moving ρ, and on the stochastic
+  LQR at d = 20 Algorithm 1 with policy iteration stopped at ρ = 2.78 (closed form
+  3.2535; V̂ 4%, its control 34% off) where the residual reaches 3.239 (V̂ 0.05%).
 
 For regulators the default output is the quadratic head V̂ = s‖A_θ(ρ, x) ξ‖²
 (:class:`~codesign.hjb.network.ValueNetwork`): V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold
@@ -162,7 +167,9 @@ class PINNSolver(HJBSolver):
         (paper), ``linear`` or ``quadratic`` (see :class:`~codesign.hjb.network.ValueNetwork`:
         V(0) = 0 exactly, so no boundary loss is needed for regulators).
     formulation
-        ``policy_iteration`` (default) or ``residual`` (the paper's eqs. (13)–(15)).
+        ``auto`` (default: ``residual`` for stochastic exit-time problems,
+        ``policy_iteration`` otherwise), ``policy_iteration`` or ``residual`` (the paper's
+        eqs. (13)–(15)).
     epochs
         Epochs of Algorithm 1 (simultaneous strategy).
     nested_epochs, nested_warm_epochs
@@ -186,8 +193,12 @@ class PINNSolver(HJBSolver):
         Epochs for which an interior batch, with its ρ_i, f, g, L̂ and policy, is reused.
     mu_h, mu_b
         Loss weights.
-    rho_lr, rho_lr_final
-        Adam learning rate of ρ, cosine-decayed.
+    rho_lr, rho_lr_final, rho_lr_relative
+        Adam learning rate of ρ, cosine-decayed. With ``rho_lr_relative`` (default) it is
+        relative, each component's step being scaled by |ρ_i| (floored at 1e-3), so that
+        one default suits designs of any size, as with ``noise_relative``; an absolute
+        rate of 2e-3, the earlier default, decays before ρ can travel from 1 to the
+        stochastic LQR's ρ* = 7.40 at d = 100 (at most 5.85 in 10000 epochs).
     rho_update_every
         N_up: epochs between ρ steps.
     rho_warmup
@@ -222,6 +233,12 @@ class PINNSolver(HJBSolver):
         Seeds the initialisation and every sample.
     threads
         torch threads (0: leave torch's setting).
+    compile
+        Compile the derivative pass with ``torch.compile`` (fused C++/Triton kernels).
+        The first epoch then pays the compile time (about half a minute on a 2-core CPU);
+        ``benchmarks/laplacian.py`` measures what it saves per step. If compiling fails
+        (no C++ compiler, an unsupported platform), training goes on uncompiled with a
+        warning.
     history_stride
         Epochs between history records.
     reference
@@ -240,7 +257,7 @@ class PINNSolver(HJBSolver):
 
     hidden: tuple[int, ...] = (64, 64, 64)
     output: str = "auto"
-    formulation: str = "policy_iteration"
+    formulation: str = "auto"
     epochs: int = 10000
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
@@ -255,8 +272,9 @@ class PINNSolver(HJBSolver):
     origin_weight: float = 0.05
     mu_h: float = 1.0
     mu_b: float = 1.0
-    rho_lr: float = 2e-3
-    rho_lr_final: float = 1e-4
+    rho_lr: float = 1e-3
+    rho_lr_final: float = 5e-5
+    rho_lr_relative: bool = True
     rho_update_every: int = 1
     rho_warmup: int = 1000
     rho_max_step: float = 0.002
@@ -270,6 +288,7 @@ class PINNSolver(HJBSolver):
     device: str = "cpu"
     seed: int = 0
     threads: int = 0
+    compile: bool = False
     history_stride: int = 100
     reference: str = ""
     checkpoint_every: int = 500
@@ -295,8 +314,8 @@ class PINNSolver(HJBSolver):
     # ------------------------------------------------------------------ checks
     def check_applicable(self, problem: Problem) -> None:
         bad = SolverNotApplicableError
-        if self.formulation not in ("residual", "policy_iteration"):
-            raise bad(f"pinn: formulation must be residual or policy_iteration, got {self.formulation!r}")
+        if self.formulation not in ("auto", "residual", "policy_iteration"):
+            raise bad(f"pinn: formulation must be auto, residual or policy_iteration, got {self.formulation!r}")
         if self.output not in ("auto", "softplus", "linear", "quadratic", "ball_bubble"):
             raise bad(f"pinn: output must be auto, softplus, linear, quadratic or ball_bubble, got {self.output!r}")
         if self.output == "ball_bubble" and (problem.is_regulator or not isinstance(problem.domain, Ball)):
@@ -325,6 +344,12 @@ class PINNSolver(HJBSolver):
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
             raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
         self._torch_device()
+
+    def resolved_formulation(self, problem: Problem) -> str:
+        """The formulation ``auto`` stands for on this problem."""
+        if self.formulation != "auto":
+            return self.formulation
+        return "residual" if problem.is_stochastic and not problem.is_regulator else "policy_iteration"
 
     def _torch_device(self):
         import torch
@@ -402,7 +427,7 @@ class PINNSolver(HJBSolver):
         sol = tr.solution(wall)
         ok = sol.success and not tr.interrupted
         done = tr.epoch + 1
-        message = f"Algorithm 1 ({self.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.rho_update_every}"
         if start:
             message += f", resumed at epoch {start}"
         if tr.interrupted:
@@ -443,6 +468,7 @@ class _Trainer:
 
         self.torch = torch
         self.s, self.pb = solver, problem
+        self.formulation = solver.resolved_formulation(problem)
         if solver.threads:
             torch.set_num_threads(int(solver.threads))
         self.dtype = torch.float32 if solver.dtype == "float32" else torch.float64
@@ -472,6 +498,7 @@ class _Trainer:
             torch.manual_seed(solver.seed)
             self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
         self.target = _frozen_copy(self.net)
+        self._derivatives = _CompiledDerivatives(self.net) if solver.compile else self.net.derivatives
         self.opt = _adam(self.net.parameters(), solver.lr, self.device)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
         self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
@@ -595,7 +622,7 @@ class _Trainer:
         ``resample_every`` epochs: ρ_i, f, g, L̂, σ and (policy iteration) the policy."""
         torch, pb, tp, s = self.torch, self.pb, self.tp, self.s
         stale = self._cache is None or self.epoch - self._cache["epoch"] >= s.resample_every
-        uses_policy = s.formulation == "policy_iteration" or self.epoch < self.policy_epochs
+        uses_policy = self.formulation == "policy_iteration" or self.epoch < self.policy_epochs
         if not stale and uses_policy and self._cache["policy_round"] != self.policy_round:
             stale = True
         if not stale:
@@ -627,7 +654,7 @@ class _Trainer:
             laps = []
             for _ in range(2):
                 dirs, w = self._probes(X, b["sigma"])
-                laps.append(self.net.derivatives(rho_i, X, dirs, w)[2])
+                laps.append(self._derivatives(rho_i, X, dirs, w)[2])
             return tuple(self._residual_from(b, V, D, lap) for lap in laps)
         if not pb.is_stochastic:
             # first derivatives only: double backward is cheaper here than the forward pass
@@ -636,12 +663,12 @@ class _Trainer:
             D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
             lap = 0.0
         elif self.iso is not None:
-            V, D, lap = self.net.derivatives(rho_i, X, self.eye, float(self.iso))
+            V, D, lap = self._derivatives(rho_i, X, self.eye, float(self.iso))
         else:
             sig = b["sigma"]  # (N, n_aug, w)
             dirs = torch.cat([self.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)
             w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
-            V, D, lap = self.net.derivatives(rho_i, X, dirs, w)
+            V, D, lap = self._derivatives(rho_i, X, dirs, w)
         return self._residual_from(b, V, D, lap)
 
     def _probes(self, X, sigma):
@@ -732,6 +759,8 @@ class _Trainer:
         before = self.rho.detach().clone()
         self.rho_opt.step()
         with torch.no_grad():
+            if s.rho_lr_relative:  # Adam's step is about lr per component: make it lr·|ρ_i|
+                self.rho.copy_(before + (self.rho - before) * before.abs().clamp_min(1e-3))
             if s.rho_max_step > 0:
                 width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
                 cap = s.rho_max_step * width * s.rho_update_every  # a speed limit per epoch of training
@@ -791,7 +820,7 @@ class _Trainer:
         self._done_saved = False
         for k in range(start, epochs):
             self.epoch = k
-            if k > 0 and k % s.policy_update_every == 0 and s.formulation == "policy_iteration":
+            if k > 0 and k % s.policy_update_every == 0 and self.formulation == "policy_iteration":
                 # refresh the frozen policy (policy iteration)
                 self.target.load_state_dict(self.net.state_dict())
                 self.policy_round += 1
@@ -924,7 +953,7 @@ class _Trainer:
         Xr = residual_samples(pb)
         res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, Xr) ** 2)))
         info = {"epochs": self.epoch + 1, "L_HJB": self.last.get("L_HJB"), "L_bdry": self.last.get("L_bdry"),
-                "formulation": self.s.formulation, "wall_time_s": wall_time}
+                "formulation": self.formulation, "wall_time_s": wall_time}
         if pb.exact_value is not None:
             Xe = pb.sample(np.random.default_rng(2024), 4096)
             Ve = pb.evaluate("exact_value", Xe, rho)
@@ -935,7 +964,7 @@ class _Trainer:
         if self.s.reference:
             info.update(self._reference_differences(rho, V))
         ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
-        msg = (f"trained {self.epoch + 1} epochs ({self.s.formulation}); final L_HJB {self.last.get('L_HJB', 0):.3g}, "
+        msg = (f"trained {self.epoch + 1} epochs ({self.formulation}); final L_HJB {self.last.get('L_HJB', 0):.3g}, "
                f"RMS HJB residual {res:.3g} on samples of ω")
         return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
                            "trained" if ok else "failed", msg, False, self.s.name, nit=self.epoch + 1, info=info)
@@ -974,6 +1003,27 @@ class _Diverged(Exception):
     def __init__(self, epoch, lh, lb):
         super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
         self.epoch = epoch
+
+
+class _CompiledDerivatives:
+    """``net.derivatives`` through ``torch.compile``, falling back to eager if compiling fails."""
+
+    def __init__(self, net):
+        import torch
+        self.net = net
+        self.fn = torch.compile(net.derivatives, dynamic=False)
+        self.failed = False
+
+    def __call__(self, *args):
+        if not self.failed:
+            try:
+                return self.fn(*args)
+            except Exception as e:  # a missing compiler or an unsupported op: run uncompiled
+                import warnings
+                warnings.warn(f"pinn: torch.compile failed ({type(e).__name__}: {str(e)[:200]}); "
+                              "training continues without it", RuntimeWarning, stacklevel=2)
+                self.failed = True
+        return self.net.derivatives(*args)
 
 
 def _short(values) -> str:

@@ -1,0 +1,132 @@
+"""Stochastic LQR co-design in high dimension with the PINN's Algorithm 1 (issue #7).
+
+For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8) one run of Algorithm 1 with the default
+options (seed 0), against the closed form ρ*(d, R) solved in the same run (Riccati, the
+baseline), reporting ρ, |ρ/ρ* − 1|, the relative L² error of V̂ and of its control on 4096
+samples of ω, the wall time, the mean training-step time, the Laplacian estimator that
+``laplacian=auto`` chose, and ρ against epochs. Each case runs in its own process, one at
+a time (so the timings are not shared), and writes its own record, so an interrupted
+benchmark resumes where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
+
+    python benchmarks/high_dim.py [--dims 5,10,20,50,100] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine, write  # noqa: E402
+
+from codesign.io import read_json, write_json_atomic  # noqa: E402
+
+RADIUS = {5: 2.0, 10: 4.0, 20: 4.0, 50: 6.0, 100: 8.0}
+FOLDER = RESULTS / "high_dim"
+
+
+def case(d: int, threads: int) -> dict:
+    import numpy as np
+
+    from codesign.hjb import RiccatiSolver
+    from codesign.hjb.pinn import HUTCHINSON_ABOVE, PINNSolver
+    from codesign.loading import load_problem
+    from codesign.outer import solve_simultaneous
+
+    R = RADIUS.get(d, 4.0)
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
+    t0 = time.perf_counter()
+    exact = solve_simultaneous(pb, RiccatiSolver())
+    t_exact = time.perf_counter() - t0
+    solver = PINNSolver(seed=0, threads=threads, progress="on")
+    res = solve_simultaneous(pb, solver)
+    rho, rho_star = float(res.rho[0]), float(exact.rho[0])
+    return {"d": d, "R": R, "rho": rho, "rho_star": rho_star, "rho_rel_error": abs(rho / rho_star - 1),
+            "J": float(res.fun), "J_star": float(exact.fun),
+            "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
+            "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
+            "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
+            "riccati_s": t_exact, "status": res.status,
+            "laplacian": "hutchinson" if d > HUTCHINSON_ABOVE else "exact",
+            "formulation": solver.resolved_formulation(pb), "threads": threads,
+            "history": [{"epoch": h["epoch"], "rho": h["rho"][0], "L_HJB": h["L_HJB"], "wall_time_s": h["wall_time_s"]}
+                        for h in res.history],
+            "finite": bool(np.isfinite(res.fun))}
+
+
+def main(dims, threads):
+    FOLDER.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for d in dims:
+        path = FOLDER / f"d{d}.json"
+        if not path.exists():
+            cmd = [sys.executable, __file__, "--worker", str(d), "--threads", str(threads)]
+            with open(FOLDER / f"d{d}.log", "w") as log:  # the progress lines
+                out = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=log, text=True, check=True).stdout
+            write_json_atomic(path, json.loads(out.strip().splitlines()[-1]))
+        rows.append(read_json(path))
+        r = rows[-1]
+        print(f"d = {d:3d}: ρ = {r['rho']:.4f} (ρ* = {r['rho_star']:.4f}, {r['rho_rel_error']:.2%}), "
+              f"V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s", flush=True)
+    md = ["| d | R | ρ | closed-form ρ* | |ρ/ρ* − 1| | V̂ rel. L² error | control rel. L² error | Laplacian | "
+          "wall time [s] | per epoch [ms] | × Riccati |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['d']} | {r['R']:g} | {r['rho']:.4f} | {r['rho_star']:.4f} | {r['rho_rel_error']:.2%} | "
+                  f"{r['value_rel_l2_error']:.3%} | {r['control_rel_l2_error']:.2%} | {r['laplacian']} | "
+                  f"{r['wall_s']:.0f} | {1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
+    md.append(f"\nAlgorithm 1 with the default options (seed 0, {threads} torch threads, one case at a time); "
+              "ρ* and the baseline time from the closed-form Riccati solver in the same process. "
+              "Command: `python benchmarks/high_dim.py`. Plot: `high_dim.png`.")
+    write("high_dim", {"machine": machine(), "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]},
+          "\n".join(md) + "\n")
+    plot(rows, RESULTS / "high_dim.png")
+
+
+def plot(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    for r in rows:
+        e = [h["epoch"] for h in r["history"]]
+        ax[0].plot(e, [h["rho"] / r["rho_star"] for h in r["history"]], label=f"d = {r['d']}")
+    ax[0].axhline(1.0, color="k", lw=0.8)
+    ax[0].axhspan(0.98, 1.02, color="0.9")
+    ax[0].set(xlabel="epoch", ylabel="ρ / ρ*", title="ρ against the closed form")
+    ax[0].legend()
+    ds = [r["d"] for r in rows]
+    ax[1].semilogy(ds, [r["value_rel_l2_error"] for r in rows], "o-", label="V̂")
+    ax[1].semilogy(ds, [r["control_rel_l2_error"] for r in rows], "s-", label="control")
+    ax[1].semilogy(ds, [max(r["rho_rel_error"], 1e-6) for r in rows], "^-", label="|ρ/ρ* − 1|")
+    ax[1].axhline(0.03, color="0.6", ls="--", lw=0.8)
+    ax[1].set(xlabel="d", ylabel="relative error", title="accuracy")
+    ax[1].legend()
+    ax[2].loglog(ds, [r["wall_s"] for r in rows], "o-", label="wall time [s]")
+    ax[2].loglog(ds, [1e3 * r["step_s"] for r in rows], "s-", label="per epoch [ms]")
+    ax[2].axhline(1200, color="0.6", ls="--", lw=0.8)
+    ax[2].set(xlabel="d", title="cost (2-core CPU)")
+    ax[2].legend()
+    for a in ax:
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(path)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dims", default="5,10,20,50,100")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--worker", type=int)
+    a = ap.parse_args()
+    if a.worker:
+        print(json.dumps(case(a.worker, a.threads)))
+    else:
+        main([int(v) for v in a.dims.split(",")], a.threads)
