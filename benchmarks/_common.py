@@ -16,7 +16,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def machine() -> dict:
     import casadi
     import numpy
-    return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
+    return {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
             "numpy": numpy.__version__, "casadi": casadi.__version__}
 
 

@@ -2,8 +2,9 @@
 
 For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8) one run of Algorithm 1 with the default
 options (seed 0), against the closed form ρ*(d, R) solved in the same run (Riccati, the
-baseline), reporting ρ, |ρ/ρ* − 1|, the relative L² error of V̂ and of its control on 4096
-samples of ω, the wall time, the mean training-step time, the Laplacian estimator that
+baseline, nested: the simultaneous Riccati NLP, with the n(n+1)/2 entries of P as
+unknowns, takes minutes to build at d = 50), reporting ρ, |ρ/ρ* − 1|, the relative L²
+error of V̂ and of its control on 4096 samples of ω, the wall time, the mean training-step time, the Laplacian estimator that
 ``laplacian=auto`` chose, and ρ against epochs. Each case runs in its own process, one at
 a time (so the timings are not shared), and writes its own record, so an interrupted
 benchmark resumes where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
@@ -36,13 +37,11 @@ def case(d: int, threads: int) -> dict:
     from codesign.hjb import RiccatiSolver
     from codesign.hjb.pinn import HUTCHINSON_ABOVE, PINNSolver
     from codesign.loading import load_problem
-    from codesign.outer import solve_simultaneous
+    from codesign.outer import solve_nested, solve_simultaneous
 
     R = RADIUS.get(d, 4.0)
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
-    t0 = time.perf_counter()
-    exact = solve_simultaneous(pb, RiccatiSolver())
-    t_exact = time.perf_counter() - t0
+    exact = solve_nested(pb, RiccatiSolver())
     solver = PINNSolver(seed=0, threads=threads, progress="on")
     res = solve_simultaneous(pb, solver)
     rho, rho_star = float(res.rho[0]), float(exact.rho[0])
@@ -51,12 +50,24 @@ def case(d: int, threads: int) -> dict:
             "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
             "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
             "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
-            "riccati_s": t_exact, "status": res.status,
+            "status": res.status,
             "laplacian": "hutchinson" if d > HUTCHINSON_ABOVE else "exact",
             "formulation": solver.resolved_formulation(pb), "threads": threads,
             "history": [{"epoch": h["epoch"], "rho": h["rho"][0], "L_HJB": h["L_HJB"], "wall_time_s": h["wall_time_s"]}
                         for h in res.history],
             "finite": bool(np.isfinite(res.fun))}
+
+
+def riccati_time(d: int) -> float:
+    """The baseline: nested co-design with the closed-form Riccati solver, timed here."""
+    from codesign.hjb import RiccatiSolver
+    from codesign.loading import load_problem
+    from codesign.outer import solve_nested
+
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(RADIUS.get(d, 4.0))})[0]
+    t0 = time.perf_counter()
+    solve_nested(pb, RiccatiSolver())
+    return time.perf_counter() - t0
 
 
 def main(dims, threads):
@@ -71,6 +82,7 @@ def main(dims, threads):
             write_json_atomic(path, json.loads(out.strip().splitlines()[-1]))
         rows.append(read_json(path))
         r = rows[-1]
+        r["riccati_s"] = riccati_time(d)
         print(f"d = {d:3d}: ρ = {r['rho']:.4f} (ρ* = {r['rho_star']:.4f}, {r['rho_rel_error']:.2%}), "
               f"V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s", flush=True)
     md = ["| d | R | ρ | closed-form ρ* | |ρ/ρ* − 1| | V̂ rel. L² error | control rel. L² error | Laplacian | "
@@ -80,7 +92,7 @@ def main(dims, threads):
                   f"{r['value_rel_l2_error']:.3%} | {r['control_rel_l2_error']:.2%} | {r['laplacian']} | "
                   f"{r['wall_s']:.0f} | {1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
     md.append(f"\nAlgorithm 1 with the default options (seed 0, {threads} torch threads, one case at a time); "
-              "ρ* and the baseline time from the closed-form Riccati solver in the same process. "
+              "ρ* and the baseline time from the closed-form Riccati solver (nested) in the same run. "
               "Command: `python benchmarks/high_dim.py`. Plot: `high_dim.png`.")
     write("high_dim", {"machine": machine(), "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]},
           "\n".join(md) + "\n")

@@ -231,6 +231,19 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
         assert abs(tr.rho.item() - before) <= 0.01 * 0.15 * abs(before) * (1 + 1e-6)
 
 
+def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(planar):
+    tr = _Trainer(PINNSolver(seed=0, grad_clip=5.0, hidden=(16, 16), n_interior=200), planar, np.array([2.0]))
+    for _ in range(20):
+        tr.theta_step(100)
+    mean = tr.grad_norm
+    real = tr._hjb_residual
+    tr._hjb_residual = lambda b: real(b) * 1e3  # one bad batch: the gradient 1e6 times larger
+    tr.theta_step(100)
+    norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in tr.net.parameters()])).item()
+    assert norm == pytest.approx(5.0 * mean, rel=1e-5)
+    assert tr.grad_norm == pytest.approx(0.99 * mean + 0.01 * 5.0 * mean, rel=1e-9)
+
+
 @pytest.mark.parametrize(("relative", "rho0"), [(True, 2.0), (True, 0.5), (False, 2.0)])
 def test_rho_learning_rate_is_relative_to_the_design(planar, relative, rho0):
     # Adam's first step is exactly lr per component (m̂/√v̂ = ±1); a relative rate scales it by |ρ|.
@@ -281,12 +294,13 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue #7 open: at d = 20 the defaults end at ρ = 2.78 (closed form 3.2535)", strict=False)
 @pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
 def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
-    """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults."""
+    """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
+    (benchmarks/results/high_dim.md has the measured rows)."""
+    from codesign.outer import solve_nested
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
-    exact = solve_simultaneous(pb, __import__("codesign").hjb.RiccatiSolver())
+    exact = solve_nested(pb, __import__("codesign").hjb.RiccatiSolver())
     res = solve_simultaneous(pb, PINNSolver(seed=0))
     assert abs(res.rho[0] / exact.rho[0] - 1) <= 0.02
     assert res.extra["value_rel_l2_error"] <= 0.03

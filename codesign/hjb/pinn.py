@@ -193,12 +193,21 @@ class PINNSolver(HJBSolver):
         Epochs for which an interior batch, with its ρ_i, f, g, L̂ and policy, is reused.
     mu_h, mu_b
         Loss weights.
+    grad_clip
+        θ's gradient norm is clipped to ``grad_clip`` times its running mean (an
+        exponential average of the clipped norms; 0: no clipping), so that one bad batch
+        cannot throw the network into a poor basin. Without it, on the stochastic LQR
+        at d = 100, L_HJB jumped from 4e-3 to 20 at epoch 4300 and never recovered
+        (the control ended 150% off).
     rho_lr, rho_lr_final, rho_lr_relative
         Adam learning rate of ρ, cosine-decayed. With ``rho_lr_relative`` (default) it is
-        relative, each component's step being scaled by |ρ_i| (floored at 1e-3), so that
-        one default suits designs of any size, as with ``noise_relative``; an absolute
-        rate of 2e-3, the earlier default, decays before ρ can travel from 1 to the
-        stochastic LQR's ρ* = 7.40 at d = 100 (at most 5.85 in 10000 epochs).
+        relative, each component's step being scaled by |ρ_i| (floored at 1% of the
+        half-width of its bounds, so that ρ_i can cross 0), so that
+        one default suits designs of any size, as with ``noise_relative``. The default
+        is large enough that the speed limit ``rho_max_step`` sets the pace for most of
+        the run: with an absolute 2e-3 (the earlier default) ρ could not travel from 1 to
+        the stochastic LQR's ρ* = 7.40 at d = 100 in 10000 epochs (at most 5.85), and with
+        a relative 1e-3 it reached 5.00 of 5.35 at d = 50.
     rho_update_every
         N_up: epochs between ρ steps.
     rho_warmup
@@ -272,7 +281,8 @@ class PINNSolver(HJBSolver):
     origin_weight: float = 0.05
     mu_h: float = 1.0
     mu_b: float = 1.0
-    rho_lr: float = 1e-3
+    grad_clip: float = 5.0
+    rho_lr: float = 5e-3
     rho_lr_final: float = 5e-5
     rho_lr_relative: bool = True
     rho_update_every: int = 1
@@ -341,6 +351,8 @@ class PINNSolver(HJBSolver):
                 raise bad(f"pinn: {name} must be ≥ 1, got {getattr(self, name)!r}")
         if not self.nested_tol >= 0:
             raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
+        if not self.grad_clip >= 0:
+            raise bad(f"pinn: grad_clip must be ≥ 0 (0: no clipping), got {self.grad_clip!r}")
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
             raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
         self._torch_device()
@@ -503,6 +515,8 @@ class _Trainer:
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
         self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
+        # the relative ρ step's floor near ρ_i = 0: 1% of the half-width of the bounds
+        self.rho_floor = self._t(np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3))
         self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
         self.eye = torch.eye(na, dtype=self.dtype, device=self.device)[:n]
         self.R = self.tp.R
@@ -516,6 +530,7 @@ class _Trainer:
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
         self._cache = None
+        self.grad_norm: Optional[float] = None  # running mean of θ's gradient norm (grad_clip)
         self.history: list[dict] = []
         self.last = {}
         self.Lr = float("nan")
@@ -734,6 +749,15 @@ class _Trainer:
         loss = s.mu_h * loss_h + s.mu_b * loss_b
         params = list(self.net.parameters())
         grads = torch.autograd.grad(loss, params)
+        if s.grad_clip > 0:
+            norm = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
+            if self.grad_norm is None and math.isfinite(norm):
+                self.grad_norm = norm
+            limit = s.grad_clip * self.grad_norm if self.grad_norm is not None else math.inf
+            if norm > limit:
+                grads = [g * (limit / norm) for g in grads]
+            if math.isfinite(norm) and self.grad_norm is not None:
+                self.grad_norm = 0.99 * self.grad_norm + 0.01 * min(norm, limit)
         self.opt.zero_grad(set_to_none=True)
         for p, g in zip(params, grads):
             p.grad = g
@@ -760,7 +784,7 @@ class _Trainer:
         self.rho_opt.step()
         with torch.no_grad():
             if s.rho_lr_relative:  # Adam's step is about lr per component: make it lr·|ρ_i|
-                self.rho.copy_(before + (self.rho - before) * before.abs().clamp_min(1e-3))
+                self.rho.copy_(before + (self.rho - before) * torch.maximum(before.abs(), self.rho_floor))
             if s.rho_max_step > 0:
                 width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
                 cap = s.rho_max_step * width * s.rho_update_every  # a speed limit per epoch of training
@@ -881,6 +905,7 @@ class _Trainer:
             "policy_epochs": self.policy_epochs,
             "lqr": None if self.lqr is None else torch.as_tensor(self.lqr, dtype=torch.float64),
             "cache": cache, "history": list(self.history), "last": dict(self.last), "Lr": self.Lr,
+            "grad_norm": self.grad_norm,
             "elapsed": self.elapsed(),
         }
 
@@ -932,6 +957,7 @@ class _Trainer:
             cache["M"] = tuple(cache["M"])
         self._cache = cache
         self.history, self.last, self.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
+        self.grad_norm = st.get("grad_norm")
         self.elapsed_before = float(st["elapsed"])
         self.epoch = int(st["next_epoch"]) - 1
         self.checkpoint_epoch = int(st["next_epoch"])
