@@ -81,7 +81,10 @@ def case(problem, params, label, make, count):
 
 
 def main():
-    rows = [case(*c) for c in CASES]
+    report([case(*c) for c in CASES])
+
+
+def report(rows):
     md = ["| problem | inner solver | inner solve [ms] | through Callback [ms] | overhead / call [ms] | cache hit [ms] | "
           "nested run: wall [s] / inner solves [s] (count) | outside the inner solves |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -90,8 +93,8 @@ def main():
                   f"{r['overhead_per_call_s'] * 1e3:+.3f} | {r['cache_hit_median_s'] * 1e3:.3f} | "
                   f"{r['nested_wall_s']:.3f} / {r['nested_inner_s']:.3f} ({r['nested_inner_solves']}) | "
                   f"{100 * r['nested_outside_fraction']:.1f}% |")
-    md.append("\nMedians over the designs listed in `callback_overhead.json`; value and Jacobian requested together "
-              "(one inner solve). Command: `python benchmarks/callback_overhead.py`.")
+    md.append("\nMedians over the designs of each row (`callback_overhead.json`); value and Jacobian requested "
+              "together (one inner solve). Command: `python benchmarks/callback_overhead.py`.")
     write("callback_overhead", {"machine": machine(), "rows": rows}, "\n".join(md) + "\n")
 
 

@@ -583,7 +583,7 @@ class SymbolicProblem:
         rows = F.size1_out(0)
         cols = F.size2_out(0)
         if fname not in self._MATRIX_VALUED:
-            if rows == 1 and cols == 1:
+            if rows == 1 and cols == 1 and fname != "drift":  # the drift stays (N, n), also for n = 1
                 return out.reshape(N)
             return out.T.reshape(N, rows)
         return out.reshape(rows, N, cols).transpose(1, 0, 2)

@@ -11,7 +11,7 @@ from conftest import k_closed_form
 from tolerances import EXACT_RESIDUAL, FD_GRADIENT_RTOL, RICCATI_CLOSED_FORM
 
 
-@pytest.mark.parametrize("d,R", [(2, 1.0), (5, 2.0), (10, 4.0)])
+@pytest.mark.parametrize("d,R", [(1, 2.0), (2, 1.0), (5, 2.0), (10, 4.0)])  # d = 1: the drift stays (N, 1)
 @pytest.mark.parametrize("rho", [0.3, 0.97, 3.1])
 def test_stochastic_lqr_matches_closed_form_k(d, R, rho):
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]

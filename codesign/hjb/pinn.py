@@ -243,7 +243,8 @@ class PINNSolver(HJBSolver):
     threads
         torch threads (0: leave torch's setting).
     compile
-        Compile the derivative pass with ``torch.compile`` (fused C++/Triton kernels).
+        Compile the exact derivative pass with ``torch.compile`` (fused C++ or Triton
+        kernels).
         The first epoch then pays the compile time (about half a minute on a 2-core CPU);
         ``benchmarks/laplacian.py`` measures what it saves per step. If compiling fails
         (no C++ compiler, an unsupported platform), training goes on uncompiled with a
@@ -510,7 +511,9 @@ class _Trainer:
             torch.manual_seed(solver.seed)
             self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
         self.target = _frozen_copy(self.net)
-        self._derivatives = _CompiledDerivatives(self.net) if solver.compile else self.net.derivatives
+        # compile=True: the derivative pass as one compiled graph (compiling the whole residual
+        # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
+        self._derivatives = _Compiled(self.net.derivatives) if solver.compile else self.net.derivatives
         self.opt = _adam(self.net.parameters(), solver.lr, self.device)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
         self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
@@ -1031,13 +1034,13 @@ class _Diverged(Exception):
         self.epoch = epoch
 
 
-class _CompiledDerivatives:
-    """``net.derivatives`` through ``torch.compile``, falling back to eager if compiling fails."""
+class _Compiled:
+    """``fn`` through ``torch.compile``, falling back to ``fn`` itself if compiling fails."""
 
-    def __init__(self, net):
+    def __init__(self, fn):
         import torch
-        self.net = net
-        self.fn = torch.compile(net.derivatives, dynamic=False)
+        self.eager = fn
+        self.fn = torch.compile(fn, dynamic=False)
         self.failed = False
 
     def __call__(self, *args):
@@ -1049,7 +1052,7 @@ class _CompiledDerivatives:
                 warnings.warn(f"pinn: torch.compile failed ({type(e).__name__}: {str(e)[:200]}); "
                               "training continues without it", RuntimeWarning, stacklevel=2)
                 self.failed = True
-        return self.net.derivatives(*args)
+        return self.eager(*args)
 
 
 def _short(values) -> str:
