@@ -37,3 +37,13 @@ def write(name: str, record: dict, table_md: str) -> None:
     tmp = RESULTS / f".{name}.md.tmp"
     tmp.write_text(table_md)
     os.replace(tmp, RESULTS / f"{name}.md")
+
+
+def save_figure(fig, path: Path) -> None:
+    """Grid every axis, lay out and write the figure atomically (PNG, 120 dpi)."""
+    for a in fig.axes:
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(path)

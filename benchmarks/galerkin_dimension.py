@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine, median_time, write  # noqa: E402
+from _common import RESULTS, machine, median_time, save_figure, write  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -102,12 +102,8 @@ def plot(rows, path):
     ax[0].set(xlabel="state dimension d", ylabel="inner solve time [s]", title="Galerkin solve time")
     ax[1].set(xlabel="state dimension d", ylabel="basis × cubature nodes", title="work array size")
     for a in ax:
-        a.grid(True, which="both", alpha=0.3)
         a.legend()
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine, write  # noqa: E402
+from _common import RESULTS, machine, save_figure, write  # noqa: E402
 
 from codesign.io import read_json, write_json_atomic  # noqa: E402
 
@@ -124,12 +124,7 @@ def plot(rows, path):
     ax[2].axhline(1200, color="0.6", ls="--", lw=0.8)
     ax[2].set(xlabel="d", title="cost (2-core CPU)")
     ax[2].legend()
-    for a in ax:
-        a.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":
