@@ -244,9 +244,10 @@ class PINNSolver(HJBSolver):
         torch threads (0: leave torch's setting).
     compile
         Compile the exact derivative pass with ``torch.compile`` (fused C++ or Triton
-        kernels).
-        The first epoch then pays the compile time (about half a minute on a 2-core CPU);
-        ``benchmarks/laplacian.py`` measures what it saves per step. If compiling fails
+        kernels). The first epoch then pays the compile time (7–14 s measured on a 2-core
+        CPU, less once inductor's on-disk cache holds the kernels), and every new trainer,
+        so every inner solve of a nested run, pays it again; ``benchmarks/laplacian.py``
+        measures what it saves per step (about 2× at d = 10). If compiling fails
         (no C++ compiler, an unsupported platform), training goes on uncompiled with a
         warning.
     history_stride
