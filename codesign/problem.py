@@ -461,6 +461,7 @@ class SymbolicProblem:
     """
 
     _MATRIX_VALUED = ("input_matrix", "diffusion")
+    _SCALAR_VALUED = ("state_cost", "terminal_cost", "exact_value")
 
     def __init__(self, problem: Problem):
         self.problem = pb = problem
@@ -582,9 +583,9 @@ class SymbolicProblem:
         out = np.asarray(F(*args))
         rows = F.size1_out(0)
         cols = F.size2_out(0)
-        if fname not in self._MATRIX_VALUED:
-            if rows == 1 and cols == 1 and fname != "drift":  # the drift stays (N, n), also for n = 1
-                return out.reshape(N)
+        if fname in self._SCALAR_VALUED:
+            return out.reshape(N)
+        if fname not in self._MATRIX_VALUED:  # vectors stay (N, rows), also for one row (n = 1, l = 1)
             return out.T.reshape(N, rows)
         return out.reshape(rows, N, cols).transpose(1, 0, 2)
 
