@@ -308,3 +308,41 @@ def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
     res = solve_simultaneous(pb, PINNSolver(seed=0))
     assert abs(res.rho[0] / exact.rho[0] - 1) <= 0.02
     assert res.extra["value_rel_l2_error"] <= 0.03
+
+
+def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
+    """``compile=auto``: on for Algorithm 1's default length with the exact Laplacian only."""
+    from codesign.hjb.pinn import COMPILE_MIN_EPOCHS
+    lqr3 = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
+    lqr30 = load_problem("stochastic_lqr", {"d": "30", "R": "4"})[0]
+    rho = np.array([1.0])
+    long_run = PINNSolver().epochs
+    assert long_run >= COMPILE_MIN_EPOCHS > PINNSolver().nested_epochs
+    assert _Trainer(PINNSolver(), lqr3, rho, epochs=long_run).compiled
+    assert not _Trainer(PINNSolver(), lqr3, rho, epochs=PINNSolver().nested_epochs).compiled
+    assert not _Trainer(PINNSolver(compile="off"), lqr3, rho, epochs=long_run).compiled
+    assert not _Trainer(PINNSolver(), lqr30, rho, epochs=long_run).compiled  # Hutchinson above d = 20
+    assert not _Trainer(PINNSolver(), planar, np.array([2.0]), epochs=long_run).compiled  # no Laplacian
+    assert _Trainer(PINNSolver(compile=True), lqr3, rho, epochs=10).compiled
+    with pytest.raises(SolverNotApplicableError, match="compile must be auto, on or off"):
+        PINNSolver(compile="fast").check_applicable(lqr3)
+    with pytest.raises(SolverNotApplicableError, match="rho_beta2"):
+        PINNSolver(rho_beta2=1.0).check_applicable(lqr3)
+
+
+def test_compiled_derivative_pass_matches_the_eager_one():
+    """The compiled exact pass gives the eager V̂, ∂V̂, Laplacian and θ-gradient (float32)."""
+    pb = load_problem("stochastic_lqr", {"d": "4", "R": "1.5"})[0]
+    tr = _Trainer(PINNSolver(compile="on", n_interior=256, seed=0), pb, np.array([1.0]))
+    b = tr._batch()
+    X, rho_i = b["X"], b["rho"]
+    out_c = tr._derivatives(rho_i, X, tr.eye, float(tr.iso))
+    assert not tr._derivatives.failed, "torch.compile fell back to eager"
+    out_e = tr.net.derivatives(rho_i, X, tr.eye, float(tr.iso))
+    for c, e in zip(out_c, out_e):
+        np.testing.assert_allclose(c.detach().numpy(), e.detach().numpy(), rtol=1e-4, atol=1e-5)
+    params = list(tr.net.parameters())
+    g_c = torch.autograd.grad(out_c[2].square().mean(), params)
+    g_e = torch.autograd.grad(out_e[2].square().mean(), params)
+    for c, e in zip(g_c, g_e):
+        np.testing.assert_allclose(c.numpy(), e.numpy(), rtol=1e-3, atol=1e-5 * float(e.abs().max()))

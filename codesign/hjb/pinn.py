@@ -74,6 +74,8 @@ __all__ = ["PINNSolver", "PINNValue"]
 
 #: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension.
 HUTCHINSON_ABOVE = 20
+#: ``compile=auto`` compiles the exact derivative pass in runs of at least this many epochs.
+COMPILE_MIN_EPOCHS = 5000
 
 
 class PINNValue(ValueFunction):
@@ -208,6 +210,15 @@ class PINNSolver(HJBSolver):
         the run: with an absolute 2e-3 (the earlier default) ρ could not travel from 1 to
         the stochastic LQR's ρ* = 7.40 at d = 100 in 10000 epochs (at most 5.85), and with
         a relative 1e-3 it reached 5.00 of 5.35 at d = 50.
+    rho_beta2
+        The second-moment decay of ρ's Adam. Adam's step is lr·m/√v: with PyTorch's
+        0.999, v remembers the gradient of the last ~1000 steps, and on a long approach to
+        a flat optimum the step fell far below the speed limit while the gradient was
+        still clear. On the stochastic LQR at d = 100 (R = 8), ρ rose at the limit from 1
+        to 5.2, then slowed to a crawl and stopped at 7.12 of ρ* = 7.40 (−3.7%); the same
+        Adam driven by the closed-form dJ/dρ ends at 7.118, so the network's gradient was
+        not at fault. With 0.99 (a ~100-step memory) the closed-form simulation reaches
+        ρ* at d = 5 … 100, and with gradient noise of 1 (absolute) it ends within 2%.
     rho_update_every
         N_up: epochs between ρ steps.
     rho_warmup
@@ -243,13 +254,18 @@ class PINNSolver(HJBSolver):
     threads
         torch threads (0: leave torch's setting).
     compile
-        Compile the exact derivative pass with ``torch.compile`` (fused C++ or Triton
-        kernels). The first epoch then pays the compile time (7–14 s measured on a 2-core
-        CPU, less once inductor's on-disk cache holds the kernels), and every new trainer,
-        so every inner solve of a nested run, pays it again; ``benchmarks/laplacian.py``
-        measures what it saves per step (about 2× at d = 10). If compiling fails
-        (no C++ compiler, an unsupported platform), training goes on uncompiled with a
-        warning.
+        ``auto``, ``on`` or ``off`` (True and False mean on and off): run the exact
+        derivative pass through ``torch.compile`` (fused C++ or Triton kernels). The first
+        epoch then pays the compile time (about 30 s on a 2-core CPU with an empty cache,
+        less once inductor's on-disk cache holds the kernels), and every new trainer, so
+        every inner solve of a nested run, pays it again. ``auto`` compiles where that
+        pays off: on the CPU, for a stochastic problem whose diffusion term takes the
+        exact pass, in a run of at least ``COMPILE_MIN_EPOCHS`` epochs (so Algorithm 1
+        with the default 10000 epochs, not the nested inner solves).
+        ``benchmarks/laplacian.py`` measures the compiled step against the eager one and
+        the number of steps after which the compile time is paid back. If compiling
+        fails (no C++ compiler, an unsupported platform), training goes on uncompiled
+        with a warning.
     history_stride
         Epochs between history records.
     reference
@@ -287,6 +303,7 @@ class PINNSolver(HJBSolver):
     rho_lr: float = 5e-3
     rho_lr_final: float = 5e-5
     rho_lr_relative: bool = True
+    rho_beta2: float = 0.99
     rho_update_every: int = 1
     rho_warmup: int = 1000
     rho_max_step: float = 0.002
@@ -300,7 +317,7 @@ class PINNSolver(HJBSolver):
     device: str = "cpu"
     seed: int = 0
     threads: int = 0
-    compile: bool = False
+    compile: str = "auto"
     history_stride: int = 100
     reference: str = ""
     checkpoint_every: int = 500
@@ -338,6 +355,8 @@ class PINNSolver(HJBSolver):
             raise bad(f"pinn: noise must be gaussian, uniform or none, got {self.noise!r}")
         if self.laplacian not in ("auto", "exact", "hutchinson"):
             raise bad(f"pinn: laplacian must be auto, exact or hutchinson, got {self.laplacian!r}")
+        if _compile_mode(self.compile) is None:
+            raise bad(f"pinn: compile must be auto, on or off, got {self.compile!r}")
         if int(self.probes) < 1:
             raise bad(f"pinn: probes must be ≥ 1, got {self.probes!r}")
         if self.progress not in ("auto", "on", "off"):
@@ -357,6 +376,8 @@ class PINNSolver(HJBSolver):
             raise bad(f"pinn: grad_clip must be ≥ 0 (0: no clipping), got {self.grad_clip!r}")
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
             raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
+        if not 0 <= self.rho_beta2 < 1:
+            raise bad(f"pinn: rho_beta2 must be in [0, 1) (Adam's second-moment decay), got {self.rho_beta2!r}")
         self._torch_device()
 
     def resolved_formulation(self, problem: Problem) -> str:
@@ -383,11 +404,12 @@ class PINNSolver(HJBSolver):
         """Train V̂ around the fixed design ρ (``nested_epochs`` epochs) and report ∫ωV̂."""
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
-        tr = _Trainer(self, problem, rho)
         epochs = self.nested_epochs
         if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
-            tr.load_network(warm_start.value_function.net)
             epochs = self.nested_warm_epochs
+        tr = _Trainer(self, problem, rho, epochs=epochs)
+        if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
+            tr.load_network(warm_start.value_function.net)
         t0 = time.perf_counter()
         try:
             tr.run(epochs, update_rho=False)
@@ -417,7 +439,7 @@ class PINNSolver(HJBSolver):
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
-        tr = _Trainer(self, problem, rho0)
+        tr = _Trainer(self, problem, rho0, epochs=self.epochs)
         start = 0
         if resume:
             if checkpoint is None:
@@ -477,7 +499,7 @@ class PINNSolver(HJBSolver):
 class _Trainer:
     """All the state of one training run: network, policy copy, optimisers, ρ, samples."""
 
-    def __init__(self, solver: PINNSolver, problem: Problem, rho0: np.ndarray):
+    def __init__(self, solver: PINNSolver, problem: Problem, rho0: np.ndarray, epochs: int = 0):
         import torch
 
         self.torch = torch
@@ -512,12 +534,9 @@ class _Trainer:
             torch.manual_seed(solver.seed)
             self.net = _network(problem, solver, xc, xs, rc, rs, scale).to(self.device, self.dtype)
         self.target = _frozen_copy(self.net)
-        # compile=True: the derivative pass as one compiled graph (compiling the whole residual
-        # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
-        self._derivatives = _Compiled(self.net.derivatives) if solver.compile else self.net.derivatives
         self.opt = _adam(self.net.parameters(), solver.lr, self.device)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
-        self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr)
+        self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
         # the relative ρ step's floor near ρ_i = 0: 1% of the half-width of the bounds
         self.rho_floor = self._t(np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3))
@@ -528,6 +547,10 @@ class _Trainer:
         self.iso = _isotropic_diffusion(problem)
         self.hutchinson = problem.is_stochastic and (
             solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > HUTCHINSON_ABOVE))
+        # compiled: the derivative pass as one compiled graph (compiling the whole residual
+        # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
+        self.compiled = self._use_compile(epochs)
+        self._derivatives = _Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
             __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
@@ -768,6 +791,14 @@ class _Trainer:
         self.opt.step()
         return loss_h.item(), loss_b.item()
 
+    def _use_compile(self, epochs: int) -> bool:
+        """Whether the derivative pass is compiled (``compile``, for a run of ``epochs``)."""
+        mode = _compile_mode(self.s.compile)
+        exact_pass = self.pb.is_stochastic and not self.hutchinson
+        if mode != "auto":
+            return mode == "on" and exact_pass
+        return exact_pass and self.device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS
+
     def rho_loss(self, rho, X, h):
         pb = self.pb
         V = self.value(self.net, rho, X)
@@ -983,7 +1014,9 @@ class _Trainer:
         Xr = residual_samples(pb)
         res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, Xr) ** 2)))
         info = {"epochs": self.epoch + 1, "L_HJB": self.last.get("L_HJB"), "L_bdry": self.last.get("L_bdry"),
-                "formulation": self.formulation, "wall_time_s": wall_time}
+                "formulation": self.formulation, "wall_time_s": wall_time,
+                "laplacian": ("hutchinson" if self.hutchinson else "exact") if pb.is_stochastic else "none",
+                "compiled": bool(self.compiled and not getattr(self._derivatives, "failed", False))}
         if pb.exact_value is not None:
             Xe = pb.sample(np.random.default_rng(2024), 4096)
             Ve = pb.evaluate("exact_value", Xe, rho)
@@ -1033,6 +1066,14 @@ class _Diverged(Exception):
     def __init__(self, epoch, lh, lb):
         super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
         self.epoch = epoch
+
+
+def _compile_mode(value):
+    """``auto``, ``on`` or ``off`` for a compile option (a bool or a string); None if invalid."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    v = str(value).strip().lower()
+    return {"auto": "auto", "on": "on", "true": "on", "1": "on", "off": "off", "false": "off", "0": "off"}.get(v)
 
 
 class _Compiled:
