@@ -294,14 +294,11 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("d", "R"), [
-    (20, 4.0), (50, 6.0),
-    pytest.param(100, 8.0, marks=pytest.mark.xfail(
-        reason="measured: ρ = 7.119, 3.7% short of 7.3953 and still moving at epoch 10000 (V̂ 0.002%)", strict=False)),
-])
+@pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
 def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
     """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
-    (benchmarks/results/high_dim.md has the measured rows)."""
+    (benchmarks/results/high_dim.md has the measured rows: ρ within 0.03%, 0.02% and 0.01% of ρ*
+    at d = 20, 50 and 100)."""
     from codesign.outer import solve_nested
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
     exact = solve_nested(pb, __import__("codesign").hjb.RiccatiSolver())

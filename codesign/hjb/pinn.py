@@ -75,7 +75,7 @@ __all__ = ["PINNSolver", "PINNValue"]
 #: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension.
 HUTCHINSON_ABOVE = 20
 #: ``compile=auto`` compiles the exact derivative pass in runs of at least this many epochs.
-COMPILE_MIN_EPOCHS = 5000
+COMPILE_MIN_EPOCHS = 8000
 
 
 class PINNValue(ValueFunction):
@@ -256,16 +256,16 @@ class PINNSolver(HJBSolver):
     compile
         ``auto``, ``on`` or ``off`` (True and False mean on and off): run the exact
         derivative pass through ``torch.compile`` (fused C++ or Triton kernels). The first
-        epoch then pays the compile time (about 30 s on a 2-core CPU with an empty cache,
-        less once inductor's on-disk cache holds the kernels), and every new trainer, so
-        every inner solve of a nested run, pays it again. ``auto`` compiles where that
-        pays off: on the CPU, for a stochastic problem whose diffusion term takes the
-        exact pass, in a run of at least ``COMPILE_MIN_EPOCHS`` epochs (so Algorithm 1
-        with the default 10000 epochs, not the nested inner solves).
-        ``benchmarks/laplacian.py`` measures the compiled step against the eager one and
-        the number of steps after which the compile time is paid back. If compiling
-        fails (no C++ compiler, an unsupported platform), training goes on uncompiled
-        with a warning.
+        epoch then pays the compile time, and every new trainer, so every inner solve of a
+        nested run, pays it again. Measured on a 2-core CPU at N = 1000 (one θ step, eager
+        → compiled): d = 2 5.6 → 3.7 ms, d = 10 12–15 → 7.0 ms, d = 20 21.9 → 15.4 ms, for
+        a compile time of about 11 s (29 s with inductor's on-disk cache empty, on a fresh
+        machine). ``auto`` therefore compiles only where that pays off: on the CPU, for a
+        stochastic problem whose diffusion term takes the exact pass, in a run of at least
+        ``COMPILE_MIN_EPOCHS`` (8000) epochs, which is Algorithm 1 with the default 10000
+        epochs but not the nested inner solves. ``benchmarks/laplacian.py`` measures the
+        compiled step against the eager one. If compiling fails (no C++ compiler, an
+        unsupported platform), training goes on uncompiled with a warning.
     history_stride
         Epochs between history records.
     reference
