@@ -22,7 +22,8 @@ Each (method, d, N) runs in its own process (so that its peak resident memory ca
 read), 2 warm-up steps and the median of 5; the naive loop is the baseline in the same
 run, and every time is also given as a ratio to it. A third table is the issue's acceptance
 cell (d = 10, N = 1000) measured robustly: the naive, eager exact and compiled steps
-interleaved in one process for 40 rounds, the ratio taken within each round.
+interleaved in one process, 15 rounds of 5 consecutive steps of each, the ratio taken
+within each round.
 
     python benchmarks/laplacian.py [--dims 2,5,10,20,50,100] [--samples 1000,10000]
 """
@@ -88,10 +89,12 @@ def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> di
             "peak_rss_mb": peak / 1024, "rss_growth_mb": (peak - base) / 1024}
 
 
-def paired(d: int = 10, N: int = 1000, rounds: int = 40, threads: int = 2) -> dict:
-    """Interleaved steps of the naive loop, the eager exact pass and the compiled one in one
-    process: each round times one step of each, so that the machine's drifting load falls on
-    all three alike, and the ratio is taken within the round (median and quartiles over rounds).
+def paired(d: int = 10, N: int = 1000, rounds: int = 15, block: int = 5, threads: int = 2) -> dict:
+    """The naive loop, the eager exact pass and the compiled one interleaved in one process:
+    each round times a block of ``block`` consecutive steps of each method (as training runs
+    them, so each keeps its own memory and cache state) and takes the block's median, so that
+    the machine's drifting load falls on all three alike; the ratio is taken within the round
+    (median and quartiles over rounds).
     """
     methods = ("naive", "exact", "exact+compile")
     trs = {m: trainer(m, d, N, threads) for m in methods}
@@ -101,13 +104,13 @@ def paired(d: int = 10, N: int = 1000, rounds: int = 40, threads: int = 2) -> di
     t = {m: [] for m in methods}
     for _ in range(rounds):
         for m in methods:
-            t[m].append(timed_step(trs[m]))
+            t[m].append(statistics.median(timed_step(trs[m]) for _ in range(block)))
 
     def quartiles(v):
         q = statistics.quantiles(v, n=4)
         return {"median": statistics.median(v), "q1": q[0], "q3": q[2], "min": min(v), "max": max(v)}
 
-    out = {"d": d, "N": N, "threads": threads, "rounds": rounds,
+    out = {"d": d, "N": N, "threads": threads, "rounds": rounds, "block": block,
            "median_s": {m: statistics.median(t[m]) for m in methods}}
     for m in ("exact", "exact+compile"):
         out[f"ratio_{m}"] = quartiles([a / b for a, b in zip(t["naive"], t[m])])
@@ -158,7 +161,8 @@ def main(dims, samples, compile_dims):
         md.append(f"| {m} | {d} | 1000 | {num(t1)} | {num(t2)} | {ratio(t1, t2)} |")
     ms = pair["median_s"]
     md += ["", f"Interleaved in one process at d = {pair['d']}, N = {pair['N']} ({pair['rounds']} rounds, each "
-           "timing one step of each method; the ratio is taken within the round):", "",
+           f"timing a block of {pair['block']} consecutive steps of each method, the block's median; the ratio "
+           "is taken within the round):", "",
            "| method | median step [s] | × faster than the naive loop: median (quartiles; min–max) |",
            "|---|---|---|", f"| naive loop | {ms['naive']:.4f} | 1 |"]
     for m, label in (("exact", "exact forward, eager"), ("exact+compile", "exact forward, compiled")):
