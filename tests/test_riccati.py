@@ -121,3 +121,14 @@ def test_non_uniform_weighting_uses_its_moments(msd):
     g = GalerkinSolver(degree=2).solve(pb, [0.8, 1.1])
     assert abs(g.integral_V - sol.integral_V) < 1e-11
     np.testing.assert_allclose(g.grad_integral_V, sol.grad_integral_V, rtol=1e-8)
+
+
+def test_large_simultaneous_nlp_warns_of_its_cost_and_still_solves():
+    """Above n = 20 the Riccati-constrained NLP warns (its cost grows like n⁵) and points to
+    nested; it still returns the nested (exact) optimum."""
+    from codesign.outer import solve_nested, solve_simultaneous
+    pb = load_problem("stochastic_lqr", {"d": "21", "R": "4"})[0]
+    with pytest.warns(RuntimeWarning, match="nested strategy"):
+        sim = solve_simultaneous(pb, RiccatiSolver())
+    ref = solve_nested(pb, RiccatiSolver())
+    assert sim.success and sim.rho[0] == pytest.approx(ref.rho[0], rel=1e-6)

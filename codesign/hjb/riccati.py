@@ -21,6 +21,7 @@ tensor Gauss–Legendre rule in φ (``phi_order`` nodes per parameter).
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass
 from typing import Optional
 
@@ -136,6 +137,10 @@ class _NodeSolution:
     grad: np.ndarray
     boundary_mismatch: float
     riccati_residual: float
+
+
+#: Above this state dimension the simultaneous (Riccati-constrained) NLP warns of its cost.
+SIMULTANEOUS_WARN_ABOVE = 20
 
 
 @dataclass(frozen=True)
@@ -309,6 +314,12 @@ class RiccatiSolver(HJBSolver):
         """
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
+        if problem.n > SIMULTANEOUS_WARN_ABOVE:
+            warnings.warn(
+                f"lqr simultaneous: the NLP has n(n+1)/2 = {problem.n * (problem.n + 1) // 2} Cholesky unknowns per "
+                f"φ node and its cost grows like n⁵ (measured on a 2-core CPU: 3.9 s at n = 20, 33 s at n = 30; "
+                f"n = {problem.n} extrapolates to about {3.9 * (problem.n / 20) ** 5:.0f} s). The nested strategy "
+                "solves the same co-design exactly in seconds (--strategy nested).", RuntimeWarning, stacklevel=2)
         s = problem.symbolic
         n, gamma = problem.n, problem.discount
         A, B, Q, q0, Sig = s.lq_expressions
