@@ -30,14 +30,16 @@ def _strip(record):
     return rec
 
 
-def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
+def _killed_and_resumed_equals_whole(tmp_path, args, epochs):
+    """Run ``args`` whole; run it again, SIGTERM it after its first checkpoint, resume it,
+    and check that the resumed result is the whole run's, bit for bit."""
     whole, parts = tmp_path / "whole", tmp_path / "parts"
-    assert main(_args(whole)) == 0
+    assert main(args(whole)) == 0
     reference = json.loads((whole / "result.json").read_text())
 
-    proc = subprocess.Popen([sys.executable, "-m", "codesign", *_args(parts)],
+    proc = subprocess.Popen([sys.executable, "-m", "codesign", *args(parts)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 180
     while not (parts / "checkpoint.pt").exists():  # the first periodic checkpoint (epoch 200)
         assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its first checkpoint"
         time.sleep(0.05)
@@ -49,12 +51,34 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     assert partial["status"] == "interrupted" and "--resume" in partial["message"] and not partial["success"]
     assert (parts / "model.pt").is_file()
     stopped = partial["nit"]
-    assert 200 <= stopped < 1500
+    assert 200 <= stopped < epochs
 
-    assert main(_args(parts, "--resume")) == 0
+    assert main(args(parts, "--resume")) == 0
     resumed = json.loads((parts / "result.json").read_text())
     assert resumed["resumed_at_epoch"] == stopped
     assert _strip(resumed) == _strip(reference)  # bit for bit: ρ, J, ∫V and the whole history
+    return resumed
+
+
+def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
+    _killed_and_resumed_equals_whole(tmp_path, _args, 1500)
+
+
+def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
+    """The same with the torch.compile'd exact Laplacian pass (stochastic LQR, compile=on):
+    the resumed process compiles again and continues bit for bit."""
+    opts = ["epochs=1200", "rho_warmup=100", "hidden=16,16", "n_interior=200", "checkpoint_every=200",
+            "history_stride=10", "threads=1", "compile=on"]
+
+    def args(out, *extra):
+        a = ["solve", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver", "pinn",
+             "--strategy", "simultaneous", "--seed", "3", "--out", str(out)]
+        for o in opts:
+            a += ["--option", o]
+        return a + list(extra)
+
+    resumed = _killed_and_resumed_equals_whole(tmp_path, args, 1200)
+    assert resumed["compiled"] is True and resumed["laplacian"] == "exact"
 
 
 def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):

@@ -477,7 +477,8 @@ class PINNSolver(HJBSolver):
             success=ok, status="interrupted" if tr.interrupted else ("success" if ok else sol.status),
             message=message, nit=done, nfev=done, strategy="simultaneous", solver=self.name,
             history=tuple(tr.history), wall_time=wall, solution=sol,
-            extra={**{k: v for k, v in sol.info.items() if k.endswith(("_error", "_difference")) or k == "reference"},
+            extra={**{k: v for k, v in sol.info.items()
+                      if k.endswith(("_error", "_difference")) or k in ("reference", "laplacian", "compiled")},
                    "resumed_at_epoch": start},
         )
 
