@@ -153,3 +153,14 @@ def test_uncertain_parameter_augmentation_matches_averaged_solves():
     # the φ-degree-2 basis truncates the dependence on a: 1.5e-6 measured (2e-9 at degree 4)
     assert abs(aug.integral_V / avg - 1) < 1e-5
     assert abs(aug.grad_integral_V[0] / avg_grad - 1) < 1e-5
+
+
+
+@pytest.mark.parametrize(("name", "params"), [
+    ("stochastic_lqr", {"d": "1", "R": "1"}), ("stochastic_lqr", {"d": "2", "R": "1"}),
+    ("stochastic_lqr", {"d": "3", "R": "1"}), ("planar", {}), ("mass_spring_damper", {})])
+def test_size_estimate_counts_the_nodes_the_quadrature_builds(name, params):
+    """The refusal check's node count is the real one (it once said 2 for the 1-d ball)."""
+    pb = load_problem(name, params)[0]
+    _, nodes = GalerkinSolver(degree=2, quadrature_order=5)._sizes(pb)
+    assert nodes == len(pb.domain.quadrature(5)[1])

@@ -253,7 +253,7 @@ class GalerkinSolver(HJBSolver):
         if isinstance(problem.domain, Box):
             nodes = q ** problem.n
         else:
-            nodes = q ** (problem.n - 1) * (2 * q if problem.n >= 2 else 2)
+            nodes = q ** (problem.n - 1) * 2 * q  # as Ball.quadrature builds it, n = 1 included
         nodes *= q ** problem.p
         work = float(nodes) * nb * (problem.n_aug + 1)
         if nb == 0 or work > MAX_WORK:
