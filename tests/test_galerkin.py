@@ -164,3 +164,18 @@ def test_size_estimate_counts_the_nodes_the_quadrature_builds(name, params):
     pb = load_problem(name, params)[0]
     _, nodes = GalerkinSolver(degree=2, quadrature_order=5)._sizes(pb)
     assert nodes == len(pb.domain.quadrature(5)[1])
+
+
+def test_a_build_larger_than_memory_is_refused_before_it_starts(monkeypatch):
+    """d = 6 at degree 4 (1.06e6 nodes × 22 basis functions) needs about 100 GB; on this
+    24 GB machine it once ran out of memory instead of being refused."""
+    import codesign.hjb.galerkin as gal
+    monkeypatch.setattr(gal, "_available_memory", lambda: 24e9)
+    pb = load_problem("stochastic_lqr", {"d": "6", "R": "2"})[0]
+    with pytest.raises(SolverNotApplicableError, match=r"about 98\.\d GB of memory .* 24\.0 GB available"):
+        GalerkinSolver(degree=4)._sizes(pb)
+    monkeypatch.setattr(gal, "_available_memory", lambda: 2e9)
+    pb4 = load_problem("stochastic_lqr", {"d": "4", "R": "2"})[0]
+    GalerkinSolver(degree=2)._sizes(pb4)  # 2592 nodes × 1: about 8 MB, accepted
+    with pytest.raises(SolverNotApplicableError, match="GB of memory"):
+        GalerkinSolver(degree=6)._sizes(pb4)  # 41472 nodes × 46: about 5.7 GB

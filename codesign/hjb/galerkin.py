@@ -53,6 +53,27 @@ __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
 #: Refuse to build a system whose quadrature × basis work exceeds this many entries.
 MAX_WORK = 2e8
+#: Peak memory of a build per entry of that work (nodes × basis × (n_aug + 1)): measured
+#: 390–520 bytes on the stochastic LQR (d = 3…6, degree 2…6), mostly CasADi's per-node work
+#: vectors of the mapped residual; 600 leaves a margin.
+BYTES_PER_WORK_ENTRY = 600
+
+
+def _available_memory() -> float:
+    """Bytes of memory available to a new allocation (MemAvailable; physical memory where
+    /proc/meminfo cannot be read; infinity where neither can)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        import os
+        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return math.inf
 
 
 def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0) -> list[tuple[int, ...]]:
@@ -256,11 +277,14 @@ class GalerkinSolver(HJBSolver):
             nodes = q ** (problem.n - 1) * 2 * q  # as Ball.quadrature builds it, n = 1 included
         nodes *= q ** problem.p
         work = float(nodes) * nb * (problem.n_aug + 1)
-        if nb == 0 or work > MAX_WORK:
+        need, have = work * BYTES_PER_WORK_ENTRY, 0.8 * _available_memory()
+        if nb == 0 or work > MAX_WORK or need > have:
             raise SolverNotApplicableError(
                 f"galerkin: degree {self.degree} in dimension {problem.n_aug} needs {nb} basis functions and "
-                f"{nodes:.3g} quadrature nodes (about {work * 8 / 1e9:.1f} GB of work arrays), more than this solver "
-                f"builds (limit {MAX_WORK:.0e} entries); lower the degree or quadrature_order, or use the pinn solver"
+                f"{nodes:.3g} quadrature nodes; building it would take about {need / 1e9:.1f} GB of memory "
+                f"(this machine has {have / 0.8 / 1e9:.1f} GB available; the solver's work limit is "
+                f"{MAX_WORK:.0e} entries, this needs {work:.3g}). Lower the degree or quadrature_order, "
+                "or use the pinn solver"
             )
         return nb, nodes
 
