@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -70,7 +71,6 @@ def _available_memory() -> float:
     except OSError:
         pass
     try:
-        import os
         return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (AttributeError, ValueError, OSError):
         return math.inf
@@ -277,12 +277,12 @@ class GalerkinSolver(HJBSolver):
             nodes = q ** (problem.n - 1) * 2 * q  # as Ball.quadrature builds it, n = 1 included
         nodes *= q ** problem.p
         work = float(nodes) * nb * (problem.n_aug + 1)
-        need, have = work * BYTES_PER_WORK_ENTRY, 0.8 * _available_memory()
-        if nb == 0 or work > MAX_WORK or need > have:
+        need, available = work * BYTES_PER_WORK_ENTRY, _available_memory()
+        if nb == 0 or work > MAX_WORK or need > 0.8 * available:
             raise SolverNotApplicableError(
                 f"galerkin: degree {self.degree} in dimension {problem.n_aug} needs {nb} basis functions and "
                 f"{nodes:.3g} quadrature nodes; building it would take about {need / 1e9:.1f} GB of memory "
-                f"(this machine has {have / 0.8 / 1e9:.1f} GB available; the solver's work limit is "
+                f"(this machine has {available / 1e9:.1f} GB available; the solver's work limit is "
                 f"{MAX_WORK:.0e} entries, this needs {work:.3g}). Lower the degree or quadrature_order, "
                 "or use the pinn solver"
             )

@@ -218,7 +218,8 @@ class PINNSolver(HJBSolver):
         to 5.2, then slowed to a crawl and stopped at 7.12 of ρ* = 7.40 (−3.7%); the same
         Adam driven by the closed-form dJ/dρ ends at 7.118, so the network's gradient was
         not at fault. With 0.99 (a ~100-step memory) the closed-form simulation reaches
-        ρ* at d = 5 … 100, and with gradient noise of 1 (absolute) it ends within 2%.
+        ρ* at d = 5 … 100 (and with white gradient noise of 1, 13 times |dJ/dρ| at ρ = 7.1,
+        it ends 1.9% short on average at d = 100, against 5.1% with 0.999).
     rho_update_every
         N_up: epochs between ρ steps.
     rho_warmup
@@ -259,8 +260,8 @@ class PINNSolver(HJBSolver):
         epoch then pays the compile time, and every new trainer, so every inner solve of a
         nested run, pays it again. Measured on a 2-core CPU at N = 1000 (one θ step, eager
         → compiled): d = 2 5.6 → 3.7 ms, d = 10 12–15 → 7.0 ms, d = 20 21.9 → 15.4 ms, for
-        a compile time of about 11 s (29 s with inductor's on-disk cache empty, on a fresh
-        machine). ``auto`` therefore compiles only where that pays off: on the CPU, for a
+        a compile time of 3–11 s once inductor's on-disk cache holds some of the kernels
+        (29 s with the cache empty, on a fresh machine). ``auto`` therefore compiles only where that pays off: on the CPU, for a
         stochastic problem whose diffusion term takes the exact pass, in a run of at least
         ``COMPILE_MIN_EPOCHS`` (8000) epochs, which is Algorithm 1 with the default 10000
         epochs but not the nested inner solves. ``benchmarks/laplacian.py`` measures the
@@ -404,11 +405,10 @@ class PINNSolver(HJBSolver):
         """Train V̂ around the fixed design ρ (``nested_epochs`` epochs) and report ∫ωV̂."""
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
-        epochs = self.nested_epochs
-        if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
-            epochs = self.nested_warm_epochs
+        warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
+        epochs = self.nested_warm_epochs if warm else self.nested_epochs
         tr = _Trainer(self, problem, rho, epochs=epochs)
-        if warm_start is not None and isinstance(warm_start.value_function, PINNValue):
+        if warm:
             tr.load_network(warm_start.value_function.net)
         t0 = time.perf_counter()
         try:
