@@ -35,7 +35,7 @@ def case(d: int, threads: int) -> dict:
     import numpy as np
 
     from codesign.hjb import RiccatiSolver
-    from codesign.hjb.pinn import HUTCHINSON_ABOVE, PINNSolver
+    from codesign.hjb.pinn import PINNSolver
     from codesign.loading import load_problem
     from codesign.outer import solve_nested, solve_simultaneous
 
@@ -51,8 +51,7 @@ def case(d: int, threads: int) -> dict:
             "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
             "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
             "status": res.status,
-            "laplacian": res.solution.info.get("laplacian", "hutchinson" if d > HUTCHINSON_ABOVE else "exact"),
-            "compiled": res.solution.info.get("compiled"),
+            "laplacian": res.solution.info["laplacian"], "compiled": res.solution.info["compiled"],
             "formulation": solver.resolved_formulation(pb), "threads": threads,
             "history": [{"epoch": h["epoch"], "rho": h["rho"][0], "L_HJB": h["L_HJB"], "wall_time_s": h["wall_time_s"]}
                         for h in res.history],
@@ -91,7 +90,8 @@ def main(dims, threads):
     for r in rows:
         md.append(f"| {r['d']} | {r['R']:g} | {r['rho']:.4f} | {r['rho_star']:.4f} | {r['rho_rel_error']:.2%} | "
                   f"{r['value_rel_l2_error']:.3%} | {r['control_rel_l2_error']:.2%} | {r['laplacian']} | "
-                  f"{ {True: 'yes', False: 'no'}.get(r.get('compiled'), '–')} | {r['wall_s']:.0f} | {1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
+                  f"{ {True: 'yes', False: 'no'}.get(r.get('compiled'), '–')} | {r['wall_s']:.0f} | "
+                  f"{1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
     md.append(f"\nAlgorithm 1 with the default options (seed 0, {threads} torch threads, one case at a time); "
               "ρ* and the baseline time from the closed-form Riccati solver (nested) in the same run. "
               "Command: `python benchmarks/high_dim.py`. Plot: `high_dim.png`.")
