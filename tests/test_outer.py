@@ -1,5 +1,7 @@
 """The outer loop: the Callback adapter, nested and simultaneous IPOPT, against references."""
 
+import json
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -97,3 +99,27 @@ def test_callback_returns_nan_on_inner_failure_and_ipopt_recovers():
     res = solve_nested(pb, RiccatiSolver(), rho0=[1.0, 0.5])
     ref = solve_nested(load_problem("mass_spring_damper", {"damping": "0.0"})[0], RiccatiSolver())
     assert res.success and abs(res.fun - ref.fun) < 1e-8
+
+
+def test_a_signal_while_a_solve_is_journalled_waits_until_it_is_on_disk(msd, tmp_path):
+    """SIGINT sent while a solve's model is being saved interrupts only after its record is written."""
+    import os
+    import signal
+
+    class Journalled(RiccatiSolver):
+        def fingerprint(self, problem, rho0):
+            return {"solver": "riccati"}
+
+        def save_journalled(self, sol, folder):
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C in the middle of the journal write
+            folder.mkdir(parents=True)
+            (folder / "model.txt").write_text("P")
+
+    cb = InnerSolveCallback(msd, Journalled(), journal=tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        cb.solution_at(np.array([0.9, 1.4]))
+    index = json.loads((tmp_path / "solves.json").read_text())
+    assert [r["model"] for r in index["solves"]] == ["0000"]
+    assert (tmp_path / "0000" / "model.txt").read_text() == "P"
+    expect = RiccatiSolver().solve(msd, np.array([0.9, 1.4])).integral_V
+    assert float.fromhex(index["solves"][0]["integral_V_hex"]) == expect

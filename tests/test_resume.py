@@ -111,7 +111,9 @@ def test_killed_and_resumed_nested_run_equals_the_uninterrupted_run(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "codesign", *base, "--out", str(parts)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not (parts / "inner_solves" / "0001").exists():  # two inner solves journalled
+    # The second model's folder appears while its solve is being journalled with signals held
+    # back, so the SIGTERM below lands after two solves are on disk, whenever it is sent.
+    while not (parts / "inner_solves" / "0001").exists():
         assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its second solve"
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)

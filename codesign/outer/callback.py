@@ -16,15 +16,21 @@ result is appended to ``DIR/solves.json`` (atomically) and its trained model sav
 beside it. With ``resume=True`` the journal is replayed: IPOPT, fed the same numbers,
 proposes the same designs, which are answered from the journal until the first design
 not in it, which is solved warm-started from the last journalled model, exactly as the
-uninterrupted run would have. An interrupt (Ctrl-C, SIGTERM) inside a solve marks the
+uninterrupted run would have. A finished solve is journalled with SIGINT and SIGTERM
+held back (on POSIX, in the main thread), so a signal that arrives while its model and
+record are being written takes effect once both are on disk and the solve is never lost.
+An interrupt (Ctrl-C, SIGTERM) inside a solve marks the
 callback ``interrupted``; later evaluations return NaN at once and
 :meth:`InnerSolveCallback.iteration_callback` stops IPOPT.
 """
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from pathlib import Path
 
 import casadi as ca
@@ -36,6 +42,20 @@ from ..io import read_json, write_json_atomic
 from ..problem import Problem
 
 __all__ = ["InnerSolveCallback"]
+
+
+@contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back for the block; a pending one is delivered after it."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class InnerSolveCallback(ca.Callback):
@@ -118,6 +138,10 @@ class InnerSolveCallback(ca.Callback):
             rec["message"], False, self.solver.name, nit=rec.get("nit", 0), info=rec.get("info", {}))
 
     def _journal(self, rho, sol: HJBSolution, ok: bool) -> None:
+        with _signals_held():
+            self._journal_now(rho, sol, ok)
+
+    def _journal_now(self, rho, sol: HJBSolution, ok: bool) -> None:
         k = len(self._records)
         model = None
         if ok and sol.value_function is not None:
