@@ -15,15 +15,16 @@ full θ step of Algorithm 1 (residual, loss, backward, Adam) with
   less a plain step) is reported separately, with the number of steps after which it has
   paid for itself.
 
-A second table gives the thread count's effect (1 and 2 torch threads) on the exact and
-Hutchinson steps.
-
-Each (method, d, N) runs in its own process (so that its peak resident memory can be
-read), 2 warm-up steps and the median of 5; the naive loop is the baseline in the same
-run, and every time is also given as a ratio to it. A third table is the issue's acceptance
-cell (d = 10, N = 1000) measured robustly: the naive, eager exact and compiled steps
-interleaved in one process, 15 rounds of 5 consecutive steps of each, the ratio taken
-within each round.
+Each (d, N) cell builds the trainers of all its methods in one process and interleaves
+them: rounds in an order that rotates from round to round, each timing a block of
+consecutive steps of every method after one untimed step, the block's median; the time
+is the median over rounds and the ratio to the naive loop is taken within each round, so
+that the machine's drifting load falls on every method alike (cells run one process
+after another moved by up to 2× with it). Peak resident memory is read in a separate
+process per method and cell. A second table gives the thread count's effect (1 and 2
+torch threads) on the exact and Hutchinson steps. A third is the issue's acceptance cell
+(d = 10, N = 1000) with more rounds: 15 rounds of 5 steps of the naive loop, the eager
+exact pass and the compiled one.
 
     python benchmarks/laplacian.py [--dims 2,5,10,20,50,100] [--samples 1000,10000]
 """
@@ -89,96 +90,148 @@ def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> di
             "peak_rss_mb": peak / 1024, "rss_growth_mb": (peak - base) / 1024}
 
 
-def paired(d: int = 10, N: int = 1000, rounds: int = 15, block: int = 5, threads: int = 2) -> dict:
-    """The naive loop, the eager exact pass and the compiled one interleaved in one process:
-    each round times a block of ``block`` consecutive steps of each method (as training runs
-    them, so each keeps its own memory and cache state) and takes the block's median, so that
-    the machine's drifting load falls on all three alike; the ratio is taken within the round
-    (median and quartiles over rounds).
+def _quartiles(v):
+    q = statistics.quantiles(v, n=4) if len(v) > 1 else [v[0]] * 3
+    return {"median": statistics.median(v), "q1": q[0], "q3": q[2], "min": min(v), "max": max(v)}
+
+
+def interleaved(d: int, N: int, methods, rounds: int | None = None, block: int | None = None,
+                threads: int = 2, budget_s: float = 40.0) -> dict:
+    """The methods' steps interleaved in one process (``methods[0]`` the baseline).
+
+    Each round times a block of ``block`` consecutive steps of each method (as training
+    runs them, so each keeps its own memory and cache state), after one untimed step, and
+    takes the block's median. The order rotates from round to round: a block that follows
+    the naive loop's runs slower (measured: about 5% for whichever method takes that place).
+    The ratio to the baseline is taken within the round (median and quartiles over rounds).
+    Without ``rounds`` and ``block``, they are chosen from the warm-up steps' times to fill
+    about ``budget_s`` seconds (5 to 15 rounds of 1 to 3 steps).
     """
-    methods = ("naive", "exact", "exact+compile")
+    methods = list(methods)
     trs = {m: trainer(m, d, N, threads) for m in methods}
+    warm = {}
     for m in methods:  # warm-up, the compile included
-        for _ in range(3):
+        for _ in range(2):
             timed_step(trs[m])
+        warm[m] = timed_step(trs[m])
+    if block is None:
+        block = 3 if sum(warm.values()) * 4 * 5 <= budget_s else 1
+    if rounds is None:
+        rounds = int(min(15, max(5, budget_s / (sum(warm.values()) * (block + 1)))))
     t = {m: [] for m in methods}
-    for _ in range(rounds):
-        for m in methods:
+    for r in range(rounds):
+        k = r % len(methods)
+        for m in methods[k:] + methods[:k]:
+            timed_step(trs[m])
             t[m].append(statistics.median(timed_step(trs[m]) for _ in range(block)))
+    base = methods[0]
+    return {"d": d, "N": N, "threads": threads, "rounds": rounds, "block": block,
+            "median_s": {m: statistics.median(t[m]) for m in methods},
+            "ratio": {m: _quartiles([a / b for a, b in zip(t[base], t[m])]) for m in methods[1:]}}
 
-    def quartiles(v):
-        q = statistics.quantiles(v, n=4)
-        return {"median": statistics.median(v), "q1": q[0], "q3": q[2], "min": min(v), "max": max(v)}
 
-    out = {"d": d, "N": N, "threads": threads, "rounds": rounds, "block": block,
-           "median_s": {m: statistics.median(t[m]) for m in methods}}
-    for m in ("exact", "exact+compile"):
-        out[f"ratio_{m}"] = quartiles([a / b for a, b in zip(t["naive"], t[m])])
-    return out
+def paired(d: int = 10, N: int = 1000) -> dict:
+    """The acceptance cell: naive loop, eager exact and compiled, 15 rounds of 5 steps."""
+    return interleaved(d, N, ("naive", "exact", "exact+compile"), rounds=15, block=5)
 
 
 METHODS = ("naive", "exact", "hutchinson", "exact+compile")
 
 
-def cell(method, d, N, threads=2):
-    cmd = [sys.executable, __file__, "--worker", method, str(d), str(N), str(threads)]
+def thread_pair(method: str, d: int, N: int = 1000, rounds: int = 10, block: int = 3) -> dict:
+    """One trainer, blocks of steps alternating between 1 and 2 torch threads."""
+    import torch
+    tr = trainer(method, d, N, 2)
+    for _ in range(3):
+        timed_step(tr)
+    t = {1: [], 2: []}
+    for r in range(rounds):
+        for n in ((1, 2) if r % 2 == 0 else (2, 1)):
+            torch.set_num_threads(n)
+            timed_step(tr)
+            t[n].append(statistics.median(timed_step(tr) for _ in range(block)))
+    return {"method": method, "d": d, "N": N, "median_s": {n: statistics.median(v) for n, v in t.items()},
+            "speedup": _quartiles([a / b for a, b in zip(t[1], t[2])])}
+
+
+def _run(*args, timeout=3600):
+    """This script in a fresh process with ``args``; its last output line as JSON (None on failure)."""
+    cmd = [sys.executable, __file__, *map(str, args)]
     try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=True).stdout
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=True).stdout
         row = json.loads(out.strip().splitlines()[-1])
     except (subprocess.SubprocessError, ValueError) as e:
-        row = {"method": method, "d": d, "N": N, "threads": threads, "median_s": None, "error": str(e)[:200]}
+        row = {"args": list(map(str, args)), "error": str(e)[:300]}
     print(row, flush=True)
     return row
 
 
 def main(dims, samples, compile_dims):
-    rows = [cell(m, d, N) for N in samples for d in dims for m in METHODS
-            if m != "exact+compile" or d in compile_dims]
-    out = subprocess.run([sys.executable, __file__, "--paired"], capture_output=True, text=True, timeout=1800,
-                         check=True).stdout
-    pair = json.loads(out.strip().splitlines()[-1])
-    print(pair, flush=True)
-    threads = [cell(m, d, 1000, t) for m, d in (("exact", 10), ("hutchinson", 100)) for t in (1, 2)]
-    ratio = (lambda a, b: f"{a / b:.1f}" if a and b else "–")
+    cells = []
+    for N in samples:
+        for d in dims:
+            methods = [m for m in METHODS if m != "exact+compile" or d in compile_dims]
+            timing = _run("--interleaved", d, N, ",".join(methods))
+            memory = {m: _run("--worker", m, d, N, 2) for m in methods}
+            cells.append({"d": d, "N": N, "timing": timing, "memory": memory})
+    pair = _run("--paired")
+    threads = [_run("--threads", m, d) for m, d in (("exact", 10), ("hutchinson", 100))]
+
     num = (lambda v: "–" if v is None else f"{v:.4f}")
     md = ["| N | d | naive loop [s] | exact forward [s] | × faster | Hutchinson [s] | × faster | "
           "exact + torch.compile (default for long runs) [s] | × faster | compile time [s] (pays off after) | "
           "peak RSS naive / exact / Hutchinson [MB] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for N in samples:
-        for d in dims:
-            r = {x["method"]: x for x in rows if x["d"] == d and x["N"] == N}
-            nv, ex, hu, co = (r.get(m, {}).get("median_s") for m in METHODS)
-            c = r.get("exact+compile", {}).get("compile_s")
-            pays = f"{c:.0f} ({c / (ex - co):.0f} steps)" if c and ex and co and ex > co else ("–" if c is None else f"{c:.0f} (never)")
-            mem = " / ".join(f"{r.get(m, {}).get('peak_rss_mb', float('nan')):.0f}" for m in METHODS[:3])
-            md.append(f"| {N} | {d} | {num(nv)} | {num(ex)} | {ratio(nv, ex)} | {num(hu)} | {ratio(nv, hu)} | "
-                      f"{num(co)} | {ratio(nv, co)} | {pays} | {mem} |")
-    md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (network 3 × 64 tanh, bubble head), median of 5 "
-              "after 2 warm-ups, 2 torch threads, each cell in its own process.\n")
-    md += ["| method | d | N | 1 thread [s] | 2 threads [s] | speed-up |", "|---|---|---|---|---|---|"]
-    for m, d in (("exact", 10), ("hutchinson", 100)):
-        t1, t2 = (next(x["median_s"] for x in threads if x["method"] == m and x["threads"] == t) for t in (1, 2))
-        md.append(f"| {m} | {d} | 1000 | {num(t1)} | {num(t2)} | {ratio(t1, t2)} |")
-    ms = pair["median_s"]
-    md += ["", f"Interleaved in one process at d = {pair['d']}, N = {pair['N']} ({pair['rounds']} rounds, each "
-           f"timing a block of {pair['block']} consecutive steps of each method, the block's median; the ratio "
-           "is taken within the round):", "",
-           "| method | median step [s] | × faster than the naive loop: median (quartiles; min–max) |",
-           "|---|---|---|", f"| naive loop | {ms['naive']:.4f} | 1 |"]
-    for m, label in (("exact", "exact forward, eager"), ("exact+compile", "exact forward, compiled")):
-        q = pair[f"ratio_{m}"]
-        md.append(f"| {label} | {ms[m]:.4f} | {q['median']:.1f} ({q['q1']:.1f}–{q['q3']:.1f}; "
-                  f"{q['min']:.1f}–{q['max']:.1f}) |")
+    for c in cells:
+        tm, mem = c["timing"], c["memory"]
+        med, rat = tm.get("median_s", {}), tm.get("ratio", {})
+        ex, co = med.get("exact"), med.get("exact+compile")
+        comp = mem.get("exact+compile", {}).get("compile_s")
+        pays = ("–" if comp is None else f"{comp:.0f} ({comp / (ex - co):.0f} steps)" if ex and co and ex > co
+                else f"{comp:.0f} (never)")
+        ratio = (lambda m: f"{rat[m]['median']:.1f}" if m in rat else "–")
+        rss = " / ".join(f"{mem[m].get('peak_rss_mb', float('nan')):.0f}" for m in METHODS[:3])
+        md.append(f"| {c['N']} | {c['d']} | {num(med.get('naive'))} | {num(ex)} | {ratio('exact')} | "
+                  f"{num(med.get('hutchinson'))} | {ratio('hutchinson')} | {num(co)} | {ratio('exact+compile')} | "
+                  f"{pays} | {rss} |")
+    md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (network 3 × 64 tanh, bubble head), 2 torch "
+              "threads. Each row's methods interleaved in one process (5–15 rounds in a rotating order, each "
+              "a block of 1–3 steps of every method after one untimed step); time: the median over rounds of "
+              "the block's median; × faster: the median over rounds of the within-round ratio to the naive "
+              "loop. Peak RSS and compile time from a separate process per method.\n")
+    md += ["| method | d | N | 1 thread [s] | 2 threads [s] | speed-up (quartiles) |", "|---|---|---|---|---|---|"]
+    for th in threads:
+        if "error" in th:
+            continue
+        q = th["speedup"]
+        md.append(f"| {th['method']} | {th['d']} | {th['N']} | {th['median_s']['1']:.4f} | "
+                  f"{th['median_s']['2']:.4f} | {q['median']:.2f} ({q['q1']:.2f}–{q['q3']:.2f}) |")
+    md.append("\nThe same trainer, blocks of 3 steps alternating between 1 and 2 threads, 10 rounds.")
+    if "error" not in pair:
+        ms = pair["median_s"]
+        md += ["", f"The acceptance cell, d = {pair['d']}, N = {pair['N']}, measured longer: {pair['rounds']} "
+               f"rounds of {pair['block']} consecutive steps of each method (after one untimed step, in an order "
+               "that rotates from round to round), the block's median; the ratio is taken within the round:", "",
+               "| method | median step [s] | × faster than the naive loop: median (quartiles; min–max) |",
+               "|---|---|---|", f"| naive loop | {ms['naive']:.4f} | 1 |"]
+        for m, label in (("exact", "exact forward, eager"), ("exact+compile", "exact forward, compiled")):
+            q = pair["ratio"][m]
+            md.append(f"| {label} | {ms[m]:.4f} | {q['median']:.1f} ({q['q1']:.1f}–{q['q3']:.1f}; "
+                      f"{q['min']:.1f}–{q['max']:.1f}) |")
     md.append("\nCommand: `python benchmarks/laplacian.py`.")
-    write("laplacian", {"machine": machine(), "rows": rows, "threads": threads, "paired": pair},
+    write("laplacian", {"machine": machine(), "cells": cells, "threads": threads, "paired": pair},
           "\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--paired":
         print(json.dumps(paired()))
+    elif len(sys.argv) > 1 and sys.argv[1] == "--interleaved":
+        print(json.dumps(interleaved(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","))))
+    elif len(sys.argv) > 1 and sys.argv[1] == "--threads":
+        print(json.dumps(thread_pair(sys.argv[2], int(sys.argv[3]))))
     elif len(sys.argv) > 1 and sys.argv[1] == "--worker":
-        print(json.dumps(measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), threads=int(sys.argv[5]))))
+        print(json.dumps(measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), steps=2,
+                                 threads=int(sys.argv[5]))))
     else:
         ap = argparse.ArgumentParser()
         ap.add_argument("--dims", default="2,5,10,20,50,100")
