@@ -101,23 +101,35 @@ def test_callback_returns_nan_on_inner_failure_and_ipopt_recovers():
     assert res.success and abs(res.fun - ref.fun) < 1e-8
 
 
-def test_a_signal_while_a_solve_is_journalled_waits_until_it_is_on_disk(msd, tmp_path):
-    """SIGINT sent while a solve's model is being saved interrupts only after its record is written."""
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_a_solve_is_journalled_waits_until_it_is_on_disk(msd, tmp_path, signame):
+    """Ctrl-C, or SIGTERM as the CLI handles it, sent while a solve's model is being saved
+    interrupts only after its record is written."""
     import os
     import signal
+
+    sig = getattr(signal, signame)
 
     class Journalled(RiccatiSolver):
         def fingerprint(self, problem, rho0):
             return {"solver": "riccati"}
 
         def save_journalled(self, sol, folder):
-            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C in the middle of the journal write
+            os.kill(os.getpid(), sig)  # the signal arrives in the middle of the journal write
             folder.mkdir(parents=True)
             (folder / "model.txt").write_text("P")
 
-    cb = InnerSolveCallback(msd, Journalled(), journal=tmp_path)
-    with pytest.raises(KeyboardInterrupt):
-        cb.solution_at(np.array([0.9, 1.4]))
+    def as_interrupt(signum, frame):  # what the CLI installs for SIGTERM
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, as_interrupt)
+    try:
+        cb = InnerSolveCallback(msd, Journalled(), journal=tmp_path)
+        with pytest.raises(KeyboardInterrupt):
+            cb.solution_at(np.array([0.9, 1.4]))
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     index = json.loads((tmp_path / "solves.json").read_text())
     assert [r["model"] for r in index["solves"]] == ["0000"]
     assert (tmp_path / "0000" / "model.txt").read_text() == "P"

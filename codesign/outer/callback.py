@@ -17,8 +17,8 @@ beside it. With ``resume=True`` the journal is replayed: IPOPT, fed the same num
 proposes the same designs, which are answered from the journal until the first design
 not in it, which is solved warm-started from the last journalled model, exactly as the
 uninterrupted run would have. A finished solve is journalled with SIGINT and SIGTERM
-held back (on POSIX, in the main thread), so a signal that arrives while its model and
-record are being written takes effect once both are on disk and the solve is never lost.
+held back (in the main thread), so a signal that arrives while its model and record are
+being written takes effect once both are on disk and the solve is never lost.
 An interrupt (Ctrl-C, SIGTERM) inside a solve marks the
 callback ``interrupted``; later evaluations return NaN at once and
 :meth:`InnerSolveCallback.iteration_callback` stops IPOPT.
@@ -46,16 +46,31 @@ __all__ = ["InnerSolveCallback"]
 
 @contextmanager
 def _signals_held():
-    """Hold SIGINT and SIGTERM back for the block; a pending one is delivered after it."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+    """Hold SIGINT and SIGTERM back for the block: one that arrives meanwhile is acted on
+    after it, by the handler that was installed before.
+
+    The Python-level handlers are swapped (they always run in the main thread, whichever
+    thread the signal reached), so this works only there; elsewhere it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    sigs = {signal.SIGINT, signal.SIGTERM}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    caught: list[int] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {sig: signal.getsignal(sig) for sig in sigs}
+    for sig in sigs:
+        signal.signal(sig, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        if caught:
+            handler = old[caught[0]]
+            if callable(handler):
+                handler(caught[0], None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(caught[0])
 
 
 class InnerSolveCallback(ca.Callback):
