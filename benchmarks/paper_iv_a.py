@@ -54,8 +54,11 @@ def main(seeds=10, workers=2):
         ok = [r for r in rows if r["status"] in ("success", "acceptable")]
         rho = np.array([r["rho"][0] for r in ok])
         J = np.array([r["J"] for r in ok])
-        Js = np.array([r["J_sim"] for r in ok if r["J_sim"] is not None])
-        n_div = sum(1 for r in ok if r.get("fraction_diverged") or r["J_sim"] is None)
+        # a seed whose feedback lets some closed-loop trajectory diverge has no finite J_sim
+        finite = [r for r in ok if not r.get("fraction_diverged") and r["J_sim"] is not None
+                  and np.isfinite(r["J_sim"])]
+        Js = np.array([r["J_sim"] for r in finite])
+        n_div = len(ok) - len(finite)
         sd = (lambda v: v.std(ddof=1) if len(v) > 1 else 0.0)
         sim = f"{Js.mean():.4f} ± {sd(Js):.4f}" if len(Js) else "–"
         if n_div:

@@ -388,6 +388,7 @@ class GalerkinSolver(HJBSolver):
     def _iterate(self, problem, sysm, rho, warm_start):
         nb = len(sysm.exponents)
         c = None
+        initial_failure = None
         if (self.warm_start and warm_start is not None and warm_start.success
                 and isinstance(warm_start.value_function, GalerkinValue)
                 and len(warm_start.value_function.coefficients) == nb):
@@ -401,7 +402,28 @@ class GalerkinSolver(HJBSolver):
                 raise _Failure("not_stabilising",
                                "the generalised HJB of the initial control is singular on this basis: "
                                "the initial control is not admissible")
-            self._check_admissible(problem, sysm, rho, c, "the initial LQR control")
+            # A negative dip of the initial control's projected value need not mean that the
+            # control is inadmissible: on a coarse basis the projection of its (non-polynomial)
+            # value can dip below zero while the control stabilises the domain (measured on
+            # problems/nevistic_primbs.py: degree 4 dips to −0.023 at ρ = 4.08, degrees 2, 6 and 8
+            # do not, and all four iterate to the exact V*). The iteration goes on; the converged
+            # value function must pass the same checks, and if the iteration fails, the initial
+            # control's failed check is the reason reported.
+            try:
+                self._check_admissible(problem, sysm, rho, c, "the initial LQR control")
+            except _Failure as e:
+                initial_failure = e
+        try:
+            return self._newton(problem, sysm, rho, c)
+        except _Failure as e:
+            if initial_failure is not None:
+                raise _Failure(initial_failure.status,
+                               f"{initial_failure.message}; the successive approximation from it then failed: "
+                               f"{e.message}") from None
+            raise
+
+    def _newton(self, problem, sysm, rho, c):
+        nb = len(sysm.exponents)
         rnorm = np.inf
         scale = 1.0 + np.max(np.abs(sysm.evaluate(np.zeros(nb), rho)[0]))
         for it in range(1, self.max_iter + 1):
