@@ -217,7 +217,7 @@ def test_stochastic_lqr_d10_algorithm_1(seed):
 @pytest.mark.slow
 def test_nested_pinn_reaches_the_planar_optimum(planar):
     """Issue #4 acceptance: nested IPOPT with the PINN inner solver reaches ρ* within 0.05
-    (measured: ρ = 2.1375 after 19 inner solves)."""
+    (measured: ρ = 2.12508 after 104 inner solves, 478 s)."""
     from codesign.outer import solve_nested
     res = solve_nested(planar, PINNSolver(seed=0))
     assert res.success and abs(res.rho[0] - 2.1274) <= 0.05

@@ -74,6 +74,9 @@ __all__ = ["PINNSolver", "PINNValue"]
 
 #: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension.
 HUTCHINSON_ABOVE = 20
+#: A warm-started inner solve whose RMS HJB residual ends above this multiple of its warm
+#: start's is solved again from a fresh network.
+WARM_RESIDUAL_FACTOR = 3.0
 #: ``compile=auto`` compiles the exact derivative pass in runs of at least this many epochs.
 COMPILE_MIN_EPOCHS = 8000
 
@@ -176,7 +179,10 @@ class PINNSolver(HJBSolver):
         Epochs of Algorithm 1 (simultaneous strategy).
     nested_epochs, nested_warm_epochs
         Epochs of an inner solve in the nested strategy from a fresh network, and from
-        the previous design's network (warm start).
+        the previous design's network (warm start). A warm-started solve whose RMS HJB
+        residual ends above ``WARM_RESIDUAL_FACTOR`` (3) times its warm start's is solved
+        again from a fresh network (``nested_epochs``; its info records
+        ``warm_start_retrained``).
     nested_tol
         Nested strategy: an inner solve also stops once the running mean of L_HJB (over
         about 50 epochs, after at least 100) falls below this (0: the epoch budget alone).
@@ -406,11 +412,27 @@ class PINNSolver(HJBSolver):
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
         warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
-        epochs = self.nested_warm_epochs if warm else self.nested_epochs
-        tr = _Trainer(self, problem, rho, epochs=epochs)
-        if warm:
-            tr.load_network(warm_start.value_function.net)
         t0 = time.perf_counter()
+        net = warm_start.value_function.net if warm else None
+        sol = self._train_at(problem, rho, self.nested_warm_epochs if warm else self.nested_epochs, net, t0)
+        if (warm and sol.success and np.isfinite(warm_start.residual)
+                and not sol.residual <= WARM_RESIDUAL_FACTOR * warm_start.residual):
+            # The short warm-started run did not carry the network to the new design. IPOPT's
+            # trial steps can be long: planar's first goes from ρ = 1 to 6.2, where 1000 warm
+            # epochs left an RMS residual of 3.3 against 0.015 at ρ = 1, and ∫ωV̂ 11% off.
+            # Training that network on for 4000 epochs still ended 25% off (residual 0.10);
+            # a fresh network's solve is within 0.2% (residual 0.0045), so solve afresh.
+            first = sol
+            sol = self._train_at(problem, rho, self.nested_epochs, None, t0)
+            sol = dataclasses.replace(sol, nit=first.nit + sol.nit, info={
+                **sol.info, "warm_start_retrained": {"epochs": first.nit, "residual": first.residual}})
+        return sol
+
+    def _train_at(self, problem, rho, epochs, net, t0) -> HJBSolution:
+        """Train at the fixed design ρ for ``epochs`` epochs, from ``net`` if given."""
+        tr = _Trainer(self, problem, rho, epochs=epochs)
+        if net is not None:
+            tr.load_network(net)
         try:
             tr.run(epochs, update_rho=False)
             if tr.interrupted:
