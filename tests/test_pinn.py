@@ -343,3 +343,19 @@ def test_compiled_derivative_pass_matches_the_eager_one():
     g_e = torch.autograd.grad(out_e[2].square().mean(), params)
     for c, e in zip(g_c, g_e):
         np.testing.assert_allclose(c.numpy(), e.numpy(), rtol=1e-3, atol=1e-5 * float(e.abs().max()))
+
+
+def test_a_warm_start_that_does_not_carry_over_is_solved_afresh(planar):
+    """A warm-started inner solve ending far above its warm start's residual is redone from a
+    fresh network with the full budget (and its info says so); one that carries over is not."""
+    import dataclasses
+    s = PINNSolver(nested_epochs=120, nested_warm_epochs=40, hidden=(16, 16), n_interior=200,
+                   policy_update_every=40, threads=1, seed=0)
+    first = s.solve(planar, [2.0])
+    assert first.success
+    fresh = s.solve(planar, [2.0])
+    kept = s.solve(planar, [2.0], warm_start=dataclasses.replace(first, residual=1e9))
+    assert "warm_start_retrained" not in kept.info and kept.nit == 40
+    redone = s.solve(planar, [2.0], warm_start=dataclasses.replace(first, residual=1e-12))
+    assert redone.info["warm_start_retrained"]["epochs"] == 40 and redone.nit == 160
+    assert redone.integral_V == fresh.integral_V  # the fresh solve, bit for bit
