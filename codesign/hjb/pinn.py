@@ -66,6 +66,7 @@ import numpy as np
 
 from ..domains import Ball
 from ..errors import SolverNotApplicableError, UsageError
+from ..interrupts import interrupts_handled_by
 from ..problem import Problem
 from ..progress import ProgressBar
 from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_samples
@@ -875,27 +876,13 @@ class _Trainer:
 
     @contextlib.contextmanager
     def _deferred_interrupts(self):
-        import signal
-        import threading
-
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
         def request_stop(signum, frame):
             if self._stop_requested:
                 raise KeyboardInterrupt
             self._stop_requested = True
 
-        sigs = [signal.SIGINT, signal.SIGTERM]
-        old = {sig: signal.getsignal(sig) for sig in sigs}
-        for sig in sigs:
-            signal.signal(sig, request_stop)
-        try:
+        with interrupts_handled_by(request_stop):
             yield
-        finally:
-            for sig, handler in old.items():
-                signal.signal(sig, handler)
 
     def _epochs(self, epochs, update_rho, start):
         s = self.s

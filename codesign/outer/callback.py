@@ -27,7 +27,6 @@ callback ``interrupted``; later evaluations return NaN at once and
 from __future__ import annotations
 
 import signal
-import threading
 import time
 from collections import OrderedDict
 from contextlib import contextmanager
@@ -38,6 +37,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..hjb.base import HJBSolution, HJBSolver
+from ..interrupts import interrupts_handled_by
 from ..io import read_json, write_json_atomic
 from ..problem import Problem
 
@@ -47,24 +47,12 @@ __all__ = ["InnerSolveCallback"]
 @contextmanager
 def _signals_held():
     """Hold SIGINT and SIGTERM back for the block: one that arrives meanwhile is acted on
-    after it, by the handler that was installed before.
-
-    The Python-level handlers are swapped (they always run in the main thread, whichever
-    thread the signal reached), so this works only there; elsewhere it does nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    after it, by the handler that was installed before (main thread only)."""
     caught: list[int] = []
-    sigs = (signal.SIGINT, signal.SIGTERM)
-    old = {sig: signal.getsignal(sig) for sig in sigs}
-    for sig in sigs:
-        signal.signal(sig, lambda signum, frame: caught.append(signum))
     try:
-        yield
+        with interrupts_handled_by(lambda signum, frame: caught.append(signum)) as old:
+            yield
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
         if caught:
             handler = old[caught[0]]
             if callable(handler):
