@@ -18,6 +18,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from . import fused
+
 __all__ = ["ValueNetwork"]
 
 
@@ -55,6 +57,9 @@ class ValueNetwork(nn.Module):
                  value_scale: float = 1.0, output: str = "softplus", n_quad: int = 0):
         super().__init__()
         self.n_in, self.l, self.output, self.n_quad = n_in, l, output, n_quad
+        #: run :meth:`derivatives` with shared directions through the fused CPU kernel
+        #: (codesign.hjb.fused) where it applies; set by the PINN solver's ``fused`` option
+        self.fused = False
         widths = [l + n_in, *hidden, n_quad * n_quad if output == "quadratic" else 1]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
         self.register_buffer("x_center", torch.as_tensor(x_center, dtype=torch.get_default_dtype()))
@@ -140,37 +145,40 @@ class ValueNetwork(nn.Module):
         # s ⊙ A is never formed, and the next layer's ∂_j a = (s ⊙ A_j) W becomes one matmul
         # s @ M with M[p, (j, q)] = A_jp W_pq. The last hidden layer's ∂_j h is contracted
         # with the output weights directly.
-        hidden, last = self.layers[:-1], self.layers[-1]
-        first = hidden[0]
-        h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
-        s = 1 - h * h
-        A = dx @ first.weight[:, self.l:].t()  # (k, H) shared, or (N, k, H)
-        if second:
-            if not shared:
-                q2 = wsum(A * A)
-            else:
-                q2 = w * (A * A).sum(0) if scalar_w else w @ (A * A)
-            L = -2 * s * h * q2
-        Da = A  # ∂_j a of the current layer; ∂_j h = s ⊙ Da
-        factored = shared
-        for layer in hidden[1:]:
-            Wt = layer.weight.t()
-            if factored:
-                M = (Da.t().unsqueeze(2) * Wt.unsqueeze(1)).reshape(Wt.shape[0], -1)  # (H_in, k·H_out)
-                Da_next = (s @ M).view(N, k, -1)
-                factored = False
-            else:
-                Da_next = ((s.unsqueeze(1) * Da).reshape(N * k, -1) @ Wt).view(N, k, -1)
-            h_next = torch.tanh(torch.addmm(layer.bias, h, Wt))
-            s_next = 1 - h_next * h_next
+        if getattr(self, "fused", False) and shared and fused.applies(self, z0, dx, weights):
+            o, Do, Lo = fused.trunk(self, z0, dx, weights if second else None)
+        else:
+            hidden, last = self.layers[:-1], self.layers[-1]
+            first = hidden[0]
+            h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
+            s = 1 - h * h
+            A = dx @ first.weight[:, self.l:].t()  # (k, H) shared, or (N, k, H)
             if second:
-                L = s_next * (L @ Wt - 2 * h_next * wsum(Da_next * Da_next))
-            Da, h, s = Da_next, h_next, s_next
-        w_out = last.weight[0]
-        o = torch.addmv(last.bias, h, w_out)
-        sw = s * w_out
-        Do = sw @ Da.t() if factored else torch.bmm(Da, sw.unsqueeze(2)).squeeze(2)  # (N, k)
-        Lo = L @ w_out if second else None
+                if not shared:
+                    q2 = wsum(A * A)
+                else:
+                    q2 = w * (A * A).sum(0) if scalar_w else w @ (A * A)
+                L = -2 * s * h * q2
+            Da = A  # ∂_j a of the current layer; ∂_j h = s ⊙ Da
+            factored = shared
+            for layer in hidden[1:]:
+                Wt = layer.weight.t()
+                if factored:
+                    M = (Da.t().unsqueeze(2) * Wt.unsqueeze(1)).reshape(Wt.shape[0], -1)  # (H_in, k·H_out)
+                    Da_next = (s @ M).view(N, k, -1)
+                    factored = False
+                else:
+                    Da_next = ((s.unsqueeze(1) * Da).reshape(N * k, -1) @ Wt).view(N, k, -1)
+                h_next = torch.tanh(torch.addmm(layer.bias, h, Wt))
+                s_next = 1 - h_next * h_next
+                if second:
+                    L = s_next * (L @ Wt - 2 * h_next * wsum(Da_next * Da_next))
+                Da, h, s = Da_next, h_next, s_next
+            w_out = last.weight[0]
+            o = torch.addmv(last.bias, h, w_out)
+            sw = s * w_out
+            Do = sw @ Da.t() if factored else torch.bmm(Da, sw.unsqueeze(2)).squeeze(2)  # (N, k)
+            Lo = L @ w_out if second else None
         if self.output == "softplus":
             sig = torch.sigmoid(o)
             V = self.value_scale * nn.functional.softplus(o)

@@ -273,7 +273,17 @@ class PINNSolver(HJBSolver):
         ``COMPILE_MIN_EPOCHS`` (8000) epochs, which is Algorithm 1 with the default 10000
         epochs but not the nested inner solves. ``benchmarks/laplacian.py`` measures the
         compiled step against the eager one. If compiling fails (no C++ compiler, an
-        unsupported platform), training goes on uncompiled with a warning.
+        unsupported platform), training goes on uncompiled with a warning. Where the
+        fused kernel (``fused``) runs the pass, ``auto`` does not compile.
+    fused
+        ``auto``, ``on`` or ``off``: run the exact pass with shared directions (an
+        isotropic or constant σ) on the CPU through the hand-written kernel of
+        :mod:`codesign.hjb.fused` (the batch in cache-sized blocks, one per thread, and the
+        backward in θ written out), which the first trainer builds with the system's C++
+        compiler in about 2 s and caches. Measured against the compiled tensor pass in
+        ``benchmarks/laplacian.py``. ``auto`` uses it where it applies and builds; ``on``
+        raises if it cannot be built; where it does not apply (per-point directions, a
+        GPU, the Hutchinson estimator) the tensor pass runs.
     history_stride
         Epochs between history records.
     reference
@@ -326,6 +336,7 @@ class PINNSolver(HJBSolver):
     seed: int = 0
     threads: int = 0
     compile: str = "auto"
+    fused: str = "auto"
     history_stride: int = 100
     reference: str = ""
     checkpoint_every: int = 500
@@ -365,6 +376,8 @@ class PINNSolver(HJBSolver):
             raise bad(f"pinn: laplacian must be auto, exact or hutchinson, got {self.laplacian!r}")
         if _compile_mode(self.compile) is None:
             raise bad(f"pinn: compile must be auto, on or off, got {self.compile!r}")
+        if _compile_mode(self.fused) is None:
+            raise bad(f"pinn: fused must be auto, on or off, got {self.fused!r}")
         if int(self.probes) < 1:
             raise bad(f"pinn: probes must be ≥ 1, got {self.probes!r}")
         if self.progress not in ("auto", "on", "off"):
@@ -573,6 +586,8 @@ class _Trainer:
             solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > HUTCHINSON_ABOVE))
         # compiled: the derivative pass as one compiled graph (compiling the whole residual
         # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
+        self.fused = self._use_fused()
+        self.net.fused = self.fused
         self.compiled = self._use_compile(epochs)
         self._derivatives = _Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
@@ -821,7 +836,28 @@ class _Trainer:
         exact_pass = self.pb.is_stochastic and not self.hutchinson
         if mode != "auto":
             return mode == "on" and exact_pass
-        return exact_pass and self.device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS
+        return exact_pass and not self.fused and self.device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS
+
+    def _use_fused(self) -> bool:
+        """Whether the exact pass runs through the fused CPU kernel (``fused``)."""
+        from . import fused
+        mode = _compile_mode(self.s.fused)
+        applies = (self.pb.is_stochastic and not self.hutchinson and self.iso is not None
+                   and self.device.type == "cpu" and len(self.net.layers) >= 3)
+        if mode == "off" or not applies or (mode == "auto" and _compile_mode(self.s.compile) == "on"):
+            return False  # compile=on asks for the compiled tensor pass
+        if fused.library() is None:
+            if mode == "on":
+                raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
+                                  "install a C++ compiler (g++) or use fused=auto")
+            global _FUSED_WARNED
+            if not _FUSED_WARNED:
+                import warnings
+                warnings.warn(f"pinn: the fused Laplacian kernel could not be built ({fused.build_error}); "
+                              "using the tensor implementation", RuntimeWarning, stacklevel=2)
+                _FUSED_WARNED = True
+            return False
+        return True
 
     def rho_loss(self, rho, X, h):
         pb = self.pb
@@ -1026,7 +1062,8 @@ class _Trainer:
         info = {"epochs": self.epoch + 1, "L_HJB": self.last.get("L_HJB"), "L_bdry": self.last.get("L_bdry"),
                 "formulation": self.formulation, "wall_time_s": wall_time,
                 "laplacian": ("hutchinson" if self.hutchinson else "exact") if pb.is_stochastic else "none",
-                "compiled": bool(self.compiled and not getattr(self._derivatives, "failed", False))}
+                "compiled": bool(self.compiled and not getattr(self._derivatives, "failed", False)),
+                "fused": bool(self.fused)}
         if pb.exact_value is not None:
             Xe = pb.sample(np.random.default_rng(2024), 4096)
             Ve = pb.evaluate("exact_value", Xe, rho)
@@ -1076,6 +1113,9 @@ class _Diverged(Exception):
     def __init__(self, epoch, lh, lb):
         super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
         self.epoch = epoch
+
+
+_FUSED_WARNED = False
 
 
 def _compile_mode(value):

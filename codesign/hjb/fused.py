@@ -1,0 +1,236 @@
+"""The exact forward-Laplacian pass of the value network as one fused CPU kernel.
+
+:meth:`ValueNetwork.derivatives <codesign.hjb.network.ValueNetwork.derivatives>` with
+shared directions (the coordinate axes, or the columns of a constant σ) runs, on the CPU,
+through ``forward_laplacian.cpp``: the batch is cut into blocks whose (block, k, H)
+derivative tensors stay in one core's cache, each thread runs its blocks with its own
+single-threaded GEMMs and gradient accumulators, and the backward in θ is written out by
+hand (the recursion and its adjoint are in the C++ file's comments). It returns the same
+numbers as the tensor implementation to rounding (``tests/test_fused.py``).
+
+The file is compiled on first use with the system's C++ compiler (``$CXX`` or ``g++``,
+``-O3 -march=native -fopenmp``, about two seconds), linked against the MKL inside
+``libtorch_cpu`` for BLAS and tanh, and cached in ``$CODESIGN_CACHE`` (default
+``~/.cache/codesign``) under a name that hashes the source, the torch version, the
+compiler command and the CPU's feature flags. Where that fails (no compiler, a torch
+without MKL), :func:`library` returns None with the reason in :data:`build_error` and
+the caller uses the tensor implementation.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+__all__ = ["library", "build_error", "applies", "trunk"]
+
+_SOURCE = Path(__file__).with_name("forward_laplacian.cpp")
+_lock = threading.Lock()
+_lib: Optional[ctypes.CDLL] = None
+_tried = False
+#: why the kernel could not be built or loaded (None if it was, or was not tried yet)
+build_error: Optional[str] = None
+#: points per block; 0 lets the kernel choose (about 256 KiB per (block, k, H) array)
+BLOCK = 0
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("CODESIGN_CACHE")
+    if root:
+        return Path(root)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "codesign"
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _command(cxx: str, src: Path, out: Path) -> list[str]:
+    lib = Path(torch.__file__).resolve().parent / "lib"
+    return [cxx, "-O3", "-march=native", "-fopenmp", "-std=c++17", "-shared", "-fPIC", str(src), "-o", str(out),
+            f"-L{lib}", "-ltorch_cpu", "-lc10", f"-Wl,-rpath,{lib}", f"-Wl,-rpath-link,{lib}"]
+
+
+def library() -> Optional[ctypes.CDLL]:
+    """The compiled kernel (built and cached on first call), or None if it cannot be built."""
+    global _lib, _tried, build_error
+    with _lock:
+        if _tried:
+            return _lib
+        _tried = True
+        try:
+            _lib = _load()
+        except Exception as e:  # no compiler, a failed link, an unloadable library
+            build_error = f"{type(e).__name__}: {str(e).strip()[-400:]}"
+            _lib = None
+        return _lib
+
+
+def _load() -> ctypes.CDLL:
+    if platform.system() != "Linux":
+        raise RuntimeError(f"the fused kernel is built on Linux only (this is {platform.system()})")
+    cxx = os.environ.get("CXX", "g++")
+    if shutil.which(cxx) is None:
+        raise RuntimeError(f"no C++ compiler {cxx!r} on PATH (set CXX)")
+    source = _SOURCE.read_text()
+    key = hashlib.sha256("\0".join([source, torch.__version__, " ".join(_command(cxx, Path("s"), Path("o"))),
+                                    _cpu_flags()]).encode()).hexdigest()[:20]
+    cache = _cache_dir()
+    path = cache / f"forward_laplacian-{key}.so"
+    if not path.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
+        os.close(fd)
+        try:
+            proc = subprocess.run(_command(cxx, _SOURCE, Path(tmp)), capture_output=True, text=True, timeout=300)
+            if proc.returncode != 0:
+                raise RuntimeError(f"{cxx} failed: {proc.stderr.strip()[-400:]}")
+            os.replace(tmp, path)  # atomic: a concurrent build writes its own temporary file
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    lib = ctypes.CDLL(str(path))
+    i, p = ctypes.c_int, ctypes.c_void_p
+    head = [i, i, i, i, i] + [p] * 13  # sizes; H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q
+    for sfx in ("f32", "f64"):
+        fwd, bwd = getattr(lib, f"codesign_fl_forward_{sfx}"), getattr(lib, f"codesign_fl_backward_{sfx}")
+        fwd.restype = bwd.restype = ctypes.c_int
+        fwd.argtypes = head + [p, p, p, i, i]  # o, Do, Lo, threads, block
+        bwd.argtypes = head + [p, p, p, p, p, i, i]  # go, gDo, gLo, gW, gb, threads, block
+    return lib
+
+
+def applies(net, z0, dx, weights) -> bool:
+    """Whether the fused pass can stand in for the tensor one on these inputs."""
+    return (z0.device.type == "cpu" and z0.dtype in (torch.float32, torch.float64) and dx.ndim == 2
+            and len(net.layers) >= 3 and net.layers[-1].out_features == 1
+            and not (z0.requires_grad or dx.requires_grad or (torch.is_tensor(weights) and weights.requires_grad))
+            and (weights is None or not torch.is_tensor(weights) or weights.ndim == 1)
+            and all(p.device.type == "cpu" and p.dtype == z0.dtype for p in net.parameters())
+            and library() is not None)
+
+
+def _ptrs(ts) -> ctypes.Array:
+    return (ctypes.c_void_p * len(ts))(*[t.data_ptr() for t in ts])
+
+
+class _Buffers:
+    """One set of saved activations, with the pointer arrays the kernel takes."""
+
+    def __init__(self, z0, N, k, widths):
+        new = (lambda *shape: z0.new_empty(shape))
+        self.Hs = [new(N, h) for h in widths]
+        self.LA = [new(1)] + [new(N, h) for h in widths[1:]]
+        self.DA = [new(1)] + [new(N, k, h) for h in widths[1:]]
+        self.QS = [new(1)] + [new(N, h) for h in widths[1:]]
+        self.A, self.M, self.q = new(k, widths[0]), new(widths[0], k, widths[1]), new(widths[0])
+        self.H = (ctypes.c_int * len(widths))(*widths)
+        self.ptrs = (self.H, _ptrs(self.Hs), _ptrs(self.LA), _ptrs(self.DA), _ptrs(self.QS),
+                     self.A.data_ptr(), self.M.data_ptr(),
+                     self.q.data_ptr())
+
+
+# Saved-activation buffers, reused once a backward has read them: a fresh set per step
+# would be fresh pages from the OS every time (several MB, a page fault per 4 KiB).
+_pool: dict = {}
+
+
+def _buffers(key, z0, N, k, widths):
+    free = _pool.get(key)
+    return free.pop() if free else _Buffers(z0, N, k, widths)
+
+
+def _release(key, bufs):
+    free = _pool.setdefault(key, [])
+    if len(free) < 2:
+        free.append(bufs)
+
+
+class _Pass(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, keep, z0, dx, w, *params):
+        lib = library()
+        N, D0 = z0.shape
+        k = dx.shape[0]
+        Ws, bs = params[0::2], params[1::2]
+        widths = tuple(W.shape[0] for W in Ws[:-1])
+        key = (N, D0, k, widths, z0.dtype)
+        bufs = _buffers(key, z0, N, k, widths)
+        o, Do, Lo = z0.new_empty(N), z0.new_empty(N, k), z0.new_empty(N)
+        sfx = "f32" if z0.dtype == torch.float32 else "f64"
+        wp, bp = _ptrs(Ws), _ptrs(bs)
+        rc = getattr(lib, f"codesign_fl_forward_{sfx}")(
+            N, D0, D0 - dx.shape[1], k, len(widths), bufs.ptrs[0], z0.data_ptr(), dx.data_ptr(), w.data_ptr(),
+            wp, bp, *bufs.ptrs[1:], o.data_ptr(), Do.data_ptr(), Lo.data_ptr(), torch.get_num_threads(), BLOCK)
+        if rc != 0:
+            raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
+        if keep:  # a backward will follow
+            ctx.save_for_backward(z0, dx, w, *Ws, *bs)
+            ctx.buffers = (key, bufs, wp, bp, sfx)
+        else:
+            _release(key, bufs)
+            ctx.buffers = None
+        return o, Do, Lo
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, go, gDo, gLo):
+        if ctx.buffers is None:
+            raise RuntimeError("the fused forward-Laplacian pass supports one backward per forward "
+                               "(no retain_graph=True); set the network's fused = False for more")
+        lib = library()
+        z0, dx, w, *rest = ctx.saved_tensors
+        n_layers = len(rest) // 2
+        key, bufs, wp, bp, sfx = ctx.buffers
+        ctx.buffers = None
+        N, D0 = z0.shape
+        k = dx.shape[0]
+        go = z0.new_zeros(N) if go is None else go.contiguous()
+        gDo = z0.new_zeros(N, k) if gDo is None else gDo.contiguous()
+        gLo = z0.new_zeros(N) if gLo is None else gLo.contiguous()
+        grads = [torch.empty_like(t) for t in rest]
+        gW, gb = grads[:n_layers], grads[n_layers:]
+        rc = getattr(lib, f"codesign_fl_backward_{sfx}")(
+            N, D0, D0 - dx.shape[1], k, n_layers - 1, bufs.ptrs[0], z0.data_ptr(), dx.data_ptr(), w.data_ptr(),
+            wp, bp, *bufs.ptrs[1:], go.data_ptr(), gDo.data_ptr(), gLo.data_ptr(), _ptrs(gW), _ptrs(gb),
+            torch.get_num_threads(), BLOCK)
+        if rc != 0:
+            raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
+        _release(key, bufs)
+        out = [None] * (2 * n_layers)
+        out[0::2], out[1::2] = gW, gb
+        return (None, None, None, None, *out)
+
+
+def trunk(net, z0, dx, weights):
+    """(o, D, Lap) of the network's last layer at z0 along the shared directions dx (k, n_in)
+    in normalised coordinates, with Σ_j w_j second derivatives (weights None, a float or (k,))."""
+    k = dx.shape[0]
+    if weights is None:
+        w = z0.new_zeros(k)
+    elif torch.is_tensor(weights):
+        w = weights.to(z0).expand(k).contiguous()
+    else:
+        w = z0.new_full((k,), float(weights))
+    params = [t for layer in net.layers for t in (layer.weight, layer.bias)]
+    if not all(p.is_contiguous() for p in params):
+        raise ValueError("fused: the network's parameters must be contiguous")
+    keep = torch.is_grad_enabled() and any(p.requires_grad for p in params)
+    return _Pass.apply(keep, z0.detach().contiguous(), dx.detach().contiguous(), w, *params)

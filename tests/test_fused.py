@@ -1,0 +1,118 @@
+"""The fused forward-Laplacian kernel (codesign.hjb.fused) against the tensor implementation.
+
+Reference: ValueNetwork.derivatives with the fused kernel off, itself checked against
+autograd's Hessian in test_pinn.py::test_network_derivatives_are_exact. In float64 the two
+agree to rounding (1e-12 relative); the θ-gradient of an arbitrary function of (V̂, ∂V̂, Lap)
+to the same. The kernel is built with the system's C++ compiler; without one these tests
+are skipped (and training uses the tensor implementation).
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from codesign.hjb import fused
+from codesign.hjb.network import ValueNetwork
+from codesign.hjb.pinn import PINNSolver, _Trainer
+from codesign.loading import load_problem
+
+pytestmark = pytest.mark.skipif(fused.library() is None, reason=f"fused kernel not built: {fused.build_error}")
+
+
+def _net(hidden, output, n=5, l=2, dtype=torch.float64):
+    torch.manual_seed(1)
+    return ValueNetwork(n, l, hidden, x_center=[0.1] * n, x_scale=[2.0] * n, rho_center=[1.0] * l,
+                        rho_scale=[0.5] * l, value_scale=1.3, output=output, n_quad=n).to(dtype)
+
+
+def _both(net, rho, x, dirs, w):
+    net.fused = True
+    out_f = net.derivatives(rho, x, dirs, w)
+    net.fused = False
+    out_t = net.derivatives(rho, x, dirs, w)
+    return out_f, out_t
+
+
+@pytest.mark.parametrize("hidden", [(16, 12), (20, 24, 16), (8, 8, 8, 8)])
+@pytest.mark.parametrize("output", ["linear", "softplus", "ball_bubble"])
+@pytest.mark.parametrize("weights", ["scalar", "vector", "none"])
+def test_fused_pass_equals_the_tensor_pass(hidden, output, weights):
+    """Values, derivatives, Laplacian and θ-gradient, for 2-4 hidden layers of unequal
+    widths, the three heads, a scalar weight on the axes, per-direction weights on random
+    shared directions, and no second derivatives; N = 333 is not a multiple of the block."""
+    net = _net(hidden, output)
+    N, n = 333, 5
+    gen = torch.Generator().manual_seed(2)
+    x = torch.randn(N, n, generator=gen, dtype=torch.float64)
+    rho = torch.randn(N, 2, generator=gen, dtype=torch.float64)
+    if weights == "scalar":
+        dirs, w = torch.eye(n, dtype=torch.float64), 0.7
+    elif weights == "vector":
+        dirs, w = torch.randn(4, n, generator=gen, dtype=torch.float64), torch.rand(4, generator=gen, dtype=torch.float64)
+    else:
+        dirs, w = torch.eye(n, dtype=torch.float64), None
+    out_f, out_t = _both(net, rho, x, dirs, w)
+    for f, t in zip(out_f, out_t):
+        torch.testing.assert_close(f, t, rtol=1e-12, atol=1e-12 * float(t.detach().abs().max() + 1))
+    cV, cD, cL = (torch.randn(t.shape, generator=gen, dtype=torch.float64) for t in out_t)
+    params = list(net.parameters())
+
+    def grads(out):
+        V, D, L = out
+        return torch.autograd.grad((cV * V).sum() + (cD * D).sum() + (cL * L * L).sum(), params)
+
+    for gf, gt in zip(grads(out_f), grads(out_t)):
+        torch.testing.assert_close(gf, gt, rtol=1e-11, atol=1e-11 * float(gt.abs().max()))
+
+
+def test_fused_pass_in_float32_and_with_one_thread():
+    net = _net((64, 64, 64), "ball_bubble", n=10, dtype=torch.float32)
+    x, rho = torch.rand(1000, 10) * 2 - 1, torch.rand(1000, 2)
+    eye = torch.eye(10)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        out_1, out_t = _both(net, rho, x, eye, 0.5)
+    finally:
+        torch.set_num_threads(threads)
+    out_2, _ = _both(net, rho, x, eye, 0.5)
+    for a, b, t in zip(out_1, out_2, out_t):
+        scale = float(t.abs().max())
+        torch.testing.assert_close(a, t, rtol=1e-4, atol=1e-5 * scale)
+        torch.testing.assert_close(b, t, rtol=1e-4, atol=1e-5 * scale)
+
+
+def test_fused_pass_is_not_used_where_it_does_not_apply():
+    """Inputs that need a gradient, per-point directions and one hidden layer take the
+    tensor pass (the results are still right); a second backward is refused clearly."""
+    net = _net((16,), "linear")
+    net.fused = True
+    x = torch.randn(9, 5, dtype=torch.float64)
+    assert not fused.applies(net, net._inputs(torch.zeros(2, dtype=torch.float64), x), torch.eye(5, dtype=torch.float64), 1.0)
+    net = _net((16, 16), "linear")
+    z0 = net._inputs(torch.zeros(2, dtype=torch.float64), x.requires_grad_(True))
+    assert not fused.applies(net, z0, torch.eye(5, dtype=torch.float64), 1.0)
+    assert not fused.applies(net, z0.detach(), torch.randn(9, 3, 5, dtype=torch.float64), 1.0)
+    assert fused.applies(net, z0.detach(), torch.eye(5, dtype=torch.float64), 1.0)
+    net.fused = True
+    V, D, L = net.derivatives(torch.zeros(2, dtype=torch.float64), x.detach(), torch.eye(5, dtype=torch.float64), 1.0)
+    loss = L.square().sum()
+    loss.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="one backward per forward"):
+        loss.backward()
+
+
+def test_trainer_uses_the_fused_pass_by_default_and_it_trains_like_the_tensor_pass():
+    """On the stochastic LQR (isotropic σ) the default trainer runs the fused pass; 30 θ
+    steps from the same seed give the same losses as the tensor pass to float32 rounding."""
+    pb = load_problem("stochastic_lqr", {"d": "4", "R": "1.5"})[0]
+    losses = {}
+    for mode in ("on", "off"):
+        tr = _Trainer(PINNSolver(n_interior=256, seed=0, fused=mode, compile="off"), pb, np.array([1.0]))
+        assert tr.fused == (mode == "on") and tr.net.fused == (mode == "on")
+        losses[mode] = [tr.theta_step(30)[0] for _ in range(30)]
+    np.testing.assert_allclose(losses["on"], losses["off"], rtol=2e-3)
+    assert losses["on"][-1] < 0.5 * losses["on"][0]
+    tr = _Trainer(PINNSolver(n_interior=64, seed=0), pb, np.array([1.0]), epochs=10_000)
+    assert tr.fused and not tr.compiled  # the fused pass needs no compile
+    assert not _Trainer(PINNSolver(n_interior=64, compile="on"), pb, np.array([1.0])).fused
