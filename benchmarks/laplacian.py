@@ -3,17 +3,19 @@
 For the stochastic LQR in d ∈ {2, 5, 10, 20, 50, 100} and N ∈ {1000, 10000} samples, one
 full θ step of Algorithm 1 (residual, loss, backward, Adam) with
 
-* ``exact``: the forward pass carrying first and second derivatives along the n
-  coordinate directions (the default up to n = 20);
+* ``fused``: the exact pass (first and second derivatives carried forward along the n
+  coordinate directions) through the hand-written kernel of ``codesign.hjb.fused``, the
+  default on the CPU up to n = 20;
+* ``exact``: the same pass as tensor operations, eager (the implementation used on a
+  GPU or with per-point directions);
 * ``hutchinson``: ∂V̂ by reverse mode and the trace by 2 × 8 Rademacher probes, the
   product of two independent estimates being unbiased for the squared residual;
 * ``naive``: the baseline, ∂V̂ by reverse mode and then one backward pass per coordinate
   for the Hessian diagonal (create_graph, so the loss can be differentiated);
-* ``exact+compile``: the exact forward pass through ``torch.compile``, which
-  ``compile=auto`` (the default) uses in Algorithm 1 runs of at least 8000 epochs with the
-  exact pass (so the default 10000-epoch run up to d = 20); its compile time (the first step
-  less a plain step) is reported separately, with the number of steps after which it has
-  paid for itself.
+* ``exact+compile``: the tensor pass through ``torch.compile`` (``compile=on``; with
+  ``compile=auto`` it is what long runs use where the fused kernel does not apply or
+  cannot be built); its compile time (the first step less a plain step) is reported
+  separately, with the number of steps after which it has paid for itself.
 
 Each (d, N) cell builds the trainers of all its methods in one process and interleaves
 them: rounds in an order that rotates from round to round, each timing a block of
@@ -24,7 +26,7 @@ after another moved by up to 2× with it). Peak resident memory is read in a sep
 process per method and cell. A second table gives the thread count's effect (1 and 2
 torch threads) on the exact and Hutchinson steps. A third is the issue's acceptance cell
 (d = 10, N = 1000) with more rounds: 15 rounds of 5 steps of the naive loop, the eager
-exact pass and the compiled one.
+tensor pass, the compiled one and the fused kernel.
 
     python benchmarks/laplacian.py [--dims 2,5,10,20,50,100] [--samples 1000,10000]
 """
@@ -131,11 +133,11 @@ def interleaved(d: int, N: int, methods, rounds: int | None = None, block: int |
 
 
 def paired(d: int = 10, N: int = 1000) -> dict:
-    """The acceptance cell: naive loop, eager exact and compiled, 15 rounds of 5 steps."""
-    return interleaved(d, N, ("naive", "exact", "exact+compile"), rounds=15, block=5)
+    """The acceptance cell: naive loop, eager and compiled tensor pass, fused kernel, 15 rounds of 5 steps."""
+    return interleaved(d, N, ("naive", "exact", "exact+compile", "fused"), rounds=15, block=5)
 
 
-METHODS = ("naive", "exact", "hutchinson", "exact+compile")
+METHODS = ("naive", "exact", "hutchinson", "fused", "exact+compile")
 
 
 def thread_pair(method: str, d: int, N: int = 1000, rounds: int = 10, block: int = 3) -> dict:
@@ -175,12 +177,13 @@ def main(dims, samples, compile_dims):
             memory = {m: _run("--worker", m, d, N, 2) for m in methods}
             cells.append({"d": d, "N": N, "timing": timing, "memory": memory})
     pair = _run("--paired")
-    threads = [_run("--threads", m, d) for m, d in (("exact", 10), ("hutchinson", 100))]
+    threads = [_run("--threads", m, d) for m, d in (("fused", 10), ("exact", 10), ("hutchinson", 100))]
 
     num = (lambda v: "–" if v is None else f"{v:.4f}")
-    md = ["| N | d | naive loop [s] | exact forward [s] | × faster | Hutchinson [s] | × faster | "
-          "exact + torch.compile (default for long runs) [s] | × faster | compile time [s] (pays off after) | "
-          "peak RSS naive / exact / Hutchinson [MB] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    md = ["| N | d | naive loop [s] | exact, fused kernel (default) [s] | × faster | exact, tensor pass [s] | "
+          "× faster | exact, tensor pass + torch.compile [s] | × faster | compile time [s] (pays off after) | "
+          "Hutchinson [s] | × faster | peak RSS naive / fused / tensor / Hutchinson [MB] |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
         tm, mem = c["timing"], c["memory"]
         med, rat = tm.get("median_s", {}), tm.get("ratio", {})
@@ -189,10 +192,11 @@ def main(dims, samples, compile_dims):
         pays = ("–" if comp is None else f"{comp:.0f} ({comp / (ex - co):.0f} steps)" if ex and co and ex > co
                 else f"{comp:.0f} (never)")
         ratio = (lambda m: f"{rat[m]['median']:.1f}" if m in rat else "–")
-        rss = " / ".join(f"{mem[m].get('peak_rss_mb', float('nan')):.0f}" for m in METHODS[:3])
-        md.append(f"| {c['N']} | {c['d']} | {num(med.get('naive'))} | {num(ex)} | {ratio('exact')} | "
-                  f"{num(med.get('hutchinson'))} | {ratio('hutchinson')} | {num(co)} | {ratio('exact+compile')} | "
-                  f"{pays} | {rss} |")
+        rss = " / ".join(f"{mem[m].get('peak_rss_mb', float('nan')):.0f}" if m in mem else "–"
+                         for m in ("naive", "fused", "exact", "hutchinson"))
+        md.append(f"| {c['N']} | {c['d']} | {num(med.get('naive'))} | {num(med.get('fused'))} | {ratio('fused')} | "
+                  f"{num(ex)} | {ratio('exact')} | {num(co)} | {ratio('exact+compile')} | {pays} | "
+                  f"{num(med.get('hutchinson'))} | {ratio('hutchinson')} | {rss} |")
     md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (network 3 × 64 tanh, bubble head), 2 torch "
               "threads. Each row's methods interleaved in one process (5–15 rounds in a rotating order, each "
               "a block of 1–3 steps of every method after one untimed step); time: the median over rounds of "
@@ -213,7 +217,8 @@ def main(dims, samples, compile_dims):
                "that rotates from round to round), the block's median; the ratio is taken within the round:", "",
                "| method | median step [s] | × faster than the naive loop: median (quartiles; min–max) |",
                "|---|---|---|", f"| naive loop | {ms['naive']:.4f} | 1 |"]
-        for m, label in (("exact", "exact forward, eager"), ("exact+compile", "exact forward, compiled")):
+        for m, label in (("exact", "exact, tensor pass, eager"), ("exact+compile", "exact, tensor pass, compiled"),
+                         ("fused", "exact, fused kernel (the default)")):
             q = pair["ratio"][m]
             md.append(f"| {label} | {ms[m]:.4f} | {q['median']:.1f} ({q['q1']:.1f}–{q['q3']:.1f}; "
                       f"{q['min']:.1f}–{q['max']:.1f}) |")

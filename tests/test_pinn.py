@@ -308,15 +308,19 @@ def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
 
 
 def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
-    """``compile=auto``: on for Algorithm 1's default length with the exact Laplacian only."""
+    """``compile=auto``: on for Algorithm 1's default length with the exact tensor pass only."""
     from codesign.hjb.pinn import COMPILE_MIN_EPOCHS
     lqr3 = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
     lqr30 = load_problem("stochastic_lqr", {"d": "30", "R": "4"})[0]
     rho = np.array([1.0])
     long_run = PINNSolver().epochs
     assert long_run >= COMPILE_MIN_EPOCHS > PINNSolver().nested_epochs
-    assert _Trainer(PINNSolver(), lqr3, rho, epochs=long_run).compiled
-    assert not _Trainer(PINNSolver(), lqr3, rho, epochs=PINNSolver().nested_epochs).compiled
+    assert _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=long_run).compiled
+    assert not _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=PINNSolver().nested_epochs).compiled
+    from codesign.hjb import fused
+    if fused.library() is not None:  # where the fused kernel runs the exact pass, nothing is compiled
+        tr = _Trainer(PINNSolver(), lqr3, rho, epochs=long_run)
+        assert tr.fused and not tr.compiled
     assert not _Trainer(PINNSolver(compile="off"), lqr3, rho, epochs=long_run).compiled
     assert not _Trainer(PINNSolver(), lqr30, rho, epochs=long_run).compiled  # Hutchinson above d = 20
     assert not _Trainer(PINNSolver(), planar, np.array([2.0]), epochs=long_run).compiled  # no Laplacian
