@@ -5,7 +5,8 @@ options (seed 0), against the closed form ρ*(d, R) solved in the same run (Ricc
 baseline, nested: the simultaneous Riccati NLP, with the n(n+1)/2 entries of P as
 unknowns, takes minutes to build at d = 50), reporting ρ, |ρ/ρ* − 1|, the relative L²
 error of V̂ and of its control on 4096 samples of ω, the wall time, the mean training-step time, the Laplacian estimator that
-``laplacian=auto`` chose, and ρ against epochs. Each case runs in its own process, one at
+``laplacian=auto`` chose and how its pass ran (the fused kernel, compiled or tensor
+operations), and ρ against epochs. Each case runs in its own process, one at
 a time (so the timings are not shared), and writes its own record, so an interrupted
 benchmark resumes where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
 
@@ -52,6 +53,7 @@ def case(d: int, threads: int) -> dict:
             "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
             "status": res.status,
             "laplacian": res.solution.info["laplacian"], "compiled": res.solution.info["compiled"],
+            "fused": res.solution.info.get("fused", False),
             "formulation": solver.resolved_formulation(pb), "threads": threads,
             "history": [{"epoch": h["epoch"], "rho": h["rho"][0], "L_HJB": h["L_HJB"], "wall_time_s": h["wall_time_s"]}
                         for h in res.history],
@@ -85,12 +87,12 @@ def main(dims, threads):
         r["riccati_s"] = riccati_time(d)
         print(f"d = {d:3d}: ρ = {r['rho']:.4f} (ρ* = {r['rho_star']:.4f}, {r['rho_rel_error']:.2%}), "
               f"V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s", flush=True)
-    md = ["| d | R | ρ | closed-form ρ* | |ρ/ρ* − 1| | V̂ rel. L² error | control rel. L² error | Laplacian | compiled | "
+    md = ["| d | R | ρ | closed-form ρ* | |ρ/ρ* − 1| | V̂ rel. L² error | control rel. L² error | Laplacian | pass | "
           "wall time [s] | per epoch [ms] | × Riccati |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['d']} | {r['R']:g} | {r['rho']:.4f} | {r['rho_star']:.4f} | {r['rho_rel_error']:.2%} | "
                   f"{r['value_rel_l2_error']:.3%} | {r['control_rel_l2_error']:.2%} | {r['laplacian']} | "
-                  f"{ {True: 'yes', False: 'no'}.get(r.get('compiled'), '–')} | {r['wall_s']:.0f} | "
+                  f"{'fused' if r.get('fused') else 'compiled' if r.get('compiled') else 'tensor'} | {r['wall_s']:.0f} | "
                   f"{1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
     md.append(f"\nAlgorithm 1 with the default options (seed 0, {threads} torch threads, one case at a time); "
               "ρ* and the baseline time from the closed-form Riccati solver (nested) in the same run. "

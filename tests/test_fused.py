@@ -65,6 +65,25 @@ def test_fused_pass_equals_the_tensor_pass(hidden, output, weights):
         torch.testing.assert_close(gf, gt, rtol=1e-11, atol=1e-11 * float(gt.abs().max()))
 
 
+@pytest.mark.parametrize("hidden,k", [((64, 64, 64), 10), ((32, 48, 40), 30)])
+def test_fused_pass_without_the_factored_first_layer(hidden, k):
+    """Where M = A ⊗ W_2 would not fit a core's cache (here in float64) the kernel forms
+    s_1 ⊙ A_j per block instead; same numbers."""
+    net = _net(hidden, "ball_bubble", n=k)
+    gen = torch.Generator().manual_seed(3)
+    x = torch.rand(257, k, generator=gen, dtype=torch.float64) - 0.5
+    rho = torch.rand(257, 2, generator=gen, dtype=torch.float64)
+    dirs = torch.eye(k, dtype=torch.float64)
+    out_f, out_t = _both(net, rho, x, dirs, 0.3)
+    for f, t in zip(out_f, out_t):
+        torch.testing.assert_close(f, t, rtol=1e-12, atol=1e-12 * float(t.detach().abs().max() + 1))
+    params = list(net.parameters())
+    gf = torch.autograd.grad(out_f[0].sum() + out_f[1].square().sum() + out_f[2].sum(), params)
+    gt = torch.autograd.grad(out_t[0].sum() + out_t[1].square().sum() + out_t[2].sum(), params)
+    for a, b in zip(gf, gt):
+        torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-11 * float(b.abs().max()))
+
+
 def test_fused_pass_in_float32_and_with_one_thread():
     net = _net((64, 64, 64), "ball_bubble", n=10, dtype=torch.float32)
     x, rho = torch.rand(1000, 10) * 2 - 1, torch.rand(1000, 2)

@@ -322,7 +322,13 @@ def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
         tr = _Trainer(PINNSolver(), lqr3, rho, epochs=long_run)
         assert tr.fused and not tr.compiled
     assert not _Trainer(PINNSolver(compile="off"), lqr3, rho, epochs=long_run).compiled
-    assert not _Trainer(PINNSolver(), lqr30, rho, epochs=long_run).compiled  # Hutchinson above d = 20
+    tr30 = _Trainer(PINNSolver(fused="off"), lqr30, rho, epochs=long_run)
+    assert tr30.hutchinson and not tr30.compiled  # Hutchinson above d = 20 for the tensor pass
+    if fused.library() is not None:  # the fused exact pass up to d = 100
+        tr30 = _Trainer(PINNSolver(), lqr30, rho, epochs=long_run)
+        assert tr30.fused and not tr30.hutchinson
+        lqr101 = load_problem("stochastic_lqr", {"d": "101", "R": "8"})[0]
+        assert _Trainer(PINNSolver(n_interior=16), lqr101, rho).hutchinson
     assert not _Trainer(PINNSolver(), planar, np.array([2.0]), epochs=long_run).compiled  # no Laplacian
     assert _Trainer(PINNSolver(compile=True), lqr3, rho, epochs=10).compiled
     with pytest.raises(SolverNotApplicableError, match="compile must be auto, on or off"):

@@ -65,8 +65,13 @@ struct Net {
     T* A;             // k × H[0]
     T* M;             // H[0] × k × H[1]
     T* q;             // H[0]: Σ_j w_j A_j²
+    bool factored;    // layer 2's ∂a through M (while M fits a core's cache), else through s_1 ⊙ A_j
     int Hmax() const { return *std::max_element(H, H + m); }
 };
+
+//: M (H[0] × k × H[1]) is used while it is at most this large; beyond, every block would
+//: stream it from memory for a few rows, and ∂h_1 = s_1 ⊙ A_j is formed per block instead.
+constexpr size_t FACTOR_LIMIT = 256u << 10;
 
 template <class T>
 struct Work {  // per-thread scratch, kept between calls
@@ -94,6 +99,7 @@ void shared_setup(const Net<T>& n) {
         for (int j = 0; j < k; ++j) acc += n.w[j] * n.A[j * H0 + p] * n.A[j * H0 + p];
         n.q[p] = acc;
     }
+    if (!n.factored) return;
     const T* W1 = n.W[1];  // H1 × H0
     for (int p = 0; p < H0; ++p)
         for (int j = 0; j < k; ++j) {
@@ -126,7 +132,19 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
         }
     // layer 2's pre-activations from the factored first layer
     const int H1 = n.H[1];
-    gemm(false, false, nc, k * H1, H0, T(1), s, H0, n.M, k * H1, T(0), n.DA[1] + (size_t)n0 * k * H1, k * H1);
+    if (n.factored) {
+        gemm(false, false, nc, k * H1, H0, T(1), s, H0, n.M, k * H1, T(0), n.DA[1] + (size_t)n0 * k * H1, k * H1);
+    } else {
+        for (int r = 0; r < nc; ++r)
+            for (int j = 0; j < k; ++j) {
+                const T* __restrict Aj = n.A + (size_t)j * H0;
+                const T* __restrict sr = s + (size_t)r * H0;
+                T* __restrict Hr = Dh + ((size_t)r * k + j) * H0;
+#pragma omp simd
+                for (int p = 0; p < H0; ++p) Hr[p] = sr[p] * Aj[p];
+            }
+        gemm(false, true, nc * k, H1, H0, T(1), Dh, H0, n.W[1], H0, T(0), n.DA[1] + (size_t)n0 * k * H1, H1);
+    }
     gemm(false, true, nc, H1, H0, T(1), h, H0, n.W[1], H0, T(0), a, H1);
     gemm(false, true, nc, H1, H0, T(1), L, H0, n.W[1], H0, T(0), n.LA[1] + (size_t)n0 * H1, H1);
     for (int i = 1; i < m; ++i) {
@@ -333,10 +351,39 @@ void backward_block(const Net<T>& n, int n0, int nc, const T* go, const T* gDo, 
                 }
             gemm(true, false, Hi, H0, nc, T(1), ga, Hi, hp, H0, T(1), gWi, H0);
             gemm(true, false, Hi, H0, nc, T(1), gLa, Hi, Lp, H0, T(1), gWi, H0);
-            gemm(true, false, H0, k * Hi, nc, T(1), sp, H0, gDa, k * Hi, T(1), g.G.data(), k * Hi);
             gemm(false, false, nc, H0, Hi, T(1), ga, Hi, n.W[1], H0, T(0), gh, H0);
             gemm(false, false, nc, H0, Hi, T(1), gLa, Hi, n.W[1], H0, T(0), gL, H0);
-            gemm(false, true, nc, H0, k * Hi, T(1), gDa, k * Hi, n.M, k * Hi, T(0), gs, H0);  // from ∂h_1 = s_1 ⊙ A
+            if (n.factored) {  // G += s_1ᵀ g∂a_2 (contracted with A and W_2 after the blocks), gs from ∂h_1 = s_1 ⊙ A
+                gemm(true, false, H0, k * Hi, nc, T(1), sp, H0, gDa, k * Hi, T(1), g.G.data(), k * Hi);
+                gemm(false, true, nc, H0, k * Hi, T(1), gDa, k * Hi, n.M, k * Hi, T(0), gs, H0);
+            } else {  // ∂h_1 = s_1 ⊙ A_j formed: W_2 += g∂a_2ᵀ ∂h_1, g∂h_1 = g∂a_2 W_2, gs = Σ_j g∂h_1 A_j, G = gA += Σ g∂h_1 s_1
+                for (int r = 0; r < nc; ++r)
+                    for (int j = 0; j < k; ++j) {
+                        const T* __restrict Aj = n.A + (size_t)j * H0;
+                        const T* __restrict sr = sp + (size_t)r * H0;
+                        T* __restrict Hr = Dhp + ((size_t)r * k + j) * H0;
+#pragma omp simd
+                        for (int p = 0; p < H0; ++p) Hr[p] = sr[p] * Aj[p];
+                    }
+                gemm(true, false, Hi, H0, nc * k, T(1), gDa, Hi, Dhp, H0, T(1), gWi, H0);
+                gemm(false, false, nc * k, H0, Hi, T(1), gDa, Hi, n.W[1], H0, T(0), gDh, H0);
+                T* __restrict gA = g.G.data();
+                for (int r = 0; r < nc; ++r) {
+                    T* __restrict gsr = gs + (size_t)r * H0;
+                    const T* __restrict sr = sp + (size_t)r * H0;
+                    for (int p = 0; p < H0; ++p) gsr[p] = 0;
+                    for (int j = 0; j < k; ++j) {
+                        const T* __restrict Aj = n.A + (size_t)j * H0;
+                        const T* __restrict gr = gDh + ((size_t)r * k + j) * H0;
+                        T* __restrict gAj = gA + (size_t)j * H0;
+#pragma omp simd
+                        for (int p = 0; p < H0; ++p) {
+                            gsr[p] += gr[p] * Aj[p];
+                            gAj[p] += gr[p] * sr[p];
+                        }
+                    }
+                }
+            }
             // layer 1
             T* __restrict gq = g.gq.data();
             T* __restrict gb0 = g.gb[0].data();
@@ -402,7 +449,7 @@ void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const
             g.gW[i].assign((size_t)rows(i) * cols(i), T(0));
             g.gb[i].assign(rows(i), T(0));
         }
-        g.G.assign((size_t)H0 * k * H1, T(0));
+        g.G.assign(n.factored ? (size_t)H0 * k * H1 : (size_t)k * H0, T(0));
         g.gq.assign(H0, T(0));
 #pragma omp for schedule(static)
         for (int c = 0; c < nb; ++c) backward_block(n, c * block, std::min(block, n.N - c * block), go, gDo, gLo, g);
@@ -412,7 +459,7 @@ void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const
         std::fill(gW[i], gW[i] + (size_t)rows(i) * cols(i), T(0));
         std::fill(gb[i], gb[i] + rows(i), T(0));
     }
-    std::vector<T> G((size_t)H0 * k * H1, T(0)), gq(H0, T(0));
+    std::vector<T> G(n.factored ? (size_t)H0 * k * H1 : (size_t)k * H0, T(0)), gq(H0, T(0));
     for (Grads<T>* gp : acc) {
         if (gp == nullptr) continue;  // a thread the team did not get
         const Grads<T>& g = *gp;
@@ -427,6 +474,10 @@ void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const
     std::vector<T> gA((size_t)k * H0, T(0));
     const T* W1 = n.W[1];
     T* gW1 = gW[1];
+    if (!n.factored)  // G is gA already
+        for (int j = 0; j < k; ++j)
+            for (int p = 0; p < H0; ++p) gA[j * H0 + p] = G[j * H0 + p] + 2 * n.w[j] * n.A[j * H0 + p] * gq[p];
+    else
     for (int p = 0; p < H0; ++p)
         for (int j = 0; j < k; ++j) {
             const T* Gr = G.data() + ((size_t)p * k + j) * H1;
@@ -445,7 +496,8 @@ template <class T>
 Net<T> make_net(int N, int D0, int l, int k, int m, const int* H, const T* z0, const T* dx, const T* w,
                 const T* const* W, const T* const* b, T* const* Hs, T* const* LA, T* const* DA, T* const* QS, T* A,
                 T* M, T* q) {
-    return Net<T>{N, D0, l, k, m, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q};
+    const bool factored = (size_t)H[0] * k * H[1] * sizeof(T) <= FACTOR_LIMIT;
+    return Net<T>{N, D0, l, k, m, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q, factored};
 }
 
 }  // namespace

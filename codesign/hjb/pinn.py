@@ -73,8 +73,12 @@ from .base import HJBSolution, HJBSolver, ValueFunction, hjb_residual, residual_
 
 __all__ = ["PINNSolver", "PINNValue"]
 
-#: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension.
+#: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
 HUTCHINSON_ABOVE = 20
+#: ... or, where the fused kernel runs the exact pass, above this one (measured at
+#: N = 1000, 2 threads: the fused exact step 16.6 ms against Hutchinson's 28.5 at d = 50,
+#: 38 against 47 at d = 100).
+FUSED_EXACT_UP_TO = 100
 #: A warm-started inner solve whose RMS HJB residual ends above this multiple of its warm
 #: start's is solved again from a fresh network.
 WARM_RESIDUAL_FACTOR = 3.0
@@ -252,7 +256,8 @@ class PINNSolver(HJBSolver):
         second derivatives along the n coordinate directions, or the columns of σ),
         ``hutchinson`` (∂V̂ by reverse mode, and the trace by Rademacher probes σv in two
         independent groups of ``probes``, so that the product of the two residual estimates
-        is unbiased for the squared residual), or ``auto`` (exact up to n = 20).
+        is unbiased for the squared residual), or ``auto`` (exact up to n = 20, and up to
+        n = 100 where the fused kernel runs it: see ``fused``).
     probes
         Hutchinson probes per group.
     dtype, device
@@ -582,11 +587,13 @@ class _Trainer:
         self.R = self.tp.R
         self.R_inv = self.tp.R_inv
         self.iso = _isotropic_diffusion(problem)
+        fusable = self._fusable()
+        limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
         self.hutchinson = problem.is_stochastic and (
-            solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > HUTCHINSON_ABOVE))
+            solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
         # compiled: the derivative pass as one compiled graph (compiling the whole residual
         # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
-        self.fused = self._use_fused()
+        self.fused = fusable and not self.hutchinson
         self.net.fused = self.fused
         self.compiled = self._use_compile(epochs)
         self._derivatives = _Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
@@ -838,11 +845,11 @@ class _Trainer:
             return mode == "on" and exact_pass
         return exact_pass and not self.fused and self.device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS
 
-    def _use_fused(self) -> bool:
-        """Whether the exact pass runs through the fused CPU kernel (``fused``)."""
+    def _fusable(self) -> bool:
+        """Whether an exact pass would run through the fused CPU kernel (``fused``)."""
         from . import fused
         mode = _compile_mode(self.s.fused)
-        applies = (self.pb.is_stochastic and not self.hutchinson and self.iso is not None
+        applies = (self.pb.is_stochastic and self.s.laplacian != "hutchinson" and self.iso is not None
                    and self.device.type == "cpu" and len(self.net.layers) >= 3)
         if mode == "off" or not applies or (mode == "auto" and _compile_mode(self.s.compile) == "on"):
             return False  # compile=on asks for the compiled tensor pass
