@@ -10,7 +10,9 @@ its first derivatives along k directions d_j in x-space, and the weighted sum of
 derivatives Σ_j w_j d_jᵀ ∂²V̂ d_j through every layer at once ("forward Laplacian",
 Li et al., Nat. Mach. Intell. 2024). With d_j the unit vectors it gives ∂ₓV̂; with
 d_j the columns of σ and w_j = 1 it gives tr(σσᵀ ∂²V̂). It is exact, needs no double
-backward, and is differentiable in θ by ordinary autograd.
+backward, and is differentiable in θ by ordinary autograd. With shared directions on the
+CPU the trainer routes it through the fused kernel of :mod:`codesign.hjb.fused` (the same
+recursion and its adjoint in C++, blocked over the batch), which returns the same numbers.
 """
 
 from __future__ import annotations
