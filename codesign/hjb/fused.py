@@ -143,8 +143,7 @@ class _Buffers:
         self.A, self.M, self.q = new(k, widths[0]), new(widths[0], k, widths[1]), new(widths[0])
         self.H = (ctypes.c_int * len(widths))(*widths)
         self.ptrs = (self.H, _ptrs(self.Hs), _ptrs(self.LA), _ptrs(self.DA), _ptrs(self.QS),
-                     self.A.data_ptr(), self.M.data_ptr(),
-                     self.q.data_ptr())
+                     self.A.data_ptr(), self.M.data_ptr(), self.q.data_ptr())
 
 
 # Saved-activation buffers, reused once a backward has read them: a fresh set per step
@@ -158,9 +157,12 @@ def _buffers(key, z0, N, k, widths):
 
 
 def _release(key, bufs):
-    free = _pool.setdefault(key, [])
+    free = _pool.pop(key, [])
     if len(free) < 2:
         free.append(bufs)
+    _pool[key] = free  # the most recently used shape last
+    while len(_pool) > 4:  # batch shapes come and go (evaluation): keep the recent ones only
+        del _pool[next(iter(_pool))]
 
 
 class _Pass(torch.autograd.Function):
