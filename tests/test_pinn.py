@@ -207,7 +207,7 @@ def test_stochastic_lqr_fixed_design_matches_the_closed_form():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_stochastic_lqr_d10_algorithm_1(seed):
     """Issue #4 acceptance: ρ within 1% of 3.08770999 and V̂ relative L² error ≤ 2%
-    (measured for seed 0: ρ = 3.0859, 0.008%, 174 s)."""
+    (measured for seed 0 with the fused kernel: ρ = 3.0889, 0.04%, 66 s)."""
     pb = load_problem("stochastic_lqr", {"d": "10", "R": "4"})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=seed))
     assert abs(res.rho[0] / 3.08770998709517 - 1) <= 0.01
@@ -297,8 +297,9 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
 @pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
 def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
     """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
-    (benchmarks/results/high_dim.md has the measured rows: ρ within 0.03%, 0.02% and 0.01% of ρ*
-    at d = 20, 50 and 100)."""
+    (benchmarks/results/high_dim.md has the measured rows: ρ within 0.04%, 0.02% and 0.01% of ρ*
+    at d = 20, 50 and 100, all with the exact Laplacian through the fused kernel; under pytest
+    102, 228 and 542 s)."""
     from codesign.outer import solve_nested
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
     exact = solve_nested(pb, __import__("codesign").hjb.RiccatiSolver())

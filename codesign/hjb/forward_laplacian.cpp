@@ -7,13 +7,16 @@
 // Lap = Σ_j w_j ∂_j² o, the recursion of ValueNetwork.derivatives in codesign/hjb/network.py:
 //   ∂_j h = s ⊙ ∂_j a,  Σ_j w_j ∂_j² h = s ⊙ (Σ_j w_j ∂_j² a − 2 h ⊙ Σ_j w_j (∂_j a)²),  s = 1 − h².
 // The first layer's ∂_j a_1 = A_j is the same at every point, so layer 2's ∂_j a_2 = (s_1 ⊙ A_j) W_2ᵀ
-// is one product s_1 M with M[p, (j, q)] = A_jp W_2,qp.
+// is one product s_1 M with M[p, (j, q)] = A_jp W_2,qp (while M fits a core's cache; beyond,
+// s_1 ⊙ A_j is formed block by block). In the code the hidden layers count from 0: H[0] is the
+// first one's width, W[0] its weights and W[m] the output row.
 //
 // Why a hand-written pass: the batch is cut into blocks of points whose (block, k, H)
 // tensors stay in one core's cache, each thread runs its blocks serially (its own
 // single-threaded GEMMs, its own gradient accumulators), and the elementwise work of each
-// layer is one loop instead of a chain of tensor operations. The forward saves h_i, the
-// Laplacian pre-activations and ∂a_i for i ≥ 2; the backward reads them block by block.
+// layer is one loop instead of a chain of tensor operations. The forward saves h_i and, for
+// i ≥ 2, the Laplacian pre-activations, ∂a_i and Σ_j w_j (∂_j a_i)²; the backward reads them
+// block by block and needs no recomputation but s = 1 − h² and ∂h = s ⊙ ∂a.
 //
 // BLAS and the vector tanh come from the MKL inside libtorch_cpu (sgemm_/dgemm_, vsTanh/vdTanh).
 
@@ -69,8 +72,8 @@ struct Net {
     int Hmax() const { return *std::max_element(H, H + m); }
 };
 
-//: M (H[0] × k × H[1]) is used while it is at most this large; beyond, every block would
-//: stream it from memory for a few rows, and ∂h_1 = s_1 ⊙ A_j is formed per block instead.
+// M (H[0] × k × H[1]) is used while it is at most this large; beyond, every block would
+// stream it from memory for a few rows, and ∂h_1 = s_1 ⊙ A_j is formed per block instead.
 constexpr size_t FACTOR_LIMIT = 256u << 10;
 
 template <class T>
@@ -474,18 +477,18 @@ void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const
     std::vector<T> gA((size_t)k * H0, T(0));
     const T* W1 = n.W[1];
     T* gW1 = gW[1];
-    if (!n.factored)  // G is gA already
-        for (int j = 0; j < k; ++j)
-            for (int p = 0; p < H0; ++p) gA[j * H0 + p] = G[j * H0 + p] + 2 * n.w[j] * n.A[j * H0 + p] * gq[p];
-    else
     for (int p = 0; p < H0; ++p)
         for (int j = 0; j < k; ++j) {
-            const T* Gr = G.data() + ((size_t)p * k + j) * H1;
             const T Ajp = n.A[j * H0 + p];
             T acc_a = 0;
-            for (int qq = 0; qq < H1; ++qq) {
-                gW1[(size_t)qq * H0 + p] += Gr[qq] * Ajp;
-                acc_a += Gr[qq] * W1[(size_t)qq * H0 + p];
+            if (n.factored) {  // G[p, j, q] = Σ_n s_1,np g∂a_2,njq: into W_2 and A through M
+                const T* Gr = G.data() + ((size_t)p * k + j) * H1;
+                for (int qq = 0; qq < H1; ++qq) {
+                    gW1[(size_t)qq * H0 + p] += Gr[qq] * Ajp;
+                    acc_a += Gr[qq] * W1[(size_t)qq * H0 + p];
+                }
+            } else {  // G is gA already (W_2's share was added block by block)
+                acc_a = G[j * H0 + p];
             }
             gA[j * H0 + p] = acc_a + 2 * n.w[j] * Ajp * gq[p];
         }

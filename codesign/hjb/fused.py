@@ -106,6 +106,7 @@ def _load() -> ctypes.CDLL:
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
+        _prune(cache, keep=4)
     lib = ctypes.CDLL(str(path))
     i, p = ctypes.c_int, ctypes.c_void_p
     head = [i, i, i, i, i] + [p] * 13  # sizes; H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q
@@ -115,6 +116,16 @@ def _load() -> ctypes.CDLL:
         fwd.argtypes = head + [p, p, p, i, i]  # o, Do, Lo, threads, block
         bwd.argtypes = head + [p, p, p, p, p, i, i]  # go, gDo, gLo, gW, gb, threads, block
     return lib
+
+
+def _prune(cache: Path, keep: int) -> None:
+    """Remove all but the ``keep`` newest builds (older sources or torch versions)."""
+    try:
+        builds = sorted(cache.glob("forward_laplacian-*.so"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in builds[keep:]:
+            old.unlink()  # a process that has it loaded keeps its mapping
+    except OSError:
+        pass
 
 
 def applies(net, z0, dx, weights) -> bool:
