@@ -93,6 +93,20 @@ Work<T>& work() {
     return wk;
 }
 
+// out[r, j, :] = s[r, :] ⊙ D[r, j, :] (∂h = s ⊙ ∂a), or with shared directions D[j, :] (∂h_1 = s_1 ⊙ A_j).
+template <class T>
+void scale_directions(int nc, int k, int H, const T* __restrict s, const T* __restrict D, bool shared,
+                      T* __restrict out) {
+    for (int r = 0; r < nc; ++r)
+        for (int j = 0; j < k; ++j) {
+            const T* __restrict Dr = D + (shared ? (size_t)j : (size_t)r * k + j) * H;
+            const T* __restrict sr = s + (size_t)r * H;
+            T* __restrict Hr = out + ((size_t)r * k + j) * H;
+#pragma omp simd
+            for (int p = 0; p < H; ++p) Hr[p] = sr[p] * Dr[p];
+        }
+}
+
 template <class T>
 void shared_setup(const Net<T>& n) {
     const int H0 = n.H[0], H1 = n.H[1], d = n.D0 - n.l, k = n.k;
@@ -138,14 +152,7 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
     if (n.factored) {
         gemm(false, false, nc, k * H1, H0, T(1), s, H0, n.M, k * H1, T(0), n.DA[1] + (size_t)n0 * k * H1, k * H1);
     } else {
-        for (int r = 0; r < nc; ++r)
-            for (int j = 0; j < k; ++j) {
-                const T* __restrict Aj = n.A + (size_t)j * H0;
-                const T* __restrict sr = s + (size_t)r * H0;
-                T* __restrict Hr = Dh + ((size_t)r * k + j) * H0;
-#pragma omp simd
-                for (int p = 0; p < H0; ++p) Hr[p] = sr[p] * Aj[p];
-            }
+        scale_directions(nc, k, H0, s, n.A, true, Dh);
         gemm(false, true, nc * k, H1, H0, T(1), Dh, H0, n.W[1], H0, T(0), n.DA[1] + (size_t)n0 * k * H1, H1);
     }
     gemm(false, true, nc, H1, H0, T(1), h, H0, n.W[1], H0, T(0), a, H1);
@@ -176,14 +183,7 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
         }
         if (i + 1 < m) {
             const int Hn = n.H[i + 1];
-            for (int r = 0; r < nc; ++r)
-                for (int j = 0; j < k; ++j) {
-                    const T* Dr = Da + ((size_t)r * k + j) * Hi;
-                    T* Hr = Dh + ((size_t)r * k + j) * Hi;
-                    const T* sr = s + (size_t)r * Hi;
-#pragma omp simd
-                    for (int p = 0; p < Hi; ++p) Hr[p] = sr[p] * Dr[p];
-                }
+            scale_directions(nc, k, Hi, s, Da, false, Dh);
             gemm(false, true, nc * k, Hn, Hi, T(1), Dh, Hi, n.W[i + 1], Hi, T(0), n.DA[i + 1] + (size_t)n0 * k * Hn,
                  Hn);
             gemm(false, true, nc, Hn, Hi, T(1), hi, Hi, n.W[i + 1], Hi, T(0), a, Hn);
@@ -325,15 +325,7 @@ void backward_block(const Net<T>& n, int n0, int nc, const T* go, const T* gDo, 
         if (i >= 2) {
             layer_state(n, i - 1, n0, nc, sp, Lp);
             const T* __restrict Dap = n.DA[i - 1] + (size_t)n0 * k * Hp;
-            T* __restrict Dh = Dhp;
-            for (int r = 0; r < nc; ++r)
-                for (int j = 0; j < k; ++j) {
-                    const T* __restrict Dr = Dap + ((size_t)r * k + j) * Hp;
-                    T* __restrict Hr = Dh + ((size_t)r * k + j) * Hp;
-                    const T* __restrict sr = sp + (size_t)r * Hp;
-#pragma omp simd
-                    for (int p = 0; p < Hp; ++p) Hr[p] = sr[p] * Dr[p];
-                }
+            scale_directions(nc, k, Hp, sp, Dap, false, Dhp);
             gemm(true, false, Hi, Hp, nc, T(1), ga, Hi, hp, Hp, T(1), gWi, Hp);
             gemm(true, false, Hi, Hp, nc, T(1), gLa, Hi, Lp, Hp, T(1), gWi, Hp);
             gemm(true, false, Hi, Hp, nc * k, T(1), gDa, Hi, Dhp, Hp, T(1), gWi, Hp);
@@ -360,14 +352,7 @@ void backward_block(const Net<T>& n, int n0, int nc, const T* go, const T* gDo, 
                 gemm(true, false, H0, k * Hi, nc, T(1), sp, H0, gDa, k * Hi, T(1), g.G.data(), k * Hi);
                 gemm(false, true, nc, H0, k * Hi, T(1), gDa, k * Hi, n.M, k * Hi, T(0), gs, H0);
             } else {  // ∂h_1 = s_1 ⊙ A_j formed: W_2 += g∂a_2ᵀ ∂h_1, g∂h_1 = g∂a_2 W_2, gs = Σ_j g∂h_1 A_j, G = gA += Σ g∂h_1 s_1
-                for (int r = 0; r < nc; ++r)
-                    for (int j = 0; j < k; ++j) {
-                        const T* __restrict Aj = n.A + (size_t)j * H0;
-                        const T* __restrict sr = sp + (size_t)r * H0;
-                        T* __restrict Hr = Dhp + ((size_t)r * k + j) * H0;
-#pragma omp simd
-                        for (int p = 0; p < H0; ++p) Hr[p] = sr[p] * Aj[p];
-                    }
+                scale_directions(nc, k, H0, sp, n.A, true, Dhp);
                 gemm(true, false, Hi, H0, nc * k, T(1), gDa, Hi, Dhp, H0, T(1), gWi, H0);
                 gemm(false, false, nc * k, H0, Hi, T(1), gDa, Hi, n.W[1], H0, T(0), gDh, H0);
                 T* __restrict gA = g.G.data();
