@@ -281,8 +281,8 @@ class PINNSolver(HJBSolver):
         unsupported platform), training goes on uncompiled with a warning. Where the
         fused kernel (``fused``) runs the pass, ``auto`` does not compile.
     fused
-        ``auto``, ``on`` or ``off``: run the exact pass with shared directions (an
-        isotropic or constant σ) on the CPU through the hand-written kernel of
+        ``auto``, ``on`` or ``off``: run the exact pass with shared directions (the
+        coordinate axes, for an isotropic σ) on the CPU through the hand-written kernel of
         :mod:`codesign.hjb.fused` (the batch in cache-sized blocks, one per thread, and the
         backward in θ written out), which the first trainer builds with the system's C++
         compiler in about 2 s and caches. Measured against the compiled tensor pass in
@@ -591,10 +591,10 @@ class _Trainer:
         limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
         self.hutchinson = problem.is_stochastic and (
             solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
-        # compiled: the derivative pass as one compiled graph (compiling the whole residual
-        # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
         self.fused = fusable and not self.hutchinson
         self.net.fused = self.fused
+        # compiled: the derivative pass as one compiled graph (compiling the whole residual
+        # measured no faster: 9.6 against 8.4 ms per step at d = 10, N = 1000)
         self.compiled = self._use_compile(epochs)
         self._derivatives = _Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
