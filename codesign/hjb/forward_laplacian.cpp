@@ -127,6 +127,21 @@ void shared_setup(const Net<T>& n) {
 }
 
 
+// s = 1 − h² and L = s ⊙ (La − 2 h ⊙ Q) of hidden layer i ≥ 1 on a block, from the saved h, La, Q.
+template <class T>
+void layer_state(const Net<T>& n, int i, int n0, int nc, T* __restrict s, T* __restrict L) {
+    const int Hi = n.H[i];
+    const T* __restrict h = n.Hs[i] + (size_t)n0 * Hi;
+    const T* __restrict La = n.LA[i] + (size_t)n0 * Hi;
+    const T* __restrict Q = n.QS[i] + (size_t)n0 * Hi;
+#pragma omp simd
+    for (size_t e = 0; e < (size_t)nc * Hi; ++e) {
+        const T sv = 1 - h[e] * h[e];
+        s[e] = sv;
+        L[e] = sv * (La[e] - 2 * h[e] * Q[e]);
+    }
+}
+
 // Forward over the points [n0, n0 + nc).
 template <class T>
 void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
@@ -175,12 +190,8 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
 #pragma omp simd
                 for (int p = 0; p < Hi; ++p) Qr[p] += wj * Dr[p] * Dr[p];
             }
-            for (int p = 0; p < Hi; ++p) {
-                const T hv = hi[r * Hi + p], sv = 1 - hv * hv;
-                s[r * Hi + p] = sv;
-                L[r * Hi + p] = sv * (La[r * Hi + p] - 2 * hv * Qr[p]);
-            }
         }
+        layer_state(n, i, n0, nc, s, L);
         if (i + 1 < m) {
             const int Hn = n.H[i + 1];
             scale_directions(nc, k, Hi, s, Da, false, Dh);
@@ -208,21 +219,6 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
                 }
             }
         }
-    }
-}
-
-// s = 1 − h² and L = s ⊙ (La − 2 h ⊙ Q) of hidden layer i ≥ 1 on a block, from the saved h, La, Q.
-template <class T>
-void layer_state(const Net<T>& n, int i, int n0, int nc, T* __restrict s, T* __restrict L) {
-    const int Hi = n.H[i];
-    const T* __restrict h = n.Hs[i] + (size_t)n0 * Hi;
-    const T* __restrict La = n.LA[i] + (size_t)n0 * Hi;
-    const T* __restrict Q = n.QS[i] + (size_t)n0 * Hi;
-#pragma omp simd
-    for (size_t e = 0; e < (size_t)nc * Hi; ++e) {
-        const T sv = 1 - h[e] * h[e];
-        s[e] = sv;
-        L[e] = sv * (La[e] - 2 * h[e] * Q[e]);
     }
 }
 

@@ -176,6 +176,13 @@ def _release(key, bufs):
         del _pool[next(iter(_pool))]
 
 
+def _call(lib, which, sfx, *args):
+    """The kernel's forward or backward entry, with the thread count and block size appended."""
+    rc = getattr(lib, f"codesign_fl_{which}_{sfx}")(*args, torch.get_num_threads(), BLOCK)
+    if rc != 0:
+        raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
+
+
 class _Pass(torch.autograd.Function):
     @staticmethod
     def forward(ctx, keep, z0, dx, w, *params):
@@ -189,11 +196,8 @@ class _Pass(torch.autograd.Function):
         o, Do, Lo = z0.new_empty(N), z0.new_empty(N, k), z0.new_empty(N)
         sfx = "f32" if z0.dtype == torch.float32 else "f64"
         wp, bp = _ptrs(Ws), _ptrs(bs)
-        rc = getattr(lib, f"codesign_fl_forward_{sfx}")(
-            N, D0, D0 - dx.shape[1], k, len(widths), bufs.ptrs[0], z0.data_ptr(), dx.data_ptr(), w.data_ptr(),
-            wp, bp, *bufs.ptrs[1:], o.data_ptr(), Do.data_ptr(), Lo.data_ptr(), torch.get_num_threads(), BLOCK)
-        if rc != 0:
-            raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
+        _call(lib, "forward", sfx, N, D0, D0 - dx.shape[1], k, len(widths), bufs.ptrs[0], z0.data_ptr(),
+              dx.data_ptr(), w.data_ptr(), wp, bp, *bufs.ptrs[1:], o.data_ptr(), Do.data_ptr(), Lo.data_ptr())
         if keep:  # a backward will follow
             ctx.save_for_backward(z0, dx, w, *Ws, *bs)
             ctx.buffers = (key, bufs, wp, bp, sfx)
@@ -220,12 +224,9 @@ class _Pass(torch.autograd.Function):
         gLo = z0.new_zeros(N) if gLo is None else gLo.contiguous()
         grads = [torch.empty_like(t) for t in rest]
         gW, gb = grads[:n_layers], grads[n_layers:]
-        rc = getattr(lib, f"codesign_fl_backward_{sfx}")(
-            N, D0, D0 - dx.shape[1], k, n_layers - 1, bufs.ptrs[0], z0.data_ptr(), dx.data_ptr(), w.data_ptr(),
-            wp, bp, *bufs.ptrs[1:], go.data_ptr(), gDo.data_ptr(), gLo.data_ptr(), _ptrs(gW), _ptrs(gb),
-            torch.get_num_threads(), BLOCK)
-        if rc != 0:
-            raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
+        _call(lib, "backward", sfx, N, D0, D0 - dx.shape[1], k, n_layers - 1, bufs.ptrs[0], z0.data_ptr(),
+              dx.data_ptr(), w.data_ptr(), wp, bp, *bufs.ptrs[1:], go.data_ptr(), gDo.data_ptr(), gLo.data_ptr(),
+              _ptrs(gW), _ptrs(gb))
         _release(key, bufs)
         out = [None] * (2 * n_layers)
         out[0::2], out[1::2] = gW, gb
