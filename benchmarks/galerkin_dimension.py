@@ -44,7 +44,7 @@ def one(d: int, degree: int) -> dict:
     sol = solver.solve(pb, [1.0])
     row["time_s"] = time.perf_counter() - t0
     X = pb.sample(np.random.default_rng(2024), 4096)
-    Ve = pb.evaluate("exact_value", X, [1.0])
+    Ve = pb.V_exact(X, [1.0])
     row["value_rel_l2_error"] = float(np.linalg.norm(sol.value(X) - Ve) / np.linalg.norm(Ve))
     row["status"] = sol.status
     return row

@@ -52,7 +52,8 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
     import numpy as np
     import torch
 
-    from codesign.hjb.pinn import PINNSolver, _Trainer
+    from codesign.hjb.pinn import PINNSolver
+    from codesign.hjb.pinn.trainer import Trainer as _Trainer
     from codesign.loading import load_problem
 
     torch.set_num_threads(threads)

@@ -24,10 +24,10 @@ from codesign.io import write_json_atomic  # noqa: E402
 from codesign.sweep import _aligned, sweep  # noqa: E402
 
 CONFIGS = {
-    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": "1"},
-    "no noise, N_up = 1": {"noise": "none", "rho_update_every": "1"},
-    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": "500"},
-    "no noise, N_up = 500": {"noise": "none", "rho_update_every": "500"},
+    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": 1},
+    "no noise, N_up = 1": {"noise": "none", "rho_update_every": 1},
+    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": 500},
+    "no noise, N_up = 500": {"noise": "none", "rho_update_every": 500},
 }
 GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
 
@@ -35,7 +35,7 @@ GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
 def main(seeds=10, workers=2):
     from matplotlib.figure import Figure
 
-    from codesign.plots import _save
+    from codesign.plots import save_figure as _save
 
     out = RESULTS / "paper_iv_a"
     results = {}

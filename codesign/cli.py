@@ -22,10 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .diagnostics import check_reference_name
 from .errors import CodesignError, UsageError
-from .io import result_record, write_json_atomic
+from .io import write_json_atomic
 from .loading import load_problem, parse_assignments
 from .registry import PLANNED, SOLVERS, make_solver
+from .runs import STRATEGIES, evaluate, load_run, run, save_run
 
 __all__ = ["main"]
 
@@ -89,17 +91,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-#: Checkpoint names inside the result folder, by strategy.
-CHECKPOINT = {"simultaneous": "checkpoint.pt", "nested": "inner_solves"}
-
-
-def resumable(solver, strategy: str) -> bool:
-    """Whether runs of this solver and strategy write checkpoints and accept --resume."""
-    if strategy == "simultaneous":
-        return hasattr(solver, "solve_simultaneous")
-    return bool(getattr(solver, "checkpointed_nested", False))
-
-
 def _parse_rho(text: str, problem) -> list[float]:
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
@@ -120,9 +111,17 @@ def _number_or_text(text: str):
     return text
 
 
+def _solver_options(items) -> tuple[dict, str]:
+    """``--option`` strings, less ``reference`` (a run option that any solver takes)."""
+    options = parse_assignments(items, "--option")
+    reference = options.pop("reference", "")
+    check_reference_name(reference)
+    return options, reference
+
+
 def _simulate(args) -> int:
-    from .io import write_json_atomic
-    from .simulate import load_run, plot_simulation, simulate
+    from .plots import plot_simulation
+    from .simulate import simulate
 
     problem, record, vf = load_run(args.result_dir)  # simulate() checks --samples and --dt
     rho = np.asarray(record["rho"], float)
@@ -143,12 +142,15 @@ def _sweep(args) -> int:
     if args.seeds < 1:
         raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")
     params = parse_assignments(args.param, "--param")
-    options = parse_assignments(args.option, "--option")
+    options, reference = _solver_options(args.option)
+    if reference:
+        raise UsageError("sweep takes no --option reference=...; compare a seed's folder with codesign compare")
     problem, _ = load_problem(args.problem, params)
-    make_solver(args.solver, options)  # check the options before starting workers
+    _, typed = make_solver(args.solver, options)  # parsed once, here; the workers get the typed values
+    typed = {k: v for k, v in typed.items() if k in options}
     out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{args.strategy}-sweep"
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    rows = sweep(args.problem, seeds, out, solver=args.solver, strategy=args.strategy, options=options,
+    rows = sweep(args.problem, seeds, out, solver=args.solver, strategy=args.strategy, options=typed,
                  params=params, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                  simulate=not args.no_simulate, samples=args.samples)
     print((out / "summary.md").read_text())
@@ -157,7 +159,7 @@ def _sweep(args) -> int:
 
 
 def _compare(args) -> int:
-    from .compare import STRATEGIES, compare
+    from .compare import compare
 
     names = [v.strip() for v in args.solvers.split(",") if v.strip()]
     strategies = [v.strip() for v in args.strategies.split(",") if v.strip()]
@@ -177,8 +179,6 @@ def _compare(args) -> int:
 
 
 def _run(args) -> int:
-    from .outer import evaluate_design, solve_nested, solve_simultaneous
-
     if args.command == "simulate":
         return _simulate(args)
     if args.command == "compare":
@@ -186,25 +186,20 @@ def _run(args) -> int:
     if args.command == "sweep":
         return _sweep(args)
     problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
-    solver, options = make_solver(args.solver, parse_assignments(args.option, "--option"), seed=args.seed)
+    option_strings, reference = _solver_options(args.option)
+    solver, options = make_solver(args.solver, option_strings, seed=args.seed)
     solver.check_applicable(problem)
-    strategy = getattr(args, "strategy", "evaluate")
+    strategy = args.strategy if args.command == "solve" else "evaluate"
     out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
 
     if args.command == "solve":
-        run = solve_nested if strategy == "nested" else solve_simultaneous
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
-        kwargs = {}
-        if resumable(solver, strategy):
-            kwargs = {"checkpoint": out / CHECKPOINT[strategy], "resume": args.resume}
-        elif args.resume:
-            raise UsageError(f"--resume: the {args.solver} solver's {strategy} runs are not checkpointed "
-                             "(they are short); run without --resume")
-        result = run(problem, solver, verbose=args.verbose, ipopt_options=ipopt, **kwargs)
+        result = run(problem, solver, strategy, out, resume=args.resume, ipopt_options=ipopt, verbose=args.verbose,
+                     reference=reference)
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]
-        results = [evaluate_design(problem, solver, rho) for rho in designs]
+        results = [evaluate(problem, solver, rho, reference=reference) for rho in designs]
         ok = [r for r in results if r.success]
         result = min(ok, key=lambda r: r.fun) if ok else results[0]
 
@@ -216,31 +211,6 @@ def _run(args) -> int:
     if any(r.status == "interrupted" for r in results):
         return 130
     return 0 if all(r.success for r in results) else 1
-
-
-def save_run(out, result, problem, params, options, seed, spec, solver_name, evaluations=None) -> Path:
-    """Write a run's folder: result.json, solution.json (+ model.pt), rho.png and loss.png."""
-    out = Path(out)
-    record = result_record(result, problem_name=problem.name, params=params, options=options, seed=seed)
-    spec_path = Path(spec)
-    record["problem_spec"] = str(spec_path.resolve()) if spec_path.is_file() else spec
-    if evaluations:
-        record["evaluations"] = [
-            {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in evaluations
-        ]
-    write_json_atomic(out / "result.json", record)
-    if result.solution is not None and result.solution.value_function is not None:
-        vf = result.solution.value_function
-        write_json_atomic(out / "solution.json", {
-            "problem": problem.name, "params": params, "solver": solver_name, "rho": result.rho.tolist(),
-            "value_function": vf.to_dict(),
-        })
-        if hasattr(vf, "save"):
-            vf.save(out)
-    if any("epoch" in h for h in result.history):
-        from .plots import plot_training_history
-        plot_training_history(result.history, out, problem.rho_names)
-    return out
 
 
 def _sigterm_as_interrupt(signum, frame):

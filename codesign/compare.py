@@ -15,6 +15,7 @@ Outputs in the comparison folder: ``comparison.md``, ``comparison.csv``,
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import time
@@ -24,13 +25,20 @@ from typing import Optional
 
 import numpy as np
 
+from .diagnostics import agreement, comparison_reference
 from .errors import CodesignError
-from .io import write_json_atomic
+from .io import write_json_atomic, write_text_atomic
+from .plots import save_figure
 from .problem import Problem
+from .registry import SOLVERS, solver_class, solver_from_options, solver_options
+from .runs import STRATEGIES, run, save_run
+from .simulate import initial_state_rule, simulate
+from .vocabulary import Status
 
-__all__ = ["compare", "ComparisonRow"]
+__all__ = ["compare", "ComparisonRow", "plot_comparison"]
 
-STRATEGIES = ("nested", "simultaneous")
+#: Seed of the samples of ω on which V is compared where there is no Gauss rule (n_aug > 4).
+GRID_SAMPLES_SEED = 5
 
 
 @dataclass
@@ -38,7 +46,7 @@ class ComparisonRow:
     solver: str
     strategy: str
     label: str
-    status: str
+    status: Status
     success: bool = False
     rho: Optional[list] = None
     J: Optional[float] = None
@@ -50,73 +58,42 @@ class ComparisonRow:
     note: str = ""
 
 
-def _reference(problem: Problem):
-    """(name, solve(ρ) → ValueFunction) of the reference V, or None."""
-    if problem.exact_value is not None:
-        def exact(rho):
-            class _Exact:
-                def value(self, X):
-                    return problem.evaluate("exact_value", X, rho)
-            return _Exact()
-        return "exact V", exact
-    if problem.n_aug <= 3:
-        from .hjb.galerkin import GalerkinSolver
-
-        g = GalerkinSolver(degree=10)
-        try:
-            g.check_applicable(problem)
-        except CodesignError:
-            return None
-
-        def galerkin(rho):
-            sol = g.solve(problem, rho)
-            return sol.value_function if sol.success else None
-        return "Galerkin degree 10", galerkin
-    return None
-
-
 def _grid(problem: Problem):
-    from .simulate import _rule
-
-    rule = _rule(problem, max_nodes=1000)
-    return rule if rule is not None else (problem.sample(np.random.default_rng(5), 4096), None)
+    rule = initial_state_rule(problem, max_nodes=1000)
+    return rule if rule is not None else (problem.sample(np.random.default_rng(GRID_SAMPLES_SEED), 4096), None)
 
 
 def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATEGIES, params=None, seed: int = 0,
             simulate_samples: int = 2000, log=print) -> list[ComparisonRow]:
     """Run every (solver, strategy) pair; write the tables and the figure into ``out``."""
-    from .cli import save_run
-    from .outer import solve_nested, solve_simultaneous
-    from .registry import SOLVERS, make_solver
-    from .simulate import simulate
-
     out = Path(out)
     solvers = list(solvers or SOLVERS)
     params = params or {}
-    ref = _reference(problem)
+    ref = comparison_reference(problem)
     Xg, _ = _grid(problem)
     rows: list[ComparisonRow] = []
     for name in solvers:
         options = {}
         label = name
         if name == "lqr" and not problem.is_linear_quadratic:
-            options, label = {"linearize": "true"}, "lqr (linearisation)"
+            options, label = {"linearize": True}, "lqr (linearisation)"
+        if "seed" in {f.name for f in dataclasses.fields(solver_class(name))}:
+            options["seed"] = seed
         for strategy in strategies:
-            row = ComparisonRow(name, strategy, label, "not run")
+            row = ComparisonRow(name, strategy, label, Status.NOT_RUN)
             rows.append(row)
             try:
-                solver, opts = make_solver(name, options, seed=seed)
+                solver = solver_from_options(name, options)
                 solver.check_applicable(problem)
             except CodesignError as e:
-                row.status, row.note = "not applicable", str(e)
+                row.status, row.note = Status.NOT_APPLICABLE, str(e)
                 log(f"{label:>22} {strategy:<12} not applicable: {e}")
                 continue
-            run = solve_nested if strategy == "nested" else solve_simultaneous
             t0 = time.perf_counter()
             try:
-                res = run(problem, solver)
+                res = run(problem, solver, strategy)
             except CodesignError as e:
-                row.status, row.note = "failed", str(e)
+                row.status, row.note = Status.FAILED, str(e)
                 log(f"{label:>22} {strategy:<12} failed: {e}")
                 continue
             row.wall_time_s = time.perf_counter() - t0
@@ -124,7 +101,7 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
             row.success = bool(res.success)
             row.inner_evaluations = int(res.nfev)
             folder = out / f"{name}-{strategy}"
-            save_run(folder, res, problem, params, opts, seed, spec, name)
+            save_run(folder, res, problem, params, solver_options(solver), seed, spec, name)
             sol = res.solution
             if sol is not None and sol.value_function is not None and np.isfinite(res.fun):
                 try:
@@ -134,7 +111,7 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
                     write_json_atomic(folder / "simulation.json", sim.to_dict())
                 except (CodesignError, ValueError, np.linalg.LinAlgError) as e:
                     row.note = f"simulation failed: {e}"
-                row.V_rel_diff = _agreement(problem, ref, sol.value_function, res.rho, Xg)
+                row.V_rel_diff = agreement(ref, sol.value_function, res.rho, Xg)
             if not res.success:
                 row.note = (row.note + "; " if row.note else "") + res.message
             log(f"{label:>22} {strategy:<12} {row.status}: ρ = {np.round(res.rho, 5).tolist()}, J = {res.fun:.6g}, "
@@ -147,20 +124,6 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
 def _f(v):
     v = float(v)
     return v if math.isfinite(v) else None
-
-
-def _agreement(problem, ref, vf, rho, Xg) -> Optional[float]:
-    """Relative L² difference of V against the reference at the same ρ, on the grid (trajopt: its nodes)."""
-    from .hjb.trajopt import OpenLoopValue
-
-    if ref is None:
-        return None
-    rv = ref[1](np.asarray(rho, float))
-    if rv is None:
-        return None
-    X = vf.nodes if isinstance(vf, OpenLoopValue) else Xg
-    a, b = vf.value(X), rv.value(X)
-    return _f(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
 
 
 def write_tables(rows, out, problem, reference_name) -> None:
@@ -182,29 +145,20 @@ def write_tables(rows, out, problem, reference_name) -> None:
     for r in rows:
         w.writerow(cells(r))
     out.mkdir(parents=True, exist_ok=True)
-    _write_text(out / "comparison.csv", buf.getvalue())
+    write_text_atomic(out / "comparison.csv", buf.getvalue())
     md = [f"# {problem.name}: every solver with every strategy", "",
           "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     md += ["| " + " | ".join(cells(r)) + " |" for r in rows]
     md += ["", "J_sim: the control law run in closed loop (trajopt: its open-loop controls replayed), see "
            "`codesign simulate`. Wall time includes the solve only."]
-    _write_text(out / "comparison.md", "\n".join(md) + "\n")
+    write_text_atomic(out / "comparison.md", "\n".join(md) + "\n")
     write_json_atomic(out / "comparison.json", {"problem": problem.name, "reference": reference_name,
                                                 "rows": [asdict(r) for r in rows]})
-
-
-def _write_text(path: Path, text: str) -> None:
-    import os
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def plot_comparison(rows, path, problem):
     """ρ* and J (predicted, simulated) by pair; saved to ``path`` when given; returns the Figure."""
     from matplotlib.figure import Figure
-
-    from .plots import _save
 
     done = [r for r in rows if r.rho is not None and r.J is not None]
     fig = Figure(figsize=(10, 3.8))
@@ -231,5 +185,5 @@ def plot_comparison(rows, path, problem):
     a2.grid(alpha=0.3)
     fig.suptitle(f"{problem.name}: nested and simultaneous strategies", fontsize=10)
     if path is not None:
-        _save(fig, Path(path))
+        save_figure(fig, Path(path))
     return fig

@@ -107,6 +107,58 @@ class Box:
         """
         return gauss_legendre_box(self.lower, self.upper, order)
 
+    # ---------------------------------------------------------------- geometry
+    def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) corners of the smallest box holding the domain."""
+        return np.array(self.lower), np.array(self.upper)
+
+    def center_and_half_widths(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre and the half-width per coordinate (the input normalisation of a network)."""
+        lo, hi = self.bounding_box()
+        return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+    def extent(self) -> float:
+        """The largest |coordinate| of a point of the domain."""
+        return float(np.max(np.abs(np.concatenate([self.lower, self.upper]))))
+
+    def section_outline(self) -> np.ndarray:
+        """∂𝕏 in the (x1, x2) plane through the centre, as a closed polyline (K, 2), for figures."""
+        lo, hi = self.bounding_box()
+        return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]], [lo[0], lo[1]]])
+
+    def distance_inside(self, X) -> np.ndarray:
+        """Distance to ∂𝕏, positive inside, (N,)."""
+        lo, hi = self.bounding_box()
+        return np.min(np.minimum(X - lo, hi - X), axis=1)
+
+    def outward_normal(self, X) -> np.ndarray:
+        """The outward unit normal of the nearest face, (N, n)."""
+        lo, hi = self.bounding_box()
+        k = np.argmin(np.concatenate([X - lo, hi - X], axis=1), axis=1)
+        nrm = np.zeros_like(X)
+        n = X.shape[1]
+        nrm[np.arange(len(X)), k % n] = np.where(k < n, -1.0, 1.0)
+        return nrm
+
+    def crossing_fraction(self, x0, x1) -> np.ndarray:
+        """s in [0, 1] with x0 + s(x1 − x0) on ∂𝕏 (x0 inside, x1 outside), (N,)."""
+        lo, hi = self.bounding_box()
+        dx = x1 - x0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_hi = np.where(dx > 0, (hi - x0) / dx, np.inf)
+            s_lo = np.where(dx < 0, (lo - x0) / dx, np.inf)
+        return np.clip(np.min(np.minimum(s_hi, s_lo), 1), 0, 1)
+
+    def project_to_boundary(self, X) -> np.ndarray:
+        """The nearest point of ∂𝕏 (onto the nearest face), (N, n)."""
+        lo, hi = self.bounding_box()
+        k = np.argmin(np.concatenate([X - lo, hi - X], axis=1), axis=1)
+        n = X.shape[1]
+        Y = X.copy()
+        i = np.arange(len(X))
+        Y[i, k % n] = np.where(k < n, lo[k % n], hi[k % n])
+        return Y
+
 
 @dataclass(frozen=True)
 class Ball:
@@ -180,6 +232,49 @@ class Ball:
         degree ≤ 2·order − 1. Returns nodes (order^{n−1}·2·order, n) and weights summing to 1.
         """
         return ball_quadrature(self.dim, self.radius, self.center, order)
+
+    # ---------------------------------------------------------------- geometry
+    def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) corners of the smallest box holding the ball."""
+        c = np.asarray(self.center)
+        return c - self.radius, c + self.radius
+
+    def center_and_half_widths(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre and the radius in every coordinate (the input normalisation of a network)."""
+        return np.array(self.center), np.full(self.dim, self.radius)
+
+    def extent(self) -> float:
+        """A bound on |coordinate| over the ball: max |c_i| + R."""
+        return float(np.max(np.abs(self.center)) + self.radius)
+
+    def section_outline(self) -> np.ndarray:
+        """The circle of the sphere in the (x1, x2) plane through the centre (K, 2), for figures."""
+        th = np.linspace(0, 2 * np.pi, 200)
+        return np.stack([self.center[0] + self.radius * np.cos(th), self.center[1] + self.radius * np.sin(th)], 1)
+
+    def distance_inside(self, X) -> np.ndarray:
+        """Distance to the sphere, positive inside, (N,)."""
+        return self.radius - np.linalg.norm(X - np.asarray(self.center), axis=1)
+
+    def outward_normal(self, X) -> np.ndarray:
+        """The outward unit normal of the sphere through X's direction, (N, n)."""
+        d = X - np.asarray(self.center)
+        return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+
+    def crossing_fraction(self, x0, x1) -> np.ndarray:
+        """s in [0, 1] with x0 + s(x1 − x0) on the sphere (x0 inside, x1 outside), (N,)."""
+        c = np.asarray(self.center)
+        a0, dx = x0 - c, x1 - x0
+        A = np.sum(dx * dx, 1)
+        B = 2 * np.sum(a0 * dx, 1)
+        C = np.sum(a0 * a0, 1) - self.radius**2
+        return np.clip((-B + np.sqrt(np.maximum(B * B - 4 * A * C, 0))) / np.maximum(2 * A, 1e-300), 0, 1)
+
+    def project_to_boundary(self, X) -> np.ndarray:
+        """The nearest point of the sphere, (N, n)."""
+        c = np.asarray(self.center)
+        d = X - c
+        return c + self.radius * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
 
 
 def _sphere_rule(dim: int, order: int) -> tuple[np.ndarray, np.ndarray]:

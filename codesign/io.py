@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import os
 import tempfile
+from collections.abc import Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_json_atomic", "read_json", "to_jsonable", "result_record"]
+__all__ = ["atomic_file", "write_json_atomic", "write_text_atomic", "read_json", "to_jsonable"]
 
 
 def to_jsonable(obj):
     """Convert numpy scalars and arrays (and NaN/Inf, to null) to plain JSON values."""
-    if isinstance(obj, dict):
+    if isinstance(obj, enum.Enum):
+        return to_jsonable(obj.value)
+    if isinstance(obj, Mapping):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
@@ -31,62 +36,43 @@ def to_jsonable(obj):
     return obj
 
 
-def write_json_atomic(path, data) -> Path:
-    """Write JSON to ``path`` through a temporary file in the same folder and ``os.replace``."""
+@contextmanager
+def atomic_file(path):
+    """Yield a temporary path beside ``path``; when the block ends without an error the file
+    written there is flushed to disk and renamed onto ``path`` (``os.replace``), so ``path``
+    is never seen half-written. On an error the temporary file is removed.
+
+    The temporary name keeps ``path``'s suffix, so writers that choose a format by it
+    (matplotlib) still do. The one atomic-write helper: JSON, text, figures, checkpoints.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(to_jsonable(data), fh, indent=2, allow_nan=False)
-            fh.write("\n")
-            fh.flush()
+        yield Path(tmp)
+        with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def write_json_atomic(path, data) -> Path:
+    """Write JSON to ``path`` atomically (:func:`atomic_file`); NaN and inf become null."""
+    text = json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n"
+    return write_text_atomic(path, text)
 
 
 def read_json(path):
     with open(path) as fh:
         return json.load(fh)
-
-
-def result_record(result, *, problem_name: str, params: dict, options: dict, seed) -> dict:
-    """The ``result.json`` record of a :class:`~codesign.outer.result.CoDesignResult`."""
-    sol = result.solution
-    pb = sol.problem if sol is not None else None
-    rec = {
-        "problem": problem_name,
-        "params": params,
-        "solver": result.solver,
-        "strategy": result.strategy,
-        "options": options,
-        "seed": seed,
-        "rho": [float(v) for v in np.atleast_1d(result.rho)],
-        "rho_names": list(pb.rho_names) if pb is not None else None,
-        "J": result.fun,
-        "integral_V": result.integral_V,
-        "design_cost": result.design_cost,
-        "grad_J": result.jac,
-        "success": result.success,
-        "status": result.status,
-        "message": result.message,
-        "nit": result.nit,
-        "nfev": result.nfev,
-        "wall_time_s": result.wall_time,
-        "history": list(result.history),
-    }
-    if sol is not None:
-        rec["inner"] = {
-            "exact": sol.exact,
-            "status": sol.status,
-            "message": sol.message,
-            "residual_rms": sol.residual,
-            "info": sol.info,
-        }
-    rec.update(result.extra)
-    return rec

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_training_history", "plot_value", "plot_history"]
+from .io import atomic_file
+
+__all__ = ["plot_training_history", "plot_value", "plot_history", "plot_simulation", "save_figure"]
 
 
-def _save(fig, path: Path):
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
+def save_figure(fig, path: Path) -> None:
+    """Write a matplotlib figure to ``path`` (PNG, atomically)."""
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
 
 
 def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=None) -> list[Path]:
@@ -41,7 +42,7 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     ax.set_ylabel("design parameter ρ")
     ax.legend()
     ax.grid(alpha=0.3)
-    _save(fig, out_dir / "rho.png")
+    save_figure(fig, out_dir / "rho.png")
     paths.append(out_dir / "rho.png")
     fig = Figure(figsize=(6, 3.5))
     ax = fig.subplots()
@@ -54,7 +55,7 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     ax.set_ylabel("loss (mean squared residual)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    _save(fig, out_dir / "loss.png")
+    save_figure(fig, out_dir / "loss.png")
     paths.append(out_dir / "loss.png")
     return paths
 
@@ -104,4 +105,58 @@ def plot_history(histories: dict, key: str = "rho", reference=None, ylabel: str 
     ax.set_ylabel(ylabel or key)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_simulation(problem, rho, value_function, result, path=None):
+    """Sample trajectories in the (x1, x2) plane over the closed-loop vector field.
+
+    Saves to ``path`` when given; returns the matplotlib Figure.
+    """
+    from matplotlib.figure import Figure
+
+    from .hjb.trajopt import OpenLoopValue
+    from .simulate import feedback
+
+    ts, paths = result.sample_paths
+    fig = Figure(figsize=(5.6, 4.8))
+    ax = fig.subplots()
+    n = problem.n
+    if n >= 2:
+        dom = problem.domain
+        lo, hi = dom.bounding_box()
+        if not isinstance(value_function, OpenLoopValue):
+            g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], 17), np.linspace(lo[1], hi[1], 17))
+            X = np.zeros((g1.size, problem.n_aug))
+            X[:, 0], X[:, 1] = g1.ravel(), g2.ravel()
+            if problem.p:
+                X[:, n:] = [0.5 * (u.low + u.high) for u in problem.uncertain]
+            U = feedback(problem, rho, value_function)(X)
+            F = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
+            ax.quiver(g1, g2, F[:, 0].reshape(g1.shape), F[:, 1].reshape(g1.shape), color="0.6", angles="xy",
+                      label="closed-loop field f + g u (other states 0)")
+        for k in range(paths.shape[1]):
+            ax.plot(paths[:, k, 0], paths[:, k, 1], lw=1, color="C0", alpha=0.8,
+                    label="trajectories" if k == 0 else None)
+            ax.plot(paths[0, k, 0], paths[0, k, 1], "o", ms=3, color="C1", label="x0" if k == 0 else None)
+        edge = dom.section_outline()  # ∂𝕏 in the (x1, x2) plane through the centre
+        ax.plot(edge[:, 0], edge[:, 1], "k--", lw=0.8)
+        ax.set_xlabel(f"{'x1'} (state units)")
+        ax.set_ylabel(f"{'x2'} (state units)")
+        pad = 0.15 * (hi - lo)
+        ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+        ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
+    else:
+        for k in range(paths.shape[1]):
+            ax.plot(ts, paths[:, k, 0], lw=1, color="C0", label="trajectories" if k == 0 else None)
+        ax.set_xlabel("t (time units)")
+        ax.set_ylabel("x1 (state units)")
+    lo_ci, hi_ci = result.J_sim_ci95
+    title = f"{problem.name}, ρ = {np.round(rho, 4).tolist()}: J_sim = {result.J_sim:.4g} [{lo_ci:.4g}, {hi_ci:.4g}]"
+    if result.J_predicted is not None:
+        title += f"\nJ predicted = {result.J_predicted:.4g}"
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    if path is not None:
+        save_figure(fig, Path(path))
     return fig

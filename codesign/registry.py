@@ -1,7 +1,8 @@
 """The solver registry: the only place where solver names are strings.
 
-Solver settings come from ``--option NAME=VALUE`` and are checked against the solver
-dataclass's typed fields.
+Solver settings come from ``--option NAME=VALUE`` strings, parsed once here against the
+solver dataclass's typed fields (:func:`make_solver`); a result folder records the typed
+values, which :func:`solver_from_options` turns back into the same solver without parsing.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .hjb.riccati import RiccatiSolver
 from .hjb.trajopt import TrajoptSolver
 from .loading import parse_value
 
-__all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class"]
+__all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class", "solver_from_options", "solver_options"]
 
 SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
                                        "trajopt": TrajoptSolver}
@@ -46,12 +47,30 @@ def make_solver(name: str, options: dict[str, str], seed: int | None = None) -> 
     typed = {k: parse_value(v, _kind(hints[k]), f"--option {k}") for k, v in options.items()}
     if seed is not None and "seed" in fields and "seed" not in typed:
         typed["seed"] = seed
+    solver = _build(name, cls, typed)
+    return solver, solver_options(solver)
+
+
+def solver_options(solver: HJBSolver) -> dict:
+    """Every setting of a solver, typed (what ``result.json`` records as ``options``)."""
+    return {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver) if f.init}
+
+
+def solver_from_options(name: str, options: dict) -> HJBSolver:
+    """The solver a result folder recorded: its typed options (JSON lists back to tuples)."""
+    cls = solver_class(name)
+    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise UsageError(f"solver {name!r} has no option {', '.join(unknown)} (recorded by another version?)")
+    return _build(name, cls, {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()})
+
+
+def _build(name, cls, typed: dict) -> HJBSolver:
     try:
-        solver = cls(**typed)
+        return cls(**typed)
     except (TypeError, ValueError) as e:
         raise UsageError(f"solver {name!r}: {e}") from None
-    all_opts = {k: getattr(solver, k) for k in fields}
-    return solver, all_opts
 
 
 def _kind(hint):

@@ -22,6 +22,7 @@ finished seeds.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import os
@@ -33,11 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UsageError
-from .io import read_json, write_json_atomic
+from .io import read_json, write_json_atomic, write_text_atomic
+from .loading import load_problem
+from .registry import solver_class, solver_from_options, solver_options
+from .runs import resumable, run, save_run
+from .simulate import simulate
+from .vocabulary import SUCCESSFUL, Status
 
 __all__ = ["SweepJob", "run_seed", "sweep", "summarize"]
 
-FINISHED = ("success", "acceptable")
+FINISHED = SUCCESSFUL
 
 
 @dataclass(frozen=True)
@@ -96,39 +102,32 @@ def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
 
 def run_seed(job: SweepJob) -> dict:
     """Run (or resume, or skip) one seed; returns its summary row."""
-    from .cli import CHECKPOINT, resumable, save_run
-    from .loading import load_problem
-    from .outer import solve_nested, solve_simultaneous
-    from .registry import make_solver
-
     folder = Path(job.out)
     done = _done(folder, job.simulate)
     if done is not None:
         return done
     import torch
 
-    torch.set_num_threads(max(1, int(job.threads)))
+    torch.set_num_threads(max(1, int(job.threads)))  # this worker process's share of the cores
     problem, params = load_problem(job.spec, {k: str(v) for k, v in job.params.items()})
+    fields = {f.name for f in dataclasses.fields(solver_class(job.solver))}
     opts = dict(job.options)
-    solver, typed = make_solver(job.solver, opts, seed=job.seed)
-    if "threads" in typed and "threads" not in opts:
-        solver, typed = make_solver(job.solver, {**opts, "threads": str(job.threads)}, seed=job.seed)
+    if "seed" in fields:
+        opts["seed"] = job.seed
+    if "threads" in fields and "threads" not in opts:
+        opts["threads"] = job.threads
+    solver = solver_from_options(job.solver, opts)
     solver.check_applicable(problem)
-    run = solve_nested if job.strategy == "nested" else solve_simultaneous
-    kwargs = {"checkpoint": folder / CHECKPOINT[job.strategy], "resume": True} \
-        if resumable(solver, job.strategy) else {}
     try:
-        result = run(problem, solver, **kwargs)
+        result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy))
     except KeyboardInterrupt:
-        return {"seed": job.seed, "status": "interrupted", "rho": None, "J": None, "J_sim": None,
+        return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
                 "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
-    save_run(folder, result, problem, params, typed, job.seed, job.spec, job.solver)
+    save_run(folder, result, problem, params, solver_options(solver), job.seed, job.spec, job.solver)
     rec = read_json(folder / "result.json")
     sim = None
     if job.simulate and result.status in FINISHED and result.solution is not None \
             and result.solution.value_function is not None:
-        from .simulate import simulate
-
         res = simulate(problem, result.rho, result.solution.value_function, J_predicted=result.fun,
                        samples=job.samples, seed=job.seed)
         sim = res.to_dict()
@@ -139,9 +138,11 @@ def run_seed(job: SweepJob) -> dict:
 def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simultaneous", options=None,
           params=None, workers: int = 2, executor: str = "process", scheduler: str | None = None,
           simulate: bool = True, samples: int = 2000, log=print) -> list[dict]:
-    """Run ``seeds`` in parallel, resumably; write the summary and the band figures into ``out``."""
-    from .loading import load_problem
+    """Run ``seeds`` in parallel, resumably; write the summary and the band figures into ``out``.
 
+    ``options`` are the solver's typed settings (parsed once, by the caller), which travel
+    to the workers as they are.
+    """
     out = Path(out)
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -232,7 +233,7 @@ def _collect(fut, job, log) -> dict:
     try:
         row = fut.result()
     except Exception as e:  # a failed seed is reported, not fatal to the sweep
-        row = {"seed": job.seed, "status": "failed", "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
+        row = {"seed": job.seed, "status": Status.FAILED, "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
                "wall_time_s": None, "skipped": False, "history": [], "error": f"{type(e).__name__}: {e}"}
     what = "skipped (finished earlier)" if row.get("skipped") else row["status"]
     log(f"seed {row['seed']}: {what}, ρ = {row['rho']}, J = {row['J']}, J_sim = {row['J_sim']}", flush=True)
@@ -268,7 +269,7 @@ def summarize(rows, out, problem, meta) -> dict:
         ci = r.get("J_sim_ci95") or [None, None]
         w.writerow([r["seed"], r["status"], *(r["rho"] or [None] * len(names)), r["J"], r["J_sim"], ci[0], ci[1],
                     r["wall_time_s"]])
-    _atomic_text(out / "summary.csv", buf.getvalue())
+    write_text_atomic(out / "summary.csv", buf.getvalue())
 
     def pm(m, s, p=5):
         return "–" if m is None else f"{m:.{p}g} ± {s:.2g}"
@@ -287,7 +288,7 @@ def summarize(rows, out, problem, meta) -> dict:
         rho = r["rho"] or [None] * len(names)
         md.append(f"| {r['seed']} | {r['status']} | " + " | ".join("–" if v is None else f"{v:.5f}" for v in rho)
                   + f" | {_fmt(r['J'])} | {_sim_cell(r)} | {_fmt(r['wall_time_s'], 3)} |")
-    _atomic_text(out / "summary.md", "\n".join(md) + "\n")
+    write_text_atomic(out / "summary.md", "\n".join(md) + "\n")
     plot_bands(ok, out, names)
     return summary
 
@@ -300,12 +301,6 @@ def _sim_cell(r) -> str:
 
 def _fmt(v, p=6):
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{p}g}"
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _aligned(rows, key):
@@ -327,7 +322,7 @@ def plot_bands(rows, out, names) -> list[Path]:
     """ρ and L_PINN against epochs: the mean over seeds with a ±1 std band (paper Figs. 2 and 3)."""
     from matplotlib.figure import Figure
 
-    from .plots import _save
+    from .plots import save_figure
 
     out = Path(out)
     paths = []
@@ -345,7 +340,7 @@ def plot_bands(rows, out, names) -> list[Path]:
         ax.set_ylabel("design parameter ρ (design units)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        _save(fig, out / "rho_band.png")
+        save_figure(fig, out / "rho_band.png")
         paths.append(out / "rho_band.png")
     x, loss = _aligned(rows, "L_PINN")
     if x is not None and len(x):
@@ -359,6 +354,6 @@ def plot_bands(rows, out, names) -> list[Path]:
         ax.set_ylabel("L_PINN (mean squared residual)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, which="both")
-        _save(fig, out / "loss_band.png")
+        save_figure(fig, out / "loss_band.png")
         paths.append(out / "loss_band.png")
     return paths

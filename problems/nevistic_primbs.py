@@ -52,6 +52,9 @@ def problem(w_p: float = 0.1) -> Problem:
     def design_cost(rho, be):
         return rho[0]
 
+    def exact_value(x, rho, be):  # V* = (x1²/2 + x2²)/ρ, the same as value() below
+        return (0.5 * x[0] ** 2 + x[1] ** 2) / rho[0]
+
     return Problem(
         name="nevistic_primbs",
         n=2,
@@ -66,6 +69,7 @@ def problem(w_p: float = 0.1) -> Problem:
         rho_upper=[10.0],
         rho_names=("gain",),
         design_cost=design_cost,
+        exact_value=exact_value,
         w_p=w_p,
         w_c=1.0,
         params=dict(w_p=w_p),

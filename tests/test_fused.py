@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from codesign.hjb import fused
-from codesign.hjb.network import ValueNetwork
-from codesign.hjb.pinn import PINNSolver, _Trainer
+from codesign.hjb.pinn import fused
+from codesign.hjb.pinn.network import ValueNetwork
+from codesign.hjb.pinn import PINNSolver
+from codesign.hjb.pinn.trainer import Trainer as _Trainer
 from codesign.loading import load_problem
 
 pytestmark = pytest.mark.skipif(fused.library() is None, reason=f"fused kernel not built: {fused.build_error}")

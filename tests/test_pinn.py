@@ -9,8 +9,8 @@ import torch
 from codesign import SolverNotApplicableError
 from codesign.cli import main
 from codesign.hjb import GalerkinSolver, PINNSolver, PINNValue
-from codesign.hjb.network import ValueNetwork
-from codesign.hjb.pinn import _Trainer
+from codesign.hjb.pinn.network import ValueNetwork
+from codesign.hjb.pinn.trainer import Trainer as _Trainer
 from codesign.loading import load_problem
 from codesign.outer import solve_simultaneous
 
@@ -285,7 +285,7 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
     assert rec["reference"] == "galerkin"
     assert 0 < rec["value_rel_l2_difference"] < 1 and 0 < rec["control_rel_l2_difference"]
     # the same number, recomputed independently from the saved model and a fresh Galerkin solve
-    from codesign.simulate import load_run
+    from codesign.runs import load_run
     pb, record, vf = load_run(tmp_path)
     ref = GalerkinSolver().solve(pb, record["rho"]).value_function
     X = pb.sample(np.random.default_rng(2024), 4096)
@@ -310,7 +310,7 @@ def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
 
 def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
     """``compile=auto``: on for Algorithm 1's default length with the exact tensor pass only."""
-    from codesign.hjb.pinn import COMPILE_MIN_EPOCHS
+    from codesign.hjb.pinn.acceleration import COMPILE_MIN_EPOCHS
     lqr3 = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
     lqr30 = load_problem("stochastic_lqr", {"d": "30", "R": "4"})[0]
     rho = np.array([1.0])
@@ -318,7 +318,7 @@ def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
     assert long_run >= COMPILE_MIN_EPOCHS > PINNSolver().nested_epochs
     assert _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=long_run).compiled
     assert not _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=PINNSolver().nested_epochs).compiled
-    from codesign.hjb import fused
+    from codesign.hjb.pinn import fused
     if fused.library() is not None:  # where the fused kernel runs the exact pass, nothing is compiled
         tr = _Trainer(PINNSolver(), lqr3, rho, epochs=long_run)
         assert tr.fused and not tr.compiled

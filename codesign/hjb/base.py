@@ -20,8 +20,16 @@ from typing import Optional
 import numpy as np
 
 from ..problem import Problem
+from ..vocabulary import HistoryRecord, Status
 
-__all__ = ["HJBSolver", "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual"]
+__all__ = ["HJBSolver", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "JointTrainingOutcome",
+           "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual", "exact_value_errors",
+           "residual_samples", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
+
+#: Seed of the fixed samples of ω on which every solver's RMS HJB residual is reported.
+RESIDUAL_SAMPLES_SEED = 12345
+#: Seed of the fixed samples of ω on which V and u are compared with a reference.
+ERROR_SAMPLES_SEED = 2024
 
 
 class ValueFunction(abc.ABC):
@@ -43,6 +51,9 @@ class ValueFunction(abc.ABC):
     def to_dict(self) -> dict:
         """A JSON-serialisable description, enough to rebuild the function."""
 
+    def save(self, out_dir) -> None:
+        """Write what :meth:`to_dict` does not hold (a network's weights) into ``out_dir``; most write nothing."""
+
 
 def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.ndarray:
     """Pointwise residual of the HJB equation with the minimising control substituted.
@@ -51,16 +62,16 @@ def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.n
     """
     rho = np.asarray(rho, float)
     dV = V.gradient(X)
-    f = problem.evaluate("drift", X, rho)
-    g = problem.evaluate("input_matrix", X, rho)
+    f = problem.f(X, rho)
+    g = problem.g(X, rho)
     gTdV = np.einsum("nim,ni->nm", g, dV)
     Rinv = np.linalg.inv(problem.control_weight)
     F = (np.einsum("ni,ni->n", f, dV) - 0.25 * np.einsum("nm,mk,nk->n", gTdV, Rinv, gTdV)
-         + problem.evaluate("state_cost", X, rho))
+         + problem.L(X, rho))
     if problem.discount:
         F = F - problem.discount * V.value(X)
     if problem.is_stochastic:
-        s = problem.evaluate("diffusion", X, rho)
+        s = problem.sigma(X, rho)
         F = F + 0.5 * np.einsum("niw,njw,nij->n", s, s, V.hessian(X))
     return F
 
@@ -104,7 +115,7 @@ class HJBSolution:
     value_function: Optional[ValueFunction]
     residual: float
     success: bool
-    status: str
+    status: Status
     message: str
     exact: bool
     solver: str
@@ -129,9 +140,7 @@ class HJBSolution:
     def policy(self, X) -> np.ndarray:
         """u*(x) = −½ R⁻¹ g(x; ρ)ᵀ ∂ₓV(ρ, x), shape (N, m) (paper eq. (16))."""
         X = np.atleast_2d(X)
-        g = self.problem.evaluate("input_matrix", X, self.rho)
-        gTdV = np.einsum("nim,ni->nm", g, self.value_gradient(X))
-        return -0.5 * gTdV @ np.linalg.inv(self.problem.control_weight).T
+        return self.problem.feedback(X, self.rho, self.value_gradient(X))
 
     def residual_at(self, X) -> np.ndarray:
         return hjb_residual(self.problem, self.rho, self.value_function, np.atleast_2d(X))
@@ -177,7 +186,11 @@ class SimultaneousNLP:
 class HJBSolver(abc.ABC):
     """An inner solver: configured at construction, then asked for V at one ρ at a time.
 
-    Subclasses are frozen dataclasses whose fields are the solver's settings.
+    Concrete solvers are final frozen dataclasses whose fields are the solver's settings.
+    What only some solvers can do is declared by the abstract classes below, which the
+    outer loop tests with ``isinstance``: :class:`AlgebraicSolver` (the simultaneous
+    strategy as one NLP), :class:`JointTrainingSolver` (Algorithm 1) and
+    :class:`JournalledSolver` (a nested run that can be resumed).
     """
 
     #: The registry name used on the command line.
@@ -189,20 +202,96 @@ class HJBSolver(abc.ABC):
 
     @abc.abstractmethod
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
-        """Solve the HJB equation at the design ρ; ``warm_start`` is a previous solution."""
+        """Solve the HJB at the design ρ; ``warm_start`` is a previous solution."""
 
     def nested_ipopt_options(self) -> dict:
         """IPOPT options that suit this solver's accuracy in the nested strategy."""
         return {}
 
-    def simultaneous_formulation(self, problem: Problem, rho0) -> Optional[SimultaneousNLP]:
-        """The NLP pieces for the simultaneous strategy (see :mod:`codesign.outer.simultaneous`).
 
-        Solvers that have no algebraic form of their equations return None.
-        """
-        return None
+class AlgebraicSolver(HJBSolver):
+    """A solver whose equations are algebraic in its unknowns z: the simultaneous strategy is one NLP in (ρ, z)."""
+
+    @abc.abstractmethod
+    def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
+        """The NLP pieces for the simultaneous strategy (see :mod:`codesign.outer.simultaneous`)."""
 
 
-def residual_samples(problem: Problem, count: int = 1024, seed: int = 12345) -> np.ndarray:
+class JournalledSolver(HJBSolver):
+    """A solver whose inner solves are long enough to journal: a nested run keeps each trained
+    solution on disk and can be resumed (:class:`~codesign.outer.callback.InnerSolveCallback`)."""
+
+    @abc.abstractmethod
+    def fingerprint(self, problem: Problem, rho0) -> dict:
+        """What a journal or checkpoint must match to be resumed (options, problem)."""
+
+    @abc.abstractmethod
+    def save_journalled(self, solution: HJBSolution, folder) -> None:
+        """Write an inner solution's value function into ``folder``."""
+
+    @abc.abstractmethod
+    def load_journalled(self, folder, problem: Problem) -> ValueFunction:
+        """Read back what :meth:`save_journalled` wrote."""
+
+
+@dataclass(frozen=True, eq=False)
+class JointTrainingOutcome:
+    """What a joint training run (Algorithm 1) reached, in NumPy: the outer loop makes the
+    :class:`~codesign.outer.result.CoDesignResult` of it.
+
+    Attributes
+    ----------
+    rho
+        The design at the end, (l,).
+    solution
+        The inner solution there (None where training diverged).
+    status, message
+        :attr:`Status.SUCCESS`, :attr:`Status.INTERRUPTED`, :attr:`Status.DIVERGED` or the
+        solution's own failure status, with a human message.
+    epochs
+        Epochs run (the epoch of divergence, where it diverged).
+    history
+        One record per ``history_stride`` epochs.
+    wall_time
+        Seconds, summed over resumed segments.
+    extra
+        Fields for ``result.json`` (accuracy diagnostics, the resumed epoch).
+    """
+
+    rho: np.ndarray
+    solution: Optional[HJBSolution]
+    status: Status
+    message: str
+    epochs: int
+    history: tuple[HistoryRecord, ...]
+    wall_time: float
+    extra: dict = field(default_factory=dict)
+
+
+class JointTrainingSolver(HJBSolver):
+    """A solver that trains V̂(ρ, ·) and ρ together (the paper's Algorithm 1) instead of an NLP."""
+
+    @abc.abstractmethod
+    def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:
+        """Run Algorithm 1 from ρ0; with ``checkpoint`` a file for the training state, and
+        ``resume`` to continue from it."""
+
+
+def residual_samples(problem: Problem, count: int = 1024, seed: int = RESIDUAL_SAMPLES_SEED) -> np.ndarray:
     """Fixed samples of ω on which residuals are reported, the same for every solver."""
     return problem.sample(np.random.default_rng(seed), count)
+
+
+def exact_value_errors(problem: Problem, rho, V: ValueFunction, count: int = 4096) -> dict:
+    """Relative L² errors of V and of its feedback against the problem's exact value function
+    (``exact_value``), on fixed samples of ω: ``value_rel_l2_error`` and ``control_rel_l2_error``.
+    Empty for a problem without an exact value."""
+    if problem.exact_value is None:
+        return {}
+    rho = np.asarray(rho, float)
+    X = problem.sample(np.random.default_rng(ERROR_SAMPLES_SEED), count)
+    Ve = problem.V_exact(X, rho)
+    ue = problem.feedback(X, rho, problem.dV_exact(X, rho))
+    uh = problem.feedback(X, rho, V.gradient(X))
+    return {"value_rel_l2_error": float(np.linalg.norm(V.value(X) - Ve) / np.linalg.norm(Ve)),
+            "control_rel_l2_error": float(np.linalg.norm(uh - ue) / max(np.linalg.norm(ue), 1e-300))}

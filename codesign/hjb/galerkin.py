@@ -35,20 +35,24 @@ dI/dρ = ∂I/∂ρ − λᵀ ∂r/∂ρ with ∂r/∂cᵀ λ = ∂I/∂c (impli
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
+from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Optional, final
 
 import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ..domains import Ball, Box, gauss_legendre_box
+from ..domains import Ball, Box
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
-from .base import HJBSolution, HJBSolver, SimultaneousNLP, ValueFunction, hjb_residual, residual_samples
+from ..vocabulary import Status
+from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
+from .galerkin_basis import GalerkinValue, count_monomials, is_symmetric, monomial_exponents
+from .galerkin_system import ProjectedSystem, build_system
+from .riccati import discounted_care
 
 __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
@@ -58,6 +62,8 @@ MAX_WORK = 2e8
 #: 390–520 bytes on the stochastic LQR (d = 3…6, degree 2…6), mostly CasADi's per-node work
 #: vectors of the mapped residual; 600 leaves a margin.
 BYTES_PER_WORK_ENTRY = 600
+#: Compiled projected systems kept per solver (one per problem).
+_CACHED_SYSTEMS = 4
 
 
 def _available_memory() -> float:
@@ -76,129 +82,9 @@ def _available_memory() -> float:
         return math.inf
 
 
-def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0) -> list[tuple[int, ...]]:
-    """Exponents of monomials in (x, φ): x-part of total degree in ``degrees``, φ-part ≤ ``phi_degree``.
-
-    Sorted by degree, then lexicographically (descending), e.g. x1², x1x2, x2² for n = 2, degree 2.
-    """
-    out = []
-    for d in sorted(set(degrees)):
-        xs = sorted((e for e in itertools.product(range(d + 1), repeat=n) if sum(e) == d), reverse=True)
-        for dp in range(phi_degree + 1):
-            ps = sorted((e for e in itertools.product(range(dp + 1), repeat=n_phi) if sum(e) == dp),
-                        reverse=True) if n_phi else [()]
-            out.extend(ex + ep for ex in xs for ep in ps)
-    return out
-
-
-def _value_expression(problem: Problem, exps, c):
-    """V = M + Σ c_j β(x) x^{e_j} as SX in (xa, ρ, c), the basis χ = β·x^e and the bubble kind."""
-    s = problem.symbolic
-    x, dom = s.x, problem.domain
-    mono = ca.vertcat(*[_monomial(s.xa, e) for e in exps])
-    if problem.is_regulator:
-        bubble, kind = ca.SX(1.0), "none"
-    elif isinstance(dom, Ball):
-        xc = x - ca.DM(dom.center)
-        bubble, kind = dom.radius**2 - ca.dot(xc, xc), "ball"
-    else:
-        bubble = ca.SX(1.0)
-        for i in range(problem.n):
-            bubble = bubble * (x[i] - dom.lower[i]) * (dom.upper[i] - x[i])
-        kind = "box"
-    chi = bubble * mono
-    V = ca.dot(c, chi) + (s.M if s.M is not None else 0)
-    return V, chi, kind
-
-
-def _value_functions(problem: Problem, V, c) -> dict:
-    """Compiled V, ∂ₓV and ∂²ₓV of (X, ρ, c), X the augmented state."""
-    s = problem.symbolic
-    xs = ca.SX.sym("X", problem.n_aug)
-    Vx = ca.substitute(V, s.xa, xs) if problem.p else ca.substitute(V, s.x, xs)
-    Hx = ca.hessian(Vx, xs)[0]
-    return {"V": ca.Function("V", [xs, s.rho, c], [Vx]),
-            "dV": ca.Function("dV", [xs, s.rho, c], [ca.gradient(Vx, xs)]),
-            "d2V": ca.Function("d2V", [xs, s.rho, c], [Hx])}
-
-
-def _count_monomials(n, degrees) -> int:
-    return sum(math.comb(d + n - 1, n - 1) for d in set(degrees))
-
-
-class GalerkinValue(ValueFunction):
-    """V(x) = M(x; ρ) + Σ c_j β(x) x^{e_j}, evaluated through compiled CasADi functions."""
-
-    def __init__(self, problem: Problem, rho, coefficients, exponents, bubble_kind: str, fns):
-        self.problem = problem
-        self.rho = np.asarray(rho, float)
-        self.coefficients = np.asarray(coefficients, float)
-        self.exponents = [tuple(e) for e in exponents]
-        self.bubble_kind = bubble_kind
-        self._fns = fns
-
-    def _eval(self, name, X):
-        pb = self.problem
-        X = np.atleast_2d(np.asarray(X, float))
-        out = np.asarray(self._fns[name](X.T, self.rho, self.coefficients))
-        N = len(X)
-        if name == "V":
-            return out.reshape(N)
-        if name == "dV":
-            return out.T.reshape(N, pb.n_aug)
-        return out.reshape(pb.n_aug, N, pb.n_aug).transpose(1, 0, 2)
-
-    def value(self, X):
-        return self._eval("V", X)
-
-    def gradient(self, X):
-        return self._eval("dV", X)
-
-    def hessian(self, X):
-        return self._eval("d2V", X)
-
-    def to_dict(self):
-        return {"kind": "galerkin", "rho": self.rho.tolist(), "coefficients": self.coefficients.tolist(),
-                "exponents": [list(e) for e in self.exponents], "bubble": self.bubble_kind}
-
-    @classmethod
-    def from_dict(cls, d: dict, problem: Problem) -> "GalerkinValue":
-        """Rebuild from :meth:`to_dict` (the basis is rebuilt from the exponents)."""
-        exps = [tuple(e) for e in d["exponents"]]
-        c = ca.SX.sym("c", len(exps))
-        V, _, kind = _value_expression(problem, exps, c)
-        if kind != d["bubble"]:
-            raise ValueError(f"the saved Galerkin solution has a {d['bubble']!r} bubble, this problem needs {kind!r}")
-        return cls(problem, d["rho"], d["coefficients"], exps, kind, _value_functions(problem, V, c))
-
-
-@dataclass
-class _System:
-    """The compiled projected equations of one (problem, basis, quadrature)."""
-
-    exponents: list
-    bubble_kind: str
-    n_nodes: int
-    residual: ca.Function          # (c, ρ) -> r, I  (MX, for the simultaneous NLP)
-    policy_evaluation: ca.Function  # (c, ρ, K) -> r_K (linear in c), ∂r_K/∂c
-    values: ca.Function            # (c, ρ) -> V at the nodes
-    value_fns: dict
-    node_all: ca.Function          # per-node F, V and their c- and ρ-gradients, mapped over the nodes
-    nodes: np.ndarray              # (n_aug, N)
-    weights: np.ndarray            # (N,) projection weights (uniform law)
-    omega_weights: np.ndarray      # (N,) weights of ω, for ∫ωV
-    Psi: np.ndarray                # χ_n at the nodes, (nb, N)
-
-    def evaluate(self, c, rho):
-        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64, from one mapped evaluation."""
-        F, V, dFdc, dFdr, dVdr = (np.asarray(v) for v in self.node_all(self.nodes, rho, c))
-        Pw = self.Psi * self.weights
-        w = self.omega_weights
-        return (Pw @ F.ravel(), Pw @ dFdc.T, Pw @ dFdr.T, float(w @ V.ravel()), self.Psi @ w, dVdr @ w)
-
-
+@final
 @dataclass(frozen=True)
-class GalerkinSolver(HJBSolver):
+class GalerkinSolver(AlgebraicSolver):
     """Successive Galerkin approximation of the HJB equation with a polynomial basis.
 
     Parameters
@@ -232,7 +118,8 @@ class GalerkinSolver(HJBSolver):
     warm_start: bool = False
 
     name = "galerkin"
-    _cache: dict = field(init=False, repr=False, compare=False, default_factory=dict)
+    #: The compiled systems of the most recent problems (at most ``_CACHED_SYSTEMS``).
+    _cache: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
 
     # ------------------------------------------------------------------ set-up
     def check_applicable(self, problem: Problem) -> None:
@@ -268,8 +155,8 @@ class GalerkinSolver(HJBSolver):
         return [d for d in range(lo, hi + 1) if not even or d % 2 == 0]
 
     def _sizes(self, problem: Problem):
-        nb = _count_monomials(problem.n, self._degrees(problem, self._use_even(problem)))
-        nb *= _count_monomials(problem.p, range(self.phi_degree + 1)) if problem.p else 1
+        nb = count_monomials(problem.n, self._degrees(problem, self._use_even(problem)))
+        nb *= count_monomials(problem.p, range(self.phi_degree + 1)) if problem.p else 1
         q = self._order()
         if isinstance(problem.domain, Box):
             nodes = q ** problem.n
@@ -291,85 +178,33 @@ class GalerkinSolver(HJBSolver):
     def _use_even(self, problem: Problem) -> bool:
         if self.basis != "auto":
             return self.basis == "even"
-        return _is_symmetric(problem)
+        return is_symmetric(problem)
 
-    def _system(self, problem: Problem) -> _System:
+    def _system(self, problem: Problem) -> ProjectedSystem:
         key = id(problem)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is problem:
+            self._cache.move_to_end(key)
             return hit[1]
         system = self._build(problem)
         self._cache[key] = (problem, system)
+        while len(self._cache) > _CACHED_SYSTEMS:
+            self._cache.popitem(last=False)
         return system
 
-    def _build(self, problem: Problem) -> _System:
-        s = problem.symbolic
-        n, p = problem.n, problem.p
+    def _build(self, problem: Problem) -> ProjectedSystem:
         even = self._use_even(problem)
-        exps = monomial_exponents(n, self._degrees(problem, even), p, self.phi_degree if p else 0)
-        xa, x, rho = s.xa, s.x, s.rho
-        dom = problem.domain
-        c = ca.SX.sym("c", len(exps))
-        V, chi, kind = _value_expression(problem, exps, c)
-        dV = ca.gradient(V, x)
-        Rinv = ca.DM(np.linalg.inv(problem.control_weight))
-        G = s.g_phys @ Rinv @ s.g_phys.T
-        gamma = problem.discount
-        second = 0
-        if s.sigma_phys is not None:
-            H = ca.hessian(V, x)[0]
-            second = 0.5 * ca.sum1(ca.sum2((s.sigma_phys @ s.sigma_phys.T) * H))
-        F = second + ca.dot(s.f_phys, dV) - 0.25 * ca.bilin(G, dV, dV) + s.L - gamma * V
-        # policy evaluation of u = −K x (linear in c), for the initial stabilising control
-        K = ca.SX.sym("K", problem.m, n)
-        u0 = -K @ x
-        F0 = (second + ca.dot(s.f_phys + s.g_phys @ u0, dV) + ca.bilin(ca.DM(problem.control_weight), u0, u0)
-              + s.L - gamma * V)
-
-        # quadrature on 𝕏 × Φ
-        q = self._order()
-        Xq, wq = dom.quadrature(q)
-        if p:
-            Pq, wp = gauss_legendre_box([u.low for u in problem.uncertain], [u.high for u in problem.uncertain], q)
-            Xq = np.hstack([np.repeat(Xq, len(Pq), axis=0), np.tile(Pq, (len(wq), 1))])
-            wq = np.outer(wq, wp).ravel()
-        N = len(wq)
-        # ∫ω V uses ω = h·uniform; the projection ⟨·,·⟩ keeps the uniform weights.
-        wI = wq * problem.weight_density(Xq)
-        wI = wI / wI.sum()
-        chi_f = ca.Function("chi", [xa], [chi])
-        Psi = np.asarray(chi_f(Xq.T))  # (nb, N)
-        Psi_w = ca.DM(Psi * wq[None, :])
-        W = ca.DM(wI[None, :])
-
-        node = ca.Function("node", [xa, rho, c], [F, V])
-        node_all = ca.Function("node_all", [xa, rho, c],
-                               [F, V, ca.gradient(F, c), ca.gradient(F, rho), ca.gradient(V, rho)]).map(N)
-        node0 = ca.Function("node0", [xa, rho, c, K], [F0])
-        cm, rm, Km = ca.MX.sym("c", len(exps)), ca.MX.sym("rho", problem.l), ca.MX.sym("K", problem.m, n)
-        nodes = ca.DM(Xq.T)
-        Fq, Vq = node.map(N)(nodes, rm, cm)
-        F0q = node0.map(N)(nodes, rm, cm, Km)
-        r = ca.mtimes(Psi_w, Fq.T)
-        I = ca.mtimes(W, Vq.T)
-        r0 = ca.mtimes(Psi_w, F0q.T)
-        residual = ca.Function("galerkin_r", [cm, rm], [r, I])
-        policy_eval = ca.Function("galerkin_pe", [cm, rm, Km], [r0, ca.jacobian(r0, cm)])
-        values = ca.Function("galerkin_V", [cm, rm], [Vq])
-
-        value_fns = _value_functions(problem, V, c)
-        return _System(exps, kind, N, residual, policy_eval, values, value_fns,
-                       node_all=node_all, nodes=Xq.T, weights=wq, omega_weights=wI, Psi=Psi)
+        exps = monomial_exponents(problem.n, self._degrees(problem, even), problem.p,
+                                  self.phi_degree if problem.p else 0)
+        return build_system(problem, exps, self._order())
 
     # ------------------------------------------------------------------ solve
     def _initial_gain(self, problem: Problem, rho) -> np.ndarray:
-        phi = [0.5 * (u.low + u.high) for u in problem.uncertain]
-        d = problem.linear_quadratic_data(rho, phi)
-        Ag = d.A - 0.5 * problem.discount * np.eye(problem.n)
+        d = problem.linear_quadratic_data(rho, problem.uncertain_midpoint)
         try:
-            P = sla.solve_continuous_are(Ag, d.B, d.Q + 1e-12 * np.eye(problem.n), problem.control_weight)
+            P = discounted_care(d, problem.control_weight, problem.discount, regularisation=1e-12)
         except (np.linalg.LinAlgError, ValueError):
-            raise _Failure("not_stabilising",
+            raise _Failure(Status.NOT_STABILISING,
                            "no stabilising initial control: the linearisation at 0 is not stabilisable, so "
                            "the LQR gain cannot start the successive approximation")
         return np.linalg.solve(problem.control_weight, d.B.T @ P)
@@ -399,7 +234,7 @@ class GalerkinSolver(HJBSolver):
             try:
                 c = -np.linalg.solve(J0, r0.ravel())
             except np.linalg.LinAlgError:
-                raise _Failure("not_stabilising",
+                raise _Failure(Status.NOT_STABILISING,
                                "the generalised HJB of the initial control is singular on this basis: "
                                "the initial control is not admissible")
             # A negative dip of the initial control's projected value need not mean that the
@@ -430,21 +265,21 @@ class GalerkinSolver(HJBSolver):
             r, Jc = sysm.evaluate(c, rho)[:2]
             rnorm = float(np.max(np.abs(r)))
             if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jc)):
-                raise _Failure("diverged", f"the successive approximation diverged at iteration {it} (non-finite residual)")
+                raise _Failure(Status.DIVERGED, f"the successive approximation diverged at iteration {it} (non-finite residual)")
             try:
                 step = np.linalg.solve(Jc, r)
             except np.linalg.LinAlgError:
-                raise _Failure("diverged", f"singular generalised HJB at iteration {it}: the policy is not admissible")
+                raise _Failure(Status.DIVERGED, f"singular generalised HJB at iteration {it}: the policy is not admissible")
             c = c - step
             if not np.all(np.isfinite(c)) or np.max(np.abs(c)) > 1e12:
-                raise _Failure("diverged", f"the successive approximation diverged at iteration {it}")
+                raise _Failure(Status.DIVERGED, f"the successive approximation diverged at iteration {it}")
             small_step = np.max(np.abs(step)) <= self.tol * (1 + np.max(np.abs(c))) * 10
             # An ill-conditioned basis leaves round-off in the step; a residual at the
             # round-off level is converged whatever the step says.
             if rnorm <= 1e3 * self.tol * scale and (small_step or rnorm <= self.tol * scale):
                 self._check_admissible(problem, sysm, rho, c, "the converged value function")
                 return c, it, float(np.max(np.abs(sysm.evaluate(c, rho)[0])))
-        raise _Failure("not_converged",
+        raise _Failure(Status.NOT_CONVERGED,
                        f"the successive approximation did not converge in {self.max_iter} iterations "
                        f"(projected residual {rnorm:.3e}); raise max_iter or lower the degree")
 
@@ -455,7 +290,7 @@ class GalerkinSolver(HJBSolver):
             return
         V = np.asarray(sysm.values(c, rho)).ravel()
         if np.min(V) < -1e-9 * max(1.0, np.max(np.abs(V))):
-            raise _Failure("not_stabilising",
+            raise _Failure(Status.NOT_STABILISING,
                            f"{what} gives a value function that is negative on the domain (min {np.min(V):.3g}): "
                            "the control is not stabilising on the domain")
         n = problem.n
@@ -465,7 +300,7 @@ class GalerkinSolver(HJBSolver):
         d = problem.linear_quadratic_data(rho, phi)
         A_cl = d.A - 0.5 * problem.discount * np.eye(n) - d.B @ np.linalg.solve(problem.control_weight, d.B.T @ P2)
         if np.max(np.linalg.eigvals(A_cl).real) >= 0:
-            raise _Failure("not_stabilising",
+            raise _Failure(Status.NOT_STABILISING,
                            f"{what} is not stabilising: its linearisation at 0 has eigenvalues "
                            f"{np.round(np.linalg.eigvals(A_cl), 4).tolist()}")
 
@@ -480,7 +315,7 @@ class GalerkinSolver(HJBSolver):
                 "even_basis": self._use_even(problem), "degree": self.degree, "quadrature_order": self._order()}
         msg = (f"converged in {nit} iterations; {len(c)} basis functions, {sysm.n_nodes} quadrature nodes; "
                f"RMS HJB residual {res:.3g} on samples of ω")
-        return HJBSolution(problem, rho, I, grad, V, res, True, "converged", msg,
+        return HJBSolution(problem, rho, I, grad, V, res, True, Status.CONVERGED, msg,
                            False, self.name, nit=nit, info=info)
 
     # ------------------------------------------------------------------ simultaneous
@@ -557,42 +392,3 @@ class _Failure(Exception):
     def __init__(self, status, message):
         super().__init__(message)
         self.status, self.message = status, message
-
-
-def _monomial(xa, e):
-    term = ca.SX(1.0)
-    for i, k in enumerate(e):
-        if k:
-            term = term * xa[i] ** k
-    return term
-
-
-def _is_symmetric(problem: Problem) -> bool:
-    """f(−x) = −f(x), g(−x) = g(x), σσᵀ, L̂ and M even, on a domain symmetric about 0 (φ unchanged)."""
-    dom = problem.domain
-    if isinstance(dom, Box):
-        if not np.allclose(np.array(dom.lower), -np.array(dom.upper)):
-            return False
-    elif np.any(np.array(dom.center) != 0):
-        return False
-    rng = np.random.default_rng(3)
-    X = problem.sample(rng, 24)
-    Xm = X.copy()
-    Xm[:, : problem.n] *= -1
-    rho = problem.rho0
-
-    def close(a, b):
-        return np.allclose(a, b, rtol=1e-10, atol=1e-12)
-
-    ev = lambda f, Z: problem.evaluate(f, Z, rho)  # noqa: E731
-    if not close(ev("drift", Xm), -ev("drift", X)):
-        return False
-    if not close(ev("input_matrix", Xm), ev("input_matrix", X)) or not close(ev("state_cost", Xm), ev("state_cost", X)):
-        return False
-    if problem.is_stochastic:
-        s1, s2 = ev("diffusion", X), ev("diffusion", Xm)
-        if not close(np.einsum("niw,njw->nij", s1, s1), np.einsum("niw,njw->nij", s2, s2)):
-            return False
-    if problem.terminal_cost is not None and not close(ev("terminal_cost", Xm), ev("terminal_cost", X)):
-        return False
-    return True

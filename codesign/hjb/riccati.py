@@ -23,7 +23,7 @@ from __future__ import annotations
 import functools
 import warnings
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, final
 
 import casadi as ca
 import numpy as np
@@ -32,9 +32,33 @@ import scipy.linalg as sla
 from ..domains import gauss_legendre_box
 from ..errors import SolverNotApplicableError
 from ..problem import LinearQuadraticData, Problem
-from .base import HJBSolution, HJBSolver, SimultaneousNLP, ValueFunction, hjb_residual, residual_samples
+from ..vocabulary import Status
+from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
+from .quadratic_value import QuadraticValue
 
-__all__ = ["RiccatiSolver", "QuadraticValue"]
+__all__ = ["RiccatiSolver", "QuadraticValue", "discounted_care", "lqr_of_linearisation", "riccati_constraints"]
+
+
+def discounted_care(d: LinearQuadraticData, R, gamma: float, regularisation: float = 0.0) -> np.ndarray:
+    """The stabilising P of the discounted CARE (the one place it is solved numerically)
+
+        (A − γ/2·I)ᵀP + P(A − γ/2·I) − P B R⁻¹ Bᵀ P + Q + εI = 0,
+
+    from the LQ data ``d`` (A, B, Q), with ε = ``regularisation`` (a tiny ε makes a
+    semidefinite Q safe for the solver). Raises ``LinAlgError`` or ``ValueError`` where
+    no stabilising solution exists. Not symmetrised.
+    """
+    n = d.A.shape[0]
+    Q = d.Q + regularisation * np.eye(n) if regularisation else d.Q
+    return sla.solve_continuous_are(d.A - 0.5 * gamma * np.eye(n), d.B, Q, R)
+
+
+def lqr_of_linearisation(problem: Problem, rho, phi=None, regularisation: float = 1e-12) -> np.ndarray:
+    """P of the LQR of the linearisation at x = 0 (φ at the mid-point of Φ by default); raises as
+    :func:`discounted_care` does."""
+    phi = problem.uncertain_midpoint if phi is None else list(phi)
+    d = problem.linear_quadratic_data(rho, phi)
+    return discounted_care(d, problem.control_weight, problem.discount, regularisation)
 
 
 def riccati_constraints(A, B, Q, R_inv, gamma: float, name: str, sym=ca.SX):
@@ -57,76 +81,6 @@ def riccati_constraints(A, B, Q, R_inv, gamma: float, name: str, sym=ca.SX):
     return lv, P, ca.vertcat(*[Ric[a, b] for a, b in zip(*iu)]), np.where(il[0] == il[1], 0.0, -np.inf)
 
 
-class QuadraticValue(ValueFunction):
-    """V(x, φ) = xᵀP(φ)x + c(φ); without uncertain parameters P and c are constant.
-
-    Parameters
-    ----------
-    n
-        Physical state dimension; columns beyond n of X are φ.
-    solve_node
-        ``solve_node(phi) -> (P, c)``, used for φ that were not precomputed.
-    nodes
-        Precomputed ``{tuple(phi): (P, c)}``.
-    """
-
-    def __init__(self, n: int, solve_node, nodes: dict):
-        self.n = n
-        self._solve_node = solve_node
-        self._nodes = dict(nodes)
-
-    def _pc(self, X):
-        phis = X[:, self.n:]
-        if phis.shape[1] == 0:
-            P, c = self._nodes[()]
-            return np.broadcast_to(P, (len(X),) + P.shape), np.full(len(X), c)
-        Ps, cs = [], []
-        for phi in phis:
-            key = tuple(phi.tolist())
-            if key not in self._nodes:
-                self._nodes[key] = self._solve_node(phi)
-            P, c = self._nodes[key]
-            Ps.append(P)
-            cs.append(c)
-        return np.array(Ps), np.array(cs)
-
-    def value(self, X):
-        X = np.atleast_2d(X)
-        P, c = self._pc(X)
-        x = X[:, : self.n]
-        return np.einsum("ni,nij,nj->n", x, P, x) + c
-
-    def gradient(self, X):
-        X = np.atleast_2d(X)
-        P, _ = self._pc(X)
-        g = np.zeros_like(X, dtype=float)
-        g[:, : self.n] = 2.0 * np.einsum("nij,nj->ni", P, X[:, : self.n])
-        return g
-
-    def hessian(self, X):
-        X = np.atleast_2d(X)
-        P, _ = self._pc(X)
-        H = np.zeros((len(X), X.shape[1], X.shape[1]))
-        H[:, : self.n, : self.n] = 2.0 * P
-        return H
-
-    def to_dict(self):
-        return {"kind": "quadratic", "n": self.n,
-                "nodes": [{"phi": list(k), "P": P.tolist(), "c": float(c)} for k, (P, c) in self._nodes.items()]}
-
-    @classmethod
-    def from_dict(cls, d: dict, solve_node=None) -> "QuadraticValue":
-        """Rebuild from :meth:`to_dict`; φ off the saved nodes need ``solve_node``."""
-        nodes = {tuple(e["phi"]): (np.array(e["P"], float), float(e["c"])) for e in d["nodes"]}
-
-        def missing(phi):
-            if solve_node is None:
-                raise ValueError(f"φ = {list(phi)} is not among the saved Riccati nodes")
-            return solve_node(phi)
-
-        return cls(int(d["n"]), missing, nodes)
-
-
 @dataclass(frozen=True)
 class _NodeSolution:
     P: np.ndarray
@@ -143,8 +97,9 @@ class _NodeSolution:
 SIMULTANEOUS_WARN_ABOVE = 20
 
 
+@final
 @dataclass(frozen=True)
-class RiccatiSolver(HJBSolver):
+class RiccatiSolver(AlgebraicSolver):
     """Exact LQR inner solver (discounted algebraic Riccati equation).
 
     Parameters
@@ -187,7 +142,7 @@ class RiccatiSolver(HJBSolver):
         Ag = d.A - 0.5 * gamma * np.eye(n)
         R = problem.control_weight
         try:
-            P = sla.solve_continuous_are(Ag, d.B, d.Q, R)
+            P = discounted_care(d, R, gamma)
         except (np.linalg.LinAlgError, ValueError) as e:
             raise _NodeFailure(
                 f"the Riccati equation has no stabilising solution at rho = {np.round(rho, 8).tolist()} "
@@ -218,7 +173,7 @@ class RiccatiSolver(HJBSolver):
                     f"{d.q0 + tr_sig:.3e}; V is not quadratic on this domain"
                 )
             xb = np.concatenate([problem.domain.boundary_point(), phi])
-            c = float(problem.evaluate("terminal_cost", xb[None], rho)[0]) - xb[: n] @ P @ xb[: n]
+            c = float(problem.M(xb[None], rho)[0]) - xb[: n] @ P @ xb[: n]
             W = S - np.outer(xb[: n], xb[: n])
         integral = float(np.sum(P * S) + c)
 
@@ -227,7 +182,7 @@ class RiccatiSolver(HJBSolver):
             rng = np.random.default_rng(7)
             Xb = problem.domain.sample_boundary(rng, 32)
             Xa = np.hstack([Xb, np.tile(phi, (len(Xb), 1))])
-            M = problem.evaluate("terminal_cost", Xa, rho)
+            M = problem.M(Xa, rho)
             Vq = np.einsum("ni,ij,nj->n", Xb, P, Xb) + c
             mismatch = float(np.max(np.abs(M - Vq)) / max(1.0, np.max(np.abs(M))))
 
@@ -248,7 +203,7 @@ class RiccatiSolver(HJBSolver):
             if gamma > 0:
                 grad[i] += (np.sum(d.dSigma[..., i] * P) + d.dq0[i]) / gamma
         if xb is not None:
-            grad += problem.evaluate("terminal_cost_drho", xb[None], rho)[0]
+            grad += problem.dM_drho(xb[None], rho)[0]
         return grad
 
     def _phi_rule(self, problem: Problem):
@@ -268,7 +223,7 @@ class RiccatiSolver(HJBSolver):
             sols = [self._solve_node(problem, rho, phi) for phi in nodes]
         except _NodeFailure as e:
             return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
-                               False, "failed", str(e), False, self.name)
+                               False, Status.FAILED, str(e), False, self.name)
         integral = float(sum(w * s.integral for w, s in zip(weights, sols)))
         grad = sum(w * s.grad for w, s in zip(weights, sols))
         mismatch = max(s.boundary_mismatch for s in sols)
@@ -283,7 +238,7 @@ class RiccatiSolver(HJBSolver):
             exact = False
 
         key = lambda phi: tuple(np.asarray(phi).tolist())  # noqa: E731
-        V = QuadraticValue(problem.n, functools.partial(self._P_c, problem, rho),
+        V = QuadraticValue(problem.n, functools.partial(self.P_and_c, problem, rho),
                            {key(phi): (s.P, s.c) for phi, s in zip(nodes, sols)})
         Xr = residual_samples(problem)
         residual = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
@@ -297,9 +252,10 @@ class RiccatiSolver(HJBSolver):
         if not problem.uncertain:
             info.update(P=sols[0].P.tolist(), c=sols[0].c, K=sols[0].K.tolist())
         return HJBSolution(problem, rho, integral, np.asarray(grad, float), V, residual, True,
-                           "exact" if exact else "approximation", message, exact, self.name, nit=1, info=info)
+                           Status.EXACT if exact else Status.APPROXIMATION, message, exact, self.name, nit=1, info=info)
 
-    def _P_c(self, problem, rho, phi):
+    def P_and_c(self, problem, rho, phi):
+        """(P, c) of the closed form V = xᵀPx + c at one node φ."""
         s = self._solve_node(problem, rho, np.asarray(phi), with_gradient=False)
         return s.P, s.c
 

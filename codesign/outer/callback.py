@@ -40,6 +40,7 @@ from ..hjb.base import HJBSolution, HJBSolver
 from ..interrupts import interrupts_handled_by
 from ..io import read_json, write_json_atomic
 from ..problem import Problem
+from ..vocabulary import HistoryRecord, Status
 
 __all__ = ["InnerSolveCallback"]
 
@@ -73,14 +74,17 @@ class InnerSolveCallback(ca.Callback):
     cache_size
         Number of recent solutions kept.
     journal
-        A folder for the journal of inner solves (None: no journal).
+        A folder for the journal of inner solves (None: no journal); the solver then
+        journals its solutions (:class:`~codesign.hjb.base.JournalledSolver`, as
+        :func:`~codesign.outer.nested.solve_nested` checks).
     resume
         Replay the journal found in ``journal``.
 
     Attributes
     ----------
     history
-        One dict per inner solve: rho, J, integral_V, residual, success, wall_time_s.
+        One :class:`~codesign.vocabulary.HistoryRecord` per inner solve: rho, J, integral_V,
+        residual, success, wall_time_s.
     nsolves
         Number of inner solves performed.
     """
@@ -137,7 +141,7 @@ class InnerSolveCallback(ca.Callback):
             self.problem, np.array([float.fromhex(v) for v in rec["rho_hex"]]),
             float.fromhex(rec["integral_V_hex"]) if rec["success"] else nan,
             np.array([float.fromhex(v) for v in rec["grad_hex"]]) if rec["success"] else np.full(self.problem.l, nan),
-            vf, rec["residual"] if rec["residual"] is not None else nan, rec["success"], rec["status"],
+            vf, rec["residual"] if rec["residual"] is not None else nan, rec["success"], Status(rec["status"]),
             rec["message"], False, self.solver.name, nit=rec.get("nit", 0), info=rec.get("info", {}))
 
     def _journal(self, rho, sol: HJBSolution, ok: bool) -> None:
@@ -155,7 +159,7 @@ class InnerSolveCallback(ca.Callback):
             "integral_V_hex": float(sol.integral_V).hex() if ok else None,
             "grad_hex": [float(v).hex() for v in sol.grad_integral_V] if ok else None,
             "residual": float(sol.residual), "status": sol.status, "message": sol.message, "nit": sol.nit,
-            "info": sol.info, "model": model, "wall_time_s": self.history[-1]["wall_time_s"],
+            "info": sol.info, "model": model, "wall_time_s": self.history[-1].wall_time_s,
         })
         self._write_journal()
 
@@ -182,14 +186,9 @@ class InnerSolveCallback(ca.Callback):
             self._warm = sol
         else:
             self.last_error = sol.message
-        self.history.append({
-            "rho": rho.tolist(),
-            "J": float(sol.J) if ok else float("nan"),
-            "integral_V": float(sol.integral_V),
-            "residual": float(sol.residual),
-            "success": bool(ok),
-            "wall_time_s": wall,
-        })
+        self.history.append(HistoryRecord(rho=rho.tolist(), J=float(sol.J) if ok else float("nan"),
+                                          integral_V=float(sol.integral_V), residual=float(sol.residual),
+                                          success=bool(ok), wall_time_s=wall))
         if self.journal is not None and rec is None:
             self._journal(rho, sol, ok)
         self._cache[key] = sol

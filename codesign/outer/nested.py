@@ -15,8 +15,9 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..hjb.base import HJBSolver
+from ..hjb.base import HJBSolver, JournalledSolver
 from ..problem import Problem
+from ..vocabulary import Status
 from .callback import InnerSolveCallback
 from .result import CoDesignResult, ipopt_settings, ipopt_status
 
@@ -44,8 +45,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     verbose
         Print IPOPT's iteration log.
     checkpoint
-        A folder for the journal of inner solves (solvers with ``checkpointed_nested``,
-        the PINN): see :class:`~codesign.outer.callback.InnerSolveCallback`.
+        A folder for the journal of inner solves (a
+        :class:`~codesign.hjb.base.JournalledSolver`, the PINN): see :class:`~codesign.outer.callback.InnerSolveCallback`.
     resume
         Replay the journal in ``checkpoint`` and continue: the run ends where the
         uninterrupted one would have.
@@ -53,10 +54,10 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     solver.check_applicable(problem)
     t0 = time.perf_counter()
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
-    journal = checkpoint if getattr(solver, "checkpointed_nested", False) else None
+    journal = checkpoint if isinstance(solver, JournalledSolver) else None
     cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
     rho = ca.MX.sym("rho", problem.l)
-    Jp = problem.symbolic.functions["design_cost"](rho)
+    Jp = problem.symbolic.design_cost_function(rho)
     objective = problem.w_p * Jp + problem.w_c * cb(rho)
     opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                           solver.nested_ipopt_options(), ipopt_options)
@@ -70,7 +71,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     rho_star = np.asarray(sol["x"]).ravel()
     inner = cb.solution_at(rho_star)
     if not inner.success:
-        success, status = False, "inner_failed"
+        success, status = False, Status.INNER_FAILED
         message = f"{message}; the inner solve at the final design failed: {inner.message}"
     elif cb.last_error and not success:
         message = f"{message}; last inner failure: {cb.last_error}"
@@ -95,7 +96,7 @@ def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
     return CoDesignResult(
         rho=rho, fun=last.J if last is not None else nan, integral_V=last.integral_V if last is not None else nan,
         design_cost=problem.evaluate_design_cost(rho),
-        jac=last.grad_J if last is not None else np.full(problem.l, nan), success=False, status="interrupted",
+        jac=last.grad_J if last is not None else np.full(problem.l, nan), success=False, status=Status.INTERRUPTED,
         message=f"interrupted after {cb.nsolves} inner solves ({int(stats.get('iter_count', 0))} IPOPT "
                 f"iterations); the design is the last one solved{more}",
         nit=int(stats.get("iter_count", 0)), nfev=cb.nsolves, strategy="nested", solver=solver.name,

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..hjb.base import HJBSolution, HJBSolver
 from ..problem import Problem
+from ..vocabulary import HistoryRecord, Status
 
 __all__ = ["CoDesignResult", "evaluate_design", "ipopt_status", "ipopt_settings"]
 
@@ -37,7 +38,7 @@ class CoDesignResult:
     strategy, solver
         ``nested`` or ``simultaneous``; the solver's registry name.
     history
-        Per-iteration records (rho, J, ...), JSON-serialisable.
+        :class:`~codesign.vocabulary.HistoryRecord` per epoch, inner solve or NLP iteration.
     wall_time
         Seconds.
     solution
@@ -50,7 +51,7 @@ class CoDesignResult:
     design_cost: float
     jac: np.ndarray
     success: bool
-    status: str
+    status: Status
     message: str
     nit: int
     nfev: int
@@ -95,14 +96,15 @@ def ipopt_settings(tol: float, max_iter: int, verbose: bool, *overrides: Optiona
     return opts
 
 
-def ipopt_status(stats: dict) -> tuple[bool, str, str]:
+def ipopt_status(stats: dict) -> tuple[bool, Status, str]:
     """(success, status, message) from IPOPT's stats."""
     rs = stats.get("return_status", "unknown")
-    if rs == "Solve_Succeeded":
-        return True, "success", "IPOPT: optimal solution found"
-    if rs == "Solved_To_Acceptable_Level":
-        return True, "acceptable", "IPOPT: solved to acceptable level (the objective's noise floor was reached)"
-    return False, rs.lower(), f"IPOPT stopped with status {rs}"
+    status = Status.from_ipopt(rs)
+    if status == Status.SUCCESS:
+        return True, status, "IPOPT: optimal solution found"
+    if status == Status.ACCEPTABLE:
+        return True, status, "IPOPT: solved to acceptable level (the objective's noise floor was reached)"
+    return False, status, f"IPOPT stopped with status {rs}"
 
 
 def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
@@ -117,6 +119,6 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
         rho=rho, fun=J, integral_V=float(sol.integral_V), design_cost=problem.evaluate_design_cost(rho),
         jac=jac, success=ok, status=sol.status, message=sol.message, nit=0, nfev=1,
         strategy="evaluate", solver=solver.name,
-        history=({"rho": rho.tolist(), "J": J, "integral_V": float(sol.integral_V), "residual": sol.residual},),
+        history=(HistoryRecord(rho=rho.tolist(), J=J, integral_V=float(sol.integral_V), residual=sol.residual),),
         wall_time=time.perf_counter() - t0, solution=sol,
     )

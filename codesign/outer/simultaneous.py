@@ -8,8 +8,9 @@ with exact Hessians from CasADi (paper §II-A; Herber & Allison 2019). The start
 is the solver's solution at ρ0, which selects the branch (for example the stabilising
 Riccati solution), and the solver's ``finish`` checks the branch at the end.
 
-Solvers whose simultaneous strategy is not an NLP (the PINN's Algorithm 1) provide
-``solve_simultaneous`` themselves and are dispatched to it.
+Solvers whose simultaneous strategy is not an NLP (the PINN's Algorithm 1) are
+:class:`~codesign.hjb.base.JointTrainingSolver`: their training run's outcome becomes the
+same :class:`~codesign.outer.result.CoDesignResult` here.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ import casadi as ca
 import numpy as np
 
 from ..errors import SolverNotApplicableError
-from ..hjb.base import HJBSolver
+from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTrainingSolver
 from ..problem import Problem
+from ..vocabulary import HistoryRecord, Status
 from .result import CoDesignResult, ipopt_settings, ipopt_status
 
 __all__ = ["solve_simultaneous"]
@@ -30,22 +32,25 @@ __all__ = ["solve_simultaneous"]
 
 def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                        max_iter: int = 500, ipopt_options: Optional[dict] = None,
-                       verbose: bool = False, **solver_kwargs) -> CoDesignResult:
-    """Solve the co-design problem with ρ and the inner unknowns as joint NLP variables.
+                       verbose: bool = False, checkpoint=None, resume: bool = False) -> CoDesignResult:
+    """Solve the co-design problem with ρ and the inner unknowns together.
 
-    Parameters are those of :func:`~codesign.outer.nested.solve_nested`; extra keywords
-    go to a solver's own ``solve_simultaneous`` (the PINN's Algorithm 1).
+    Parameters are those of :func:`~codesign.outer.nested.solve_nested`. An
+    :class:`~codesign.hjb.base.AlgebraicSolver` is solved as one IPOPT NLP (``tol``,
+    ``max_iter``, ``ipopt_options``, ``verbose``); a
+    :class:`~codesign.hjb.base.JointTrainingSolver` runs Algorithm 1, with ``checkpoint``
+    a file for its training state and ``resume`` to continue from it.
     """
     solver.check_applicable(problem)
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
-    own = getattr(solver, "solve_simultaneous", None)
-    if own is not None:
-        return own(problem, rho0, **solver_kwargs)
+    if isinstance(solver, JointTrainingSolver):
+        return _from_training(problem, solver, solver.train_jointly(problem, rho0, checkpoint=checkpoint,
+                                                                    resume=resume))
+    if not isinstance(solver, AlgebraicSolver):
+        raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
     t0 = time.perf_counter()
     form = solver.simultaneous_formulation(problem, rho0)
-    if form is None:
-        raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
-    Jp = problem.symbolic.functions["design_cost"](form.rho) if isinstance(form.rho, ca.MX) else problem.symbolic.Jp
+    Jp = problem.symbolic.design_cost_function(form.rho) if isinstance(form.rho, ca.MX) else problem.symbolic.Jp
     w = ca.vertcat(form.rho, form.z)
     nz = form.z.shape[0]
     lbx = np.concatenate([problem.rho_lower, form.z_lower if form.z_lower is not None else -np.inf * np.ones(nz)])
@@ -57,7 +62,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         g = ca.vertcat(g, form.inequalities)
         ni = form.inequalities.shape[0]
         lbg, ubg = np.concatenate([lbg, np.zeros(ni)]), np.concatenate([ubg, np.full(ni, np.inf)])
-    iterations: list[dict] = []
+    iterations: list[HistoryRecord] = []
     opts = ipopt_settings(tol, max_iter, verbose, form.ipopt_options, ipopt_options)
     objective = problem.w_p * Jp + problem.w_c * form.integral_V
     nlp = ca.nlpsol("simultaneous", "ipopt", {"x": w, "f": objective, "g": g}, opts)
@@ -72,8 +77,8 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         message = f"{message}; {inner.message}"
     its = stats.get("iterations", {})
     for k in range(len(its.get("obj", []))):
-        iterations.append({"iter": k, "J": float(its["obj"][k]), "inf_pr": float(its["inf_pr"][k]),
-                           "inf_du": float(its["inf_du"][k])})
+        iterations.append(HistoryRecord(iter=k, J=float(its["obj"][k]), inf_pr=float(its["inf_pr"][k]),
+                                        inf_du=float(its["inf_du"][k])))
     return CoDesignResult(
         rho=rho_star, fun=float(inner.J) if inner.success else float(sol["f"]),
         integral_V=float(inner.integral_V), design_cost=problem.evaluate_design_cost(rho_star),
@@ -83,3 +88,16 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
         extra={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
     )
+
+
+def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcome) -> CoDesignResult:
+    """The co-design result of a joint training run (Algorithm 1)."""
+    sol = out.solution
+    ok = sol is not None and sol.success
+    nan = float("nan")
+    return CoDesignResult(
+        rho=out.rho, fun=sol.J if ok else nan, integral_V=sol.integral_V if sol is not None else nan,
+        design_cost=problem.evaluate_design_cost(out.rho), jac=sol.grad_J if ok else np.full(problem.l, nan),
+        success=out.status == Status.SUCCESS, status=out.status, message=out.message, nit=out.epochs,
+        nfev=out.epochs, strategy="simultaneous", solver=solver.name, history=out.history, wall_time=out.wall_time,
+        solution=sol, extra=dict(out.extra))

@@ -25,12 +25,13 @@ import os
 import platform
 import shutil
 import subprocess
-import tempfile
 import threading
 from pathlib import Path
 from typing import Optional
 
 import torch
+
+from ...io import atomic_file
 
 __all__ = ["library", "build_error", "applies", "trunk"]
 
@@ -95,17 +96,10 @@ def _load() -> ctypes.CDLL:
     cache = _cache_dir()
     path = cache / f"forward_laplacian-{key}.so"
     if not path.exists():
-        cache.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
-        os.close(fd)
-        try:
-            proc = subprocess.run(_command(cxx, _SOURCE, Path(tmp)), capture_output=True, text=True, timeout=300)
+        with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file
+            proc = subprocess.run(_command(cxx, _SOURCE, tmp), capture_output=True, text=True, timeout=300)
             if proc.returncode != 0:
                 raise RuntimeError(f"{cxx} failed: {proc.stderr.strip()[-400:]}")
-            os.replace(tmp, path)  # atomic: a concurrent build writes its own temporary file
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         _prune(cache, keep=4)
     lib = ctypes.CDLL(str(path))
     i, p = ctypes.c_int, ctypes.c_void_p

@@ -147,7 +147,7 @@ class ValueNetwork(nn.Module):
         # s ⊙ A is never formed, and the next layer's ∂_j a = (s ⊙ A_j) W becomes one matmul
         # s @ M with M[p, (j, q)] = A_jp W_pq. The last hidden layer's ∂_j h is contracted
         # with the output weights directly.
-        if getattr(self, "fused", False) and shared and fused.applies(self, z0, dx, weights):
+        if self.fused and shared and fused.applies(self, z0, dx, weights):
             o, Do, Lo = fused.trunk(self, z0, dx, weights if second else None)
         else:
             hidden, last = self.layers[:-1], self.layers[-1]

@@ -1,0 +1,102 @@
+"""How the PINN's exact derivative pass runs: the fused CPU kernel, ``torch.compile``, or eager
+tensor operations, and when the Hutchinson estimator replaces the exact Laplacian.
+
+The measurements behind the thresholds are in ``benchmarks/README.md`` (one training step
+by method and dimension, ``benchmarks/laplacian.py``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Optional
+
+import numpy as np
+
+from ...errors import UsageError
+from . import fused
+
+__all__ = ["HUTCHINSON_ABOVE", "FUSED_EXACT_UP_TO", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
+           "isotropic_diffusion", "fused_kernel_applies", "use_compile"]
+
+#: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
+HUTCHINSON_ABOVE = 20
+#: ... or, where the fused kernel runs the exact pass, above this one (the fused exact
+#: step is faster than Hutchinson's 2 × 8 probes up to here).
+FUSED_EXACT_UP_TO = 100
+#: ``compile=auto`` compiles the exact derivative pass in runs of at least this many epochs
+#: (the compile, seconds, is paid back after some hundreds of steps).
+COMPILE_MIN_EPOCHS = 8000
+
+
+def compile_mode(value) -> Optional[str]:
+    """``auto``, ``on`` or ``off`` for a compile or fused option (a bool or a string); None if invalid."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    v = str(value).strip().lower()
+    return {"auto": "auto", "on": "on", "true": "on", "1": "on", "off": "off", "false": "off", "0": "off"}.get(v)
+
+
+class Compiled:
+    """``fn`` through ``torch.compile``, falling back to ``fn`` itself if compiling fails."""
+
+    def __init__(self, fn):
+        import torch
+        self.eager = fn
+        self.fn = torch.compile(fn, dynamic=False)
+        self.failed = False
+
+    def __call__(self, *args):
+        if not self.failed:
+            try:
+                return self.fn(*args)
+            except Exception as e:  # a missing compiler or an unsupported op: run uncompiled
+                warnings.warn(f"pinn: torch.compile failed ({type(e).__name__}: {str(e)[:200]}); "
+                              "training continues without it", RuntimeWarning, stacklevel=2)
+                self.failed = True
+        return self.eager(*args)
+
+
+def isotropic_diffusion(problem) -> Optional[float]:
+    """s² when σσᵀ = s² I is constant in x and ρ (then one set of directions serves ∂V and ΔV)."""
+    import casadi as ca
+
+    if not problem.is_stochastic:
+        return None
+    s = problem.symbolic
+    if ca.depends_on(s.sigma_phys, ca.vertcat(s.xa, s.rho)):
+        return None
+    S = np.asarray(ca.Function("S", [], [s.sigma_phys @ s.sigma_phys.T])()["o0"])
+    s2 = float(np.trace(S) / problem.n)
+    return s2 if np.allclose(S, s2 * np.eye(problem.n), rtol=1e-12, atol=1e-14) else None
+
+
+def fused_kernel_applies(solver, problem, iso: Optional[float], device, n_layers: int) -> bool:
+    """Whether an exact pass would run through the fused CPU kernel (the ``fused`` option).
+
+    It applies on the CPU to shared directions (an isotropic σ) and networks of at least two
+    hidden layers; ``compile=on`` asks for the compiled tensor pass instead. Where it would
+    apply but cannot be built, ``fused=on`` raises and ``auto`` warns (once per process, by
+    Python's warning filter) and uses the tensor pass.
+    """
+    mode = compile_mode(solver.fused)
+    applies = (problem.is_stochastic and solver.laplacian != "hutchinson" and iso is not None
+               and device.type == "cpu" and n_layers >= 3)
+    if mode == "off" or not applies or (mode == "auto" and compile_mode(solver.compile) == "on"):
+        return False
+    if fused.library() is None:
+        if mode == "on":
+            raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
+                             "install a C++ compiler (g++) or use fused=auto")
+        warnings.warn(f"pinn: the fused Laplacian kernel could not be built ({fused.build_error}); "
+                      "using the tensor implementation", RuntimeWarning, stacklevel=3)
+        return False
+    return True
+
+
+def use_compile(solver, problem, hutchinson: bool, fused_pass: bool, device, epochs: int) -> bool:
+    """Whether the exact derivative pass is compiled (``compile``, for a run of ``epochs``)."""
+    mode = compile_mode(solver.compile)
+    exact_pass = problem.is_stochastic and not hutchinson
+    if mode != "auto":
+        return mode == "on" and exact_pass
+    return exact_pass and not fused_pass and device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS

@@ -1,0 +1,126 @@
+"""The epoch loop of a PINN training run: θ steps, ρ steps (Algorithm 1), policy refreshes,
+history records, checkpoints, the progress bar and interrupts.
+
+Ctrl-C or SIGTERM stops a run after the current epoch (a second one stops at once), so the
+state stays consistent: it is checkpointed and the trainer is marked ``interrupted``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+
+from ...interrupts import interrupts_handled_by
+from ...progress import ProgressBar
+from .checkpoint import save_checkpoint
+
+__all__ = ["Diverged", "train", "torch_threads"]
+
+#: Nested strategy: ``nested_tol`` is tested on an exponential mean of L_HJB (weight 0.04
+#: per epoch, about 25 epochs of memory) from this many epochs on.
+NESTED_TOL_MIN_EPOCHS = 100
+
+
+class Diverged(Exception):
+    """Training produced a non-finite loss."""
+
+    def __init__(self, epoch, lh, lb):
+        super().__init__(f"training diverged at epoch {epoch}: L_HJB = {lh}, L_bdry = {lb}")
+        self.epoch = epoch
+
+
+@contextlib.contextmanager
+def torch_threads(count: int):
+    """torch's intra-op thread count set to ``count`` for the block and restored after (0: leave it)."""
+    import torch
+
+    before = torch.get_num_threads()
+    if count:
+        torch.set_num_threads(int(count))
+    try:
+        yield
+    finally:
+        if count:
+            torch.set_num_threads(before)
+
+
+def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:
+    """Train epochs ``start, …, epochs − 1`` (with ρ steps when ``update_rho``); raises :class:`Diverged`."""
+    s = tr.s
+    tr.t_run = time.perf_counter()
+    show = s.progress == "on" or (s.progress == "auto" and (s.verbose or sys.stderr.isatty()))
+    tr.bar = ProgressBar(epochs, start=start, enabled=show)
+    tr.interrupted = False
+    tr.stop_requested = False
+    done_saved = False
+    try:
+        with _deferred_interrupts(tr):
+            done_saved = _epochs(tr, epochs, update_rho, start)
+    except KeyboardInterrupt:  # a second signal, or one outside the main thread
+        tr.interrupted = True
+    finally:
+        tr.bar.close()
+    if tr.checkpoint is not None and (tr.interrupted or tr.epoch + 1 == epochs) and not done_saved:
+        save_checkpoint(tr, tr.checkpoint, tr.epoch + 1)
+
+
+@contextlib.contextmanager
+def _deferred_interrupts(tr):
+    def request_stop(signum, frame):
+        if tr.stop_requested:
+            raise KeyboardInterrupt
+        tr.stop_requested = True
+
+    with interrupts_handled_by(request_stop):
+        yield
+
+
+def _epochs(tr, epochs, update_rho, start) -> bool:
+    """The loop itself; returns whether the last epoch's checkpoint is already written."""
+    s = tr.s
+    done_saved = False
+    for k in range(start, epochs):
+        tr.epoch = k
+        if k > 0 and k % s.policy_update_every == 0 and tr.formulation == "policy_iteration":
+            # refresh the frozen policy (policy iteration)
+            tr.target.load_state_dict(tr.net.state_dict())
+            tr.policy_round += 1
+            if tr.policy_round == 1 and update_rho:
+                tr.lqr = None
+        lh, lb = tr.theta_step(epochs)
+        if not (math.isfinite(lh) and math.isfinite(lb)):
+            raise Diverged(k, lh, lb)
+        if not update_rho and s.nested_tol > 0:
+            tr.ema = lh if k == start else 0.96 * tr.ema + 0.04 * lh
+            if k - start >= NESTED_TOL_MIN_EPOCHS and tr.ema <= s.nested_tol:
+                _record(tr, k, lh, lb, stopped="nested_tol")
+                tr.last = {"L_HJB": lh, "L_bdry": lb}
+                return done_saved
+        if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
+            tr.Lr = tr.rho_step(epochs)
+        if k % s.history_stride == 0 or k == epochs - 1:
+            _record(tr, k, lh, lb)
+        tr.last = {"L_HJB": lh, "L_bdry": lb}
+        if tr.bar.enabled:
+            rho = tr.rho.detach().cpu().numpy().tolist()
+            tr.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")
+        if tr.checkpoint is not None and (k + 1) % s.checkpoint_every == 0:
+            save_checkpoint(tr, tr.checkpoint, k + 1)
+            done_saved = k + 1 == epochs
+        if tr.stop_requested:
+            tr.interrupted = True
+            return done_saved
+    return done_saved
+
+
+def _record(tr, k, lh, lb, **extra) -> None:
+    """One history record: epoch, ρ, the losses and the wall time (a plain dict, checkpointable)."""
+    s = tr.s
+    tr.history.append({"epoch": k, "rho": tr.rho.detach().cpu().numpy().tolist(), "L_HJB": lh, "L_bdry": lb,
+                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": tr.Lr, "wall_time_s": tr.elapsed(), **extra})
+
+
+def _short(values) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"

@@ -1,0 +1,144 @@
+"""The PINN's HJB residual on a batch: the two formulations, as functions of a trainer's batch.
+
+* policy iteration (``u`` given): the generalised HJB of a fixed policy,
+  F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂ (Beard's successive approximation);
+* the HJB itself (``u`` None), with the minimising control substituted (paper eq. (14)),
+  F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂.
+
+The diffusion term comes from the exact forward pass (along the coordinate axes for an
+isotropic σ, else along the axes and σ's columns) or from Hutchinson probes σv in two
+independent groups, whose two residual estimates multiply to an unbiased F².
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Optional
+
+__all__ = ["Batch", "batch_residual", "residual_from", "terminal_derivatives"]
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Interior samples and everything about them that θ does not change, reused for
+    ``resample_every`` epochs.
+
+    X (N, n_aug), ρ_i (N, l), f (N, n), g (N, n, m), L̂ (N,); σ (N, n_aug, w) where it is
+    not isotropic; M with its derivatives (the bubble head); u (N, m) the frozen policy's
+    control (policy iteration). ``epoch`` and ``policy_round`` say when it was drawn.
+    """
+
+    epoch: int
+    policy_round: int
+    X: Any
+    rho: Any
+    f: Any
+    g: Any
+    L: Any
+    sigma: Any = None
+    u: Any = None
+    M: Optional[tuple] = None
+
+    def __getitem__(self, name: str):
+        return getattr(self, name)
+
+    def state(self) -> dict:
+        """Plain values for a checkpoint."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["M"] = None if self.M is None else list(self.M)
+        return d
+
+    @classmethod
+    def from_state(cls, d: dict) -> "Batch":
+        d = dict(d)
+        d["M"] = None if d["M"] is None else tuple(d["M"])
+        return cls(**d)
+
+
+def terminal_derivatives(tr, X, rho_i, sigma):
+    """M, its derivatives along the residual's directions and its weighted second derivatives
+    (the bubble head's V̂ = M + C), detached: they do not depend on θ."""
+    torch, pb = tr.torch, tr.pb
+    n = pb.n
+    if not tr.M_depends_on_x:
+        M = tr.tp.terminal_cost(X, rho_i)
+        return M, X.new_zeros(X.shape[0], n), X.new_zeros(X.shape[0])
+    with torch.enable_grad():
+        Xg = X.detach().requires_grad_(True)
+        M = tr.tp.terminal_cost(Xg, rho_i)
+        gM = torch.autograd.grad(M.sum(), Xg, create_graph=True)[0]
+        H = torch.stack([torch.autograd.grad(gM[:, i].sum(), Xg, retain_graph=True)[0] for i in range(n)], 1)
+    H = H[:, :n, :n].detach()
+    if not pb.is_stochastic:
+        lap = X.new_zeros(X.shape[0])
+    elif tr.iso is not None:
+        lap = tr.iso * torch.einsum("nii->n", H)
+    else:
+        s = sigma[:, :n]
+        lap = torch.einsum("niw,nij,njw->n", s, H, s)
+    return M.detach(), gM[:, :n].detach(), lap
+
+
+def batch_residual(tr, b: Batch):
+    """F at the batch; with the Hutchinson Laplacian, two independent estimates (F1, F2)."""
+    torch, pb = tr.torch, tr.pb
+    n = pb.n
+    X, rho_i = b.X, b.rho
+    if tr.hutchinson:
+        Xg = X.detach().requires_grad_(True)
+        V = tr.net(rho_i, Xg)
+        D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
+        laps = []
+        for _ in range(2):
+            dirs, w = _probes(tr, X, b.sigma)
+            laps.append(tr._derivatives(rho_i, X, dirs, w)[2])
+        return tuple(residual_from(tr, b, V, D, lap) for lap in laps)
+    if not pb.is_stochastic:
+        # first derivatives only: double backward is cheaper here than the forward pass
+        Xg = X.detach().requires_grad_(True)
+        V = tr.net(rho_i, Xg)
+        D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
+        lap = 0.0
+    elif tr.iso is not None:
+        V, D, lap = tr._derivatives(rho_i, X, tr.eye, float(tr.iso))
+    else:
+        sig = b.sigma  # (N, n_aug, w)
+        dirs = torch.cat([tr.eye.expand(X.shape[0], -1, -1), sig.transpose(1, 2)], dim=1)
+        w = torch.cat([X.new_zeros(n), X.new_ones(sig.shape[2])])
+        V, D, lap = tr._derivatives(rho_i, X, dirs, w)
+    return residual_from(tr, b, V, D, lap)
+
+
+def _probes(tr, X, sigma):
+    """Rademacher probes d = σv (N, k, n_aug) with weights 1/k: E[Σ w dᵀHd] = tr(σσᵀH)."""
+    torch = tr.torch
+    k, N = int(tr.s.probes), X.shape[0]
+    if sigma is None:  # isotropic σσᵀ = s² I on the physical coordinates
+        v = torch.randint(0, 2, (N, k, tr.pb.n), generator=tr.torch_gen, device="cpu").to(X) * 2 - 1
+        d = X.new_zeros(N, k, X.shape[1])
+        d[:, :, : tr.pb.n] = v * math.sqrt(tr.iso)
+    else:
+        v = torch.randint(0, 2, (N, k, sigma.shape[2]), generator=tr.torch_gen, device="cpu").to(X) * 2 - 1
+        d = torch.einsum("niw,nkw->nki", sigma, v)
+    return d, X.new_full((k,), 1.0 / k)
+
+
+def residual_from(tr, b: Batch, V, D, lap):
+    """F from V̂, its gradient D and its Laplacian term at the batch (either formulation)."""
+    torch, pb = tr.torch, tr.pb
+    n = pb.n
+    dV = D[:, :n]
+    if b.M is not None:
+        M, dM, lapM = b.M
+        V, dV, lap = V + M, dV + dM, lap + lapM
+    f, g, L, u = b.f, b.g, b.L, b.u
+    if u is not None:
+        F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + torch.einsum("nm,mk,nk->n", u, tr.R, u)
+    else:
+        gTdV = torch.einsum("nim,ni->nm", g, dV)
+        F = (f * dV).sum(1) - 0.25 * torch.einsum("nm,mk,nk->n", gTdV, tr.R_inv, gTdV) + L
+    F = F + 0.5 * lap
+    if pb.discount:
+        F = F - pb.discount * V
+    return F

@@ -1,0 +1,339 @@
+"""The PINN inner solver: its options, the nested inner solve and Algorithm 1."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, final
+
+import numpy as np
+
+from ...errors import SolverNotApplicableError, UsageError
+from ...problem import Problem
+from ...vocabulary import HistoryRecord, Status
+from ..base import (HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, exact_value_errors,
+                    hjb_residual, residual_samples)
+from .acceleration import Compiled, compile_mode
+from .checkpoint import fingerprint, load_checkpoint
+from .loop import Diverged, torch_threads, train
+from .value import PINNValue
+
+__all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
+
+#: A warm-started inner solve whose RMS HJB residual ends above this multiple of its warm
+#: start's is solved again from a fresh network.
+WARM_RESIDUAL_FACTOR = 3.0
+
+_CHOICES = {"formulation": ("auto", "residual", "policy_iteration"),
+            "output": ("auto", "softplus", "linear", "quadratic", "ball_bubble"),
+            "noise": ("gaussian", "uniform", "none"), "laplacian": ("auto", "exact", "hutchinson"),
+            "progress": ("auto", "on", "off"), "dtype": ("float32", "float64")}
+_AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary",
+                 "n_rho", "resample_every", "rho_update_every", "history_stride", "checkpoint_every")
+
+
+@final
+@dataclass(frozen=True)
+class PINNSolver(JournalledSolver, JointTrainingSolver):
+    """Physics-informed network V̂(ρ, x; θ) for the HJB equation, parametric in ρ.
+
+    Every default is chosen to reach the accuracy of the README's tables without tuning;
+    ``benchmarks/README.md`` gives the measurement behind each one.
+
+    Parameters
+    ----------
+    hidden
+        Hidden-layer widths, tanh (default three of 64, as in the paper).
+    output
+        ``auto`` (default: ``quadratic`` for regulators, ``ball_bubble`` for exit-time
+        problems on a ball, ``softplus`` otherwise), ``softplus`` (the paper's), ``linear``,
+        ``quadratic`` (V̂ = s‖A_θ ξ‖², V(0) = 0 exactly) or ``ball_bubble`` (V̂ = M + (1 − ‖ξ‖²)·o,
+        V = M on the sphere exactly). See :class:`~codesign.hjb.pinn.network.ValueNetwork`.
+    formulation
+        ``auto`` (default: ``residual`` for stochastic exit-time problems,
+        ``policy_iteration`` otherwise), ``policy_iteration`` (the generalised HJB of a frozen
+        policy, refreshed every ``policy_update_every`` epochs and started from the LQR of the
+        linearisation: excludes the regulator HJB's spurious solutions) or ``residual`` (the
+        paper's eq. (14)). See :mod:`~codesign.hjb.pinn.residual`.
+    epochs
+        Epochs of Algorithm 1 (default 10000).
+    nested_epochs, nested_warm_epochs
+        Epochs of a nested inner solve from a fresh network (4000) and from the previous
+        design's network (1000). A warm solve whose RMS residual ends above
+        ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh.
+    nested_tol
+        An inner solve also stops once the running mean of L_HJB falls below this (default 0: off).
+    policy_update_every, policy_warmup
+        Epochs between refreshes of the frozen policy (1000); with ``formulation=residual``,
+        epochs of policy evaluation of the LQR control before the residual takes over (0).
+    origin_weight
+        Regulators: the residual is divided by ‖ξ‖² + origin_weight (0.05; 0 turns it off).
+    lr, lr_final
+        θ's Adam rate, cosine-decayed (3e-3 → 1e-4).
+    n_interior, n_boundary, resample_every
+        Samples per epoch inside 𝕏 (1000) and on the boundary (100); epochs an interior
+        batch is reused (4).
+    mu_h, mu_b
+        Loss weights (1, 1).
+    grad_clip
+        θ's gradient norm is clipped to this multiple of its running mean (5; 0: off).
+    rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
+        ρ's Adam rate, cosine-decayed (5e-3 → 5e-5), relative to |ρ_i| by default (floored
+        at 1% of the half-width of its bounds); its second-moment decay (0.99).
+    rho_update_every, rho_warmup, rho_max_step
+        N_up, epochs between ρ steps (1); θ epochs before the first ρ step (1000); each ρ
+        step is clipped to rho_max_step · N_up exploration widths (0.002; 0: off).
+    n_rho
+        N_r, samples of ω in the ρ loss (256).
+    noise, noise_scale, noise_relative
+        Exploration noise ρ_i = ρ + ε_i: ``gaussian`` (default), ``uniform`` or ``none``, of
+        width noise_scale (0.15), relative to |ρ| by default; the network learns ∂V̂/∂ρ from it.
+    laplacian, probes
+        The diffusion term: ``exact`` (a forward pass of first and second derivatives),
+        ``hutchinson`` (two groups of ``probes`` = 8 Rademacher probes) or ``auto`` (default:
+        exact up to n = 20, up to n = 100 where the fused kernel runs it).
+    dtype, device
+        ``float32`` (default) or ``float64``; ``cpu`` (default) or ``cuda[:N]``.
+    seed
+        Seeds the initialisation and every sample (0).
+    threads
+        torch threads for the solve, restored after it (0: leave torch's setting).
+    compile, fused
+        ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
+        ``torch.compile`` (auto: in CPU runs of at least 8000 epochs where the fused kernel
+        does not run), and run the exact pass through the fused CPU kernel
+        (:mod:`~codesign.hjb.pinn.fused`; auto: where it applies and builds). See
+        :mod:`~codesign.hjb.pinn.acceleration`.
+    history_stride, checkpoint_every
+        Epochs between history records (100) and between checkpoints of Algorithm 1 (500).
+    progress, verbose
+        ``auto`` (a progress bar when stderr is a terminal), ``on`` or ``off``; ``verbose``
+        shows it on any stderr.
+    """
+
+    hidden: tuple[int, ...] = (64, 64, 64)
+    output: str = "auto"
+    formulation: str = "auto"
+    epochs: int = 10000
+    nested_epochs: int = 4000
+    nested_warm_epochs: int = 1000
+    nested_tol: float = 0.0
+    policy_update_every: int = 1000
+    policy_warmup: int = 0
+    lr: float = 3e-3
+    lr_final: float = 1e-4
+    n_interior: int = 1000
+    resample_every: int = 4
+    n_boundary: int = 100
+    origin_weight: float = 0.05
+    mu_h: float = 1.0
+    mu_b: float = 1.0
+    grad_clip: float = 5.0
+    rho_lr: float = 5e-3
+    rho_lr_final: float = 5e-5
+    rho_lr_relative: bool = True
+    rho_beta2: float = 0.99
+    rho_update_every: int = 1
+    rho_warmup: int = 1000
+    rho_max_step: float = 0.002
+    n_rho: int = 256
+    noise: str = "gaussian"
+    noise_scale: float = 0.15
+    noise_relative: bool = True
+    laplacian: str = "auto"
+    probes: int = 8
+    dtype: str = "float32"
+    device: str = "cpu"
+    seed: int = 0
+    threads: int = 0
+    compile: str = "auto"
+    fused: str = "auto"
+    history_stride: int = 100
+    checkpoint_every: int = 500
+    progress: str = "auto"
+    verbose: bool = False
+
+    name = "pinn"
+
+    def __post_init__(self):
+        """Check every option when the solver is built, before any solve."""
+        bad = SolverNotApplicableError
+        for key, allowed in _CHOICES.items():
+            if getattr(self, key) not in allowed:
+                raise bad(f"pinn: {key} must be {', '.join(allowed[:-1])} or {allowed[-1]}, got {getattr(self, key)!r}")
+        for key in ("compile", "fused"):
+            if compile_mode(getattr(self, key)) is None:
+                raise bad(f"pinn: {key} must be auto, on or off, got {getattr(self, key)!r}")
+        if int(self.probes) < 1:
+            raise bad(f"pinn: probes must be ≥ 1, got {self.probes!r}")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
+        for key in _AT_LEAST_ONE:
+            if int(getattr(self, key)) < 1:
+                raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
+        if not self.nested_tol >= 0:
+            raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
+        if not self.grad_clip >= 0:
+            raise bad(f"pinn: grad_clip must be ≥ 0 (0: no clipping), got {self.grad_clip!r}")
+        if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
+            raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
+        if not 0 <= self.rho_beta2 < 1:
+            raise bad(f"pinn: rho_beta2 must be in [0, 1) (Adam's second-moment decay), got {self.rho_beta2!r}")
+        dev = str(self.device)
+        if not (dev == "cpu" or dev.startswith("cuda")):
+            raise bad(f"pinn: device must be cpu or cuda[:N], got {dev!r}")
+
+    # ------------------------------------------------------------------ checks
+    def check_applicable(self, problem: Problem) -> None:
+        from ...domains import Ball
+
+        bad = SolverNotApplicableError
+        if self.output == "ball_bubble" and (problem.is_regulator or not isinstance(problem.domain, Ball)):
+            raise bad("pinn: the ball_bubble output is for exit-time problems on a ball")
+        if self.output == "quadratic" and not problem.is_regulator:
+            raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
+        self.torch_device()
+
+    def resolved_formulation(self, problem: Problem) -> str:
+        """The formulation ``auto`` stands for on this problem."""
+        if self.formulation != "auto":
+            return self.formulation
+        return "residual" if problem.is_stochastic and not problem.is_regulator else "policy_iteration"
+
+    def torch_device(self):
+        """The torch device, or a clear error where it is not there."""
+        import torch
+
+        dev = str(self.device)
+        if dev.startswith("cuda") and not torch.cuda.is_available():
+            raise SolverNotApplicableError(
+                f"pinn: device {dev!r} was asked for, but torch sees no CUDA device on this machine "
+                "(torch.cuda.is_available() is False); use --option device=cpu")
+        return torch.device(dev)
+
+    def nested_ipopt_options(self) -> dict:
+        """A trained network's dJ/dρ is noisy at about the 1e-2 level: stop IPOPT there."""
+        return {"tol": 1e-3, "acceptable_tol": 2e-2, "acceptable_iter": 2, "max_iter": 25}
+
+    # ------------------------------------------------------------------ the journal
+    def fingerprint(self, problem: Problem, rho0) -> dict:
+        return fingerprint(self, problem, rho0)
+
+    def save_journalled(self, solution: HJBSolution, folder) -> None:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        solution.value_function.save(folder)
+
+    def load_journalled(self, folder, problem: Problem) -> PINNValue:
+        return PINNValue.load(Path(folder) / "model.pt", problem)
+
+    # ------------------------------------------------------------------ nested: one design
+    def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
+        """Train V̂ around the fixed design ρ (``nested_epochs`` epochs) and report ∫ωV̂."""
+        self.check_applicable(problem)
+        rho = problem.check_rho(rho)
+        warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
+        t0 = time.perf_counter()
+        net = warm_start.value_function.net if warm else None
+        with torch_threads(self.threads):
+            sol = self._train_at(problem, rho, self.nested_warm_epochs if warm else self.nested_epochs, net, t0)
+            if (warm and sol.success and np.isfinite(warm_start.residual)
+                    and not sol.residual <= WARM_RESIDUAL_FACTOR * warm_start.residual):
+                # The short warm-started run did not carry the network to the new design (IPOPT's
+                # trial steps can be long); a fresh network's solve is far closer, so solve afresh.
+                first = sol
+                sol = self._train_at(problem, rho, self.nested_epochs, None, t0)
+                sol = dataclasses.replace(sol, nit=first.nit + sol.nit, info={
+                    **sol.info, "warm_start_retrained": {"epochs": first.nit, "residual": first.residual}})
+        return sol
+
+    def _train_at(self, problem, rho, epochs, net, t0) -> HJBSolution:
+        """Train at the fixed design ρ for ``epochs`` epochs, from ``net`` if given."""
+        from .trainer import Trainer
+
+        tr = Trainer(self, problem, rho, epochs=epochs)
+        if net is not None:
+            tr.load_network(net)
+        try:
+            train(tr, epochs, update_rho=False)
+            if tr.interrupted:
+                raise KeyboardInterrupt
+        except Diverged as e:
+            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
+                               False, Status.DIVERGED, str(e), False, self.name, nit=e.epoch)
+        return _solution(tr, time.perf_counter() - t0, rho=rho)
+
+    # ------------------------------------------------------------------ Algorithm 1
+    def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:
+        """Algorithm 1 of the paper: θ and ρ updated together.
+
+        ``checkpoint`` is a file for the training state, written every ``checkpoint_every``
+        epochs, on an interrupt and at the end (atomically); with ``resume`` the run
+        continues from it when it exists, and ends exactly where the uninterrupted run with
+        the same options and seed would have ended.
+        """
+        from .trainer import Trainer
+
+        self.check_applicable(problem)
+        rho0 = problem.check_rho(rho0)
+        t0 = time.perf_counter()
+        with torch_threads(self.threads):
+            tr = Trainer(self, problem, rho0, epochs=self.epochs)
+            start = 0
+            if resume:
+                if checkpoint is None:
+                    raise UsageError("resume needs a checkpoint file")
+                if Path(checkpoint).is_file():
+                    start = load_checkpoint(tr, checkpoint)
+            tr.checkpoint = None if checkpoint is None else Path(checkpoint)
+            try:
+                train(tr, self.epochs, update_rho=True, start=start)
+            except Diverged as e:
+                kept = f"; the last good checkpoint ({tr.checkpoint_epoch} epochs) is kept in {tr.checkpoint}" \
+                    if tr.checkpoint_epoch else ""
+                return JointTrainingOutcome(
+                    rho=tr.rho.detach().cpu().numpy().astype(float), solution=None, status=Status.DIVERGED,
+                    message=f"Algorithm 1: {e}; lower lr or rho_lr{kept}", epochs=e.epoch,
+                    history=_records(tr), wall_time=tr.elapsed_before + time.perf_counter() - t0)
+            wall = tr.elapsed_before + time.perf_counter() - t0
+            sol = _solution(tr, wall)
+        done = tr.epoch + 1
+        message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        if start:
+            message += f", resumed at epoch {start}"
+        if tr.interrupted:
+            message = f"interrupted after {done} of {self.epochs} epochs; " + message
+            if tr.checkpoint is not None:
+                message += f"; continue with --resume (checkpoint {tr.checkpoint})"
+        status = Status.INTERRUPTED if tr.interrupted else (Status.SUCCESS if sol.success else sol.status)
+        extra = {k: v for k, v in sol.info.items() if k.endswith("_error") or k in ("laplacian", "compiled")}
+        return JointTrainingOutcome(rho=sol.rho, solution=sol, status=status, message=message, epochs=done,
+                                    history=_records(tr), wall_time=wall, extra={**extra, "resumed_at_epoch": start})
+
+
+def _records(tr) -> tuple[HistoryRecord, ...]:
+    return tuple(HistoryRecord.from_mapping(h) for h in tr.history)
+
+
+def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
+    """The solution at ρ (default: the trained ρ, which float32 training has rounded)."""
+    torch, pb = tr.torch, tr.pb
+    rho = tr.rho.detach().cpu().numpy().astype(float) if rho is None else np.asarray(rho, float)
+    V = PINNValue(tr.net, rho, {"hidden": list(tr.s.hidden), "output": tr.net.output}, pb)
+    X, w = pb.omega_points()
+    r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
+    with torch.enable_grad():
+        integral = (torch.as_tensor(w) * V.torch_value(r64, torch.as_tensor(X))).sum()
+        (grad,) = torch.autograd.grad(integral, [r64])
+    res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, residual_samples(pb)) ** 2)))
+    info = {"epochs": tr.epoch + 1, "L_HJB": tr.last.get("L_HJB"), "L_bdry": tr.last.get("L_bdry"),
+            "formulation": tr.formulation, "wall_time_s": wall_time,
+            "laplacian": ("hutchinson" if tr.hutchinson else "exact") if pb.is_stochastic else "none",
+            "compiled": bool(tr.compiled and not (isinstance(tr._derivatives, Compiled) and tr._derivatives.failed)),
+            "fused": bool(tr.fused), **exact_value_errors(pb, rho, V)}
+    ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
+    msg = (f"trained {tr.epoch + 1} epochs ({tr.formulation}); final L_HJB {tr.last.get('L_HJB', 0):.3g}, "
+           f"RMS HJB residual {res:.3g} on samples of ω")
+    return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
+                       Status.TRAINED if ok else Status.FAILED, msg, False, tr.s.name, nit=tr.epoch + 1, info=info)

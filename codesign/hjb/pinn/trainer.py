@@ -1,0 +1,299 @@
+"""The state of one PINN training run and its two steps: θ on L_PINN, ρ on L_r.
+
+* θ step: one Adam step on L_PINN = μ_h L_HJB + μ_b L_bdry (paper eqs. (13)–(15)) at
+  interior samples (ρ_i, x_i), ρ_i = ρ + ε_i, every ρ-dependent term at its own ρ_i; the
+  gradient norm is clipped to a multiple of its running mean.
+* ρ step (Algorithm 1): one Adam step on L_r = w_p J_p(ρ) + w_c mean V̂(ρ, x_k), x_k ~ ω
+  (paper eq. (17)), relative to |ρ| and under a speed limit, projected onto the bounds.
+
+The two gradients are taken with ``torch.autograd.grad`` on their own variables, so
+neither leaks into the other's step. The epoch loop is :mod:`.loop`; checkpoints are
+:mod:`.checkpoint`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Optional
+
+import numpy as np
+
+from ...domains import Ball
+from ..riccati import lqr_of_linearisation
+from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_kernel_applies,
+                           isotropic_diffusion, use_compile)
+from .residual import Batch, batch_residual, terminal_derivatives
+
+__all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED"]
+
+#: The Hutchinson probes' generator is seeded with the solver's seed plus this offset.
+PROBE_SEED_OFFSET = 7919
+#: Seed of the samples of ω on which the LQR value's scale (the network's output scale) is taken.
+VALUE_SCALE_SEED = 0
+
+
+class Trainer:
+    """All the state of one training run: network, policy copy, optimisers, ρ, samples."""
+
+    def __init__(self, solver, problem, rho0: np.ndarray, epochs: int = 0):
+        import torch
+
+        from .network import ValueNetwork
+
+        self.torch = torch
+        self.s, self.pb = solver, problem
+        self.formulation = solver.resolved_formulation(problem)
+        self.dtype = torch.float32 if solver.dtype == "float32" else torch.float64
+        self.device = solver.torch_device()
+        self.tp = problem.torch(dtype=self.dtype, device=self.device)
+        self.rng = np.random.default_rng(solver.seed)
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(int(solver.seed) + PROBE_SEED_OFFSET)
+        n, na = problem.n, problem.n_aug
+        xc, xs = problem.aug_domain.center_and_half_widths()
+        # ρ̃ = (ρ − ρ0)/s with s ≈ |ρ0|: over the bounds (often a decade) the explored
+        # window would be a sliver of the input, and the tanh network's smoothness would
+        # flatten ∂V̂/∂ρ, which is what drives ρ.
+        half = 0.5 * (problem.rho_upper - problem.rho_lower)
+        rc = np.asarray(rho0, float)
+        rs = np.minimum(half, np.maximum(np.abs(rc), 0.1 * half))
+        self.lqr = self._lqr(rho0)
+        scale = 1.0
+        if self.lqr is not None:
+            Xs = problem.sample(np.random.default_rng(VALUE_SCALE_SEED), 512)[:, :n]
+            scale = float(np.mean(np.abs(np.einsum("ni,ij,nj->n", Xs, self.lqr, Xs)))) or 1.0
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(solver.seed)
+            self.net = ValueNetwork(na, problem.l, tuple(int(h) for h in solver.hidden), x_center=xc, x_scale=xs,
+                                    rho_center=rc, rho_scale=rs, value_scale=scale,
+                                    output=_output(problem, solver), n_quad=n).to(self.device, self.dtype)
+        self.target = _frozen_copy(self.net)
+        self.opt = _adam(self.net.parameters(), solver.lr)
+        self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
+        self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
+        self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
+        # the relative ρ step's floor near ρ_i = 0: 1% of the half-width of the bounds
+        self.rho_floor = self._t(np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3))
+        self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
+        self.eye = torch.eye(na, dtype=self.dtype, device=self.device)[:n]
+        self.R = self.tp.R
+        self.R_inv = self.tp.R_inv
+        self.iso = isotropic_diffusion(problem)
+        fusable = fused_kernel_applies(solver, problem, self.iso, self.device, len(self.net.layers))
+        limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
+        self.hutchinson = problem.is_stochastic and (
+            solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
+        self.fused = fusable and not self.hutchinson
+        self.net.fused = self.fused
+        # compiled: the derivative pass as one compiled graph (compiling the whole residual
+        # measured no faster)
+        self.compiled = use_compile(solver, problem, self.hutchinson, self.fused, self.device, epochs)
+        self._derivatives = Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
+        self.M_depends_on_x = problem.terminal_cost is not None and bool(
+            __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
+        self.epoch = 0
+        self.policy_round = 0
+        self.policy_epochs = solver.policy_warmup
+        self._cache: Optional[Batch] = None
+        self.grad_norm: Optional[float] = None  # running mean of θ's gradient norm (grad_clip)
+        self.history: list[dict] = []
+        self.last = {}
+        self.Lr = float("nan")
+        self.interrupted = False
+        self.checkpoint = None
+        self.checkpoint_epoch = 0
+        self.elapsed_before = 0.0
+        self.stop_requested = False
+        self.t_run = time.perf_counter()
+        self.rho0 = np.array(rho0, float)
+
+    def elapsed(self) -> float:
+        """Training seconds, those of resumed segments included."""
+        return self.elapsed_before + time.perf_counter() - self.t_run
+
+    # --------------------------------------------------------------- helpers
+    def _lqr(self, rho):
+        """P of the LQR of the linearisation at 0 (at the mid-point of Φ), or None."""
+        try:
+            P = lqr_of_linearisation(self.pb, rho)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        return 0.5 * (P + P.T) if np.all(np.isfinite(P)) else None
+
+    def load_network(self, net):
+        self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
+        self.target = _frozen_copy(self.net)
+        self.policy_round = 1
+        self.policy_epochs = 0  # a trained network needs no warm-up
+
+    def _t(self, a):
+        return self.torch.as_tensor(a, dtype=self.dtype, device=self.device)
+
+    def value(self, net, rho, X):
+        """V̂ = network output (+ the Dirichlet data M for the bubble head)."""
+        V = net(rho, X)
+        if net.output == "ball_bubble":
+            V = V + self.tp.terminal_cost(X, rho.expand(X.shape[0], -1) if rho.ndim == 1 else rho)
+        return V
+
+    def _sample_rho(self, count):
+        s = self.s
+        base = self.rho.detach()
+        scale = s.noise_scale * (np.maximum(np.abs(base.cpu().numpy()), 1e-3) if s.noise_relative else 1.0)
+        if s.noise == "gaussian":
+            eps = self.rng.standard_normal((count, self.pb.l)) * scale
+        elif s.noise == "uniform":
+            eps = self.rng.uniform(-1.0, 1.0, (count, self.pb.l)) * scale
+        else:
+            eps = np.zeros((count, self.pb.l))
+        return self.torch.clamp(base + self._t(eps), self.lo, self.hi)
+
+    def _boundary_points(self, count):
+        pb = self.pb
+        if pb.is_regulator:
+            X = np.zeros((count, pb.n_aug))
+            if pb.p:
+                X[:, pb.n:] = pb.sample(self.rng, count)[:, pb.n:]
+            return X
+        Xb = pb.domain.sample_boundary(self.rng, count)
+        if pb.p:
+            Xb = np.hstack([Xb, pb.sample(self.rng, count)[:, pb.n:]])
+        return Xb
+
+    def _policy_gradient(self, rho_i, X):
+        """∂ₓV of the frozen policy network (or of the LQR quadratic in round 0), (N, n)."""
+        torch = self.torch
+        with torch.no_grad():
+            if self.policy_round == 0 and self.lqr is not None:
+                return 2.0 * X[:, : self.pb.n] @ self._t(self.lqr)
+            if self.policy_round == 0:
+                return X.new_zeros(X.shape[0], self.pb.n)
+        with torch.enable_grad():
+            Xg = X.detach().requires_grad_(True)
+            return torch.autograd.grad(self.value(self.target, rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
+
+    def _batch(self) -> Batch:
+        """The interior batch of this epoch: the cached one, or fresh samples every ``resample_every`` epochs."""
+        pb, tp, s = self.pb, self.tp, self.s
+        stale = self._cache is None or self.epoch - self._cache.epoch >= s.resample_every
+        uses_policy = self.formulation == "policy_iteration" or self.epoch < self.policy_epochs
+        if not stale and uses_policy and self._cache.policy_round != self.policy_round:
+            stale = True
+        if not stale:
+            return self._cache
+        X = self._t(pb.sample(self.rng, s.n_interior))
+        rho_i = self._sample_rho(s.n_interior)
+        f, g, L = tp.drift_input_cost(X, rho_i)
+        sigma = tp.diffusion(X, rho_i) if pb.is_stochastic and self.iso is None else None
+        M = terminal_derivatives(self, X, rho_i, sigma) if self.net.output == "ball_bubble" else None
+        u = None
+        if uses_policy:
+            u = tp.feedback(g, self._policy_gradient(rho_i, X))
+        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M)
+        return self._cache
+
+    def _hjb_residual(self, b: Batch):
+        """F at the batch (:func:`.residual.batch_residual`)."""
+        return batch_residual(self, b)
+
+    @staticmethod
+    def _lr(lr0, lr1, t, T):
+        return lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * min(t, T) / T))
+
+    # --------------------------------------------------------------- the two steps
+    def theta_step(self, total):
+        """One Adam step on θ (epoch ``self.epoch`` of ``total``); returns (L_HJB, L_bdry)."""
+        torch, s, pb = self.torch, self.s, self.pb
+        for group in self.opt.param_groups:
+            group["lr"] = self._lr(s.lr, s.lr_final, self.epoch, total)
+        b = self._batch()
+        F = self._hjb_residual(b)
+        if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
+            loss_h = (F[0] * F[1]).mean()
+        else:
+            if pb.is_regulator and s.origin_weight > 0:
+                # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
+                # (its Hessian at 0, which every characteristic inherits) is barely fitted.
+                xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
+                F = F / ((xi * xi).sum(1) + s.origin_weight)
+            loss_h = (F * F).mean()
+        if self.net.output in ("quadratic", "ball_bubble"):
+            # V(0) = 0, or V = M on the sphere, holds exactly
+            loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
+        else:
+            Xb = self._t(self._boundary_points(s.n_boundary))
+            rho_b = self._sample_rho(s.n_boundary)
+            Vb = self.net(rho_b, Xb)
+            target = self.tp.terminal_cost(Xb, rho_b) if not pb.is_regulator else torch.zeros_like(Vb)
+            loss_b = ((Vb - target) ** 2).mean()
+        loss = s.mu_h * loss_h + s.mu_b * loss_b
+        params = list(self.net.parameters())
+        grads = torch.autograd.grad(loss, params)
+        if s.grad_clip > 0:
+            norm = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
+            if self.grad_norm is None and math.isfinite(norm):
+                self.grad_norm = norm
+            limit = s.grad_clip * self.grad_norm if self.grad_norm is not None else math.inf
+            if norm > limit:
+                grads = [g * (limit / norm) for g in grads]
+            if math.isfinite(norm) and self.grad_norm is not None:
+                # an exponential mean over about 100 steps of the clipped norms
+                self.grad_norm = 0.99 * self.grad_norm + 0.01 * min(norm, limit)
+        self.opt.zero_grad(set_to_none=True)
+        for p, g in zip(params, grads):
+            p.grad = g
+        self.opt.step()
+        return loss_h.item(), loss_b.item()
+
+    def rho_loss(self, rho, X, h):
+        pb = self.pb
+        V = self.value(self.net, rho, X)
+        return pb.w_p * self.tp.design_cost(rho) + pb.w_c * (h * V).sum() / h.sum()
+
+    def rho_step(self, total):
+        """One Adam step on ρ (Algorithm 1); returns L_r."""
+        torch, s, pb = self.torch, self.s, self.pb
+        warm = min(s.rho_warmup, total - 1)
+        for group in self.rho_opt.param_groups:
+            group["lr"] = self._lr(s.rho_lr, s.rho_lr_final, self.epoch - warm, total - warm)
+        Xn = pb.sample(self.rng, s.n_rho)
+        X, h = self._t(Xn), self._t(pb.weight_density(Xn))
+        Lr = self.rho_loss(self.rho, X, h)
+        (grad,) = torch.autograd.grad(Lr, [self.rho])
+        self.rho_opt.zero_grad(set_to_none=True)
+        self.rho.grad = grad
+        before = self.rho.detach().clone()
+        self.rho_opt.step()
+        with torch.no_grad():
+            if s.rho_lr_relative:  # Adam's step is about lr per component: make it lr·|ρ_i|
+                self.rho.copy_(before + (self.rho - before) * torch.maximum(before.abs(), self.rho_floor))
+            if s.rho_max_step > 0:
+                width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
+                cap = s.rho_max_step * width * s.rho_update_every  # a speed limit per epoch of training
+                self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
+            self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
+        return Lr.item()
+
+
+def _adam(params, lr):
+    import torch
+    try:  # the fused kernel is about twice as fast on CPU and CUDA
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def _frozen_copy(net):
+    target = copy.deepcopy(net)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target
+
+
+def _output(problem, solver) -> str:
+    if solver.output != "auto":
+        return solver.output
+    if problem.is_regulator:
+        return "quadratic"
+    return "ball_bubble" if isinstance(problem.domain, Ball) else "softplus"

@@ -1,0 +1,95 @@
+"""A trained PINN at one fixed design: the value function the outer loop and ``simulate`` see."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ...errors import UsageError
+from ...io import atomic_file
+from ...problem import Problem
+from ..base import ValueFunction
+
+__all__ = ["PINNValue"]
+
+
+class PINNValue(ValueFunction):
+    """A trained network at a fixed design, evaluated in float64 on the CPU."""
+
+    def __init__(self, net, rho, config: dict, problem: Optional[Problem] = None):
+        import torch
+
+        self.net = copy.deepcopy(net).to(device="cpu", dtype=torch.float64).eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.rho = torch.as_tensor(np.asarray(rho, float))
+        self.config = dict(config)
+        self.n_in = self.net.n_in
+        self._M = None
+        if self.net.output == "ball_bubble":
+            if problem is None:
+                raise ValueError("a ball_bubble network needs its problem (for the Dirichlet data M)")
+            self._M = problem.torch(dtype=torch.float64).terminal_cost
+
+    def _x(self, X):
+        import torch
+        return torch.as_tensor(np.atleast_2d(np.asarray(X, float)))
+
+    def torch_value(self, rho, x):
+        """V̂(ρ, x) as a differentiable torch expression (float64)."""
+        V = self.net(rho, x)
+        if self._M is not None:
+            V = V + self._M(x, rho.expand(x.shape[0], -1) if rho.ndim == 1 else rho)
+        return V
+
+    def value(self, X):
+        import torch
+        with torch.no_grad():
+            return self.torch_value(self.rho, self._x(X)).numpy()
+
+    def gradient(self, X):
+        import torch
+        x = self._x(X).requires_grad_(True)
+        with torch.enable_grad():
+            return torch.autograd.grad(self.torch_value(self.rho, x).sum(), x)[0].numpy()
+
+    def hessian(self, X):
+        import torch
+        x = self._x(X).requires_grad_(True)
+        with torch.enable_grad():
+            g = torch.autograd.grad(self.torch_value(self.rho, x).sum(), x, create_graph=True)[0]
+            rows = [torch.autograd.grad(g[:, i].sum(), x, retain_graph=True)[0] for i in range(self.n_in)]
+        return torch.stack(rows, dim=1).detach().numpy()
+
+    def to_dict(self):
+        return {"kind": "pinn", "rho": self.rho.tolist(), "config": self.config, "network": self.net.config(),
+                "weights_file": "model.pt"}
+
+    def save(self, out_dir) -> None:
+        """Write the trained network to ``out_dir/model.pt`` (atomically)."""
+        import torch
+
+        with atomic_file(Path(out_dir) / "model.pt") as tmp:
+            torch.save({"network": self.net.config(), "state_dict": self.net.state_dict(),
+                        "rho": self.rho.tolist(), "config": self.config}, tmp)
+
+    @classmethod
+    def load(cls, path, problem: Optional[Problem] = None) -> "PINNValue":
+        """Rebuild from ``model.pt``; a bubble-head network also needs its problem."""
+        import torch
+
+        from .network import ValueNetwork
+
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+            net = ValueNetwork.from_config(data["network"]).to(torch.float64)
+            net.load_state_dict(data["state_dict"])
+        except FileNotFoundError:
+            raise UsageError(f"{path} is missing: the result folder is incomplete") from None
+        except Exception as e:  # a truncated or foreign file
+            raise UsageError(f"cannot read the trained network {path} ({type(e).__name__}); "
+                             "it is corrupt or not a codesign model: solve again") from None
+        return cls(net, data["rho"], data["config"], problem)

@@ -1,0 +1,214 @@
+"""The integrators behind :func:`codesign.simulate.simulate`: batched DOP853 for deterministic
+regulators, one trajectory at a time with an exit event for deterministic exit-time problems,
+and Euler–Maruyama with interpolated and Brownian-bridge exits for stochastic problems.
+
+Each takes a control law ``u_of(X, t, rows) -> (N, m)`` and returns the discounted cost of
+every trajectory with what happened to it; :mod:`codesign.simulate` turns that into J_sim.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama"]
+
+
+def deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
+    """All trajectories as one ODE, in chunks of 5 time units. A trajectory that leaves
+    100 domain widths is stopped by an event and marked diverged; the rest go on."""
+    from scipy.integrate import solve_ivp
+
+    N, na = X0.shape
+    gamma = problem.discount
+    Rm = np.asarray(problem.control_weight, float)
+    bound = 100.0 * problem.domain.extent()
+
+    def rhs_for(rows):
+        M = len(rows)
+
+        def rhs(t, y):
+            Y = y.reshape(M, na + 1)
+            X = Y[:, :na]
+            U = u_of(X, t, rows)
+            f = problem.f(X, rho)
+            g = problem.g(X, rho)
+            dx = f + np.einsum("nim,nm->ni", g, U)
+            L = problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+            return np.hstack([dx, (math.exp(-gamma * t) * L)[:, None]]).ravel()
+
+        def escape(t, y):  # crosses zero when some trajectory leaves the bound
+            return bound - np.max(np.abs(y.reshape(M, na + 1)[:, : problem.n]))
+
+        escape.terminal = True
+        return rhs, escape
+
+    Y = np.hstack([X0, np.zeros((N, 1))])
+    active = np.arange(N)
+    diverged = np.zeros(N, bool)
+    t0, chunk = 0.0, 5.0
+    ts, paths = [0.0], [X0.copy()]
+    nfev = 0
+    while len(active) and t0 < horizon:
+        t1 = min(t0 + chunk, horizon)
+        rhs, escape = rhs_for(active)
+        sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method="DOP853", rtol=rtol, atol=rtol * 1e-2,
+                        t_eval=np.linspace(t0, t1, 26)[1:], events=escape)
+        nfev += sol.nfev
+        t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else t0
+        y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else Y[active].ravel())
+        Y[active] = y_end.reshape(len(active), na + 1)
+        for k, tk in enumerate(sol.t):
+            frame = paths[-1].copy()
+            frame[active] = sol.y[:, k].reshape(len(active), na + 1)[:, :na]
+            ts.append(float(tk))
+            paths.append(frame)
+        if sol.status == -1 or not np.all(np.isfinite(Y[active])):  # the integrator failed
+            diverged[active[~np.all(np.isfinite(Y[active]), 1)]] = True
+            break
+        r = np.max(np.abs(Y[active, : problem.n]), axis=1)
+        out = r >= bound * (1 - 1e-9)
+        diverged[active[out]] = True
+        active = active[~out]
+        t0 = t_end
+        if sol.status == 1:
+            continue  # go on with the others from the event time
+        X = Y[active, :na]
+        if len(active) and np.all(np.linalg.norm(X[:, : problem.n], axis=1) < 1e-8):
+            break
+        if len(active) and tail_value is not None:  # the rest of every cost is below 1e-10 of it
+            tail = math.exp(-gamma * t0) * np.abs(tail_value(X))
+            if np.all(tail <= 1e-10 * (1 + np.abs(Y[active, na]))):
+                break
+    X = Y[:, :na]
+    cost = Y[:, na].copy()
+    r = np.linalg.norm(X[:, : problem.n], axis=1)
+    diverged |= ~np.isfinite(cost) | ~np.isfinite(r)
+    tail = np.zeros(N)
+    if tail_value is not None:
+        ok = ~diverged
+        tail[ok] = math.exp(-gamma * t0) * tail_value(X[ok])
+    reached = (r < 1e-6) | (np.abs(tail) <= 1e-10 * (1 + np.abs(cost)))  # at the origin, or its cost is spent
+    cost = cost + tail
+    cost[diverged] = np.inf
+    reached &= ~diverged
+    info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
+            "integrator": f"DOP853 rtol {rtol:g}", "divergence_bound": bound}
+    return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
+
+
+def deterministic_exit(problem, rho, u_of, X0, horizon, rtol):
+    """One trajectory at a time with a terminal event at ∂𝕏."""
+    from scipy.integrate import solve_ivp
+
+    na = problem.n_aug
+    gamma = problem.discount
+    Rm = np.asarray(problem.control_weight, float)
+    dist = problem.domain.distance_inside
+    costs, exited, paths, ts_all = [], [], [], np.linspace(0, horizon, 101)
+    for i, x0 in enumerate(X0):
+        def rhs(t, y, i=i):
+            X = y[None, :na]
+            U = u_of(X, t, np.array([i]))
+            f = problem.f(X, rho)[0]
+            g = problem.g(X, rho)[0]
+            L = problem.L(X, rho)[0] + U[0] @ Rm @ U[0]
+            return np.concatenate([f + g @ U[0], [math.exp(-gamma * t) * L]])
+
+        def event(t, y):
+            return dist(y[None, : problem.n])[0]
+
+        event.terminal, event.direction = True, -1
+        sol = solve_ivp(rhs, (0, horizon), np.concatenate([x0, [0.0]]), method="DOP853", rtol=rtol,
+                        atol=rtol * 1e-2, events=event, dense_output=True)
+        y = sol.y[:, -1]
+        c = y[na]
+        hit = len(sol.t_events[0]) > 0
+        if hit:
+            te = sol.t_events[0][0]
+            ye = sol.y_events[0][0]
+            c = ye[na] + math.exp(-gamma * te) * problem.M(ye[None, :na], rho)[0]
+        costs.append(c)
+        exited.append(hit)
+        tt = np.clip(ts_all, 0, sol.t[-1])
+        paths.append(sol.sol(tt)[:na].T)
+    return np.array(costs), np.array(exited), ts_all, np.stack(paths, 1)
+
+
+def euler_maruyama(problem, rho, u_of, X0, w0, dt, horizon, rng, tail_value, n_plot=20):
+    N, na = X0.shape
+    n = problem.n
+    gamma = problem.discount
+    Rm = np.asarray(problem.control_weight, float)
+    exit_problem = not problem.is_regulator
+    X = X0.copy()
+    alive = np.ones(N, bool)
+    cost = np.zeros(N)
+    exited = np.zeros(N, bool)
+    steps = int(math.ceil(horizon / dt))
+    keep = min(n_plot, N)
+    stride = max(1, round(0.005 / dt))
+    ts, paths = [0.0], [X0[:keep].copy()]
+    t = 0.0
+    for k in range(steps):
+        idx = np.flatnonzero(alive)
+        if not len(idx):
+            break
+        x = X[idx]
+        U = u_of(x, t, idx)
+        f = problem.f(x, rho)
+        g = problem.g(x, rho)
+        sig = problem.sigma(x, rho)
+        L = problem.L(x, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+        dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
+        xn = x + dt * (f + np.einsum("nim,nm->ni", g, U)) + np.einsum("niw,nw->ni", sig, dW)
+        disc = math.exp(-gamma * t)
+        if exit_problem:
+            d0 = problem.domain.distance_inside(x[:, :n])
+            d1 = problem.domain.distance_inside(xn[:, :n])
+            out = d1 <= 0
+            s = np.ones(len(idx))
+            xe = xn.copy()
+            if out.any():
+                s[out] = problem.domain.crossing_fraction(x[out, :n], xn[out, :n])
+                xe[out, :n] = x[out, :n] + s[out, None] * (xn[out, :n] - x[out, :n])
+            inside = ~out
+            if inside.any():  # Brownian-bridge crossing between two inside points
+                nrm = problem.domain.outward_normal(x[inside, :n])
+                sn2 = np.einsum("ni,niw,njw,nj->n", nrm, sig[inside, :n], sig[inside, :n], nrm)
+                p = np.exp(-2 * d0[inside] * d1[inside] / np.maximum(sn2 * dt, 1e-300))
+                bridge = rng.random(inside.sum()) < p
+                ii = np.flatnonzero(inside)[bridge]
+                if len(ii):
+                    out[ii] = True
+                    s[ii] = 0.5
+                    mid = 0.5 * (x[ii, :n] + xn[ii, :n])
+                    xe[ii, :n] = problem.domain.project_to_boundary(mid)
+            cost[idx] += disc * L * dt * np.where(out, s, 1.0)
+            if out.any():
+                te = t + s[out] * dt
+                cost[idx[out]] += np.exp(-gamma * te) * problem.M(xe[out], rho)
+                alive[idx[out]] = False
+                exited[idx[out]] = True
+                xn[out] = xe[out]
+        else:
+            cost[idx] += disc * L * dt
+        X[idx] = xn
+        t += dt
+        bad = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)
+        alive &= ~bad
+        if (k + 1) % stride == 0 and len(ts) < 2000:
+            ts.append(t)
+            paths.append(X[:keep].copy())
+    diverged = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)
+    tail = np.zeros(N)
+    still = alive & ~diverged
+    if tail_value is not None and still.any():
+        tail[still] = math.exp(-gamma * t) * tail_value(X[still])
+    cost = cost + tail
+    cost[diverged] = np.inf
+    info = {"dt": dt, "t_final": t, "steps": k + 1, "tail_max": float(np.max(np.abs(tail))) if N else 0.0,
+            "still_inside_at_horizon": int(still.sum()) if exit_problem else None}
+    reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
+    return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info

@@ -1,0 +1,101 @@
+"""The torch form of a problem: batched evaluators (``torch.func.vmap`` of the per-point code), autograd-ready."""
+
+from __future__ import annotations
+
+from ..backend import TorchOps
+
+__all__ = ["TorchProblem"]
+
+
+class TorchProblem:
+    """Batched torch evaluators of a :class:`Problem` (``torch.func.vmap`` of the per-point code).
+
+    Every method takes X of shape (N, n_aug) and ρ of shape (l,) (shared) or (N, l)
+    (one per point, as with exploration noise), and supports autograd.
+    """
+
+    def __init__(self, problem, dtype=None, device="cpu"):
+        import torch
+
+        self.problem = problem
+        self.torch = torch
+        self.dtype = dtype or torch.get_default_dtype()
+        self.device = torch.device(device)
+        self.ops = TorchOps(self.dtype, self.device)
+        self.R = torch.as_tensor(problem.control_weight, dtype=self.dtype, device=self.device)
+        self.R_inv = torch.linalg.inv(self.R)
+        self._vmapped = {}
+
+    def _mapped(self, fname, per_point_rho: bool):
+        key = (fname, per_point_rho)
+        if key not in self._vmapped:
+            fn, ops = getattr(self.problem, fname), self.ops
+
+            def point(x, r):
+                return ops._t(fn(x, r, ops))
+
+            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if per_point_rho else None))
+        return self._vmapped[key]
+
+    def _map(self, fname, X, rho, pad_rows: bool):
+        torch, pb = self.torch, self.problem
+        out = self._mapped(fname, rho.ndim == 2)(X, rho)
+        if pad_rows and pb.p:
+            pad = torch.zeros(out.shape[0], pb.p, *out.shape[2:], dtype=out.dtype, device=out.device)
+            out = torch.cat([out, pad], dim=1)
+        return out
+
+    def drift_input_cost(self, X, rho):
+        """(f, g, L̂) of the physical state in one vmapped call: (N, n), (N, n, m), (N,)."""
+        key = ("_fgL", rho.ndim == 2)
+        if key not in self._vmapped:
+            pb, ops = self.problem, self.ops
+
+            def point(x, r):
+                return (ops._t(pb.drift(x, r, ops)), ops._t(pb.input_matrix(x, r, ops)),
+                        ops._t(pb.state_cost(x, r, ops)))
+
+            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
+        f, g, L = self._vmapped[key](X, rho)
+        N, pb = X.shape[0], self.problem
+        return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
+
+    def drift(self, X, rho):
+        """f, (N, n_aug)."""
+        return self._map("drift", X, rho, True).reshape(X.shape[0], -1)
+
+    def input_matrix(self, X, rho):
+        """g, (N, n_aug, m)."""
+        pb = self.problem
+        g = self._map("input_matrix", X, rho, False).reshape(X.shape[0], pb.n, pb.m)
+        if pb.p:
+            g = self.torch.cat([g, g.new_zeros(X.shape[0], pb.p, pb.m)], dim=1)
+        return g
+
+    def diffusion(self, X, rho):
+        """σ, (N, n_aug, w)."""
+        pb = self.problem
+        s = self._map("diffusion", X, rho, False).reshape(X.shape[0], pb.n, -1)
+        if pb.p:
+            s = self.torch.cat([s, s.new_zeros(X.shape[0], pb.p, s.shape[2])], dim=1)
+        return s
+
+    def state_cost(self, X, rho):
+        return self._map("state_cost", X, rho, False).reshape(X.shape[0])
+
+    def terminal_cost(self, X, rho):
+        return self._map("terminal_cost", X, rho, False).reshape(X.shape[0])
+
+    def exact_value(self, X, rho):
+        return self._map("exact_value", X, rho, False).reshape(X.shape[0])
+
+    def feedback(self, g, dV):
+        """u = −½ R⁻¹ gᵀ ∂ₓV from g (N, n, m) and ∂ₓV (N, n): :meth:`Problem.feedback` in torch."""
+        gTdV = self.torch.einsum("nim,ni->nm", g, dV)
+        return -0.5 * gTdV @ self.R_inv.T
+
+    def design_cost(self, rho):
+        pb = self.problem
+        if pb.design_cost is None:
+            return rho.new_zeros(())
+        return self.ops._t(pb.design_cost(rho, self.ops)).reshape(())

@@ -1,0 +1,184 @@
+"""The one run path: run a solver with a strategy, and write, read and resume result folders.
+
+``codesign solve``, ``codesign sweep`` and ``codesign compare`` all come through here:
+
+* :func:`run`: the nested or simultaneous strategy, with the checkpoint or journal of a
+  resumable solver inside the result folder (:data:`CHECKPOINT`);
+* :func:`save_run`: ``result.json``, ``solution.json`` (with the value function's own
+  files, e.g. ``model.pt``) and the training figures, every file written atomically;
+* :func:`load_run`: the problem, the record and the value function back from a folder,
+  the solver options rebuilt from their recorded typed values (no string parsing).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .diagnostics import reference_differences
+from .errors import UsageError
+from .hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, ValueFunction
+from .hjb.galerkin import GalerkinValue
+from .hjb.pinn import PINNValue
+from .hjb.riccati import QuadraticValue, RiccatiSolver
+from .hjb.trajopt import OpenLoopValue
+from .io import read_json, write_json_atomic
+from .loading import load_problem
+from .outer import CoDesignResult, evaluate_design, solve_nested, solve_simultaneous
+from .plots import plot_training_history
+from .problem import Problem
+from .registry import solver_from_options
+
+__all__ = ["CHECKPOINT", "STRATEGIES", "resumable", "run", "evaluate", "save_run", "load_run", "result_record",
+           "value_function_from_dict"]
+
+STRATEGIES = ("nested", "simultaneous")
+#: Checkpoint names inside the result folder, by strategy.
+CHECKPOINT = {"simultaneous": "checkpoint.pt", "nested": "inner_solves"}
+
+
+def resumable(solver: HJBSolver, strategy: str) -> bool:
+    """Whether runs of this solver and strategy write checkpoints and accept ``resume``."""
+    if strategy == "simultaneous":
+        return isinstance(solver, JointTrainingSolver)
+    return isinstance(solver, JournalledSolver)
+
+
+def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume: bool = False,
+        ipopt_options: Optional[dict] = None, verbose: bool = False, reference: str = "") -> CoDesignResult:
+    """Co-design ``problem`` with ``solver`` by ``strategy`` (``nested`` or ``simultaneous``).
+
+    With a result folder ``out``, a resumable solver checkpoints into it and ``resume``
+    continues from there. ``reference`` names a solver whose solution at the final design
+    V is compared with (``result.extra``).
+    """
+    if strategy not in STRATEGIES:
+        raise UsageError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    kwargs = {}
+    if resumable(solver, strategy) and out is not None:
+        kwargs = {"checkpoint": Path(out) / CHECKPOINT[strategy], "resume": resume}
+    elif resume:
+        raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
+                         "(they are short); run without --resume")
+    strategy_fn = solve_nested if strategy == "nested" else solve_simultaneous
+    result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, **kwargs)
+    return _with_reference(problem, result, reference)
+
+
+def evaluate(problem: Problem, solver: HJBSolver, rho, reference: str = "") -> CoDesignResult:
+    """J at a fixed design (:func:`~codesign.outer.result.evaluate_design`), with the reference differences."""
+    return _with_reference(problem, evaluate_design(problem, solver, rho), reference)
+
+
+def _with_reference(problem, result: CoDesignResult, reference: str) -> CoDesignResult:
+    sol = result.solution
+    if reference and sol is not None and sol.value_function is not None:
+        result.extra.update(reference_differences(problem, result.rho, sol.value_function, reference))
+    return result
+
+
+def result_record(result: CoDesignResult, *, problem_name: str, params: dict, options: dict, seed) -> dict:
+    """The ``result.json`` record of a :class:`~codesign.outer.result.CoDesignResult`."""
+    sol = result.solution
+    pb = sol.problem if sol is not None else None
+    rec = {
+        "problem": problem_name,
+        "params": params,
+        "solver": result.solver,
+        "strategy": result.strategy,
+        "options": options,
+        "seed": seed,
+        "rho": [float(v) for v in np.atleast_1d(result.rho)],
+        "rho_names": list(pb.rho_names) if pb is not None else None,
+        "J": result.fun,
+        "integral_V": result.integral_V,
+        "design_cost": result.design_cost,
+        "grad_J": result.jac,
+        "success": result.success,
+        "status": result.status,
+        "message": result.message,
+        "nit": result.nit,
+        "nfev": result.nfev,
+        "wall_time_s": result.wall_time,
+        "history": [h.to_dict() for h in result.history],
+    }
+    if sol is not None:
+        rec["inner"] = {"exact": sol.exact, "status": sol.status, "message": sol.message,
+                        "residual_rms": sol.residual, "info": sol.info}
+    rec.update(result.extra)
+    return rec
+
+
+def save_run(out, result: CoDesignResult, problem: Problem, params: dict, options: dict, seed, spec: str,
+             solver_name: str, evaluations=None) -> Path:
+    """Write a run's folder: result.json, solution.json (+ the value function's files), rho.png and loss.png."""
+    out = Path(out)
+    record = result_record(result, problem_name=problem.name, params=params, options=options, seed=seed)
+    spec_path = Path(spec)
+    record["problem_spec"] = str(spec_path.resolve()) if spec_path.is_file() else spec
+    if evaluations:
+        record["evaluations"] = [
+            {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in evaluations
+        ]
+    write_json_atomic(out / "result.json", record)
+    if result.solution is not None and result.solution.value_function is not None:
+        vf = result.solution.value_function
+        write_json_atomic(out / "solution.json", {
+            "problem": problem.name, "params": params, "solver": solver_name, "rho": result.rho.tolist(),
+            "value_function": vf.to_dict(),
+        })
+        vf.save(out)
+    if any(h.epoch is not None for h in result.history):
+        plot_training_history([h.to_dict() for h in result.history], out, problem.rho_names)
+    return out
+
+
+def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
+    """Rebuild (problem, record, value function) from a ``codesign solve`` result folder."""
+    folder = Path(result_dir)
+    if not (folder / "result.json").is_file():
+        raise UsageError(f"{folder} has no result.json: give the --out folder of a codesign solve run")
+    record = _read(folder / "result.json")
+    if not (folder / "solution.json").is_file():
+        raise UsageError(f"{folder} has no solution.json (the run did not produce a solution: status "
+                         f"{record.get('status')!r}); nothing to simulate")
+    solution = _read(folder / "solution.json")
+    spec = record.get("problem_spec") or record["problem"]
+    params = {k: str(v) for k, v in (record.get("params") or {}).items()}
+    problem, _ = load_problem(spec, params)
+    vf = value_function_from_dict(solution["value_function"], problem, folder, record)
+    return problem, record, vf
+
+
+def _read(path: Path) -> dict:
+    try:
+        data = read_json(path)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"cannot read {path} ({type(e).__name__}: {e}); it is truncated or not a codesign "
+                         "result: solve again") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path} is not a codesign result (not a JSON object)")
+    return data
+
+
+def value_function_from_dict(d: dict, problem: Problem, folder=None, record=None) -> ValueFunction:
+    """The inverse of ``ValueFunction.to_dict`` for every solver."""
+    kind = d.get("kind")
+    if kind == "pinn":
+        return PINNValue.load(Path(folder) / d.get("weights_file", "model.pt"), problem)
+    if kind == "galerkin":
+        return GalerkinValue.from_dict(d, problem)
+    if kind == "quadratic":
+        solve_node = None
+        if record is not None:
+            rho = np.asarray(record["rho"], float)
+            solver = solver_from_options("lqr", record.get("options") or {})
+            assert isinstance(solver, RiccatiSolver)
+            solve_node = lambda phi: solver.P_and_c(problem, rho, phi)  # noqa: E731
+        return QuadraticValue.from_dict(d, solve_node)
+    if kind == "trajopt":
+        return OpenLoopValue.from_dict(d)
+    raise UsageError(f"unknown value-function kind {kind!r} in solution.json")
+
