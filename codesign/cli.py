@@ -15,9 +15,11 @@ result.json), 2 for bad input (message, no traceback), 3 for an internal error,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import traceback
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +27,10 @@ import numpy as np
 from .diagnostics import check_reference_name
 from .errors import CodesignError, UsageError
 from .io import write_json_atomic
-from .loading import load_problem, parse_assignments
+from .loading import load_problem, parse_assignments, parse_value, solver_defaults
 from .registry import PLANNED, SOLVERS, make_solver
 from .runs import STRATEGIES, evaluate, load_run, run, save_run
+from .selfcheck import SelfCheck
 
 __all__ = ["main"]
 
@@ -52,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])
     s.add_argument("--ipopt", action="append", default=[], metavar="NAME=VALUE",
                    help="IPOPT option for the outer NLP, e.g. max_iter=50 (repeatable)")
+    s.add_argument("--check", action="append", default=[], metavar="NAME=VALUE",
+                   help="self-check setting: samples, tolerance, seed, dt, rtol, horizon, enabled "
+                        "(e.g. tolerance=0.05; enabled=false skips it)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from the checkpoint in --out (same options and seed)")
     m = sub.add_parser("simulate", help="run a result's control law in closed loop and compare J with the prediction")
@@ -60,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0, help="seed of the initial states and the noise (default 0)")
     m.add_argument("--dt", type=float, default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
     m.add_argument("--horizon", type=float, default=None, help="final time (default: see codesign.simulate)")
+    m.add_argument("--max-seconds", type=float, default=900.0,
+                   help="wall-clock budget; the simulation stops with an error past it (default 900)")
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
     c.add_argument("problem", help="path to a problem file, or a name in problems/")
@@ -82,6 +90,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
     w.add_argument("--option", action="append", default=[], metavar="NAME=VALUE", help="solver setting")
     w.add_argument("--no-simulate", action="store_true", help="skip the closed-loop simulation of each seed")
+    w.add_argument("--check", action="append", default=[], metavar="NAME=VALUE",
+                   help="self-check setting of every seed (as for solve)")
     w.add_argument("--samples", type=int, default=2000, help="simulation paths for stochastic problems")
     w.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY-sweep)")
     w.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -119,6 +129,17 @@ def _solver_options(items) -> tuple[dict, str]:
     return options, reference
 
 
+def _self_check(items) -> SelfCheck:
+    """``--check NAME=VALUE`` strings as the typed :class:`~codesign.selfcheck.SelfCheck`."""
+    hints = typing.get_type_hints(SelfCheck)
+    values = {}
+    for k, v in parse_assignments(items, "--check").items():
+        if k not in hints:
+            raise UsageError(f"--check has no setting {k!r}; choose from {', '.join(hints)}")
+        values[k] = parse_value(v, hints[k], f"--check {k}")
+    return SelfCheck(**values)
+
+
 def _simulate(args) -> int:
     from .plots import plot_simulation
     from .simulate import simulate
@@ -126,7 +147,7 @@ def _simulate(args) -> int:
     problem, record, vf = load_run(args.result_dir)  # simulate() checks --samples and --dt
     rho = np.asarray(record["rho"], float)
     res = simulate(problem, rho, vf, J_predicted=record.get("J"), samples=args.samples, seed=args.seed, dt=args.dt,
-                   horizon=args.horizon)
+                   horizon=args.horizon, max_seconds=args.max_seconds)
     out = dict(res.to_dict(), problem=record["problem"], solver=record["solver"], strategy=record["strategy"],
                rho=rho.tolist(), seed=args.seed, samples=args.samples)
     write_json_atomic(args.result_dir / "simulation.json", out)
@@ -146,13 +167,14 @@ def _sweep(args) -> int:
     if reference:
         raise UsageError("sweep takes no --option reference=...; compare a seed's folder with codesign compare")
     problem, _ = load_problem(args.problem, params)
-    _, typed = make_solver(args.solver, options)  # parsed once, here; the workers get the typed values
-    typed = {k: v for k, v in typed.items() if k in options}
+    defaults = solver_defaults(args.problem).get(args.solver) or {}
+    _, typed = make_solver(args.solver, options, defaults=defaults)  # parsed once, here; the workers get typed values
+    typed = {k: v for k, v in typed.items() if k in options or k in defaults}
     out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{args.strategy}-sweep"
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     rows = sweep(args.problem, seeds, out, solver=args.solver, strategy=args.strategy, options=typed,
                  params=params, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
-                 simulate=not args.no_simulate, samples=args.samples)
+                 simulate=not args.no_simulate, samples=args.samples, check=dataclasses.asdict(_self_check(args.check)))
     print((out / "summary.md").read_text())
     print(f"wrote {out / 'summary.md'}, summary.csv, rho_band.png and loss_band.png")
     return 0 if all(r["status"] in FINISHED for r in rows) else 1
@@ -187,7 +209,8 @@ def _run(args) -> int:
         return _sweep(args)
     problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
     option_strings, reference = _solver_options(args.option)
-    solver, options = make_solver(args.solver, option_strings, seed=args.seed)
+    defaults = solver_defaults(args.problem).get(args.solver)
+    solver, options = make_solver(args.solver, option_strings, seed=args.seed, defaults=defaults)
     solver.check_applicable(problem)
     strategy = args.strategy if args.command == "solve" else "evaluate"
     out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
@@ -195,7 +218,7 @@ def _run(args) -> int:
     if args.command == "solve":
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
         result = run(problem, solver, strategy, out, resume=args.resume, ipopt_options=ipopt, verbose=args.verbose,
-                     reference=reference)
+                     reference=reference, check=_self_check(args.check))
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]

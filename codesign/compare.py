@@ -28,6 +28,7 @@ import numpy as np
 from .diagnostics import agreement, comparison_reference
 from .errors import CodesignError
 from .io import write_json_atomic, write_text_atomic
+from .loading import solver_defaults
 from .plots import save_figure
 from .problem import Problem
 from .registry import SOLVERS, solver_class, solver_from_options, solver_options
@@ -69,14 +70,15 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
     out = Path(out)
     solvers = list(solvers or SOLVERS)
     params = params or {}
+    defaults = solver_defaults(spec)
     ref = comparison_reference(problem)
     Xg, _ = _grid(problem)
     rows: list[ComparisonRow] = []
     for name in solvers:
-        options = {}
+        options = dict(defaults.get(name, {}))
         label = name
         if name == "lqr" and not problem.is_linear_quadratic:
-            options, label = {"linearize": True}, "lqr (linearisation)"
+            options, label = {**options, "linearize": True}, "lqr (linearisation)"
         if "seed" in {f.name for f in dataclasses.fields(solver_class(name))}:
             options["seed"] = seed
         for strategy in strategies:

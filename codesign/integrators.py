@@ -2,40 +2,74 @@
 regulators, one trajectory at a time with an exit event for deterministic exit-time problems,
 and Euler–Maruyama with interpolated and Brownian-bridge exits for stochastic problems.
 
-Each takes a control law ``u_of(X, t, rows) -> (N, m)`` and returns the discounted cost of
-every trajectory with what happened to it; :mod:`codesign.simulate` turns that into J_sim.
+Each takes the closed loop ``closed_loop(X, t, rows) -> (f + g u (N, n_aug), L̂ + uᵀRu (N,))``
+for the batch X of the trajectories ``rows`` and returns the discounted cost of every
+trajectory with what happened to it; :mod:`codesign.simulate` turns that into J_sim.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
-__all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama"]
+from .errors import CodesignError
+
+__all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
+           "Budget", "SimulationBudgetError"]
+
+#: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
+REACHED_RADIUS = 1e-4
+#: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
+REACHED_TAIL = 1e-6
 
 
-def deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
+class SimulationBudgetError(CodesignError):
+    """A simulation ran out of its wall-clock or step budget."""
+
+
+class Budget:
+    """A wall-clock limit for one simulation, checked at every right-hand side or step."""
+
+    def __init__(self, max_seconds: float | None):
+        self.max_seconds = max_seconds
+        self.t0 = time.perf_counter()
+
+    def check(self, where: str = "") -> None:
+        if self.max_seconds is not None and time.perf_counter() - self.t0 > self.max_seconds:
+            raise SimulationBudgetError(
+                f"the simulation ran out of its budget of {self.max_seconds:g} s{where}; raise the budget "
+                "(--max-seconds), or lower the samples or the horizon")
+
+
+def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_value, tail_tol: float = 1e-10,
+                            budget: Budget | None = None, method: str = "DOP853", settle_tol: float = 0.0):
     """All trajectories as one ODE, in chunks of 5 time units. A trajectory that leaves
-    100 domain widths is stopped by an event and marked diverged; the rest go on."""
+    100 domain widths is stopped by an event and marked diverged; the rest go on.
+
+    ``method`` is solve_ivp's: ``DOP853`` (explicit, for tight tolerances) or ``BDF``
+    (implicit, for stiff closed loops: its finite-difference Jacobian is block-diagonal, one
+    block per trajectory, so it costs n_aug + 1 evaluations of the batch). With
+    ``settle_tol`` the run also stops once every cost grew by less than that fraction over
+    a chunk, whatever V̂ says of the rest (the self-check's rule: it does not trust V̂).
+    """
+    import scipy.sparse as sp
     from scipy.integrate import solve_ivp
 
     N, na = X0.shape
     gamma = problem.discount
-    Rm = np.asarray(problem.control_weight, float)
     bound = 100.0 * problem.domain.extent()
 
     def rhs_for(rows):
         M = len(rows)
 
         def rhs(t, y):
+            if budget is not None:
+                budget.check(f" at t = {t:.4g}")
             Y = y.reshape(M, na + 1)
             X = Y[:, :na]
-            U = u_of(X, t, rows)
-            f = problem.f(X, rho)
-            g = problem.g(X, rho)
-            dx = f + np.einsum("nim,nm->ni", g, U)
-            L = problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+            dx, L = closed_loop(X, t, rows)
             return np.hstack([dx, (math.exp(-gamma * t) * L)[:, None]]).ravel()
 
         def escape(t, y):  # crosses zero when some trajectory leaves the bound
@@ -47,14 +81,17 @@ def deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
     Y = np.hstack([X0, np.zeros((N, 1))])
     active = np.arange(N)
     diverged = np.zeros(N, bool)
-    t0, chunk = 0.0, 5.0
+    t0, chunk = 0.0, (20.0 if method in ("BDF", "Radau") else 5.0)  # implicit: fewer restarts
     ts, paths = [0.0], [X0.copy()]
     nfev = 0
     while len(active) and t0 < horizon:
+        before = Y[:, na].copy()
         t1 = min(t0 + chunk, horizon)
         rhs, escape = rhs_for(active)
-        sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method="DOP853", rtol=rtol, atol=rtol * 1e-2,
-                        t_eval=np.linspace(t0, t1, 26)[1:], events=escape)
+        implicit = {"jac_sparsity": sp.block_diag([np.ones((na + 1, na + 1))] * len(active), format="csc")} \
+            if method in ("BDF", "Radau") else {}
+        sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method=method, rtol=rtol, atol=rtol * 1e-2,
+                        t_eval=np.linspace(t0, t1, 26)[1:], events=escape, **implicit)
         nfev += sol.nfev
         t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else t0
         y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else Y[active].ravel())
@@ -77,10 +114,12 @@ def deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
         X = Y[active, :na]
         if len(active) and np.all(np.linalg.norm(X[:, : problem.n], axis=1) < 1e-8):
             break
-        if len(active) and tail_value is not None:  # the rest of every cost is below 1e-10 of it
+        if len(active) and tail_value is not None:  # the rest of every cost is below tail_tol of it
             tail = math.exp(-gamma * t0) * np.abs(tail_value(X))
-            if np.all(tail <= 1e-10 * (1 + np.abs(Y[active, na]))):
+            if np.all(tail <= tail_tol * (1 + np.abs(Y[active, na]))):
                 break
+        if settle_tol and len(active) and np.all(Y[active, na] - before[active] <= settle_tol * (1 + Y[active, na])):
+            break  # every cost has settled: it grew by less than settle_tol over the last chunk
     X = Y[:, :na]
     cost = Y[:, na].copy()
     r = np.linalg.norm(X[:, : problem.n], axis=1)
@@ -89,32 +128,33 @@ def deterministic_regulator(problem, rho, u_of, X0, horizon, rtol, tail_value):
     if tail_value is not None:
         ok = ~diverged
         tail[ok] = math.exp(-gamma * t0) * tail_value(X[ok])
-    reached = (r < 1e-6) | (np.abs(tail) <= 1e-10 * (1 + np.abs(cost)))  # at the origin, or its cost is spent
+    # reached: within REACHED_RADIUS of the domain's extent of the origin, or its remaining
+    # cost is below REACHED_TAIL of the cost so far (a converged regulator meets both by t = 200)
+    reached = (r < REACHED_RADIUS * problem.domain.extent()) | (np.abs(tail) <= REACHED_TAIL * (1 + np.abs(cost)))
     cost = cost + tail
     cost[diverged] = np.inf
     reached &= ~diverged
     info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
-            "integrator": f"DOP853 rtol {rtol:g}", "divergence_bound": bound}
+            "integrator": f"{method} rtol {rtol:g}", "divergence_bound": bound,
+            "reached_means": f"|x| < {REACHED_RADIUS:g} × the domain's extent, or remaining cost < "
+                             f"{REACHED_TAIL:g} × the cost so far"}
     return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
 
 
-def deterministic_exit(problem, rho, u_of, X0, horizon, rtol):
+def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Budget | None = None):
     """One trajectory at a time with a terminal event at ∂𝕏."""
     from scipy.integrate import solve_ivp
 
     na = problem.n_aug
     gamma = problem.discount
-    Rm = np.asarray(problem.control_weight, float)
     dist = problem.domain.distance_inside
     costs, exited, paths, ts_all = [], [], [], np.linspace(0, horizon, 101)
     for i, x0 in enumerate(X0):
         def rhs(t, y, i=i):
-            X = y[None, :na]
-            U = u_of(X, t, np.array([i]))
-            f = problem.f(X, rho)[0]
-            g = problem.g(X, rho)[0]
-            L = problem.L(X, rho)[0] + U[0] @ Rm @ U[0]
-            return np.concatenate([f + g @ U[0], [math.exp(-gamma * t) * L]])
+            if budget is not None:
+                budget.check(f" at trajectory {i + 1} of {len(X0)}")
+            dx, L = closed_loop(y[None, :na], t, np.array([i]))
+            return np.concatenate([dx[0], [math.exp(-gamma * t) * L[0]]])
 
         def event(t, y):
             return dist(y[None, : problem.n])[0]
@@ -136,11 +176,11 @@ def deterministic_exit(problem, rho, u_of, X0, horizon, rtol):
     return np.array(costs), np.array(exited), ts_all, np.stack(paths, 1)
 
 
-def euler_maruyama(problem, rho, u_of, X0, w0, dt, horizon, rng, tail_value, n_plot=20):
+def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_value, n_plot=20,
+                   budget: Budget | None = None):
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
-    Rm = np.asarray(problem.control_weight, float)
     exit_problem = not problem.is_regulator
     X = X0.copy()
     alive = np.ones(N, bool)
@@ -152,17 +192,16 @@ def euler_maruyama(problem, rho, u_of, X0, w0, dt, horizon, rng, tail_value, n_p
     ts, paths = [0.0], [X0[:keep].copy()]
     t = 0.0
     for k in range(steps):
+        if budget is not None:
+            budget.check(f" at step {k} of {steps} (t = {t:.4g})")
         idx = np.flatnonzero(alive)
         if not len(idx):
             break
         x = X[idx]
-        U = u_of(x, t, idx)
-        f = problem.f(x, rho)
-        g = problem.g(x, rho)
+        drift, L = closed_loop(x, t, idx)
         sig = problem.sigma(x, rho)
-        L = problem.L(x, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
         dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
-        xn = x + dt * (f + np.einsum("nim,nm->ni", g, U)) + np.einsum("niw,nw->ni", sig, dW)
+        xn = x + dt * drift + np.einsum("niw,nw->ni", sig, dW)
         disc = math.exp(-gamma * t)
         if exit_problem:
             d0 = problem.domain.distance_inside(x[:, :n])

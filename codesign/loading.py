@@ -12,7 +12,8 @@ from pathlib import Path
 from .errors import CodesignError, ProblemDefinitionError, UsageError
 from .problem import Problem
 
-__all__ = ["load_problem", "problem_factory", "available_problems", "parse_value", "parse_assignments"]
+__all__ = ["load_problem", "problem_factory", "available_problems", "parse_value", "parse_assignments",
+           "solver_defaults"]
 
 
 def available_problems() -> list[str]:
@@ -29,6 +30,18 @@ def problem_factory(spec: str):
 
     Returns (factory, name).
     """
+    module = _module(spec)
+    name = Path(spec).stem if (spec.endswith(".py") or Path(spec).is_file()) else spec
+    factory = getattr(module, "problem", None)
+    if not callable(factory):
+        raise ProblemDefinitionError(
+            f"problem file {spec!r} must define a function problem(**params) that returns a codesign.Problem"
+        )
+    return factory, name
+
+
+def _module(spec: str):
+    """The imported module of a problem file path or of a name in ``problems/``."""
     path = Path(spec)
     if spec.endswith(".py") or path.is_file():
         if not path.is_file():
@@ -56,12 +69,19 @@ def problem_factory(spec: str):
                     f"unknown problem {spec!r}: give a path to a .py file or one of {available_problems()}"
                 ) from None
             raise ProblemDefinitionError(f"problem {spec!r} failed to import: {e}") from None
-    factory = getattr(module, "problem", None)
-    if not callable(factory):
-        raise ProblemDefinitionError(
-            f"problem file {spec!r} must define a function problem(**params) that returns a codesign.Problem"
-        )
-    return factory, name
+    return module
+
+
+def solver_defaults(spec: str) -> dict[str, dict]:
+    """The solver settings a problem file recommends: its module-level ``SOLVER_DEFAULTS``,
+    ``{solver name: {option: typed value}}`` (empty when it declares none). The command line,
+    ``compare`` and ``sweep`` start from them; ``--option`` overrides them."""
+    module = _module(spec)
+    defaults = getattr(module, "SOLVER_DEFAULTS", {})
+    if not isinstance(defaults, dict) or not all(isinstance(v, dict) for v in defaults.values()):
+        raise ProblemDefinitionError(f"problem file {spec!r}: SOLVER_DEFAULTS must be a dict of dicts, "
+                                     "{solver name: {option: value}}")
+    return {str(k): dict(v) for k, v in defaults.items()}
 
 
 def parse_value(text: str, kind, what: str):

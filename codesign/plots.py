@@ -17,10 +17,13 @@ def save_figure(fig, path: Path) -> None:
         fig.savefig(tmp, dpi=120, bbox_inches="tight")
 
 
-def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=None) -> list[Path]:
+def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=None, bounds=None) -> list[Path]:
     """ρ against epochs and the PINN loss against epochs (paper Figs. 2 and 3).
 
-    Writes ``rho.png`` and ``loss.png`` into ``out_dir``; returns their paths.
+    With several design parameters and their ``bounds`` (lower, upper), ρ is drawn
+    normalised, (ρ − lower)/(upper − lower), so that all share one axis and a parameter
+    on its bound lies on 0 or 1. Writes ``rho.png`` and ``loss.png`` into ``out_dir``;
+    returns their paths.
     """
     from matplotlib.figure import Figure
 
@@ -30,6 +33,10 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
     out_dir = Path(out_dir)
     ep = np.array([h["epoch"] for h in rows])
     rho = np.array([h["rho"] for h in rows], dtype=float)
+    normalised = bounds is not None and rho.shape[1] > 1
+    if normalised:
+        lo, hi = (np.asarray(b, float) for b in bounds)
+        rho = (rho - lo) / (hi - lo)
     paths = []
     fig = Figure(figsize=(6, 3.5))
     ax = fig.subplots()
@@ -39,7 +46,7 @@ def plot_training_history(history, out_dir, rho_names=("rho",), rho_reference=No
         for v in np.atleast_1d(rho_reference):
             ax.axhline(v, color="k", ls="--", lw=0.8, label="reference")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("design parameter ρ")
+    ax.set_ylabel("ρ, normalised to its bounds (0: lower, 1: upper)" if normalised else "design parameter ρ")
     ax.legend()
     ax.grid(alpha=0.3)
     save_figure(fig, out_dir / "rho.png")

@@ -35,8 +35,10 @@ def solver_class(name: str) -> type[HJBSolver]:
     raise UsageError(f"unknown solver {name!r}; choose one of {sorted(SOLVERS) + sorted(PLANNED)}")
 
 
-def make_solver(name: str, options: dict[str, str], seed: int | None = None) -> tuple[HJBSolver, dict]:
-    """Build a solver from string options; returns it and the typed options used."""
+def make_solver(name: str, options: dict[str, str], seed: int | None = None,
+                defaults: dict | None = None) -> tuple[HJBSolver, dict]:
+    """Build a solver from string options over typed ``defaults`` (a problem's
+    ``SOLVER_DEFAULTS`` for this solver); returns it and the typed options used."""
     cls = solver_class(name)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
@@ -44,7 +46,11 @@ def make_solver(name: str, options: dict[str, str], seed: int | None = None) -> 
     if unknown:
         valid = ", ".join(f"{k} ({_name(hints[k])}, default {f.default!r})" for k, f in fields.items()) or "none"
         raise UsageError(f"solver {name!r} has no option {', '.join(unknown)}; valid options: {valid}")
-    typed = {k: parse_value(v, _kind(hints[k]), f"--option {k}") for k, v in options.items()}
+    bad = sorted(set(defaults or {}) - set(fields))
+    if bad:
+        raise UsageError(f"the problem's SOLVER_DEFAULTS give solver {name!r} unknown options {', '.join(bad)}")
+    typed = dict(defaults or {})
+    typed.update({k: parse_value(v, _kind(hints[k]), f"--option {k}") for k, v in options.items()})
     if seed is not None and "seed" in fields and "seed" not in typed:
         typed["seed"] = seed
     solver = _build(name, cls, typed)

@@ -30,6 +30,7 @@ from .outer import CoDesignResult, evaluate_design, solve_nested, solve_simultan
 from .plots import plot_training_history
 from .problem import Problem
 from .registry import solver_from_options
+from .selfcheck import SelfCheck
 
 __all__ = ["CHECKPOINT", "STRATEGIES", "resumable", "run", "evaluate", "save_run", "load_run", "result_record",
            "value_function_from_dict"]
@@ -47,12 +48,13 @@ def resumable(solver: HJBSolver, strategy: str) -> bool:
 
 
 def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume: bool = False,
-        ipopt_options: Optional[dict] = None, verbose: bool = False, reference: str = "") -> CoDesignResult:
+        ipopt_options: Optional[dict] = None, verbose: bool = False, reference: str = "",
+        check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
     """Co-design ``problem`` with ``solver`` by ``strategy`` (``nested`` or ``simultaneous``).
 
     With a result folder ``out``, a resumable solver checkpoints into it and ``resume``
     continues from there. ``reference`` names a solver whose solution at the final design
-    V is compared with (``result.extra``).
+    V is compared with (``result.extra``); ``check`` is the self-check of the final design.
     """
     if strategy not in STRATEGIES:
         raise UsageError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
@@ -63,7 +65,7 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
         raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
                          "(they are short); run without --resume")
     strategy_fn = solve_nested if strategy == "nested" else solve_simultaneous
-    result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, **kwargs)
+    result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, check=check, **kwargs)
     return _with_reference(problem, result, reference)
 
 
@@ -131,7 +133,8 @@ def save_run(out, result: CoDesignResult, problem: Problem, params: dict, option
         })
         vf.save(out)
     if any(h.epoch is not None for h in result.history):
-        plot_training_history([h.to_dict() for h in result.history], out, problem.rho_names)
+        plot_training_history([h.to_dict() for h in result.history], out, problem.rho_names,
+                              bounds=(problem.rho_lower, problem.rho_upper))
     return out
 
 

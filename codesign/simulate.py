@@ -34,12 +34,12 @@ from typing import Optional
 import numpy as np
 
 from .errors import UsageError
-from .hjb.base import ValueFunction
+from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care
-from .integrators import deterministic_exit, deterministic_regulator, euler_maruyama
+from .integrators import Budget, deterministic_exit, deterministic_regulator, euler_maruyama
 from .problem import Problem
 
-__all__ = ["SimulationResult", "simulate", "feedback", "initial_state_rule"]
+__all__ = ["SimulationResult", "simulate", "feedback", "initial_state_rule", "closed_loop", "torch_closed_loop"]
 
 _Z95 = 1.959963984540054
 
@@ -64,10 +64,13 @@ class SimulationResult:
     details: dict = field(default_factory=dict)
     #: Trajectories for plotting (not written to JSON): times (T,), states (N_plot, T, n_aug).
     sample_paths: tuple = field(default=(), repr=False)
+    #: The initial states, their weights and each one's realised cost (not written to JSON).
+    trajectories: tuple = field(default=(), repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("sample_paths")
+        d.pop("trajectories")
         d["J_sim_ci95"] = [float(v) for v in self.J_sim_ci95]
         return d
 
@@ -85,6 +88,11 @@ class SimulationResult:
             lines.append(f"diverged: {self.fraction_diverged:.1%}")
         w = self.worst_case
         lines.append(f"worst case: cost {w['cost']:.6g} from x0 = {np.round(w['x0'], 4).tolist()}")
+        tail = self.details.get("tail_max", 0.0)
+        if tail and tail > 1e-6 * max(abs(self.integral_sim), 1e-300):
+            lines.append(f"note: the cost after t = {self.details.get('t_final', 0):.4g} is V̂'s estimate (up to "
+                         f"{tail:.3g} per trajectory), so J_sim and its interval inherit V̂'s error there; "
+                         "a longer --horizon leaves less of it")
         return "\n".join(lines)
 
 
@@ -97,6 +105,42 @@ def feedback(problem: Problem, rho, value_function: ValueFunction):
         return problem.feedback(X, rho, value_function.gradient(X))
 
     return u
+
+
+def closed_loop(problem: Problem, rho, u_of):
+    """(f + g u, L̂ + uᵀRu) at a batch under the control law ``u_of(X, t, rows) -> (N, m)``, in NumPy."""
+    Rm = np.asarray(problem.control_weight, float)
+
+    def dynamics(X, t, rows):
+        U = u_of(X, t, rows)
+        dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
+        return dx, problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+
+    return dynamics
+
+
+def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction):
+    """:func:`closed_loop` of the feedback of a torch value function, one batched torch call per
+    evaluation: f, g and L̂ from the problem's torch form, ∂ₓV̂ by autograd (float64)."""
+    import torch
+
+    tp = problem.torch(dtype=torch.float64)
+    r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
+    n, p = problem.n, problem.p
+
+    def dynamics(X, t, rows):
+        Xt = torch.as_tensor(np.asarray(X, float)).requires_grad_(True)
+        with torch.enable_grad():
+            dV = torch.autograd.grad(value_function.torch_value(r, Xt).sum(), Xt)[0][:, :n]
+        with torch.no_grad():
+            f, g, L = tp.drift_input_cost(Xt.detach(), r)
+            u = tp.feedback(g, dV)
+            dx = f + torch.einsum("nim,nm->ni", g, u)
+            cost = L + torch.einsum("nm,mk,nk->n", u, tp.R, u)
+        dx = dx.numpy()
+        return (np.hstack([dx, np.zeros((len(dx), p))]) if p else dx), cost.numpy()
+
+    return dynamics
 
 
 def _lqr_gain(problem, rho, phi):
@@ -140,7 +184,8 @@ def initial_state_rule(problem: Problem, max_nodes: int = 400):
 
 def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicted: Optional[float] = None,
              samples: int = 2000, seed: int = 0, dt: float = 1e-3, horizon: Optional[float] = None,
-             rtol: float = 1e-10) -> SimulationResult:
+             rtol: float = 1e-10, initial_states=None, tail_tol: float = 1e-10,
+             max_seconds: Optional[float] = None, method: str = "DOP853", settle_tol: float = 0.0) -> SimulationResult:
     """Run the solution's control law in closed loop (open loop for ``trajopt``) and measure J.
 
     Parameters
@@ -163,6 +208,19 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         50 (exit-time problems, where the paths leave 𝕏 long before).
     rtol
         Relative tolerance of the ODE integrator.
+    initial_states
+        ``(X0, w0)``: start from these states with these probability weights instead of
+        the Gauss rule or samples of ω (a closed-loop law only).
+    tail_tol
+        Deterministic regulators stop once every remaining cost e^{−γt}V̂(x_t) is below
+        this fraction of the cost so far.
+    max_seconds
+        A wall-clock budget; past it :class:`~codesign.integrators.SimulationBudgetError`
+        is raised (None: no limit).
+    method, settle_tol
+        Deterministic regulators: solve_ivp's method (``DOP853`` or the implicit ``BDF`` for
+        stiff closed loops) and the settled-cost stop of
+        :func:`~codesign.integrators.deterministic_regulator`.
     """
     from .hjb.trajopt import OpenLoopValue
 
@@ -172,6 +230,9 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         raise UsageError(f"--samples must be at least 2, got {samples}")
     if not dt > 0:
         raise UsageError(f"--dt must be positive, got {dt}")
+    if max_seconds is not None and not max_seconds > 0:
+        raise UsageError(f"--max-seconds must be positive, got {max_seconds}")
+    budget = Budget(max_seconds)
     rng = np.random.default_rng(seed)
     open_loop = isinstance(value_function, OpenLoopValue)
     if horizon is None:
@@ -192,21 +253,27 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
             ol = OpenLoopValue(rho, X0, w0, np.repeat(value_function.values, reps), value_function.times, U_rep,
                                value_function.piecewise_constant)
             base = _open_loop(problem, rho, ol)
-        law = base
+        law = closed_loop(problem, rho, base)
         tail_value = None
         kind = "open-loop replay of the trajopt controls (then the LQR of the linearisation after T)"
+        start = "trajopt nodes"
     else:
-        fb = feedback(problem, rho, value_function)
-
-        def law(X, t, idx):
-            return fb(X)
-
+        if isinstance(value_function, TorchValueFunction):
+            law = torch_closed_loop(problem, rho, value_function)
+        else:
+            fb = feedback(problem, rho, value_function)
+            law = closed_loop(problem, rho, lambda X, t, idx: fb(X))
         tail_value = value_function.value
         kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂"
         rule = None if problem.is_stochastic else initial_state_rule(problem)
-        if rule is not None:
+        start = "Gauss nodes of ω"
+        if initial_states is not None:
+            X0, w0 = (np.asarray(a, float) for a in initial_states)
+            start = "given initial states"
+        elif rule is not None:
             X0, w0 = rule
         else:
+            start = "samples of ω"
             X0 = problem.sample(rng, samples)
             h = problem.weight_density(X0)
             w0 = h / h.sum()
@@ -214,16 +281,17 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     reached = exited = None
     if problem.is_stochastic:
         cost, ex, re, diverged, ts, paths, info = euler_maruyama(problem, rho, law, X0, w0, dt, horizon, rng,
-                                                              tail_value)
+                                                                 tail_value, budget=budget)
         exited, reached = (ex, None) if not problem.is_regulator else (None, re)
         method = (f"{kind}; Euler–Maruyama, dt = {dt:g}, {len(X0)} paths"
                   + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))
     elif problem.is_regulator:
         cost, reached, diverged, ts, paths, info = deterministic_regulator(problem, rho, law, X0, horizon, rtol,
-                                                                            tail_value)
-        method = f"{kind}; {len(X0)} {'trajopt nodes' if open_loop else 'Gauss nodes of ω'}, {info['integrator']}"
+                                                                           tail_value, tail_tol, budget=budget,
+                                                                           method=method, settle_tol=settle_tol)
+        method = f"{kind}; {len(X0)} {start}, {info['integrator']}"
     else:
-        cost, exited, ts, paths = deterministic_exit(problem, rho, law, X0, horizon, rtol)
+        cost, exited, ts, paths = deterministic_exit(problem, rho, law, X0, horizon, rtol, budget=budget)
         diverged = ~np.isfinite(cost)
         info = {"integrator": f"DOP853 rtol {rtol:g}, terminal event at ∂𝕏"}
         method = f"{kind}; {len(X0)} initial states, {info['integrator']}"
@@ -258,5 +326,6 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         fraction_diverged=float(np.mean(diverged)),
         worst_case={"x0": X0[worst].tolist(), "cost": float(cost[worst])},
         relative_difference=rel, wall_time_s=time.perf_counter() - t_start, details=info,
+        trajectories=(X0, w0, cost),
         sample_paths=(ts, paths[:, np.unique(np.linspace(0, paths.shape[1] - 1, 24).round().astype(int))]),
     )

@@ -38,6 +38,7 @@ from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
 from .registry import solver_class, solver_from_options, solver_options
 from .runs import resumable, run, save_run
+from .selfcheck import SelfCheck
 from .simulate import simulate
 from .vocabulary import SUCCESSFUL, Status
 
@@ -60,6 +61,7 @@ class SweepJob:
     threads: int = 1
     simulate: bool = True
     samples: int = 2000
+    check: dict = field(default_factory=dict)  #: the self-check's settings (SelfCheck fields)
     extra: dict = field(default_factory=dict)
 
 
@@ -80,7 +82,7 @@ def _done(folder: Path, want_sim: bool) -> dict | None:
         rec = read_json(folder / "result.json")
     except (OSError, ValueError):
         return None
-    if rec.get("status") not in FINISHED:
+    if rec.get("status") not in FINISHED + (Status.UNVERIFIED,):  # a finished run, checked or not
         return None
     sim = None
     if want_sim:
@@ -119,7 +121,8 @@ def run_seed(job: SweepJob) -> dict:
     solver = solver_from_options(job.solver, opts)
     solver.check_applicable(problem)
     try:
-        result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy))
+        result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy),
+                     check=SelfCheck(**job.check))
     except KeyboardInterrupt:
         return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
                 "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
@@ -137,12 +140,13 @@ def run_seed(job: SweepJob) -> dict:
 
 def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simultaneous", options=None,
           params=None, workers: int = 2, executor: str = "process", scheduler: str | None = None,
-          simulate: bool = True, samples: int = 2000, log=print) -> list[dict]:
+          simulate: bool = True, samples: int = 2000, check: dict | None = None, log=print) -> list[dict]:
     """Run ``seeds`` in parallel, resumably; write the summary and the band figures into ``out``.
 
     ``options`` are the solver's typed settings (parsed once, by the caller), which travel
-    to the workers as they are.
+    to the workers as they are; ``check`` the self-check's (:class:`~codesign.selfcheck.SelfCheck`).
     """
+    SelfCheck(**(check or {}))  # refuse bad settings before any worker starts
     out = Path(out)
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -152,7 +156,7 @@ def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simul
     problem, params = load_problem(spec, {k: str(v) for k, v in (params or {}).items()})
     threads = max(1, (os.cpu_count() or 1) // workers)
     jobs = [SweepJob(spec, params, solver, strategy, dict(options or {}), s, str(out / f"seed-{s}"), threads,
-                     simulate, samples) for s in seeds]
+                     simulate, samples, dict(check or {})) for s in seeds]
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if executor == "process":

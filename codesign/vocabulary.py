@@ -25,6 +25,7 @@ class Status(str, enum.Enum):
     INNER_FAILED = "inner_failed"  #: the inner solve at the final design failed
     INTERRUPTED = "interrupted"  #: Ctrl-C or SIGTERM; a partial result
     DIVERGED = "diverged"  #: training or an iteration produced non-finite numbers
+    UNVERIFIED = "unverified"  #: the optimiser finished, but the self-check found the feedback's cost ≠ V̂
     # inner solves
     EXACT = "exact"  #: a closed form, exact to round-off
     APPROXIMATION = "approximation"  #: a closed form of an approximation (the LQR of a linearisation)

@@ -34,7 +34,13 @@ def planar_results(planar):
 def test_planar_optimum_matches_published_table(planar_results, degree, strategy):
     res = planar_results[degree, strategy]
     rho_ref, J_ref = HOSHINO_TABLE[degree]
-    assert res.success, res.message
+    # The optimiser converges at every degree; the self-check (issue #20) confirms the
+    # coarse degrees' V only where it is accurate: degree 2's feedback realises 47% more
+    # than its V predicts, degree 4's 7.5% more, degree 6 and up within the 2% tolerance.
+    if degree >= 6:
+        assert res.success, res.message
+    else:
+        assert not res.success and res.status == "unverified", res.message
     assert abs(res.rho[0] - rho_ref) <= TABLE_TOL
     assert abs(res.fun - J_ref) <= TABLE_TOL
 

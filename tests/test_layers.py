@@ -3,8 +3,8 @@
 Read from the source (function-level imports included), so an import hidden inside a
 function counts as much as one at the top of a file. The layers, bottom up:
 
-    vocabulary, errors, io, …  →  domains  →  problem  →  hjb  →  outer  →  registry
-    →  simulate  →  diagnostics  →  plots  →  runs  →  compare, sweep  →  cli
+    vocabulary, errors, io, …  →  domains  →  problem  →  hjb  →  simulate, selfcheck
+    →  outer  →  registry  →  diagnostics  →  plots  →  runs  →  compare, sweep  →  cli
 """
 
 import ast
@@ -23,9 +23,9 @@ LAYERS = [
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),
-    ("codesign.outer", 4),
-    ("codesign.registry", 5),
-    ("codesign.integrators", 6), ("codesign.simulate", 6),
+    ("codesign.integrators", 4), ("codesign.simulate", 4), ("codesign.selfcheck", 4),
+    ("codesign.outer", 5),
+    ("codesign.registry", 6),
     ("codesign.diagnostics", 7),
     ("codesign.plots", 8),
     ("codesign.runs", 9),
@@ -36,7 +36,7 @@ LAYERS = [
 
 #: What the solvers and the problem model must never import (the issue's item 9).
 UPPER = ("codesign.outer", "codesign.cli", "codesign.compare", "codesign.sweep", "codesign.simulate",
-         "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
+         "codesign.selfcheck", "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
 LOWER = ("codesign.hjb", "codesign.problem", "codesign.domains", "codesign.backend")
 
 

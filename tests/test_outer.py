@@ -46,7 +46,10 @@ def test_stochastic_lqr_optimum(strategy, d, R):
 @pytest.mark.parametrize("strategy", [solve_nested, solve_simultaneous])
 def test_planar_linearisation_baseline(strategy, planar):
     res = strategy(planar, RiccatiSolver(linearize=True))
-    assert res.success
+    # a baseline, not the answer: the optimiser converges, and the self-check (issue #20)
+    # finds that its feedback realises 24% less than its quadratic V predicts on this plant
+    assert not res.success and res.status == "unverified"
+    assert res.extra["self_check"]["relative_difference"] < -0.1
     assert abs(res.rho[0] - PLANAR_LQR[0]) < 1e-6
     assert abs(res.fun - PLANAR_LQR[1]) < 1e-8
     assert not res.solution.exact

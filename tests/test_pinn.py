@@ -126,8 +126,9 @@ def test_unavailable_device_is_refused(planar):
 def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
                "--option", "rho_warmup=100", "--seed", "1", "--out", str(tmp_path)])
-    assert rc == 0
     rec = json.loads((tmp_path / "result.json").read_text())
+    # 300 epochs do not train V̂: the self-check (issue #20) says so, with exit status 1
+    assert rc == 1 and rec["status"] == "unverified" and not rec["self_check"]["passed"]
     assert rec["seed"] == 1 and rec["options"]["seed"] == 1 and rec["strategy"] == "simultaneous"
     assert rec["history"][0]["epoch"] == 0 and "L_HJB" in rec["history"][-1]
     for f in ("model.pt", "rho.png", "loss.png", "solution.json"):

@@ -27,6 +27,8 @@ def _strip(record):
     drop = {"wall_time_s", "message", "resumed_at_epoch", "inner"}
     rec = {k: v for k, v in record.items() if k not in drop}
     rec["history"] = [{k: v for k, v in h.items() if k != "wall_time_s"} for h in record["history"]]
+    if isinstance(rec.get("self_check"), dict):
+        rec["self_check"] = {k: v for k, v in rec["self_check"].items() if k != "wall_time_s"}
     return rec
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 
-__all__ = ["HJBSolver", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "JointTrainingOutcome",
+__all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "JointTrainingOutcome",
            "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual", "exact_value_errors",
            "residual_samples", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
 
@@ -53,6 +53,15 @@ class ValueFunction(abc.ABC):
 
     def save(self, out_dir) -> None:
         """Write what :meth:`to_dict` does not hold (a network's weights) into ``out_dir``; most write nothing."""
+
+
+class TorchValueFunction(ValueFunction):
+    """A value function that is also a differentiable torch expression (a trained network):
+    closed-loop simulation evaluates its feedback in one batched torch call."""
+
+    @abc.abstractmethod
+    def torch_value(self, rho, x):
+        """V̂(ρ, x) as a torch expression (float64), x of shape (N, n_aug)."""
 
 
 def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.ndarray:

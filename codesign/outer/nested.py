@@ -19,14 +19,16 @@ from ..hjb.base import HJBSolver, JournalledSolver
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
-from .result import CoDesignResult, ipopt_settings, ipopt_status
+from ..selfcheck import SelfCheck
+from .result import CoDesignResult, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_nested"]
 
 
 def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                  max_iter: int = 200, ipopt_options: Optional[dict] = None,
-                 verbose: bool = False, checkpoint=None, resume: bool = False) -> CoDesignResult:
+                 verbose: bool = False, checkpoint=None, resume: bool = False,
+                 check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
     """Minimise J(ρ) with IPOPT, solving the HJB at each iterate.
 
     Parameters
@@ -50,6 +52,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     resume
         Replay the journal in ``checkpoint`` and continue: the run ends where the
         uninterrupted one would have.
+    check
+        The self-check of the final design (:mod:`codesign.selfcheck`); None skips it.
     """
     solver.check_applicable(problem)
     t0 = time.perf_counter()
@@ -68,7 +72,9 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     success, status, message = ipopt_status(stats)
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
-    rho_star = np.asarray(sol["x"]).ravel()
+    # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
+    # solve at the clipped point is the cached one unless a bound was active)
+    rho_star = problem.clip_rho(np.asarray(sol["x"]).ravel())
     inner = cb.solution_at(rho_star)
     if not inner.success:
         success, status = False, Status.INNER_FAILED
@@ -76,7 +82,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     elif cb.last_error and not success:
         message = f"{message}; last inner failure: {cb.last_error}"
     J = inner.J if inner.success else float("nan")
-    return CoDesignResult(
+    return self_checked(problem, CoDesignResult(
         rho=rho_star, fun=J, integral_V=float(inner.integral_V),
         design_cost=problem.evaluate_design_cost(rho_star),
         jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
@@ -84,7 +90,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
         extra={"replayed_inner_solves": cb.replayed} if journal is not None else {},
-    )
+    ), check)
 
 
 def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -10,9 +11,10 @@ import numpy as np
 
 from ..hjb.base import HJBSolution, HJBSolver
 from ..problem import Problem
+from ..selfcheck import SelfCheck, check_solution
 from ..vocabulary import HistoryRecord, Status
 
-__all__ = ["CoDesignResult", "evaluate_design", "ipopt_status", "ipopt_settings"]
+__all__ = ["CoDesignResult", "evaluate_design", "ipopt_status", "ipopt_settings", "self_checked"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,6 +64,15 @@ class CoDesignResult:
     solution: Optional[HJBSolution] = None
     extra: dict = field(default_factory=dict)
 
+    def _terms(self, pb) -> str:
+        """The weighted terms of J as they add up: w_c·∫ωV, and w_p·J_p where w_p ≠ 0."""
+        if pb is None:
+            return f"∫ωV = {self.integral_V:.12g}, J_p = {self.design_cost:.12g}"
+        terms = f"w_c·∫ωV = {pb.w_c:g} × {self.integral_V:.12g}"
+        if pb.w_p:
+            terms += f" + w_p·J_p = {pb.w_p:g} × {self.design_cost:.12g}"
+        return terms
+
     def summary(self) -> str:
         pb = self.solution.problem if self.solution is not None else None
         names = pb.rho_names if pb is not None else [f"rho{i + 1}" for i in range(len(self.rho))]
@@ -69,7 +80,7 @@ class CoDesignResult:
         lines = [
             f"{self.strategy} / {self.solver}: {self.status} ({self.message})",
             f"  {rho}",
-            f"  J = {self.fun:.12g}   (∫ωV = {self.integral_V:.12g}, J_p = {self.design_cost:.12g})",
+            f"  J = {self.fun:.12g}   ({self._terms(pb)})",
             f"  iterations {self.nit}, evaluations {self.nfev}, wall time {self.wall_time:.2f} s",
         ]
         if self.solution is not None and not self.solution.exact:
@@ -122,3 +133,23 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
         history=(HistoryRecord(rho=rho.tolist(), J=J, integral_V=float(sol.integral_V), residual=sol.residual),),
         wall_time=time.perf_counter() - t0, solution=sol,
     )
+
+
+def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfCheck]) -> CoDesignResult:
+    """The result with its self-check (:mod:`codesign.selfcheck`): a successful run whose
+    feedback does not realise the cost V̂ predicts becomes :attr:`Status.UNVERIFIED`.
+
+    Exact solutions (closed forms, checked by their own residual) and unsuccessful runs are
+    returned as they are; the outcome is recorded in ``extra["self_check"]``.
+    """
+    sol = result.solution
+    if check is None or not check.enabled or not result.success or sol is None or sol.value_function is None:
+        return result
+    if sol.exact:
+        return dataclasses.replace(result, extra={**result.extra, "self_check": "exact solution"})
+    out = check_solution(problem, result.rho, sol.value_function, check)
+    extra = {**result.extra, "self_check": out.to_dict()}
+    if out.passed:
+        return dataclasses.replace(result, extra=extra, message=f"{result.message}; {out.message}")
+    return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, extra=extra,
+                               message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

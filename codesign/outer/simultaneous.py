@@ -25,27 +25,30 @@ from ..errors import SolverNotApplicableError
 from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTrainingSolver
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
-from .result import CoDesignResult, ipopt_settings, ipopt_status
+from ..selfcheck import SelfCheck
+from .result import CoDesignResult, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_simultaneous"]
 
 
 def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                        max_iter: int = 500, ipopt_options: Optional[dict] = None,
-                       verbose: bool = False, checkpoint=None, resume: bool = False) -> CoDesignResult:
+                       verbose: bool = False, checkpoint=None, resume: bool = False,
+                       check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
     """Solve the co-design problem with ρ and the inner unknowns together.
 
     Parameters are those of :func:`~codesign.outer.nested.solve_nested`. An
     :class:`~codesign.hjb.base.AlgebraicSolver` is solved as one IPOPT NLP (``tol``,
     ``max_iter``, ``ipopt_options``, ``verbose``); a
     :class:`~codesign.hjb.base.JointTrainingSolver` runs Algorithm 1, with ``checkpoint``
-    a file for its training state and ``resume`` to continue from it.
+    a file for its training state and ``resume`` to continue from it. ``check`` is the
+    self-check of the final design (:mod:`codesign.selfcheck`; None skips it).
     """
     solver.check_applicable(problem)
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     if isinstance(solver, JointTrainingSolver):
-        return _from_training(problem, solver, solver.train_jointly(problem, rho0, checkpoint=checkpoint,
-                                                                    resume=resume))
+        out = solver.train_jointly(problem, rho0, checkpoint=checkpoint, resume=resume)
+        return self_checked(problem, _from_training(problem, solver, out), check)
     if not isinstance(solver, AlgebraicSolver):
         raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
     t0 = time.perf_counter()
@@ -70,7 +73,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
     x = np.asarray(sol["x"]).ravel()
-    rho_star, z_star = x[: problem.l], x[problem.l:]
+    rho_star, z_star = problem.clip_rho(x[: problem.l]), x[problem.l:]  # inside the bounds IPOPT relaxes
     inner = form.finish(rho_star, z_star)
     if not inner.success:
         success, status = False, inner.status
@@ -79,7 +82,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     for k in range(len(its.get("obj", []))):
         iterations.append(HistoryRecord(iter=k, J=float(its["obj"][k]), inf_pr=float(its["inf_pr"][k]),
                                         inf_du=float(its["inf_du"][k])))
-    return CoDesignResult(
+    return self_checked(problem, CoDesignResult(
         rho=rho_star, fun=float(inner.J) if inner.success else float(sol["f"]),
         integral_V=float(inner.integral_V), design_cost=problem.evaluate_design_cost(rho_star),
         jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
@@ -87,7 +90,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
         extra={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
-    )
+    ), check)
 
 
 def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcome) -> CoDesignResult:

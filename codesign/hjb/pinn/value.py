@@ -11,12 +11,12 @@ import numpy as np
 from ...errors import UsageError
 from ...io import atomic_file
 from ...problem import Problem
-from ..base import ValueFunction
+from ..base import TorchValueFunction
 
 __all__ = ["PINNValue"]
 
 
-class PINNValue(ValueFunction):
+class PINNValue(TorchValueFunction):
     """A trained network at a fixed design, evaluated in float64 on the CPU."""
 
     def __init__(self, net, rho, config: dict, problem: Optional[Problem] = None):

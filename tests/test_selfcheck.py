@@ -1,0 +1,87 @@
+"""The self-check (issue #20): a result whose feedback does not realise the cost V̂ predicts is
+not reported as a success."""
+
+import json
+
+import numpy as np
+import pytest
+
+from codesign.cli import main
+from codesign.errors import UsageError
+from codesign.hjb import GalerkinSolver, PINNSolver, RiccatiSolver
+from codesign.outer import solve_nested, solve_simultaneous
+from codesign.selfcheck import SelfCheck, check_solution
+
+#: An accurate V̂ (Galerkin degree 10 on planar: V within 0.02% of trajopt's converged
+#: optimum) realises its prediction to the integrator's and the truncation's accuracy.
+ACCURATE_AGREEMENT = 2e-3
+
+
+def test_an_accurate_solution_passes_and_records_both_numbers(planar):
+    res = solve_nested(planar, GalerkinSolver(degree=10))
+    chk = res.extra["self_check"]
+    assert res.success and res.status == "success" and chk["passed"]
+    assert abs(chk["realised"] - chk["predicted"]) <= ACCURATE_AGREEMENT * chk["predicted"]
+    assert chk["samples"] == 64 and "self-check passed" in res.message
+
+
+def test_the_lqr_of_a_linearisation_is_caught_on_a_nonlinear_plant(planar):
+    """Its V = xᵀPx predicts 5.49/4 for ∫ωV at ρ = 2.42; its feedback realises about 13% less."""
+    res = solve_nested(planar, RiccatiSolver(linearize=True))
+    chk = res.extra["self_check"]
+    assert not res.success and res.status == "unverified" and not chk["passed"]
+    assert chk["relative_difference"] < -0.05
+    assert f"{chk['realised']:.6g}" in res.message and f"{chk['predicted']:.6g}" in res.message
+
+
+def test_an_under_trained_algorithm_1_run_is_not_a_success(planar):
+    """200 epochs of a small network: the run ends, but V̂ is far from the cost its feedback realises."""
+    res = solve_simultaneous(planar, PINNSolver(epochs=200, rho_warmup=50, hidden=(8, 8), n_interior=100, seed=0))
+    chk = res.extra["self_check"]
+    assert not res.success and res.status == "unverified" and not chk["passed"]
+    assert abs(chk["relative_difference"]) > chk["tolerance"]
+
+
+def test_exact_solutions_skip_the_simulation(slqr5):
+    res = solve_nested(slqr5, RiccatiSolver())
+    assert res.success and res.extra["self_check"] == "exact solution"
+
+
+def test_the_check_on_a_stochastic_problem_allows_for_its_monte_carlo_error(slqr5):
+    """The Riccati feedback is exact: the paired difference is Monte Carlo and time-step error only."""
+    sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
+    out = check_solution(slqr5, sol.rho, sol.value_function, SelfCheck(samples=256, seed=1))
+    assert out.passed and out.standard_error > 0
+    assert abs(out.realised - out.predicted) <= 0.02 * out.predicted + 2 * out.standard_error
+
+
+def test_the_cli_reports_unverified_with_exit_1_and_can_skip_the_check(tmp_path):
+    base = ["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--option", "linearize=true"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 1
+    rec = json.loads((tmp_path / "a" / "result.json").read_text())
+    assert rec["status"] == "unverified" and rec["success"] is False and not rec["self_check"]["passed"]
+    assert main(base + ["--check", "enabled=false", "--out", str(tmp_path / "b")]) == 0
+    assert main(base + ["--check", "tolerance=0.5", "--out", str(tmp_path / "c")]) == 0
+    assert main(base + ["--check", "samples=1", "--out", str(tmp_path / "d")]) == 2
+    assert main(base + ["--check", "nonsense=1", "--out", str(tmp_path / "e")]) == 2
+
+
+@pytest.mark.parametrize("bad", [{"samples": 1}, {"tolerance": 0.0}, {"tolerance": float("nan")}, {"dt": -1.0},
+                                 {"horizon": float("inf")}])
+def test_bad_settings_are_refused(bad):
+    with pytest.raises(UsageError):
+        SelfCheck(**bad)
+
+
+def test_the_check_sees_a_feedback_that_diverges(planar):
+    """A feedback 25 times too strong and of the wrong sign: a cost thousands of times V̂, never a pass."""
+    sol = GalerkinSolver(degree=4).solve(planar, [2.0])
+    vf = sol.value_function
+
+    class Flipped(type(vf)):
+        def gradient(self, X):
+            return -50.0 * super().gradient(X)
+
+    flipped = Flipped(planar, vf.rho, vf.coefficients, vf.exponents, vf.bubble_kind, vf._fns)
+    out = check_solution(planar, [2.0], flipped, SelfCheck(samples=8))
+    assert not out.passed and (not np.isfinite(out.realised) or out.realised > 100 * out.predicted)
