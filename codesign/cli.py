@@ -240,9 +240,21 @@ def _sigterm_as_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def _joined_rho(argv):
+    """``--rho -1e-3`` as ``--rho=-1e-3``: argparse would take a value that starts with '-'
+    (and is not a plain negative number like -1 or -.5) for an option."""
+    out, items = [], list(argv)
+    for i, a in enumerate(items):
+        if i and items[i - 1] == "--rho" and a.startswith("-") and out and out[-1] == "--rho":
+            out[-1] = f"--rho={a}"
+        else:
+            out.append(a)
+    return out
+
+
 def main(argv=None) -> int:
     parser = _parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_rho(sys.argv[1:] if argv is None else argv))
     import signal
     import threading
 

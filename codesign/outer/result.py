@@ -126,9 +126,19 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
     ok = bool(sol.success)
     J = sol.J if ok else float("nan")
     jac = sol.grad_J if ok else np.full(problem.l, np.nan)
+    status, message = sol.status, sol.message
+    if ok and not (np.isfinite(J) and np.all(np.isfinite(jac))):  # never a NaN reported as success
+        ok, status = False, Status.FAILED
+        message = (f"the {solver.name} solve at rho = {rho.tolist()} returned a non-finite "
+                   f"{'J' if not np.isfinite(J) else 'dJ/drho'} (J = {J}); {message}")
+        J, jac = float("nan"), np.full(problem.l, np.nan)
+    outside = (rho < problem.rho_lower) | (rho > problem.rho_upper)
+    if outside.any():
+        message += (f"; note: {', '.join(np.asarray(problem.rho_names)[outside])} outside the design bounds "
+                    f"[{problem.rho_lower.tolist()}, {problem.rho_upper.tolist()}]")
     return CoDesignResult(
         rho=rho, fun=J, integral_V=float(sol.integral_V), design_cost=problem.evaluate_design_cost(rho),
-        jac=jac, success=ok, status=sol.status, message=sol.message, nit=0, nfev=1,
+        jac=jac, success=ok, status=status, message=message, nit=0, nfev=1,
         strategy="evaluate", solver=solver.name,
         history=(HistoryRecord(rho=rho.tolist(), J=J, integral_V=float(sol.integral_V), residual=sol.residual),),
         wall_time=time.perf_counter() - t0, solution=sol,
