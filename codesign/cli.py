@@ -29,7 +29,7 @@ from .errors import CodesignError, UsageError
 from .io import write_json_atomic
 from .loading import load_problem, parse_assignments, parse_value, solver_defaults
 from .registry import PLANNED, SOLVERS, make_solver
-from .runs import STRATEGIES, evaluate, load_run, run, save_run
+from .runs import STRATEGIES, evaluate, load_run, prepare_folder, run, save_run
 from .selfcheck import SelfCheck
 
 __all__ = ["main"]
@@ -213,7 +213,8 @@ def _run(args) -> int:
     solver, options = make_solver(args.solver, option_strings, seed=args.seed, defaults=defaults)
     solver.check_applicable(problem)
     strategy = args.strategy if args.command == "solve" else "evaluate"
-    out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
+    out = prepare_folder(args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}",
+                         resume=args.command == "solve" and args.resume)
 
     if args.command == "solve":
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}

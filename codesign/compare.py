@@ -32,7 +32,7 @@ from .loading import solver_defaults
 from .plots import save_figure
 from .problem import Problem
 from .registry import SOLVERS, solver_class, solver_from_options, solver_options
-from .runs import STRATEGIES, run, save_run
+from .runs import STRATEGIES, prepare_folder, run, save_run
 from .simulate import initial_state_rule, simulate
 from .vocabulary import Status
 
@@ -102,7 +102,7 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
             row.status, row.rho, row.J = res.status, [float(v) for v in res.rho], _f(res.fun)
             row.success = bool(res.success)
             row.inner_evaluations = int(res.nfev)
-            folder = out / f"{name}-{strategy}"
+            folder = prepare_folder(out / f"{name}-{strategy}")
             save_run(folder, res, problem, params, solver_options(solver), seed, spec, name)
             sol = res.solution
             if sol is not None and sol.value_function is not None and np.isfinite(res.fun):

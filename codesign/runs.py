@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -32,8 +33,12 @@ from .problem import Problem
 from .registry import solver_from_options
 from .selfcheck import SelfCheck
 
-__all__ = ["CHECKPOINT", "STRATEGIES", "resumable", "run", "evaluate", "save_run", "load_run", "result_record",
-           "value_function_from_dict"]
+__all__ = ["CHECKPOINT", "STRATEGIES", "RESULT_FILES", "resumable", "run", "evaluate", "prepare_folder", "save_run",
+           "load_run", "result_record", "value_function_from_dict"]
+
+#: The files a run writes into its folder (and a fresh run in the same folder removes first).
+RESULT_FILES = ("result.json", "solution.json", "model.pt", "simulation.json", "rho.png", "loss.png",
+                "trajectories.png")
 
 STRATEGIES = ("nested", "simultaneous")
 #: Checkpoint names inside the result folder, by strategy.
@@ -79,6 +84,30 @@ def _with_reference(problem, result: CoDesignResult, reference: str) -> CoDesign
     if reference and sol is not None and sol.value_function is not None:
         result.extra.update(reference_differences(problem, result.rho, sol.value_function, reference))
     return result
+
+
+def prepare_folder(out, resume: bool = False) -> Path:
+    """Own the result folder before any work starts: create it, check that it is a writable
+    folder (a clear error otherwise), and, unless resuming, remove a previous run's files so
+    that a failure can never leave one run's result beside another's solution."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder: give a folder (it is created if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".codesign-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UsageError(f"cannot write into the result folder {out} ({e.strerror or e}); "
+                         "choose another --out") from None
+    if not resume:
+        for name in RESULT_FILES + (CHECKPOINT["simultaneous"],):
+            (out / name).unlink(missing_ok=True)
+        journal = out / CHECKPOINT["nested"]
+        if journal.is_dir():
+            shutil.rmtree(journal)
+    return out
 
 
 def result_record(result: CoDesignResult, *, problem_name: str, params: dict, options: dict, seed) -> dict:
@@ -148,6 +177,10 @@ def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
         raise UsageError(f"{folder} has no solution.json (the run did not produce a solution: status "
                          f"{record.get('status')!r}); nothing to simulate")
     solution = _read(folder / "solution.json")
+    for key in ("problem", "params", "solver", "rho"):
+        if solution.get(key) != record.get(key):
+            raise UsageError(f"{folder}: result.json and solution.json are from different runs ({key} "
+                             f"{record.get(key)!r} against {solution.get(key)!r}); solve again into an empty folder")
     spec = record.get("problem_spec") or record["problem"]
     params = {k: str(v) for k, v in (record.get("params") or {}).items()}
     problem, _ = load_problem(spec, params)
@@ -170,7 +203,11 @@ def value_function_from_dict(d: dict, problem: Problem, folder=None, record=None
     """The inverse of ``ValueFunction.to_dict`` for every solver."""
     kind = d.get("kind")
     if kind == "pinn":
-        return PINNValue.load(Path(folder) / d.get("weights_file", "model.pt"), problem)
+        vf = PINNValue.load(Path(folder) / d.get("weights_file", "model.pt"), problem)
+        if record is not None and vf.rho.tolist() != [float(v) for v in record["rho"]]:
+            raise UsageError(f"{folder}: model.pt was trained at rho = {vf.rho.tolist()}, but result.json is at "
+                             f"{record['rho']}: the files are from different runs; solve again into an empty folder")
+        return vf
     if kind == "galerkin":
         return GalerkinValue.from_dict(d, problem)
     if kind == "quadratic":

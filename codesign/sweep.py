@@ -37,7 +37,7 @@ from .errors import UsageError
 from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
 from .registry import solver_class, solver_from_options, solver_options
-from .runs import resumable, run, save_run
+from .runs import prepare_folder, resumable, run, save_run
 from .selfcheck import SelfCheck
 from .simulate import simulate
 from .vocabulary import SUCCESSFUL, Status
@@ -120,6 +120,7 @@ def run_seed(job: SweepJob) -> dict:
         opts["threads"] = job.threads
     solver = solver_from_options(job.solver, opts)
     solver.check_applicable(problem)
+    prepare_folder(folder, resume=resumable(solver, job.strategy))
     try:
         result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy),
                      check=SelfCheck(**job.check))
