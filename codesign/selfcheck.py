@@ -48,7 +48,11 @@ class SelfCheck:
     Parameters
     ----------
     samples
-        Initial states drawn from ω (64); stochastic problems run this many paths.
+        Initial states drawn from ω (64) for deterministic problems.
+    paths
+        Paths of a stochastic problem (256): the paired Monte Carlo difference's standard
+        error, which widens the tolerance, falls like 1/√paths (about 4% of V at 256 on the
+        stochastic LQR, 8% at 64).
     tolerance
         Relative disagreement allowed between the realised and the predicted cost (0.02).
     seed
@@ -67,6 +71,7 @@ class SelfCheck:
     """
 
     samples: int = 64
+    paths: int = 256
     tolerance: float = 0.02
     seed: int = 0
     dt: float = 2e-3
@@ -76,8 +81,9 @@ class SelfCheck:
     enabled: bool = True
 
     def __post_init__(self):
-        if int(self.samples) < 2:
-            raise UsageError(f"self-check: samples must be ≥ 2, got {self.samples!r}")
+        for name in ("samples", "paths"):
+            if int(getattr(self, name)) < 2:
+                raise UsageError(f"self-check: {name} must be ≥ 2, got {getattr(self, name)!r}")
         for name in ("tolerance", "dt", "rtol", "max_seconds"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -122,17 +128,19 @@ def check_solution(problem: Problem, rho, value_function: ValueFunction, check: 
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     horizon = check.horizon or None
     if isinstance(value_function, OpenLoopValue):
-        sim = simulate(problem, rho, value_function, samples=max(2, check.samples), seed=check.seed, dt=check.dt,
+        count = int(check.paths if problem.is_stochastic else check.samples)
+        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
                        horizon=horizon, rtol=check.rtol, max_seconds=check.max_seconds)
         X0, w0, cost = sim.trajectories
         predicted_i = np.repeat(value_function.values, max(1, len(X0) // len(value_function.values)))
     else:
         # the initial states from a stream of their own: drawn from the noise's stream
         # (simulate's default_rng(seed)), a path's first increments would repeat its start
-        X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, check.seed]), int(check.samples))
+        count = int(check.paths if problem.is_stochastic else check.samples)
+        X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, check.seed]), count)
         h = problem.weight_density(X0)
         w0 = h / h.sum()
-        sim = simulate(problem, rho, value_function, samples=int(check.samples), seed=check.seed, dt=check.dt,
+        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
                        max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
         _, _, cost = sim.trajectories

@@ -50,7 +50,8 @@ def test_exact_solutions_skip_the_simulation(slqr5):
 def test_the_check_on_a_stochastic_problem_allows_for_its_monte_carlo_error(slqr5):
     """The Riccati feedback is exact: the paired difference is Monte Carlo and time-step error only."""
     sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
-    out = check_solution(slqr5, sol.rho, sol.value_function, SelfCheck(samples=256, seed=1))
+    out = check_solution(slqr5, sol.rho, sol.value_function, SelfCheck(seed=1))
+    assert out.samples == 256  # paths, for a stochastic problem
     assert out.passed and out.standard_error > 0
     assert abs(out.realised - out.predicted) <= 0.02 * out.predicted + 2 * out.standard_error
 
@@ -66,7 +67,7 @@ def test_the_cli_reports_unverified_with_exit_1_and_can_skip_the_check(tmp_path)
     assert main(base + ["--check", "nonsense=1", "--out", str(tmp_path / "e")]) == 2
 
 
-@pytest.mark.parametrize("bad", [{"samples": 1}, {"tolerance": 0.0}, {"tolerance": float("nan")}, {"dt": -1.0},
+@pytest.mark.parametrize("bad", [{"samples": 1}, {"paths": 0}, {"tolerance": 0.0}, {"tolerance": float("nan")}, {"dt": -1.0},
                                  {"horizon": float("inf")}])
 def test_bad_settings_are_refused(bad):
     with pytest.raises(UsageError):
