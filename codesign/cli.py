@@ -27,7 +27,7 @@ import numpy as np
 from .diagnostics import check_reference_name
 from .errors import CodesignError, UsageError
 from .io import write_json_atomic
-from .loading import load_problem, parse_assignments, parse_value, solver_defaults
+from .loading import load_problem_and_defaults, parse_assignments, parse_value
 from .registry import PLANNED, SOLVERS, make_solver
 from .runs import STRATEGIES, evaluate, load_run, prepare_folder, run, save_run
 from .selfcheck import SelfCheck
@@ -166,8 +166,8 @@ def _sweep(args) -> int:
     options, reference = _solver_options(args.option)
     if reference:
         raise UsageError("sweep takes no --option reference=...; compare a seed's folder with codesign compare")
-    problem, _ = load_problem(args.problem, params)
-    defaults = solver_defaults(args.problem).get(args.solver) or {}
+    problem, _, all_defaults = load_problem_and_defaults(args.problem, params)
+    defaults = all_defaults.get(args.solver) or {}
     _, typed = make_solver(args.solver, options, defaults=defaults)  # parsed once, here; the workers get typed values
     typed = {k: v for k, v in typed.items() if k in options or k in defaults}
     out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{args.strategy}-sweep"
@@ -191,9 +191,10 @@ def _compare(args) -> int:
     bad = [v for v in strategies if v not in STRATEGIES]
     if bad or not strategies:
         raise UsageError(f"--strategies: unknown {', '.join(bad) or '(none given)'}; choose from {list(STRATEGIES)}")
-    problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
+    problem, params, defaults = load_problem_and_defaults(args.problem, parse_assignments(args.param, "--param"))
     out = args.out or Path("runs") / f"{problem.name}-compare"
-    rows = compare(problem, args.problem, out, solvers=names, strategies=strategies, params=params, seed=args.seed)
+    rows = compare(problem, args.problem, out, solvers=names, strategies=strategies, params=params, seed=args.seed,
+                   defaults=defaults)
     print((out / "comparison.md").read_text())
     print(f"wrote {out / 'comparison.md'}, comparison.csv and comparison.png")
     ran = [r for r in rows if r.status != "not applicable"]
@@ -207,9 +208,9 @@ def _run(args) -> int:
         return _compare(args)
     if args.command == "sweep":
         return _sweep(args)
-    problem, params = load_problem(args.problem, parse_assignments(args.param, "--param"))
+    problem, params, all_defaults = load_problem_and_defaults(args.problem, parse_assignments(args.param, "--param"))
     option_strings, reference = _solver_options(args.option)
-    defaults = solver_defaults(args.problem).get(args.solver)
+    defaults = all_defaults.get(args.solver)
     solver, options = make_solver(args.solver, option_strings, seed=args.seed, defaults=defaults)
     solver.check_applicable(problem)
     strategy = args.strategy if args.command == "solve" else "evaluate"

@@ -15,7 +15,6 @@ Outputs in the comparison folder: ``comparison.md``, ``comparison.csv``,
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import math
 import time
@@ -31,7 +30,7 @@ from .io import write_json_atomic, write_text_atomic
 from .loading import solver_defaults
 from .plots import save_figure
 from .problem import Problem
-from .registry import SOLVERS, solver_class, solver_from_options, solver_options
+from .registry import SOLVERS, solver_from_options, solver_options
 from .runs import STRATEGIES, prepare_folder, run, save_run
 from .simulate import initial_state_rule, simulate
 from .vocabulary import Status
@@ -65,12 +64,15 @@ def _grid(problem: Problem):
 
 
 def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATEGIES, params=None, seed: int = 0,
-            simulate_samples: int = 2000, log=print) -> list[ComparisonRow]:
-    """Run every (solver, strategy) pair; write the tables and the figure into ``out``."""
+            simulate_samples: int = 2000, defaults: dict | None = None, log=print) -> list[ComparisonRow]:
+    """Run every (solver, strategy) pair; write the tables and the figure into ``out``.
+
+    ``defaults`` are the problem file's ``SOLVER_DEFAULTS`` (read from ``spec`` when None).
+    """
     out = Path(out)
     solvers = list(solvers or SOLVERS)
     params = params or {}
-    defaults = solver_defaults(spec)
+    defaults = solver_defaults(spec) if defaults is None else defaults
     ref = comparison_reference(problem)
     Xg, _ = _grid(problem)
     rows: list[ComparisonRow] = []
@@ -79,13 +81,11 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
         label = name
         if name == "lqr" and not problem.is_linear_quadratic:
             options, label = {**options, "linearize": True}, "lqr (linearisation)"
-        if "seed" in {f.name for f in dataclasses.fields(solver_class(name))}:
-            options["seed"] = seed
         for strategy in strategies:
             row = ComparisonRow(name, strategy, label, Status.NOT_RUN)
             rows.append(row)
             try:
-                solver = solver_from_options(name, options)
+                solver = solver_from_options(name, options, where_known={"seed": seed})
                 solver.check_applicable(problem)
             except CodesignError as e:
                 row.status, row.note = Status.NOT_APPLICABLE, str(e)

@@ -12,7 +12,7 @@ from pathlib import Path
 from .errors import CodesignError, ProblemDefinitionError, UsageError
 from .problem import Problem
 
-__all__ = ["load_problem", "problem_factory", "available_problems", "parse_value", "parse_assignments",
+__all__ = ["load_problem", "load_problem_and_defaults", "problem_factory", "available_problems", "parse_value", "parse_assignments",
            "solver_defaults"]
 
 
@@ -30,7 +30,10 @@ def problem_factory(spec: str):
 
     Returns (factory, name).
     """
-    module = _module(spec)
+    return _factory(_module(spec), spec)
+
+
+def _factory(module, spec: str):
     name = Path(spec).stem if (spec.endswith(".py") or Path(spec).is_file()) else spec
     factory = getattr(module, "problem", None)
     if not callable(factory):
@@ -76,7 +79,10 @@ def solver_defaults(spec: str) -> dict[str, dict]:
     """The solver settings a problem file recommends: its module-level ``SOLVER_DEFAULTS``,
     ``{solver name: {option: typed value}}`` (empty when it declares none). The command line,
     ``compare`` and ``sweep`` start from them; ``--option`` overrides them."""
-    module = _module(spec)
+    return _defaults(_module(spec), spec)
+
+
+def _defaults(module, spec: str) -> dict[str, dict]:
     defaults = getattr(module, "SOLVER_DEFAULTS", {})
     if not isinstance(defaults, dict) or not all(isinstance(v, dict) for v in defaults.values()):
         raise ProblemDefinitionError(f"problem file {spec!r}: SOLVER_DEFAULTS must be a dict of dicts, "
@@ -127,7 +133,14 @@ def load_problem(spec: str, params: dict[str, str] | None = None) -> tuple[Probl
 
     Returns the problem and the typed parameters used (defaults filled in).
     """
-    factory, name = problem_factory(spec)
+    pb, typed, _ = load_problem_and_defaults(spec, params)
+    return pb, typed
+
+
+def load_problem_and_defaults(spec: str, params: dict[str, str] | None = None) -> tuple[Problem, dict, dict]:
+    """:func:`load_problem` and :func:`solver_defaults` from one import of the problem file."""
+    module = _module(spec)
+    factory, name = _factory(module, spec)
     sig = inspect.signature(factory)
     accepted = {k: p for k, p in sig.parameters.items()
                 if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
@@ -154,7 +167,7 @@ def load_problem(spec: str, params: dict[str, str] | None = None) -> tuple[Probl
         ) from None
     if not isinstance(pb, Problem):
         raise ProblemDefinitionError(f"problem() in {spec!r} must return a codesign.Problem, got {type(pb).__name__}")
-    return pb, typed
+    return pb, typed, _defaults(module, spec)
 
 
 def _resolve(kind):

@@ -62,14 +62,18 @@ def solver_options(solver: HJBSolver) -> dict:
     return {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver) if f.init}
 
 
-def solver_from_options(name: str, options: dict) -> HJBSolver:
-    """The solver a result folder recorded: its typed options (JSON lists back to tuples)."""
+def solver_from_options(name: str, options: dict, where_known: dict | None = None) -> HJBSolver:
+    """The solver of typed ``options`` (a result folder's record: JSON lists back to tuples);
+    ``where_known`` settings (a run's seed, a worker's threads) are applied to the solvers
+    that have such an option and ignored by the others."""
     cls = solver_class(name)
     known = {f.name for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(options) - known)
     if unknown:
         raise UsageError(f"solver {name!r} has no option {', '.join(unknown)} (recorded by another version?)")
-    return _build(name, cls, {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()})
+    typed = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
+    typed.update({k: v for k, v in (where_known or {}).items() if k in known})
+    return _build(name, cls, typed)
 
 
 def _build(name, cls, typed: dict) -> HJBSolver:

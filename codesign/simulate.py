@@ -210,7 +210,8 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         Relative tolerance of the ODE integrator.
     initial_states
         ``(X0, w0)``: start from these states with these probability weights instead of
-        the Gauss rule or samples of ω (a closed-loop law only).
+        the Gauss rule or samples of ω (a closed-loop law only); the interval treats them as
+        samples.
     tail_tol
         Deterministic regulators stop once every remaining cost e^{−γt}V̂(x_t) is below
         this fraction of the cost so far.
@@ -265,7 +266,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
             law = closed_loop(problem, rho, lambda X, t, idx: fb(X))
         tail_value = value_function.value
         kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂"
-        rule = None if problem.is_stochastic else initial_state_rule(problem)
+        rule = None if problem.is_stochastic or initial_states is not None else initial_state_rule(problem)
         start = "Gauss nodes of ω"
         if initial_states is not None:
             X0, w0 = (np.asarray(a, float) for a in initial_states)
@@ -300,8 +301,9 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     finite = np.isfinite(cost)
     integral = float(np.sum(w0 * cost)) if finite.all() else float("inf")
     J_sim = problem.w_p * Jp + problem.w_c * integral
-    if problem.is_stochastic or (not open_loop and initial_state_rule(problem) is None):
-        # Monte Carlo: weighted mean with w0 ∝ h, its standard error by the ratio estimator
+    if problem.is_stochastic or start in ("samples of ω", "given initial states"):
+        # Monte Carlo (given initial states count as samples): weighted mean with w0 ∝ h, its
+        # standard error by the ratio estimator
         if finite.all():
             Nn = len(cost)
             z = Nn * w0 * cost

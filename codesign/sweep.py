@@ -22,7 +22,6 @@ finished seeds.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import math
 import os
@@ -36,7 +35,7 @@ import numpy as np
 from .errors import UsageError
 from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
-from .registry import solver_class, solver_from_options, solver_options
+from .registry import solver_from_options, solver_options
 from .runs import prepare_folder, resumable, run, save_run
 from .selfcheck import SelfCheck
 from .simulate import simulate
@@ -112,13 +111,8 @@ def run_seed(job: SweepJob) -> dict:
 
     torch.set_num_threads(max(1, int(job.threads)))  # this worker process's share of the cores
     problem, params = load_problem(job.spec, {k: str(v) for k, v in job.params.items()})
-    fields = {f.name for f in dataclasses.fields(solver_class(job.solver))}
-    opts = dict(job.options)
-    if "seed" in fields:
-        opts["seed"] = job.seed
-    if "threads" in fields and "threads" not in opts:
-        opts["threads"] = job.threads
-    solver = solver_from_options(job.solver, opts)
+    threads = {} if "threads" in job.options else {"threads": job.threads}
+    solver = solver_from_options(job.solver, job.options, where_known={"seed": job.seed, **threads})
     solver.check_applicable(problem)
     prepare_folder(folder, resume=resumable(solver, job.strategy))
     try:

@@ -41,7 +41,7 @@ def fingerprint(solver, problem, rho0) -> dict:
 def _state_dict(tr, next_epoch: int) -> dict:
     torch = tr.torch
     return {
-        "format": 1, "next_epoch": int(next_epoch), "fingerprint": fingerprint(tr.s, tr.pb, tr.rho0),
+        "format": 1, "next_epoch": int(next_epoch), "fingerprint": tr.fingerprint,
         "net": tr.net.state_dict(), "target": tr.target.state_dict(),
         "opt": tr.opt.state_dict(), "rho": tr.rho.detach().clone(), "rho_opt": tr.rho_opt.state_dict(),
         "rng": tr.rng.bit_generator.state, "torch_gen": tr.torch_gen.get_state(),
@@ -70,7 +70,7 @@ def load_checkpoint(tr, path) -> int:
                          "delete it to start afresh") from None
     if not isinstance(st, dict) or st.get("format") != 1:
         raise UsageError(f"{path} is not a codesign PINN checkpoint; delete it to start afresh")
-    mine = fingerprint(tr.s, tr.pb, tr.rho0)
+    mine = tr.fingerprint
     theirs = st["fingerprint"]
     if theirs != mine:
         diff = [k for k in mine if mine[k] != theirs.get(k)]

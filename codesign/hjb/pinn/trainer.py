@@ -14,6 +14,7 @@ neither leaks into the other's step. The epoch loop is :mod:`.loop`; checkpoints
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 from typing import Optional
@@ -24,6 +25,7 @@ from ...domains import Ball
 from ..riccati import lqr_of_linearisation
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_kernel_applies,
                            isotropic_diffusion, use_compile)
+from .checkpoint import fingerprint
 from .residual import Batch, batch_residual, terminal_derivatives
 
 __all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED"]
@@ -107,6 +109,11 @@ class Trainer:
         self.stop_requested = False
         self.t_run = time.perf_counter()
         self.rho0 = np.array(rho0, float)
+
+    @functools.cached_property
+    def fingerprint(self) -> dict:
+        """What a checkpoint of this run must match (:func:`.checkpoint.fingerprint`), computed once."""
+        return fingerprint(self.s, self.pb, self.rho0)
 
     def elapsed(self) -> float:
         """Training seconds, those of resumed segments included."""
