@@ -1,6 +1,7 @@
 """The experiment of the paper's §IV-A: exploration noise on/off × N_up = 1 / 500, ten seeds each.
 
-Planar problem, PINN Algorithm 1 with the default options except the two factors.
+Planar problem, PINN Algorithm 1 with the default options except the two factors and the
+head (``output=quadratic``, see PAPER_HEAD).
 Each configuration is a resumable ``codesign sweep`` (rerunning the script skips the
 finished seeds). Writes benchmarks/results/paper_iv_a/{table.md, rho_bands.png,
 loss_bands.png} and one sweep folder per configuration.
@@ -23,11 +24,15 @@ from _common import RESULTS, machine  # noqa: E402
 from codesign.io import write_json_atomic  # noqa: E402
 from codesign.sweep import _aligned, sweep  # noqa: E402
 
+#: The paper's network knows nothing of the LQR, so the quadratic head: the default Riccati
+#: head for regulators would hand ρ the exact ∂/∂ρ of the linearisation's value even
+#: without exploration noise, which is not the experiment of §IV-A.
+PAPER_HEAD = {"output": "quadratic"}
 CONFIGS = {
-    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": 1},
-    "no noise, N_up = 1": {"noise": "none", "rho_update_every": 1},
-    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": 500},
-    "no noise, N_up = 500": {"noise": "none", "rho_update_every": 500},
+    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": 1, **PAPER_HEAD},
+    "no noise, N_up = 1": {"noise": "none", "rho_update_every": 1, **PAPER_HEAD},
+    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": 500, **PAPER_HEAD},
+    "no noise, N_up = 500": {"noise": "none", "rho_update_every": 500, **PAPER_HEAD},
 }
 GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
 

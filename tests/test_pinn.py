@@ -59,6 +59,53 @@ def test_network_derivatives_are_exact(output, hidden):
     assert torch.count_nonzero(L4) == 0
 
 
+def test_riccati_head_has_the_lqr_hessian_at_the_origin():
+    """The Riccati head (the default for deterministic regulators): with any weights, V̂ ≥ 0,
+    V̂(0) = 0 and ∂²V̂(0) = 2P(ρ), P the Riccati solution of the linearisation: exactly at the
+    expansion point, to first order (an O(Δρ²) error) beside it, and ∂/∂ρ of ∫V̂'s quadratic
+    part is the Lyapunov sensitivity. The correction starts at zero: V̂ = xᵀPx at first."""
+    import copy
+
+    from codesign.hjb.riccati import riccati_sensitivity
+
+    pb, _ = load_problem("load_positioning")
+    rho0 = np.asarray(pb.rho0, float)
+    tr = _Trainer(PINNSolver(seed=3), pb, rho0)
+    assert tr.net.output == "riccati"
+    P0, dP0 = riccati_sensitivity(pb, rho0)
+    x = torch.as_tensor(pb.sample(np.random.default_rng(0), 64))
+    net = copy.deepcopy(tr.net).double()
+    tr.refresh_riccati(net, rho0 * 1.0000001)  # a float64 expansion point of its own
+    r = torch.as_tensor(rho0 * 1.0000001)
+    Vq = torch.einsum("ni,ij,nj->n", x, torch.as_tensor(riccati_sensitivity(pb, r.numpy())[0]), x)
+    torch.testing.assert_close(net(r, x), Vq, rtol=1e-10, atol=0)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        net.layers[-1].weight.normal_(0, 0.1)
+        net.layers[-1].bias.normal_(0, 0.1)
+
+    def hessian_at_0(rho):
+        z = torch.zeros(1, pb.n, dtype=torch.float64, requires_grad=True)
+        g = torch.autograd.grad(net(rho, z).sum(), z, create_graph=True)[0]
+        return torch.stack([torch.autograd.grad(g[0, i], z, retain_graph=True)[0][0] for i in range(pb.n)])
+
+    assert net(r, torch.zeros(1, pb.n, dtype=torch.float64)).item() == 0.0
+    assert torch.all(net(r, x) >= 0)
+    P_at = riccati_sensitivity(pb, r.numpy())[0]
+    torch.testing.assert_close(hessian_at_0(r), torch.as_tensor(2 * P_at), rtol=1e-10, atol=1e-10)
+    step = 1e-3 * rho0
+    moved = torch.as_tensor(r.numpy() + step)
+    P_moved = riccati_sensitivity(pb, moved.numpy())[0]
+    err = (hessian_at_0(moved) - torch.as_tensor(2 * P_moved)).abs().max().item()
+    assert err <= 1e-5 * np.abs(P_moved).max()  # O(|Δρ|²) with |Δρ| = 1e-3 relative
+    # the ρ-derivative of V̂ at tiny ‖x‖ is xᵀ(∂P/∂ρ)x
+    xs = 1e-4 * x[:4]
+    rg = r.clone().requires_grad_(True)
+    (dV,) = torch.autograd.grad(net(rg, xs).sum(), rg)
+    want = np.einsum("ni,kij,nj->k", xs.numpy(), riccati_sensitivity(pb, r.numpy())[1], xs.numpy())
+    np.testing.assert_allclose(dV.numpy(), want, rtol=1e-3)
+
+
 @pytest.fixture(scope="module")
 def planar_pinn_at_2(planar):
     torch.set_num_threads(2)

@@ -132,3 +132,30 @@ def test_large_simultaneous_nlp_warns_of_its_cost_and_still_solves():
         sim = solve_simultaneous(pb, RiccatiSolver())
     ref = solve_nested(pb, RiccatiSolver())
     assert sim.success and sim.rho[0] == pytest.approx(ref.rho[0], rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["load_positioning", "planar", "nevistic_primbs", "stochastic_lqr"])
+def test_riccati_sensitivity_matches_finite_differences(name):
+    """∂P/∂ρ from the Lyapunov equation, and the Cholesky factor's derivative, against central
+    differences of the Schur-method CARE; the Newton–Kleinman warm start against the Schur method."""
+    from codesign.hjb.riccati import cholesky_sensitivity, riccati_sensitivity
+
+    pb, _ = load_problem(name)
+    rho = np.asarray(pb.rho0, float)
+    P, dP = riccati_sensitivity(pb, rho)
+    L, dL = cholesky_sensitivity(P, dP)
+    np.testing.assert_allclose(L @ L.T, P, rtol=1e-12, atol=1e-12 * np.abs(P).max())
+    for k in range(pb.l):
+        h = 1e-6 * max(1.0, abs(rho[k]))
+        e = np.zeros(pb.l)
+        e[k] = h
+        Pp, Pm = riccati_sensitivity(pb, rho + e)[0], riccati_sensitivity(pb, rho - e)[0]
+        scale = np.abs(dP[k]).max()
+        assert np.abs((Pp - Pm) / (2 * h) - dP[k]).max() <= FD_GRADIENT_RTOL * scale
+        dL_fd = (np.linalg.cholesky(Pp) - np.linalg.cholesky(Pm)) / (2 * h)
+        assert np.abs(dL_fd - dL[k]).max() <= FD_GRADIENT_RTOL * np.abs(dL[k]).max()
+    moved = rho * 1.01
+    cold = riccati_sensitivity(pb, moved)
+    warm = riccati_sensitivity(pb, moved, guess=P)
+    np.testing.assert_allclose(warm[0], cold[0], rtol=0, atol=1e-11 * np.abs(cold[0]).max())
+    np.testing.assert_allclose(warm[1], cold[1], rtol=0, atol=1e-10 * np.abs(cold[1]).max())

@@ -41,7 +41,7 @@ def fingerprint(solver, problem, rho0) -> dict:
 def _state_dict(tr, next_epoch: int) -> dict:
     torch = tr.torch
     return {
-        "format": 1, "next_epoch": int(next_epoch), "fingerprint": tr.fingerprint,
+        "format": 2, "next_epoch": int(next_epoch), "fingerprint": tr.fingerprint,
         "net": tr.net.state_dict(), "target": tr.target.state_dict(),
         "opt": tr.opt.state_dict(), "rho": tr.rho.detach().clone(), "rho_opt": tr.rho_opt.state_dict(),
         "rng": tr.rng.bit_generator.state, "torch_gen": tr.torch_gen.get_state(),
@@ -68,8 +68,11 @@ def load_checkpoint(tr, path) -> int:
     except Exception as e:
         raise UsageError(f"cannot read the checkpoint {path}: {type(e).__name__}: {e}; "
                          "delete it to start afresh") from None
-    if not isinstance(st, dict) or st.get("format") != 1:
+    if not isinstance(st, dict) or "format" not in st:
         raise UsageError(f"{path} is not a codesign PINN checkpoint; delete it to start afresh")
+    if st["format"] != 2:
+        raise UsageError(f"{path} was written by another version of codesign (checkpoint format {st['format']}, "
+                         "this one reads 2); delete it to start afresh")
     mine = tr.fingerprint
     theirs = st["fingerprint"]
     if theirs != mine:

@@ -12,6 +12,7 @@ import math
 import sys
 import time
 
+from ...blas import single_threaded_blas
 from ...interrupts import interrupts_handled_by
 from ...progress import ProgressBar
 from .checkpoint import save_checkpoint
@@ -33,14 +34,18 @@ class Diverged(Exception):
 
 @contextlib.contextmanager
 def torch_threads(count: int):
-    """torch's intra-op thread count set to ``count`` for the block and restored after (0: leave it)."""
+    """torch's intra-op thread count set to ``count`` for the block and restored after (0: leave it).
+
+    NumPy's and SciPy's OpenBLAS run on one thread meanwhile (:mod:`codesign.blas`): their
+    spinning workers would take the cores from torch's."""
     import torch
 
     before = torch.get_num_threads()
     if count:
         torch.set_num_threads(int(count))
     try:
-        yield
+        with single_threaded_blas():
+            yield
     finally:
         if count:
             torch.set_num_threads(before)

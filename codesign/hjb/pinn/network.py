@@ -22,7 +22,10 @@ from torch import nn
 
 from . import fused
 
-__all__ = ["ValueNetwork"]
+__all__ = ["ValueNetwork", "QUADRATIC_HEADS"]
+
+#: Heads whose output is an (n × n) matrix A_θ with V̂ = s‖A ξ‖².
+QUADRATIC_HEADS = ("quadratic", "riccati")
 
 
 class ValueNetwork(nn.Module):
@@ -48,6 +51,14 @@ class ValueNetwork(nn.Module):
         matrix output: V̂ ≥ 0, V̂(0) = 0 and ∂V̂(0) = 0 hold exactly, and the Hessian at 0,
         2AᵀA, can be any positive semidefinite matrix (the Riccati solution of the
         linearisation is the exact one).
+        ``riccati``, for deterministic regulators whose linearisation has an LQR, is the
+        quadratic head with its Hessian at 0 fixed to the Riccati solution P(ρ) of the
+        linearisation, which is exact for the HJB's value (Lukes 1969):
+        V̂ = value_scale · ‖(Lᵀ(ρ) + N_θ(ρ, x̃) − N_θ(ρ, x̃₀))ξ‖², x̃₀ the point x = 0 and
+        s·LLᵀ = P in ξ-coordinates. V̂ − xᵀP(ρ)x = O(‖x‖³), so the network learns only what the
+        linearisation misses; its last layer starts at zero (V̂ = the LQR value). Lᵀ(ρ) is
+        the first-order expansion about ``riccati_rho`` set by :meth:`set_riccati` (exact
+        there, with the exact ∂/∂ρ).
         ``ball_bubble``, for exit-time problems on a ball, returns the correction
         C = value_scale · (1 − ‖ξ‖²) · o with ξ = (x_phys − center)/R, which vanishes on the
         sphere; the caller adds the Dirichlet data M, so V̂ = M + C meets V = M exactly.
@@ -62,8 +73,16 @@ class ValueNetwork(nn.Module):
         #: run :meth:`derivatives` with shared directions through the fused CPU kernel
         #: (codesign.hjb.fused) where it applies; set by the PINN solver's ``fused`` option
         self.fused = False
-        widths = [l + n_in, *hidden, n_quad * n_quad if output == "quadratic" else 1]
+        widths = [l + n_in, *hidden, n_quad * n_quad if output in QUADRATIC_HEADS else 1]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        if output == "riccati":
+            with torch.no_grad():
+                self.layers[-1].weight.zero_()
+                self.layers[-1].bias.zero_()
+            dt = torch.get_default_dtype()
+            self.register_buffer("riccati_rho", torch.zeros(l, dtype=dt))
+            self.register_buffer("riccati_lt", torch.zeros(n_quad, n_quad, dtype=dt))
+            self.register_buffer("riccati_dlt", torch.zeros(l, n_quad, n_quad, dtype=dt))
         self.register_buffer("x_center", torch.as_tensor(x_center, dtype=torch.get_default_dtype()))
         self.register_buffer("x_scale", torch.as_tensor(x_scale, dtype=torch.get_default_dtype()))
         self.register_buffer("rho_center", torch.as_tensor(rho_center, dtype=torch.get_default_dtype()))
@@ -82,20 +101,37 @@ class ValueNetwork(nn.Module):
         cfg = dict(cfg)
         return cls(cfg.pop("n_in"), cfg.pop("l"), tuple(cfg.pop("hidden")), **cfg)
 
+    def set_riccati(self, rho, lt, dlt) -> None:
+        """Fix the Riccati head's Hessian at 0 about the design ``rho``: Lᵀ(ρ') = lt + Σ_k (ρ' − ρ)_k dlt_k,
+        with s·LLᵀ = D P D (D = diag(x_scale)) and dlt its ρ-derivatives (l, n, n)."""
+        with torch.no_grad():
+            self.riccati_rho.copy_(torch.as_tensor(rho))
+            self.riccati_lt.copy_(torch.as_tensor(lt))
+            self.riccati_dlt.copy_(torch.as_tensor(dlt))
+
     def _inputs(self, rho, x):
         rho = rho.expand(x.shape[0], -1) if rho.ndim == 1 or rho.shape[0] == 1 else rho
         return torch.cat([(rho - self.rho_center) / self.rho_scale, (x - self.x_center) / self.x_scale], dim=1)
 
-    def forward(self, rho, x):
-        """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,)."""
-        z = self._inputs(rho, x)
+    def _trunk(self, z):
         for layer in self.layers[:-1]:
             z = torch.tanh(layer(z))
-        o = self.layers[-1](z)
-        if self.output == "quadratic":
+        return self.layers[-1](z)
+
+    def forward(self, rho, x):
+        """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,)."""
+        o = self._trunk(self._inputs(rho, x))
+        if self.output in QUADRATIC_HEADS:
             q = self.n_quad
             xi = x[:, :q] / self.x_scale[:q]
-            y = torch.einsum("nkj,nj->nk", o.reshape(-1, q, q), xi)
+            A = o.reshape(-1, q, q)
+            if self.output == "riccati":
+                # the network at x = 0, a separate pass with no path to x (n_in = n_quad here),
+                # so that ∂ₓV̂ does not differentiate through it
+                o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
+                lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
+                A = lt + (A - o0.reshape(-1, q, q))
+            y = torch.einsum("nkj,nj->nk", A, xi)
             return self.value_scale * (y * y).sum(1)
         o = o.squeeze(-1)
         if self.output == "softplus":
@@ -123,7 +159,7 @@ class ValueNetwork(nn.Module):
         V (N,), D (N, k) with D_j = d_jᵀ ∂ₓV̂, and Lap (N,) = Σ_j w_j d_jᵀ ∂²ₓV̂ d_j (zeros if
         weights is None).
         """
-        if self.output == "quadratic":
+        if self.output in QUADRATIC_HEADS:
             raise NotImplementedError("the forward derivative pass supports the softplus and linear heads")
         z0 = self._inputs(rho, x)
         N = z0.shape[0]

@@ -27,7 +27,7 @@ __all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
 WARM_RESIDUAL_FACTOR = 3.0
 
 _CHOICES = {"formulation": ("auto", "residual", "policy_iteration"),
-            "output": ("auto", "softplus", "linear", "quadratic", "ball_bubble"),
+            "output": ("auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"),
             "noise": ("gaussian", "uniform", "none"), "laplacian": ("auto", "exact", "hutchinson"),
             "progress": ("auto", "on", "off"), "dtype": ("float32", "float64")}
 _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary",
@@ -47,10 +47,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     hidden
         Hidden-layer widths, tanh (default three of 64, as in the paper).
     output
-        ``auto`` (default: ``quadratic`` for regulators, ``ball_bubble`` for exit-time
-        problems on a ball, ``softplus`` otherwise), ``softplus`` (the paper's), ``linear``,
-        ``quadratic`` (V̂ = s‖A_θ ξ‖², V(0) = 0 exactly) or ``ball_bubble`` (V̂ = M + (1 − ‖ξ‖²)·o,
-        V = M on the sphere exactly). See :class:`~codesign.hjb.pinn.network.ValueNetwork`.
+        ``auto`` (default: ``riccati`` for deterministic regulators without uncertain
+        parameters whose linearisation has an LQR, ``quadratic`` for other regulators,
+        ``ball_bubble`` for exit-time problems on a ball, ``softplus`` otherwise),
+        ``softplus`` (the paper's), ``linear``, ``quadratic`` (V̂ = s‖A_θ ξ‖², V(0) = 0 exactly),
+        ``riccati`` (the quadratic head with ∂²V̂(0) = 2P(ρ), the Riccati solution of the
+        linearisation, which is exact for the HJB's value: the network learns only the
+        O(‖x‖³) rest) or ``ball_bubble`` (V̂ = M + (1 − ‖ξ‖²)·o, V = M on the sphere exactly).
+        See :class:`~codesign.hjb.pinn.network.ValueNetwork`.
     formulation
         ``auto`` (default: ``residual`` for stochastic exit-time problems,
         ``policy_iteration`` otherwise), ``policy_iteration`` (the generalised HJB of a frozen
@@ -194,6 +198,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
             raise bad("pinn: the ball_bubble output is for exit-time problems on a ball")
         if self.output == "quadratic" and not problem.is_regulator:
             raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
+        if self.output == "riccati" and not (problem.is_regulator and not problem.is_stochastic and not problem.p):
+            raise bad("pinn: the riccati output is for deterministic regulators without uncertain parameters "
+                      "(where the Hessian of V at 0 is the LQR's); use quadratic")
         self.torch_device()
 
     def resolved_formulation(self, problem: Problem) -> str:
@@ -321,6 +328,7 @@ def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
     torch, pb = tr.torch, tr.pb
     rho = tr.rho.detach().cpu().numpy().astype(float) if rho is None else np.asarray(rho, float)
     V = PINNValue(tr.net, rho, {"hidden": list(tr.s.hidden), "output": tr.net.output}, pb)
+    tr.refresh_riccati(V.net, rho)  # the Hessian at 0 exactly P(ρ), in float64
     X, w = pb.omega_points()
     r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
     with torch.enable_grad():

@@ -22,7 +22,8 @@ from typing import Optional
 import numpy as np
 
 from ...domains import Ball
-from ..riccati import lqr_of_linearisation
+from ...errors import SolverNotApplicableError
+from ..riccati import cholesky_sensitivity, lqr_of_linearisation, riccati_sensitivity
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_kernel_applies,
                            isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
@@ -65,11 +66,28 @@ class Trainer:
         if self.lqr is not None:
             Xs = problem.sample(np.random.default_rng(VALUE_SCALE_SEED), 512)[:, :n]
             scale = float(np.mean(np.abs(np.einsum("ni,ij,nj->n", Xs, self.lqr, Xs)))) or 1.0
+        # rounded to the training dtype, so that the Riccati head's factor and the network's
+        # value_scale buffer agree exactly
+        scale = float(torch.tensor(scale, dtype=self.dtype))
+        self.value_scale = scale
+        self._riccati_P = None  # the last Riccati solution of the head, Newton–Kleinman's start
+        self._x_scale = np.asarray(xs, float)[:n]
+        output = _output(problem, solver)
+        factor = None
+        if output in ("auto", "riccati"):
+            factor = self.riccati_factor(rho0)
+            if factor is None and output == "riccati":
+                raise SolverNotApplicableError(
+                    "pinn: output=riccati needs a stabilising LQR of the linearisation at x = 0 with P > 0 "
+                    f"at rho = {np.round(rho0, 8).tolist()}; use output=quadratic")
+            output = "quadratic" if factor is None else "riccati"
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(solver.seed)
             self.net = ValueNetwork(na, problem.l, tuple(int(h) for h in solver.hidden), x_center=xc, x_scale=xs,
                                     rho_center=rc, rho_scale=rs, value_scale=scale,
-                                    output=_output(problem, solver), n_quad=n).to(self.device, self.dtype)
+                                    output=output, n_quad=n).to(self.device, self.dtype)
+        if factor is not None:
+            self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
         self.target = _frozen_copy(self.net)
         self.opt = _adam(self.net.parameters(), solver.lr)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
@@ -128,8 +146,38 @@ class Trainer:
             return None
         return 0.5 * (P + P.T) if np.all(np.isfinite(P)) else None
 
+    def riccati_factor(self, rho):
+        """Lᵀ and ∂Lᵀ/∂ρ (l, n, n) of the Riccati head at ρ (network coordinates: s·LLᵀ = D P D), or None
+        where the linearisation has no stabilising LQR with P > 0 (:func:`riccati_sensitivity`)."""
+        try:
+            P, dP = riccati_sensitivity(self.pb, np.asarray(rho, float), guess=self._riccati_P)
+            self._riccati_P = P
+            D = self._x_scale
+            L, dL = cholesky_sensitivity(D[:, None] * P * D / self.value_scale,
+                                         D[:, None] * dP * D / self.value_scale)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        if not (np.all(np.isfinite(L)) and np.all(np.isfinite(dL))):
+            return None
+        return L.T, dL.transpose(0, 2, 1)
+
+    def refresh_riccati(self, net=None, rho=None) -> None:
+        """Re-expand the Riccati head of ``net`` (default: the trained one) about ρ (default: the
+        current one); a design without a stabilising LQR keeps the last expansion."""
+        net = self.net if net is None else net
+        if net.output != "riccati":
+            return
+        rho = self.rho.detach() if rho is None else self.torch.as_tensor(rho)
+        if self.torch.equal(rho.to(net.riccati_rho), net.riccati_rho):
+            return
+        factor = self.riccati_factor(rho.cpu().numpy())
+        if factor is not None:
+            t = net.riccati_rho
+            net.set_riccati(rho.to(t), *(self.torch.as_tensor(a).to(t) for a in factor))
+
     def load_network(self, net):
         self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
+        self.refresh_riccati()
         self.target = _frozen_copy(self.net)
         self.policy_round = 1
         self.policy_epochs = 0  # a trained network needs no warm-up
@@ -189,6 +237,7 @@ class Trainer:
             stale = True
         if not stale:
             return self._cache
+        self.refresh_riccati()  # the Riccati head follows ρ, once per batch
         X = self._t(pb.sample(self.rng, s.n_interior))
         rho_i = self._sample_rho(s.n_interior)
         f, g, L = tp.drift_input_cost(X, rho_i)
@@ -225,7 +274,7 @@ class Trainer:
                 xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
                 F = F / ((xi * xi).sum(1) + s.origin_weight)
             loss_h = (F * F).mean()
-        if self.net.output in ("quadratic", "ball_bubble"):
+        if self.net.output in ("quadratic", "riccati", "ball_bubble"):
             # V(0) = 0, or V = M on the sphere, holds exactly
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
@@ -302,5 +351,6 @@ def _output(problem, solver) -> str:
     if solver.output != "auto":
         return solver.output
     if problem.is_regulator:
-        return "quadratic"
+        # the Riccati head where the Hessian at 0 is the LQR's (deterministic, no φ), if P exists
+        return "auto" if not problem.is_stochastic and not problem.p else "quadratic"
     return "ball_bubble" if isinstance(problem.domain, Ball) else "softplus"
