@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="problem parameter, e.g. d=10 (repeatable)")
     common.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                         help="solver setting, e.g. linearize=true (repeatable)")
-    common.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    common.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     common.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY)")
     common.add_argument("--verbose", action="store_true", help="print the optimiser's log")
     common.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -63,7 +63,7 @@ def _parser() -> argparse.ArgumentParser:
     m = sub.add_parser("simulate", help="run a result's control law in closed loop and compare J with the prediction")
     m.add_argument("result_dir", type=Path, help="the --out folder of a codesign solve run")
     m.add_argument("--samples", type=int, default=2000, help="Monte Carlo paths for stochastic problems (default 2000)")
-    m.add_argument("--seed", type=int, default=0, help="seed of the initial states and the noise (default 0)")
+    m.add_argument("--seed", type=_seed, default=0, help="seed of the initial states and the noise (default 0)")
     m.add_argument("--dt", type=float, default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
     m.add_argument("--horizon", type=float, default=None, help="final time (default: see codesign.simulate)")
     m.add_argument("--max-seconds", type=float, default=900.0,
@@ -75,13 +75,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--solvers", default=everything, help=f"comma-separated (default {everything})")
     c.add_argument("--strategies", default="nested,simultaneous", help="comma-separated (default both)")
     c.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
-    c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    c.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     c.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-compare)")
     c.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     w = sub.add_parser("sweep", help="repeat a run over seeds in parallel; summary table and ±1 std figures")
     w.add_argument("problem", help="path to a problem file, or a name in problems/")
     w.add_argument("--seeds", type=int, required=True, help="number of seeds (runs seeds 0 … N−1)")
-    w.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    w.add_argument("--first-seed", type=_seed, default=0, help="first seed (default 0)")
     w.add_argument("--workers", type=int, default=2, help="parallel runs (default 2); each gets cores/workers threads")
     w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask")
     w.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (default: a LocalCluster)")
@@ -110,6 +110,23 @@ def _parse_rho(text: str, problem) -> list[float]:
         raise UsageError(f"--rho {text!r} has {len(values)} value(s) but problem {problem.name!r} has "
                          f"{problem.l} design parameter(s): {', '.join(problem.rho_names)}")
     return values
+
+
+#: Seeds are 0 … 2³² − 1 (NumPy refuses negative seeds; torch's generators, offsets added, need < 2⁶⁴).
+SEED_LIMIT = 2 ** 32
+
+
+def _seed(text: str) -> int:
+    """A ``--seed`` value, or argparse's exit 2 with what a seed may be."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number 0 … {SEED_LIMIT - 1}, got {text!r}") from None
+    if not 0 <= value < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number 0 … {SEED_LIMIT - 1}, got {value}")
+    return value
 
 
 def _number_or_text(text: str):
@@ -162,6 +179,8 @@ def _sweep(args) -> int:
 
     if args.seeds < 1:
         raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")
+    if args.first_seed + args.seeds > SEED_LIMIT:
+        raise UsageError(f"--first-seed + --seeds must be ≤ {SEED_LIMIT} (seeds are 0 … {SEED_LIMIT - 1})")
     params = parse_assignments(args.param, "--param")
     options, reference = _solver_options(args.option)
     if reference:

@@ -36,6 +36,12 @@ def to_jsonable(obj):
     return obj
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_file(path):
     """Yield a temporary path beside ``path``; when the block ends without an error the file
@@ -49,6 +55,7 @@ def atomic_file(path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would make result files private, unlike the rest
     try:
         yield Path(tmp)
         with open(tmp, "rb+") as fh:

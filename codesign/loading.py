@@ -58,6 +58,11 @@ def _module(spec: str):
             module_spec.loader.exec_module(module)
         except CodesignError:
             raise
+        except SystemExit as e:
+            raise ProblemDefinitionError(
+                f"problem file {spec!r} called sys.exit({e.code!r}) while it was imported; a problem file "
+                "defines problem(**params) and must not exit (move script code under if __name__ == '__main__':)"
+            ) from None
         except Exception as e:
             raise ProblemDefinitionError(f"problem file {spec!r} failed to import: {type(e).__name__}: {e}") from None
     else:

@@ -66,7 +66,7 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     part is the Lyapunov sensitivity. The correction starts at zero: V̂ = xᵀPx at first."""
     import copy
 
-    from codesign.hjb.riccati import riccati_sensitivity
+    from codesign.hjb.riccati_sensitivity import riccati_sensitivity
 
     pb, _ = load_problem("load_positioning")
     rho0 = np.asarray(pb.rho0, float)

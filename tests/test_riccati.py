@@ -138,7 +138,7 @@ def test_large_simultaneous_nlp_warns_of_its_cost_and_still_solves():
 def test_riccati_sensitivity_matches_finite_differences(name):
     """∂P/∂ρ from the Lyapunov equation, and the Cholesky factor's derivative, against central
     differences of the Schur-method CARE; the Newton–Kleinman warm start against the Schur method."""
-    from codesign.hjb.riccati import cholesky_sensitivity, riccati_sensitivity
+    from codesign.hjb.riccati_sensitivity import cholesky_sensitivity, riccati_sensitivity
 
     pb, _ = load_problem(name)
     rho = np.asarray(pb.rho0, float)

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from codesign.cli import main
 
 
@@ -48,3 +50,60 @@ def test_an_output_folder_that_is_a_file_is_refused_before_any_work(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--out", str(f)]) == 2
+
+
+@pytest.mark.parametrize("args", [["--seed", "-1"], ["--seed", str(2 ** 32)], ["--seed", "1.5"]])
+def test_a_bad_seed_is_a_usage_error(args, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "planar", "--solver", "lqr", "--option", "linearize=true", "--rho", "2",
+              "--out", str(tmp_path), *args])
+    assert e.value.code == 2 and "a seed is a whole number" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("setting,reason", [
+    ("bogus=1", "No such IPOPT option: bogus"), ("mu_strategy=weird", "not a valid setting for Option: mu_strategy"),
+    ("max_iter=-3", "not a valid setting for Option: max_iter"), ("tol=abc", "type mismatch"),
+    ("tol=inf", "must be finite"), ("tol=nan", "must be finite")])
+def test_bad_ipopt_options_are_refused_before_the_run(setting, reason, tmp_path, capsys):
+    """Exit 2 with IPOPT's reason, before any inner solve (no result folder is written)."""
+    out = tmp_path / "run"
+    assert main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=4",
+                 "--ipopt", setting, "--out", str(out)]) == 2
+    assert reason in capsys.readouterr().err
+    assert not (out / "result.json").exists()
+
+
+def test_result_files_are_readable_by_others_like_any_file(tmp_path):
+    """JSON was written 0600 (mkstemp's mode); now the umask's default, as for the figures."""
+    import os
+
+    assert main(["evaluate", "planar", "--solver", "lqr", "--option", "linearize=true", "--rho", "2",
+                 "--out", str(tmp_path)]) == 0
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert (tmp_path / "result.json").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_a_problem_file_that_exits_is_a_problem_definition_error(tmp_path, capsys):
+    bad = tmp_path / "exits.py"
+    bad.write_text("import sys\nsys.exit(0)\n")
+    assert main(["evaluate", str(bad), "--solver", "lqr", "--rho", "1", "--out", str(tmp_path / "o")]) == 2
+    assert "called sys.exit(0)" in capsys.readouterr().err
+
+
+def test_a_corrupt_checkpoint_is_named_without_torchs_unsafe_advice(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=5",
+               "--check", "enabled=false", "--resume", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "truncated, corrupt or not a codesign checkpoint" in err and "weights_only" not in err
+
+
+def test_resume_without_a_checkpoint_says_that_it_started_afresh(tmp_path):
+    out = tmp_path / "run"
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=5",
+               "--option", "rho_warmup=1", "--check", "enabled=false", "--resume", "--out", str(out)])
+    rec = json.loads((out / "result.json").read_text())
+    assert rc in (0, 1) and "found no checkpoint" in rec["message"] and "started afresh" in rec["message"]

@@ -20,7 +20,7 @@ from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
 from ..selfcheck import SelfCheck
-from .result import CoDesignResult, ipopt_settings, ipopt_status, self_checked
+from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_nested"]
 
@@ -56,6 +56,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         The self-check of the final design (:mod:`codesign.selfcheck`); None skips it.
     """
     solver.check_applicable(problem)
+    check_ipopt_options(ipopt_options)
     t0 = time.perf_counter()
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     journal = checkpoint if isinstance(solver, JournalledSolver) else None

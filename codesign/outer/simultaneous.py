@@ -26,7 +26,7 @@ from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTr
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 from ..selfcheck import SelfCheck
-from .result import CoDesignResult, ipopt_settings, ipopt_status, self_checked
+from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_simultaneous"]
 
@@ -45,6 +45,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     self-check of the final design (:mod:`codesign.selfcheck`; None skips it).
     """
     solver.check_applicable(problem)
+    check_ipopt_options(ipopt_options)
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     if isinstance(solver, JointTrainingSolver):
         out = solver.train_jointly(problem, rho0, checkpoint=checkpoint, resume=resume)

@@ -66,8 +66,9 @@ def load_checkpoint(tr, path) -> int:
     try:
         st = torch.load(path, map_location=tr.device, weights_only=True)
     except Exception as e:
-        raise UsageError(f"cannot read the checkpoint {path}: {type(e).__name__}: {e}; "
-                         "delete it to start afresh") from None
+        # not torch's own advice (weights_only=False would run code from the file)
+        raise UsageError(f"cannot read the checkpoint {path}: it is truncated, corrupt or not a codesign "
+                         f"checkpoint ({type(e).__name__}); delete it to start afresh") from None
     if not isinstance(st, dict) or "format" not in st:
         raise UsageError(f"{path} is not a codesign PINN checkpoint; delete it to start afresh")
     if st["format"] != 2:

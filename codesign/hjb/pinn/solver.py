@@ -177,6 +177,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         for key in _AT_LEAST_ONE:
             if int(getattr(self, key)) < 1:
                 raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
+        if not 0 <= int(self.seed) < 2 ** 32:
+            raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
         if not self.nested_tol >= 0:
             raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
         if not self.grad_clip >= 0:
@@ -288,11 +290,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         with torch_threads(self.threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
             start = 0
+            fresh = False
             if resume:
                 if checkpoint is None:
                     raise UsageError("resume needs a checkpoint file")
                 if Path(checkpoint).is_file():
                     start = load_checkpoint(tr, checkpoint)
+                else:
+                    fresh = True
             tr.checkpoint = None if checkpoint is None else Path(checkpoint)
             try:
                 train(tr, self.epochs, update_rho=True, start=start)
@@ -309,6 +314,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.rho_update_every}"
         if start:
             message += f", resumed at epoch {start}"
+        if fresh:
+            message += f"; --resume found no checkpoint ({checkpoint}), so the run started afresh"
         if tr.interrupted:
             message = f"interrupted after {done} of {self.epochs} epochs; " + message
             if tr.checkpoint is not None:

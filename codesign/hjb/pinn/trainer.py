@@ -23,7 +23,8 @@ import numpy as np
 
 from ...domains import Ball
 from ...errors import SolverNotApplicableError
-from ..riccati import cholesky_sensitivity, lqr_of_linearisation, riccati_sensitivity
+from ..riccati import lqr_of_linearisation
+from ..riccati_sensitivity import cholesky_sensitivity, riccati_sensitivity
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_kernel_applies,
                            isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
