@@ -172,7 +172,7 @@ def test_unavailable_device_is_refused(planar):
 
 def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
-               "--option", "rho_warmup=100", "--seed", "1", "--out", str(tmp_path)])
+               "--option", "rho_warmup=100", "--option", "stop=off", "--seed", "1", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     # 300 epochs do not train V̂: the self-check (issue #20) says so, with exit status 1
     assert rc == 1 and rec["status"] == "unverified" and not rec["self_check"]["passed"]
@@ -276,7 +276,9 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
     for _ in range(3):
         before = tr.rho.item()
         tr.rho_step(100)
-        assert abs(tr.rho.item() - before) <= 0.01 * 0.15 * abs(before) * (1 + 1e-6)
+        # the cap, plus the float32 rounding of ρ + step (its spacing at ρ: 8e-5 of the step here)
+        cap = 0.01 * 0.15 * abs(before)
+        assert abs(tr.rho.item() - before) <= cap * (1 + 1e-6) + np.spacing(np.float32(tr.rho.item()))
 
 
 def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(planar):

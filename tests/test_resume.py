@@ -10,9 +10,10 @@ import pytest
 
 from codesign.cli import main
 
-#: A small network and short run, single-threaded so that two processes compute bit-identical numbers.
+#: A small network and short run, single-threaded so that two processes compute bit-identical numbers;
+#: a fixed budget (stop=off: the convergence stop has tests of its own in test_stopping.py).
 OPTIONS = ["epochs=1500", "rho_warmup=100", "hidden=16,16", "n_interior=200", "policy_update_every=300",
-           "checkpoint_every=200", "history_stride=10", "threads=1"]
+           "checkpoint_every=200", "history_stride=10", "threads=1", "stop=off"]
 
 
 def _args(out, *extra, epochs=1500):
@@ -66,11 +67,27 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     _killed_and_resumed_equals_whole(tmp_path, _args, 1500)
 
 
+def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path):
+    """With the convergence stop on (windows of 300 epochs, loose tests: the cool-down starts
+    at 600 and the run stops converged at 900), killed after its first checkpoint."""
+    stop = ["stop=on", "stop_window=300", "stop_cooldown=300", "rho_tol=1", "loss_rtol=0.99"]
+
+    def args(out, *extra):
+        a = _args(out)
+        a = [v for i, v in enumerate(a) if v != "stop=off" and not (v == "--option" and a[i + 1] == "stop=off")]
+        for o in stop:
+            a += ["--option", o]
+        return a + list(extra)
+
+    resumed = _killed_and_resumed_equals_whole(tmp_path, args, 1500)
+    assert resumed["stop"]["reason"] == "converged" and resumed["nit"] == 900
+
+
 def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
     """The same with the torch.compile'd exact Laplacian pass (stochastic LQR, compile=on):
     the resumed process compiles again and continues bit for bit."""
     opts = ["epochs=1200", "rho_warmup=100", "hidden=16,16", "n_interior=200", "checkpoint_every=200",
-            "history_stride=10", "threads=1", "compile=on"]
+            "history_stride=10", "threads=1", "compile=on", "stop=off"]
 
     def args(out, *extra):
         a = ["solve", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver", "pinn",
@@ -84,10 +101,12 @@ def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
 
 
 def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):
+    """Any option that changes the numbers, except ``epochs`` (a maximum, which a resumed run
+    may raise: test_stopping.py)."""
     assert main(_args(tmp_path, epochs=200)) in (0, 1)
-    assert main(_args(tmp_path, "--resume")) == 2
+    assert main(_args(tmp_path, "--option", "lr=0.002", "--resume", epochs=200)) == 2
     err = capsys.readouterr().err
-    assert "option epochs (200 → 1500)" in err and "Traceback" not in err
+    assert "option lr (0.003 → 0.002)" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize(("problem", "solver"), [("stochastic_lqr", "lqr"), ("planar", "galerkin")])

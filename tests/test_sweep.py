@@ -8,11 +8,11 @@ import time
 
 from codesign.cli import main
 
-#: Tiny runs, whose V̂ the self-check would (rightly) not confirm: it is off here, the sweep
-#: mechanics are what is tested.
+#: Tiny runs of a fixed budget, whose V̂ the self-check would (rightly) not confirm: it is off
+#: here, the sweep mechanics are what is tested.
 TINY = ["--option", "epochs=600", "--option", "rho_warmup=100", "--option", "hidden=16,16",
         "--option", "n_interior=200", "--option", "checkpoint_every=100", "--option", "history_stride=20",
-        "--check", "enabled=false"]
+        "--option", "stop=off", "--check", "enabled=false"]
 
 
 def _sweep(out, seeds=3, *extra):

@@ -212,17 +212,19 @@ def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfC
     """The result with its self-check (:mod:`codesign.selfcheck`): a successful run whose
     feedback does not realise the cost V̂ predicts becomes :attr:`Status.UNVERIFIED`.
 
-    Exact solutions (closed forms, checked by their own residual) and unsuccessful runs are
-    returned as they are; the outcome is recorded in ``extra["self_check"]``.
+    A run that ended at its iteration or epoch maximum is checked too, and keeps its status
+    with the verdict in its message. Exact solutions (closed forms, checked by their own residual) and failed runs
+    are returned as they are; the outcome is recorded in ``extra["self_check"]``.
     """
     sol = result.solution
-    if check is None or not check.enabled or not result.success or sol is None or sol.value_function is None:
+    checkable = result.success or result.status == Status.MAXIMUM_ITERATIONS_EXCEEDED
+    if check is None or not check.enabled or not checkable or sol is None or sol.value_function is None:
         return result
     if sol.exact:
         return dataclasses.replace(result, extra={**result.extra, "self_check": "exact solution"})
     out = check_solution(problem, result.rho, sol.value_function, check)
     extra = {**result.extra, "self_check": out.to_dict()}
-    if out.passed:
+    if out.passed or not result.success:  # a run stopped at its maximum keeps that status
         return dataclasses.replace(result, extra=extra, message=f"{result.message}; {out.message}")
     return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, extra=extra,
                                message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

@@ -16,6 +16,7 @@ from ...blas import single_threaded_blas
 from ...interrupts import interrupts_handled_by
 from ...progress import ProgressBar
 from .checkpoint import save_checkpoint
+from .stopping import CONVERGED
 
 __all__ = ["Diverged", "train", "torch_threads"]
 
@@ -67,7 +68,8 @@ def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:
         tr.interrupted = True
     finally:
         tr.bar.close()
-    if tr.checkpoint is not None and (tr.interrupted or tr.epoch + 1 == epochs) and not done_saved:
+    if tr.checkpoint is not None and (tr.interrupted or tr.epoch + 1 == epochs or tr.stop.reason) \
+            and not done_saved:
         save_checkpoint(tr, tr.checkpoint, tr.epoch + 1)
 
 
@@ -86,6 +88,8 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
     """The loop itself; returns whether the last epoch's checkpoint is already written."""
     s = tr.s
     done_saved = False
+    if tr.stop.reason == CONVERGED:  # a converged run, resumed: nothing left to do
+        return True
     for k in range(start, epochs):
         tr.epoch = k
         if k > 0 and k % s.policy_update_every == 0 and tr.formulation == "policy_iteration":
@@ -105,9 +109,12 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
                 return done_saved
         if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
             tr.Lr = tr.rho_step(epochs)
+        tr.last = {"L_HJB": lh, "L_bdry": lb}
+        if tr.stop.observe(k, lh, lambda: tr.rho.detach().cpu().numpy(), epochs) == CONVERGED:
+            _record(tr, k, lh, lb, stopped=CONVERGED)
+            return done_saved
         if k % s.history_stride == 0 or k == epochs - 1:
             _record(tr, k, lh, lb)
-        tr.last = {"L_HJB": lh, "L_bdry": lb}
         if tr.bar.enabled:
             rho = tr.rho.detach().cpu().numpy().tolist()
             tr.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")

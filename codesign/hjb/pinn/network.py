@@ -128,7 +128,10 @@ class ValueNetwork(nn.Module):
             if self.output == "riccati":
                 # the network at x = 0, a separate pass with no path to x (n_in = n_quad here),
                 # so that ∂ₓV̂ does not differentiate through it
-                o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
+                if rho.ndim == 1 or rho.shape[0] == 1:  # one design for every point: one row
+                    o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
+                else:
+                    o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
                 lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
                 A = lt + (A - o0.reshape(-1, q, q))
             y = torch.einsum("nkj,nj->nk", A, xi)

@@ -18,6 +18,7 @@ from ..base import (HJBSolution, JointTrainingOutcome, JointTrainingSolver, Jour
 from .acceleration import Compiled, compile_mode
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, torch_threads, train
+from .stopping import CONVERGED, MAX_EPOCHS, StopRule
 from .value import PINNValue
 
 __all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
@@ -29,9 +30,10 @@ WARM_RESIDUAL_FACTOR = 3.0
 _CHOICES = {"formulation": ("auto", "residual", "policy_iteration"),
             "output": ("auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"),
             "noise": ("gaussian", "uniform", "none"), "laplacian": ("auto", "exact", "hutchinson"),
-            "progress": ("auto", "on", "off"), "dtype": ("float32", "float64")}
+            "progress": ("auto", "on", "off"), "dtype": ("float32", "float64"), "stop": ("auto", "on", "off")}
 _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary",
-                 "n_rho", "resample_every", "rho_update_every", "history_stride", "checkpoint_every")
+                 "n_rho", "resample_every", "rho_update_every", "history_stride", "checkpoint_every", "stop_window",
+                 "stop_cooldown")
 
 
 @final
@@ -62,7 +64,15 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         linearisation: excludes the regulator HJB's spurious solutions) or ``residual`` (the
         paper's eq. (14)). See :mod:`~codesign.hjb.pinn.residual`.
     epochs
-        Epochs of Algorithm 1 (default 10000).
+        The most epochs of Algorithm 1 (default 10000); with ``stop`` it ends earlier once it
+        has converged.
+    stop, stop_window, rho_tol, loss_rtol, stop_cooldown
+        Algorithm 1's convergence stop (``auto``/``on``: on; ``off``: run all ``epochs``). At the
+        end of each window of ``stop_window`` epochs (1000, one policy round) it tests whether
+        ρ moved by at most ``rho_tol`` (5e-3, about the jitter of ρ's noisy steps late in a
+        run) relative since the last window's end, and whether the window's mean L_HJB is not
+        below (1 − ``loss_rtol``) (0.35) × the last window's. The first time both hold both rates decay over ``stop_cooldown`` (1000)
+        epochs and the run stops, converged. See :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
         Epochs of a nested inner solve from a fresh network (4000) and from the previous
         design's network (1000). A warm solve whose RMS residual ends above
@@ -121,6 +131,11 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     output: str = "auto"
     formulation: str = "auto"
     epochs: int = 10000
+    stop: str = "auto"
+    stop_window: int = 1000
+    rho_tol: float = 5e-3
+    loss_rtol: float = 0.35
+    stop_cooldown: int = 1000
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
     nested_tol: float = 0.0
@@ -179,6 +194,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
                 raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
         if not 0 <= int(self.seed) < 2 ** 32:
             raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
+        if not (self.rho_tol >= 0 and 0 <= self.loss_rtol < 1):
+            raise bad(f"pinn: rho_tol must be ≥ 0 and loss_rtol in [0, 1), got {self.rho_tol!r}, {self.loss_rtol!r}")
         if not self.nested_tol >= 0:
             raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
         if not self.grad_clip >= 0:
@@ -289,6 +306,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         t0 = time.perf_counter()
         with torch_threads(self.threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
+            tr.stop = stop_rule(self, problem, update_rho=True)
             start = 0
             fresh = False
             if resume:
@@ -311,7 +329,15 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
             wall = tr.elapsed_before + time.perf_counter() - t0
             sol = _solution(tr, wall)
         done = tr.epoch + 1
+        stop = tr.stop.summary(done, self.epochs)
         message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        if stop["reason"] == CONVERGED:
+            message += (f", converged (ρ settled at epoch {stop['rho_settled_at']}, the HJB loss at "
+                        f"{stop['loss_settled_at']}, rates decayed from {stop['cooldown_from']})")
+        elif tr.stop.enabled and stop["reason"] == MAX_EPOCHS:
+            message += (f"; the maximum of {self.epochs} epochs was reached before ρ and the HJB loss settled "
+                        f"(ρ settled: {_at(stop['rho_settled_at'])}, loss: {_at(stop['loss_settled_at'])}); "
+                        "raise epochs, or resume with --resume and a larger --option epochs")
         if start:
             message += f", resumed at epoch {start}"
         if fresh:
@@ -321,9 +347,25 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
             if tr.checkpoint is not None:
                 message += f"; continue with --resume (checkpoint {tr.checkpoint})"
         status = Status.INTERRUPTED if tr.interrupted else (Status.SUCCESS if sol.success else sol.status)
+        if status == Status.SUCCESS and tr.stop.enabled and stop["reason"] != CONVERGED:
+            status = Status.MAXIMUM_ITERATIONS_EXCEEDED
         extra = {k: v for k, v in sol.info.items() if k.endswith("_error") or k in ("laplacian", "compiled")}
         return JointTrainingOutcome(rho=sol.rho, solution=sol, status=status, message=message, epochs=done,
-                                    history=_records(tr), wall_time=wall, extra={**extra, "resumed_at_epoch": start})
+                                    history=_records(tr), wall_time=wall,
+                                    extra={**extra, "resumed_at_epoch": start, "stop": stop})
+
+
+def _at(epoch) -> str:
+    return "never" if epoch is None else f"at epoch {epoch}"
+
+
+def stop_rule(solver: PINNSolver, problem: Problem, update_rho: bool) -> StopRule:
+    """The convergence stop of a run (:mod:`.stopping`), from the solver's options."""
+    half = 0.5 * (np.asarray(problem.rho_upper, float) - np.asarray(problem.rho_lower, float))
+    floor = np.where(np.isfinite(half), 0.01 * half, 0.0)
+    return StopRule(window=int(solver.stop_window), rho_tol=float(solver.rho_tol), loss_rtol=float(solver.loss_rtol),
+                    cooldown=int(solver.stop_cooldown), rho_warmup=int(solver.rho_warmup), update_rho=update_rho,
+                    floor=floor.tolist(), enabled=solver.stop != "off")
 
 
 def _records(tr) -> tuple[HistoryRecord, ...]:

@@ -29,6 +29,7 @@ from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_
                            isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
 from .residual import Batch, batch_residual, terminal_derivatives
+from .stopping import StopRule
 
 __all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED"]
 
@@ -114,6 +115,9 @@ class Trainer:
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
             __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
+        #: the convergence stop (off unless the run sets one: :func:`.solver.stop_rule`)
+        self.stop = StopRule(window=1, rho_tol=0.0, loss_rtol=0.0, cooldown=1, rho_warmup=0, update_rho=False,
+                             enabled=False)
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
         self._cache: Optional[Batch] = None
@@ -254,16 +258,13 @@ class Trainer:
         """F at the batch (:func:`.residual.batch_residual`)."""
         return batch_residual(self, b)
 
-    @staticmethod
-    def _lr(lr0, lr1, t, T):
-        return lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * min(t, T) / T))
 
     # --------------------------------------------------------------- the two steps
     def theta_step(self, total):
         """One Adam step on θ (epoch ``self.epoch`` of ``total``); returns (L_HJB, L_bdry)."""
         torch, s, pb = self.torch, self.s, self.pb
         for group in self.opt.param_groups:
-            group["lr"] = self._lr(s.lr, s.lr_final, self.epoch, total)
+            group["lr"] = self.stop.rate(s.lr, s.lr_final, self.epoch, 0, total)
         b = self._batch()
         F = self._hjb_residual(b)
         if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
@@ -313,7 +314,7 @@ class Trainer:
         torch, s, pb = self.torch, self.s, self.pb
         warm = min(s.rho_warmup, total - 1)
         for group in self.rho_opt.param_groups:
-            group["lr"] = self._lr(s.rho_lr, s.rho_lr_final, self.epoch - warm, total - warm)
+            group["lr"] = self.stop.rate(s.rho_lr, s.rho_lr_final, self.epoch, warm, total)
         Xn = pb.sample(self.rng, s.n_rho)
         X, h = self._t(Xn), self._t(pb.weight_density(Xn))
         Lr = self.rho_loss(self.rho, X, h)
