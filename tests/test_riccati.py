@@ -134,6 +134,17 @@ def test_large_simultaneous_nlp_warns_of_its_cost_and_still_solves():
     assert sim.success and sim.rho[0] == pytest.approx(ref.rho[0], rel=1e-6)
 
 
+def test_a_simultaneous_nlp_estimated_over_its_limit_is_refused_with_the_estimate(tmp_path, capsys):
+    """d = 200 was estimated at about 390000 s and started anyway (issue #19); now exit 2
+    with the estimate, the nested alternative and the option that forces it."""
+    from codesign.cli import main
+
+    rc = main(["solve", "stochastic_lqr", "--param", "d=200", "--solver", "lqr", "--strategy", "simultaneous",
+               "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "about 390000 s" in err and "--strategy nested" in err and "simultaneous_limit_s" in err
+
+
 @pytest.mark.parametrize("name", ["load_positioning", "planar", "nevistic_primbs", "stochastic_lqr"])
 def test_riccati_sensitivity_matches_finite_differences(name):
     """∂P/∂ρ from the Lyapunov equation, and the Cholesky factor's derivative, against central

@@ -107,3 +107,14 @@ def test_resume_without_a_checkpoint_says_that_it_started_afresh(tmp_path):
                "--option", "rho_warmup=1", "--check", "enabled=false", "--resume", "--out", str(out)])
     rec = json.loads((out / "result.json").read_text())
     assert rc in (0, 1) and "found no checkpoint" in rec["message"] and "started afresh" in rec["message"]
+
+
+def test_a_wrong_input_matrix_shape_names_the_shape_it_must_have():
+    from codesign import Box, Problem, ProblemDefinitionError
+
+    with pytest.raises(ProblemDefinitionError, match=r"input_matrix must return an \(n, m\) = \(2, 1\) matrix"):
+        Problem(name="bad_g", n=2, m=1, domain=Box((-1, -1), (1, 1)),
+                drift=lambda x, rho, be: be.vector([x[1], -x[0]]),
+                input_matrix=lambda x, rho, be: be.matrix([[0.0, 1.0], [1.0, 0.0]]),
+                state_cost=lambda x, rho, be: x[0] ** 2 + x[1] ** 2, control_weight=[[1.0]],
+                rho0=[1.0], rho_lower=[0.5], rho_upper=[2.0]).symbolic

@@ -21,6 +21,7 @@ tensor Gauss–Legendre rule in φ (``phi_order`` nodes per parameter).
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Optional, final
@@ -112,11 +113,15 @@ class RiccatiSolver(AlgebraicSolver):
         Gauss–Legendre nodes per uncertain parameter for ∫ over Φ.
     boundary_rtol
         Relative tolerance of the check M = xᵀPx + c on ∂𝕏.
+    simultaneous_limit_s
+        The simultaneous (Riccati-constrained) NLP is refused where its estimated time
+        (about 3.9 s · (n/20)⁵ on a 2-core CPU) is over this (600 s); raise it to run anyway.
     """
 
     linearize: bool = False
     phi_order: int = 8
     boundary_rtol: float = 1e-8
+    simultaneous_limit_s: float = 600.0
 
     name = "lqr"
 
@@ -271,11 +276,16 @@ class RiccatiSolver(AlgebraicSolver):
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         if problem.n > SIMULTANEOUS_WARN_ABOVE:
-            warnings.warn(
-                f"lqr simultaneous: the NLP has n(n+1)/2 = {problem.n * (problem.n + 1) // 2} Cholesky unknowns per "
-                f"φ node and its cost grows like n⁵ (measured on a 2-core CPU: 3.9 s at n = 20, 33 s at n = 30; "
-                f"n = {problem.n} extrapolates to about {3.9 * (problem.n / 20) ** 5:.0f} s). The nested strategy "
-                "solves the same co-design exactly in seconds (--strategy nested).", RuntimeWarning, stacklevel=2)
+            estimate = 3.9 * (problem.n / 20) ** 5
+            why = (f"lqr simultaneous: the NLP has n(n+1)/2 = {problem.n * (problem.n + 1) // 2} Cholesky unknowns per "
+                   f"φ node and its cost grows like n⁵ (measured on a 2-core CPU: 3.9 s at n = 20, 33 s at n = 30; "
+                   f"n = {problem.n} extrapolates to about {estimate:.0f} s). The nested strategy "
+                   "solves the same co-design exactly in seconds (--strategy nested)")
+            if estimate > self.simultaneous_limit_s:
+                raise SolverNotApplicableError(
+                    f"{why}; refused, since that is over simultaneous_limit_s = {self.simultaneous_limit_s:g} s "
+                    f"(--option simultaneous_limit_s={10 ** math.ceil(math.log10(estimate)):g} runs it anyway)")
+            warnings.warn(why + ".", RuntimeWarning, stacklevel=2)
         s = problem.symbolic
         n, gamma = problem.n, problem.discount
         A, B, Q, q0, Sig = s.lq_expressions

@@ -135,7 +135,11 @@ class SymbolicProblem:
             out, ok = out.T, True
         if not ok:
             want = f"({rows}, {cols if cols is not None else 'w'})" if cols != 1 or rows == 1 else f"({rows},)"
-            if expect == (1, 1):
+            if fname == "input_matrix":
+                want = f"an (n, m) = ({rows}, {cols}) matrix"
+            elif fname == "diffusion":
+                want = f"an (n, w) = ({rows}, w) matrix (w noise channels)"
+            elif expect == (1, 1):
                 want = "a scalar"
             raise ProblemDefinitionError(
                 f"problem {pb.name!r}: {fname} must return {want}, but returned shape {shape}"
