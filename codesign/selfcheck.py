@@ -39,6 +39,8 @@ CHECK_TAIL = 1e-4
 #: ... or once every cost grew by less than this fraction over the integrator's last chunk
 #: of time (20 units), which does not rely on V̂.
 CHECK_SETTLED = 1e-5
+#: Discounted problems are simulated to the time T with e^{−γT} = this (T = 9.2 for γ = 1).
+CHECK_DISCOUNT_TAIL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -63,7 +65,8 @@ class SelfCheck:
         Relative tolerance of the ODE integrator of deterministic problems (1e-6; regulators
         run the implicit BDF, suited to the stiff closed loops of large cost weights).
     horizon
-        Final time (0: the simulator's default, 200 for deterministic regulators).
+        Final time (0: e^{−γT} = 1e-4 for discounted problems, else the simulator's default,
+        200 for deterministic regulators).
     max_seconds
         Wall-clock budget of the check (120); a check that does not finish in it fails.
     enabled
@@ -127,6 +130,10 @@ def check_solution(problem: Problem, rho, value_function: ValueFunction, check: 
 
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     horizon = check.horizon or None
+    if horizon is None and problem.discount > 0:
+        # e^{−γT} = CHECK_DISCOUNT_TAIL: what is left after T is far below the tolerance (and
+        # is added from V̂ at the paths' ends), at half the simulator's default of e^{−γT} = 1e-8
+        horizon = -math.log(CHECK_DISCOUNT_TAIL) / problem.discount
     if isinstance(value_function, OpenLoopValue):
         count = int(check.paths if problem.is_stochastic else check.samples)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,

@@ -243,7 +243,13 @@ class InnerSolveCallback(ca.Callback):
         return ca.Sparsity.dense(1, 1)
 
     def eval(self, arg):
-        return [ca.DM(self._value(np.asarray(arg[0])))]
+        # a signal that arrives while IPOPT runs is acted on at the next Python bytecode, which
+        # may be here, outside the inner solve's own handling: it marks the run interrupted
+        try:
+            return [ca.DM(self._value(np.asarray(arg[0])))]
+        except KeyboardInterrupt:
+            self.interrupted = True
+            return [ca.DM(float("nan"))]
 
     def has_jacobian(self):
         return True
@@ -274,7 +280,11 @@ class _JacobianCallback(ca.Callback):
         return ca.Sparsity.dense(1, self.parent.problem.l)
 
     def eval(self, arg):
-        return [ca.DM(self.parent._gradient(np.asarray(arg[0])).reshape(1, -1))]
+        try:
+            return [ca.DM(self.parent._gradient(np.asarray(arg[0])).reshape(1, -1))]
+        except KeyboardInterrupt:
+            self.parent.interrupted = True
+            return [ca.DM(np.full((1, self.parent.problem.l), np.nan))]
 
 
 class _StopCallback(ca.Callback):
