@@ -26,7 +26,7 @@ import numpy as np
 
 from .diagnostics import check_reference_name
 from .errors import CodesignError, UsageError
-from .io import write_json_atomic
+from .io import read_json, write_json_atomic
 from .loading import load_problem_and_defaults, parse_assignments, parse_value
 from .registry import PLANNED, SOLVERS, make_solver
 from .runs import STRATEGIES, evaluate, load_run, prepare_folder, run, save_run
@@ -195,7 +195,9 @@ def _sweep(args) -> int:
                  params=params, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                  simulate=not args.no_simulate, samples=args.samples, check=dataclasses.asdict(_self_check(args.check)))
     print((out / "summary.md").read_text())
-    print(f"wrote {out / 'summary.md'}, summary.csv, rho_band.png and loss_band.png")
+    figures = read_json(out / "summary.json").get("figures") or []
+    print(f"wrote {out / 'summary.md'}, summary.csv" + (f" and {' and '.join(figures)}" if figures else
+                                                       "; no band figures (no seed finished with a history)"))
     return 0 if all(r["status"] in FINISHED for r in rows) else 1
 
 

@@ -97,7 +97,7 @@ def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
             "J_sim": None if sim is None else sim.get("J_sim"),
             "J_sim_ci95": None if sim is None else sim.get("J_sim_ci95"),
             "fraction_diverged": None if sim is None else sim.get("fraction_diverged"),
-            "wall_time_s": rec.get("wall_time_s"), "skipped": skipped,
+            "wall_time_s": rec.get("wall_time_s"), "skipped": skipped, "message": rec.get("message"),
             "history": rec.get("history", [])}
 
 
@@ -235,7 +235,11 @@ def _collect(fut, job, log) -> dict:
         row = {"seed": job.seed, "status": Status.FAILED, "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
                "wall_time_s": None, "skipped": False, "history": [], "error": f"{type(e).__name__}: {e}"}
     what = "skipped (finished earlier)" if row.get("skipped") else row["status"]
-    log(f"seed {row['seed']}: {what}, ρ = {row['rho']}, J = {row['J']}, J_sim = {row['J_sim']}", flush=True)
+    line = f"seed {row['seed']}: {what}, ρ = {row['rho']}, J = {row['J']}, J_sim = {row['J_sim']}"
+    if row["status"] not in FINISHED:  # why, in the user's words: the error or the run's own message
+        reason = row.get("error") or row.get("message") or "no message"
+        line += f"\n  why: {reason if len(reason) <= 400 else reason[:400] + ' …'}"
+    log(line, flush=True)
     return row
 
 
@@ -260,7 +264,6 @@ def summarize(rows, out, problem, meta) -> dict:
                "J_mean": None if J_m is None else float(J_m), "J_std": None if J_s is None else float(J_s),
                "J_sim_mean": None if S_m is None else float(S_m), "J_sim_std": None if S_s is None else float(S_s),
                "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]}
-    write_json_atomic(out / "summary.json", summary)
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["seed", "status", *names, "J", "J_sim", "J_sim_ci95_low", "J_sim_ci95_high", "wall_time_s"])
@@ -288,7 +291,10 @@ def summarize(rows, out, problem, meta) -> dict:
         md.append(f"| {r['seed']} | {r['status']} | " + " | ".join("–" if v is None else f"{v:.5f}" for v in rho)
                   + f" | {_fmt(r['J'])} | {_sim_cell(r)} | {_fmt(r['wall_time_s'], 3)} |")
     write_text_atomic(out / "summary.md", "\n".join(md) + "\n")
-    plot_bands(ok, out, names)
+    for stale in ("rho_band.png", "loss_band.png"):  # a previous sweep's figures are not this one's
+        (out / stale).unlink(missing_ok=True)
+    summary["figures"] = [p.name for p in plot_bands(ok, out, names)]
+    write_json_atomic(out / "summary.json", summary)
     return summary
 
 

@@ -65,3 +65,13 @@ def test_sweep_bad_input(tmp_path, capsys):
     assert main(["sweep", "planar", "--seeds", "0", "--out", str(tmp_path)]) == 2
     assert main(["sweep", "planar", "--seeds", "2", "--option", "bogus=1", "--out", str(tmp_path)]) == 2
     assert "valid options" in capsys.readouterr().err
+
+
+def test_a_failed_seed_is_reported_with_its_reason_and_no_figure_is_claimed(tmp_path, capsys):
+    """Issue #19: a failed seed was listed without why, and the sweep then said it wrote band
+    figures that did not exist."""
+    rc = main(["sweep", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=4",
+               "--option", "max_iter=1", "--seeds", "1", "--workers", "1", "--no-simulate", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 1 and "why:" in out and "no band figures" in out and "rho_band.png" not in out
+    assert json.loads((tmp_path / "summary.json").read_text())["figures"] == []
