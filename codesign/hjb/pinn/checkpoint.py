@@ -15,7 +15,6 @@ import numpy as np
 from ...errors import UsageError
 from ...io import atomic_file
 from .residual import Batch
-from .stopping import StopRule
 
 __all__ = ["fingerprint", "save_checkpoint", "load_checkpoint", "FINGERPRINT_SEED"]
 
@@ -24,8 +23,6 @@ FINGERPRINT_SEED = 7
 #: Options that do not change the numbers, left out of the fingerprint; and ``epochs``, a
 #: maximum, which a resumed run may raise to go on from where it stopped.
 _NOT_NUMERICAL = {"verbose", "progress", "threads", "checkpoint_every", "history_stride", "epochs"}
-#: The stop rule's progress, restored from a checkpoint.
-_STOP_PROGRESS = ("loss_sum", "loss_count", "marks", "rho_settled_at", "loss_settled_at", "cooldown_from", "reason")
 
 
 def fingerprint(solver, problem, rho0) -> dict:
@@ -102,10 +99,7 @@ def load_checkpoint(tr, path) -> int:
     tr._cache = None if st["cache"] is None else Batch.from_state(st["cache"])
     tr.history, tr.last, tr.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
     tr.grad_norm = st.get("grad_norm")
-    saved = StopRule.from_state(st["stop"])
-    # the options may differ only in epochs (a larger maximum continues a run that reached its
-    # maximum); the settings come from this run, the progress from the checkpoint
-    tr.stop = dataclasses.replace(tr.stop, **{k: getattr(saved, k) for k in _STOP_PROGRESS})
+    tr.stop = tr.stop.resumed(st["stop"])  # this run's settings, the checkpoint's progress
     tr.elapsed_before = float(st["elapsed"])
     tr.epoch = int(st["next_epoch"]) - 1
     tr.checkpoint_epoch = int(st["next_epoch"])

@@ -101,6 +101,12 @@ class ValueNetwork(nn.Module):
         cfg = dict(cfg)
         return cls(cfg.pop("n_in"), cfg.pop("l"), tuple(cfg.pop("hidden")), **cfg)
 
+    @property
+    def meets_boundary_exactly(self) -> bool:
+        """Whether the head satisfies the boundary condition by construction (V(0) = 0 for the
+        quadratic heads, V = M on the sphere for the bubble), so no boundary loss is needed."""
+        return self.output in (*QUADRATIC_HEADS, "ball_bubble")
+
     def set_riccati(self, rho, lt, dlt) -> None:
         """Fix the Riccati head's Hessian at 0 about the design ``rho``: Lᵀ(ρ') = lt + Σ_k (ρ' − ρ)_k dlt_k,
         with s·LLᵀ = D P D (D = diag(x_scale)) and dlt its ρ-derivatives (l, n, n)."""

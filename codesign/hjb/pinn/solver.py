@@ -71,8 +71,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         end of each window of ``stop_window`` epochs (1000, one policy round) it tests whether
         ρ moved by at most ``rho_tol`` (5e-3, about the jitter of ρ's noisy steps late in a
         run) relative since the last window's end, and whether the window's mean L_HJB is not
-        below (1 − ``loss_rtol``) (0.35) × the last window's. The first time both hold both rates decay over ``stop_cooldown`` (1000)
-        epochs and the run stops, converged. See :mod:`~codesign.hjb.pinn.stopping`.
+        below (1 − ``loss_rtol``) (0.35) × the last window's. The first time both hold both
+        rates decay over ``stop_cooldown`` (1000) epochs and the run stops, converged. See
+        :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
         Epochs of a nested inner solve from a fresh network (4000) and from the previous
         design's network (1000). A warm solve whose RMS residual ends above
@@ -306,7 +307,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         t0 = time.perf_counter()
         with torch_threads(self.threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
-            tr.stop = stop_rule(self, problem, update_rho=True)
+            tr.stop = stop_rule(self, tr, update_rho=True)
             start = 0
             fresh = False
             if resume:
@@ -359,13 +360,12 @@ def _at(epoch) -> str:
     return "never" if epoch is None else f"at epoch {epoch}"
 
 
-def stop_rule(solver: PINNSolver, problem: Problem, update_rho: bool) -> StopRule:
-    """The convergence stop of a run (:mod:`.stopping`), from the solver's options."""
-    half = 0.5 * (np.asarray(problem.rho_upper, float) - np.asarray(problem.rho_lower, float))
-    floor = np.where(np.isfinite(half), 0.01 * half, 0.0)
+def stop_rule(solver: PINNSolver, tr, update_rho: bool) -> StopRule:
+    """The convergence stop of a run (:mod:`.stopping`), from the solver's options; ρ's change
+    is measured relative to max(|ρ_i|, the floor of the trainer's relative ρ step)."""
     return StopRule(window=int(solver.stop_window), rho_tol=float(solver.rho_tol), loss_rtol=float(solver.loss_rtol),
                     cooldown=int(solver.stop_cooldown), rho_warmup=int(solver.rho_warmup), update_rho=update_rho,
-                    floor=floor.tolist(), enabled=solver.stop != "off")
+                    floor=tr.rho_floor.detach().cpu().double().numpy().tolist(), enabled=solver.stop != "off")
 
 
 def _records(tr) -> tuple[HistoryRecord, ...]:

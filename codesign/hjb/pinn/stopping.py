@@ -18,7 +18,7 @@ with the run, so a stopped or interrupted run resumes bit for bit.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -56,12 +56,22 @@ class StopRule:
     cooldown_from: Optional[int] = None
     reason: Optional[str] = None
 
+    @classmethod
+    def off(cls) -> "StopRule":
+        """A rule that never stops a run (its schedule is the plain cosine)."""
+        return cls(window=1, rho_tol=0.0, loss_rtol=0.0, cooldown=1, rho_warmup=0, update_rho=False, enabled=False)
+
     def state(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_state(cls, d: dict) -> "StopRule":
         return cls(**d)
+
+    def resumed(self, state: dict) -> "StopRule":
+        """This rule's settings with the progress of a checkpointed ``state`` (the settings may
+        differ only where the options may: a larger maximum of epochs)."""
+        return replace(self, **{k: state[k] for k in _PROGRESS})
 
     # ------------------------------------------------------------ the schedule
     def rate(self, lr0: float, lr1: float, k: int, k0: int, total: int) -> float:
@@ -116,3 +126,7 @@ class StopRule:
                 "rho_settled_at": self.rho_settled_at, "loss_settled_at": self.loss_settled_at,
                 "cooldown_from": self.cooldown_from, "window": self.window, "rho_tol": self.rho_tol,
                 "loss_rtol": self.loss_rtol, "cooldown": self.cooldown}
+
+
+#: The fields of a rule that are its progress, not its settings (everything after ``enabled``).
+_PROGRESS = tuple(f.name for f in fields(StopRule))[[f.name for f in fields(StopRule)].index("enabled") + 1:]

@@ -116,8 +116,7 @@ class Trainer:
             __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
         #: the convergence stop (off unless the run sets one: :func:`.solver.stop_rule`)
-        self.stop = StopRule(window=1, rho_tol=0.0, loss_rtol=0.0, cooldown=1, rho_warmup=0, update_rho=False,
-                             enabled=False)
+        self.stop = StopRule.off()
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
         self._cache: Optional[Batch] = None
@@ -258,7 +257,6 @@ class Trainer:
         """F at the batch (:func:`.residual.batch_residual`)."""
         return batch_residual(self, b)
 
-
     # --------------------------------------------------------------- the two steps
     def theta_step(self, total):
         """One Adam step on θ (epoch ``self.epoch`` of ``total``); returns (L_HJB, L_bdry)."""
@@ -276,8 +274,7 @@ class Trainer:
                 xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
                 F = F / ((xi * xi).sum(1) + s.origin_weight)
             loss_h = (F * F).mean()
-        if self.net.output in ("quadratic", "riccati", "ball_bubble"):
-            # V(0) = 0, or V = M on the sphere, holds exactly
+        if self.net.meets_boundary_exactly:  # V(0) = 0, or V = M on the sphere
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
             Xb = self._t(self._boundary_points(s.n_boundary))
