@@ -24,7 +24,8 @@ is the median over rounds and the ratio to the naive loop is taken within each r
 that the machine's drifting load falls on every method alike (cells run one process
 after another moved by up to 2× with it). Peak resident memory is read in a separate
 process per method and cell. A second table gives the thread count's effect (1 and 2
-torch threads) on the exact and Hutchinson steps. A third is the issue's acceptance cell
+threads, as training sets them: the fused kernel's pool, torch's own operations on one
+thread) on the exact and Hutchinson steps. A third is the issue's acceptance cell
 (d = 10, N = 1000) with more rounds: 15 rounds of 5 steps of the naive loop, the eager
 tensor pass, the compiled one and the fused kernel.
 
@@ -56,7 +57,6 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
     from codesign.hjb.pinn.trainer import Trainer as _Trainer
     from codesign.loading import load_problem
 
-    torch.set_num_threads(threads)
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
     lap = "exact" if method in ("naive", "exact+compile", "fused") else method
     tr = _Trainer(PINNSolver(laplacian=lap, n_interior=N, seed=0, compile=method == "exact+compile",
@@ -71,15 +71,21 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
             lap_ = tr.iso * torch.stack(diag, 1).sum(1)
             return tr._residual_from(b, V, D, lap_)
         tr._hjb_residual = naive
+    tr.bench_threads = threads
     return tr
 
 
 def timed_step(tr) -> float:
-    tr._cache = None  # a fresh batch each step: sampling is part of neither method's cost
-    tr._batch()
-    t0 = time.perf_counter()
-    tr.theta_step(10)
-    return time.perf_counter() - t0
+    """One θ step with the threads of a training run (``training_threads``: the fused
+    kernel's pool on ``tr.bench_threads`` threads, torch's own operations on one)."""
+    from codesign.hjb.pinn.loop import training_threads
+
+    with training_threads(tr.bench_threads):
+        tr._cache = None  # a fresh batch each step: sampling is part of neither method's cost
+        tr._batch()
+        t0 = time.perf_counter()
+        tr.theta_step(10)
+        return time.perf_counter() - t0
 
 
 def measure(method: str, d: int, N: int, steps: int = 5, threads: int = 2) -> dict:
@@ -142,15 +148,15 @@ METHODS = ("naive", "exact", "hutchinson", "fused", "exact+compile")
 
 
 def thread_pair(method: str, d: int, N: int = 1000, rounds: int = 10, block: int = 3) -> dict:
-    """One trainer, blocks of steps alternating between 1 and 2 torch threads."""
-    import torch
+    """One trainer, blocks of steps alternating between 1 and 2 threads (the kernel's pool;
+    torch's own operations run on one thread in training either way)."""
     tr = trainer(method, d, N, 2)
     for _ in range(3):
         timed_step(tr)
     t = {1: [], 2: []}
     for r in range(rounds):
         for n in ((1, 2) if r % 2 == 0 else (2, 1)):
-            torch.set_num_threads(n)
+            tr.bench_threads = n
             timed_step(tr)
             t[n].append(statistics.median(timed_step(tr) for _ in range(block)))
     return {"method": method, "d": d, "N": N, "median_s": {n: statistics.median(v) for n, v in t.items()},

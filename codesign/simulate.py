@@ -33,6 +33,7 @@ from typing import Optional
 
 import numpy as np
 
+from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care
@@ -182,6 +183,7 @@ def initial_state_rule(problem: Problem, max_nodes: int = 400):
     return problem.omega_quadrature(max(2, int(math.floor(max_nodes ** (1.0 / na)))))
 
 
+@torch_on_one_thread()  # many small batched evaluations: one thread is as fast, and stays so under load
 def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicted: Optional[float] = None,
              samples: int = 2000, seed: int = 0, dt: float = 1e-3, horizon: Optional[float] = None,
              rtol: float = 1e-10, initial_states=None, tail_tol: float = 1e-10,

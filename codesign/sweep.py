@@ -9,7 +9,7 @@ two figures with ±1 std bands, ``rho_band.png`` and ``loss_band.png``.
 Executors:
 
 * ``process`` (default): a local process pool of ``workers`` processes, each given
-  ``cores // workers`` torch threads so that parallel runs do not fight over cores.
+  ``usable CPUs // workers`` kernel threads so that parallel runs do not fight over cores.
 * ``dask``: a Dask distributed cluster (``pip install -e ".[dask]"``): a
   ``LocalCluster`` by default, or an existing scheduler given by its address.
 
@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cpus import usable_cpus
 from .errors import UsageError
 from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
@@ -109,7 +110,9 @@ def run_seed(job: SweepJob) -> dict:
         return done
     import torch
 
-    torch.set_num_threads(max(1, int(job.threads)))  # this worker process's share of the cores
+    # torch's own operations on one thread (PINN training does the same); the worker's share
+    # of the cores goes to the fused kernel through the threads option
+    torch.set_num_threads(1)
     problem, params = load_problem(job.spec, {k: str(v) for k, v in job.params.items()})
     threads = {} if "threads" in job.options else {"threads": job.threads}
     solver = solver_from_options(job.solver, job.options, where_known={"seed": job.seed, **threads})
@@ -149,7 +152,7 @@ def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simul
     if workers < 1:
         raise UsageError(f"sweep: --workers must be ≥ 1, got {workers}")
     problem, params = load_problem(spec, {k: str(v) for k, v in (params or {}).items()})
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, usable_cpus() // workers)
     jobs = [SweepJob(spec, params, solver, strategy, dict(options or {}), s, str(out / f"seed-{s}"), threads,
                      simulate, samples, dict(check or {})) for s in seeds]
     out.mkdir(parents=True, exist_ok=True)

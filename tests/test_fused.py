@@ -89,17 +89,55 @@ def test_fused_pass_in_float32_and_with_one_thread():
     net = _net((64, 64, 64), "ball_bubble", n=10, dtype=torch.float32)
     x, rho = torch.rand(1000, 10) * 2 - 1, torch.rand(1000, 2)
     eye = torch.eye(10)
-    threads = torch.get_num_threads()
+    before = fused.set_threads(1)
     try:
-        torch.set_num_threads(1)
         out_1, out_t = _both(net, rho, x, eye, 0.5)
     finally:
-        torch.set_num_threads(threads)
+        fused.set_threads(before)
     out_2, _ = _both(net, rho, x, eye, 0.5)
     for a, b, t in zip(out_1, out_2, out_t):
         scale = float(t.abs().max())
         torch.testing.assert_close(a, t, rtol=1e-4, atol=1e-5 * scale)
         torch.testing.assert_close(b, t, rtol=1e-4, atol=1e-5 * scale)
+
+
+@pytest.mark.parametrize("n, N", [(2, 1000), (10, 1000), (10, 37), (30, 500)])
+def test_fused_pass_gives_the_same_bits_with_any_thread_count(n, N):
+    """Values, derivatives, Laplacian and every θ-gradient are bit for bit the same on 1, 2,
+    3 and 5 threads: the blocks do not depend on the thread count, each block has its own
+    accumulators and they are summed in block order. Also with a pool shared by another
+    thread's calls (the second caller runs its blocks alone)."""
+    net = _net((64, 48, 32), "softplus", n=n, dtype=torch.float32)
+    gen = torch.Generator().manual_seed(3)
+    x, rho = torch.rand(N, n, generator=gen) * 2 - 1, torch.rand(N, 2, generator=gen)
+    seeds = [torch.randn(N, generator=gen), torch.randn(N, n, generator=gen), torch.randn(N, generator=gen)]
+    params = list(net.parameters())
+    net.fused = True
+
+    def once():
+        V, D, L = net.derivatives(rho, x, torch.eye(n), 0.5)
+        loss = (V * seeds[0]).sum() + (D * seeds[1]).sum() + (L * seeds[2]).sum()
+        return [t.detach().clone() for t in (V, D, L)] + list(torch.autograd.grad(loss, params))
+
+    outs = []
+    for count in (1, 2, 3, 5):
+        before = fused.set_threads(count)
+        try:
+            outs.append(once())
+        finally:
+            fused.set_threads(before)
+    for other in outs[1:]:
+        for a, b in zip(outs[0], other):
+            assert torch.equal(a, b)
+    import threading
+
+    side = []
+    t = threading.Thread(target=lambda: side.append(once()))
+    t.start()
+    here = once()
+    t.join()
+    for a, b, c in zip(outs[0], here, side[0]):
+        assert torch.equal(a, b) and torch.equal(a, c)
 
 
 def test_fused_pass_is_not_used_where_it_does_not_apply():

@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "codesign"
 #: cycle check).
 LAYERS = [
     ("codesign.errors", 0), ("codesign.vocabulary", 0), ("codesign.interrupts", 0), ("codesign.progress", 0),
-    ("codesign.io", 0), ("codesign.backend", 0), ("codesign.blas", 0),
+    ("codesign.io", 0), ("codesign.backend", 0), ("codesign.blas", 0), ("codesign.cpus", 0),
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),

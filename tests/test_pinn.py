@@ -108,7 +108,6 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
 
 @pytest.fixture(scope="module")
 def planar_pinn_at_2(planar):
-    torch.set_num_threads(2)
     return PINNSolver(nested_epochs=3000, seed=0).solve(planar, [2.0])
 
 

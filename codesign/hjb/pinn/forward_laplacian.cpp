@@ -12,8 +12,9 @@
 // first one's width, W[0] its weights and W[m] the output row.
 //
 // Why a hand-written pass: the batch is cut into blocks of points whose (block, k, H)
-// tensors stay in one core's cache, each thread runs its blocks serially (its own
-// single-threaded GEMMs, its own gradient accumulators), and the elementwise work of each
+// tensors stay in one core's cache, the threads of block_pool.h take the blocks one at a
+// time (each block with single-threaded GEMMs and its own gradient accumulators, summed in
+// block order), and the elementwise work of each
 // layer is one loop instead of a chain of tensor operations. The forward saves h_i and, for
 // i ≥ 2, the Laplacian pre-activations, ∂a_i and Σ_j w_j (∂_j a_i)²; the backward reads them
 // block by block and needs no recomputation but s = 1 − h² and ∂h = s ⊙ ∂a.
@@ -24,7 +25,7 @@
 #include <cstdint>
 #include <cstring>
 #include <vector>
-#include <omp.h>
+#include "block_pool.h"
 
 extern "C" {
 void sgemm_(const char*, const char*, const int*, const int*, const int*, const float*, const float*, const int*,
@@ -33,7 +34,6 @@ void dgemm_(const char*, const char*, const int*, const int*, const int*, const 
             const int*, const double*, const int*, const double*, double*, const int*);
 void vsTanh(int n, const float* a, float* r);
 void vdTanh(int n, const double* a, double* r);
-int MKL_Set_Num_Threads_Local(int n);  // the C interface (the lowercase symbol is Fortran's, by reference)
 }
 
 namespace {
@@ -223,9 +223,16 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
 }
 
 template <class T>
-struct Grads {  // one thread's accumulators
-    std::vector<std::vector<T>> gW, gb;
-    std::vector<T> G, gq;  // G = Σ s_1ᵀ ∂a_2-gradient (H0 × k·H1), gq (H0)
+struct Span {  // a view of one accumulator array
+    T* p;
+    T* data() const { return p; }
+    T& operator[](size_t i) const { return p[i]; }
+};
+
+template <class T>
+struct Grads {  // one block's accumulators
+    std::vector<Span<T>> gW, gb;
+    Span<T> G, gq;  // G = Σ s_1ᵀ ∂a_2-gradient (H0 × k·H1), gq (H0)
 };
 
 // Backward over the points [n0, n0 + nc), adding into g. For hidden layer i, from the
@@ -390,70 +397,89 @@ void backward_block(const Net<T>& n, int n0, int nc, const T* go, const T* gDo, 
     }
 }
 
+// Blocks per call where the cache rule gives fewer: enough for the pool to balance them
+// when a thread is held up. The block size depends on the shapes only, never on the
+// thread count, so the numbers are the same with any number of threads.
+constexpr int MIN_BLOCKS = 8;
+
 template <class T>
-int block_size(const Net<T>& n, int nthreads) {
+int block_size(const Net<T>& n) {
     // about 256 KiB per (block, k, H) array: a handful of them fit one core's L2
-    int b = (int)std::max<size_t>(8, (256u << 10) / ((size_t)n.k * n.Hmax() * sizeof(T)));
-    const int per_thread = (n.N + nthreads - 1) / nthreads;
-    return std::max(1, std::min(b, per_thread));
+    const int b = (int)std::max<size_t>(8, (256u << 10) / ((size_t)n.k * n.Hmax() * sizeof(T)));
+    return std::max(1, std::min(b, (n.N + MIN_BLOCKS - 1) / MIN_BLOCKS));
 }
 
 template <class T>
 void forward(const Net<T>& n, T* o, T* Do, T* Lo, int nthreads, int block) {
     shared_setup(n);
-    if (block <= 0) block = block_size(n, nthreads);
+    if (block <= 0) block = block_size(n);
     const int nb = (n.N + block - 1) / block;
-#pragma omp parallel num_threads(nthreads)
-    {
-        MKL_Set_Num_Threads_Local(1);
-#pragma omp for schedule(static)
-        for (int c = 0; c < nb; ++c) forward_block(n, c * block, std::min(block, n.N - c * block), o, Do, Lo);
-        MKL_Set_Num_Threads_Local(0);
-    }
+    codesign::pool().run(nb, nthreads, [&](int c) {
+        forward_block(n, c * block, std::min(block, n.N - c * block), o, Do, Lo);
+    });
 }
+
+// One block's gradient accumulators: views into that block's slice of a flat buffer.
+template <class T>
+struct Layout {
+    std::vector<size_t> at, len;  // gW[0..m], gb[0..m], G, gq
+    size_t total = 0;
+    Layout(const Net<T>& n) {
+        const int m = n.m, H0 = n.H[0];
+        auto add = [&](size_t count) { at.push_back(total); len.push_back(count); total += count; };
+        for (int i = 0; i <= m; ++i) add((size_t)(i == m ? 1 : n.H[i]) * (i == 0 ? n.D0 : n.H[i - 1]));
+        for (int i = 0; i <= m; ++i) add(i == m ? 1 : n.H[i]);
+        add(n.factored ? (size_t)H0 * n.k * n.H[1] : (size_t)n.k * H0);
+        add(H0);
+    }
+    Grads<T> view(T* base, int m) const {
+        Grads<T> g;
+        for (int i = 0; i <= m; ++i) {
+            g.gW.push_back({base + at[i]});
+            g.gb.push_back({base + at[m + 1 + i]});
+        }
+        g.G = {base + at[2 * m + 2]};
+        g.gq = {base + at[2 * m + 3]};
+        return g;
+    }
+};
 
 template <class T>
 void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const* gW, T* const* gb, int nthreads,
               int block) {
     const int m = n.m, H0 = n.H[0], H1 = n.H[1], k = n.k, d = n.D0 - n.l;
-    if (block <= 0) block = block_size(n, nthreads);
+    if (block <= 0) block = block_size(n);
     const int nb = (n.N + block - 1) / block;
-    auto rows = [&](int i) { return i == m ? 1 : n.H[i]; };
-    auto cols = [&](int i) { return i == 0 ? n.D0 : n.H[i - 1]; };
-    std::vector<Grads<T>*> acc(nthreads, nullptr);
-#pragma omp parallel num_threads(nthreads)
-    {
-        MKL_Set_Num_Threads_Local(1);
-        static thread_local Grads<T> mine;  // kept between calls: no allocation (and page faults) per call
-        Grads<T>& g = mine;
-        acc[omp_get_thread_num()] = &g;
-        g.gW.resize(m + 1);
-        g.gb.resize(m + 1);
-        for (int i = 0; i <= m; ++i) {
-            g.gW[i].assign((size_t)rows(i) * cols(i), T(0));
-            g.gb[i].assign(rows(i), T(0));
+    const Layout<T> lay(n);
+    // each block adds into its own slice, kept between calls of this thread (no page faults per call)
+    static thread_local std::vector<T> slices;
+    if (slices.size() < (size_t)nb * lay.total) slices.resize((size_t)nb * lay.total);
+    T* base = slices.data();
+    codesign::pool().run(nb, nthreads, [&](int c) {
+        T* mine = base + (size_t)c * lay.total;
+        std::fill(mine, mine + lay.total, T(0));
+        Grads<T> g = lay.view(mine, m);
+        backward_block(n, c * block, std::min(block, n.N - c * block), go, gDo, gLo, g);
+    });
+    // the sum over blocks, in block order (the same numbers with any thread count), in pieces
+    std::vector<T> G(lay.len[2 * m + 2]), gq(H0);
+    struct Piece { T* dst; size_t from, count; };
+    std::vector<Piece> pieces;
+    constexpr size_t PIECE = 8192;
+    for (size_t a = 0; a < lay.at.size(); ++a) {
+        T* dst = a <= (size_t)m ? gW[a] : a <= (size_t)(2 * m + 1) ? gb[a - m - 1] : a == (size_t)(2 * m + 2) ? G.data() : gq.data();
+        for (size_t e = 0; e < lay.len[a]; e += PIECE)
+            pieces.push_back({dst + e, lay.at[a] + e, std::min(PIECE, lay.len[a] - e)});
+    }
+    codesign::pool().run((int)pieces.size(), nthreads, [&](int r) {
+        const Piece& pc = pieces[r];
+        std::copy(base + pc.from, base + pc.from + pc.count, pc.dst);
+        for (int c = 1; c < nb; ++c) {
+            const T* src = base + (size_t)c * lay.total + pc.from;
+#pragma omp simd
+            for (size_t e = 0; e < pc.count; ++e) pc.dst[e] += src[e];
         }
-        g.G.assign(n.factored ? (size_t)H0 * k * H1 : (size_t)k * H0, T(0));
-        g.gq.assign(H0, T(0));
-#pragma omp for schedule(static)
-        for (int c = 0; c < nb; ++c) backward_block(n, c * block, std::min(block, n.N - c * block), go, gDo, gLo, g);
-        MKL_Set_Num_Threads_Local(0);
-    }
-    for (int i = 0; i <= m; ++i) {
-        std::fill(gW[i], gW[i] + (size_t)rows(i) * cols(i), T(0));
-        std::fill(gb[i], gb[i] + rows(i), T(0));
-    }
-    std::vector<T> G(n.factored ? (size_t)H0 * k * H1 : (size_t)k * H0, T(0)), gq(H0, T(0));
-    for (Grads<T>* gp : acc) {
-        if (gp == nullptr) continue;  // a thread the team did not get
-        const Grads<T>& g = *gp;
-        for (int i = 0; i <= m; ++i) {
-            for (size_t e = 0; e < g.gW[i].size(); ++e) gW[i][e] += g.gW[i][e];
-            for (size_t e = 0; e < g.gb[i].size(); ++e) gb[i][e] += g.gb[i][e];
-        }
-        for (size_t e = 0; e < G.size(); ++e) G[e] += g.G[e];
-        for (int p = 0; p < H0; ++p) gq[p] += g.gq[p];
-    }
+    });
     // through M[p, j, q] = A_jp W_2,qp and q_p = Σ_j w_j A_jp², then A = dx W_1[:, l:]ᵀ
     std::vector<T> gA((size_t)k * H0, T(0));
     const T* W1 = n.W[1];

@@ -3,13 +3,17 @@
 :meth:`ValueNetwork.derivatives <codesign.hjb.network.ValueNetwork.derivatives>` with
 shared directions (the coordinate axes, or the columns of a constant σ) runs, on the CPU,
 through ``forward_laplacian.cpp``: the batch is cut into blocks whose (block, k, H)
-derivative tensors stay in one core's cache, each thread runs its blocks with its own
-single-threaded GEMMs and gradient accumulators, and the backward in θ is written out by
-hand (the recursion and its adjoint are in the C++ file's comments). It returns the same
-numbers as the tensor implementation to rounding (``tests/test_fused.py``).
+derivative tensors stay in one core's cache, the threads of ``block_pool.h`` take the
+blocks one at a time (single-threaded GEMMs, one set of gradient accumulators per block,
+summed in block order), and the backward in θ is written out by hand (the recursion and
+its adjoint are in the C++ file's comments). It returns the same numbers as the tensor
+implementation to rounding, and the same numbers with any thread count
+(``tests/test_fused.py``). The pool's caller never waits for a thread that has not started
+a block, so a run whose cores are shared with other processes slows in proportion to its
+share, not by the factor of 9 that an OpenMP barrier cost (``benchmarks/under_load.py``).
 
 The file is compiled on first use with the system's C++ compiler (``$CXX`` or ``g++``,
-``-O3 -march=native -fopenmp``, about two seconds), linked against the MKL inside
+``-O3 -march=native -fopenmp-simd -pthread``, about two seconds), linked against the MKL inside
 ``libtorch_cpu`` for BLAS and tanh, and cached in ``$CODESIGN_CACHE`` (default
 ``~/.cache/codesign``) under a name that hashes the source, the torch version, the
 compiler command and the CPU's feature flags. Where that fails (no compiler, a torch
@@ -31,11 +35,13 @@ from typing import Optional
 
 import torch
 
+from ...cpus import usable_cpus
 from ...io import atomic_file
 
-__all__ = ["library", "build_error", "applies", "trunk"]
+__all__ = ["library", "build_error", "applies", "trunk", "threads", "set_threads"]
 
 _SOURCE = Path(__file__).with_name("forward_laplacian.cpp")
+_HEADERS = [Path(__file__).with_name("block_pool.h")]
 _lock = threading.Lock()
 _lib: Optional[ctypes.CDLL] = None
 _tried = False
@@ -43,6 +49,19 @@ _tried = False
 build_error: Optional[str] = None
 #: points per block; 0 lets the kernel choose (about 256 KiB per (block, k, H) array)
 BLOCK = 0
+_threads = 0  # the pool's size for the next calls; 0: the CPUs this process may use
+
+
+def threads() -> int:
+    """Threads the kernel's calls run on: :func:`set_threads`'s count, else the usable CPUs."""
+    return _threads or usable_cpus()
+
+
+def set_threads(count: int) -> int:
+    """Run the kernel's calls on ``count`` threads (0: the usable CPUs); returns the previous setting."""
+    global _threads
+    before, _threads = _threads, max(0, int(count))
+    return before
 
 
 def _cache_dir() -> Path:
@@ -65,7 +84,8 @@ def _cpu_flags() -> str:
 
 def _command(cxx: str, src: Path, out: Path) -> list[str]:
     lib = Path(torch.__file__).resolve().parent / "lib"
-    return [cxx, "-O3", "-march=native", "-fopenmp", "-std=c++17", "-shared", "-fPIC", str(src), "-o", str(out),
+    return [cxx, "-O3", "-march=native", "-fopenmp-simd", "-pthread", "-std=c++17", "-shared", "-fPIC",
+            f"-I{_SOURCE.parent}", str(src), "-o", str(out),
             f"-L{lib}", "-ltorch_cpu", "-lc10", f"-Wl,-rpath,{lib}", f"-Wl,-rpath-link,{lib}"]
 
 
@@ -90,7 +110,7 @@ def _load() -> ctypes.CDLL:
     cxx = os.environ.get("CXX", "g++")
     if shutil.which(cxx) is None:
         raise RuntimeError(f"no C++ compiler {cxx!r} on PATH (set CXX)")
-    source = _SOURCE.read_text()
+    source = "\0".join(p.read_text() for p in [_SOURCE, *_HEADERS])
     key = hashlib.sha256("\0".join([source, torch.__version__, " ".join(_command(cxx, Path("s"), Path("o"))),
                                     _cpu_flags()]).encode()).hexdigest()[:20]
     cache = _cache_dir()
@@ -156,23 +176,30 @@ class _Buffers:
 _pool: dict = {}
 
 
+_pool_lock = threading.Lock()  # calls from several Python threads run at once (ctypes drops the GIL)
+
+
 def _buffers(key, z0, N, k, widths):
-    free = _pool.get(key)
-    return free.pop() if free else _Buffers(z0, N, k, widths)
+    with _pool_lock:
+        free = _pool.get(key)
+        if free:
+            return free.pop()
+    return _Buffers(z0, N, k, widths)
 
 
 def _release(key, bufs):
-    free = _pool.pop(key, [])
-    if len(free) < 2:
-        free.append(bufs)
-    _pool[key] = free  # the most recently used shape last
-    while len(_pool) > 4:  # batch shapes come and go (evaluation): keep the recent ones only
-        del _pool[next(iter(_pool))]
+    with _pool_lock:
+        free = _pool.pop(key, [])
+        if len(free) < 2:
+            free.append(bufs)
+        _pool[key] = free  # the most recently used shape last
+        while len(_pool) > 4:  # batch shapes come and go (evaluation): keep the recent ones only
+            del _pool[next(iter(_pool))]
 
 
 def _call(lib, which, sfx, *args):
     """The kernel's forward or backward entry, with the thread count and block size appended."""
-    rc = getattr(lib, f"codesign_fl_{which}_{sfx}")(*args, torch.get_num_threads(), BLOCK)
+    rc = getattr(lib, f"codesign_fl_{which}_{sfx}")(*args, threads(), BLOCK)
     if rc != 0:
         raise RuntimeError(f"fused forward-Laplacian kernel refused its inputs (code {rc})")
 

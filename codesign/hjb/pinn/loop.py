@@ -18,7 +18,7 @@ from ...progress import ProgressBar
 from .checkpoint import save_checkpoint
 from .stopping import CONVERGED
 
-__all__ = ["Diverged", "train", "torch_threads"]
+__all__ = ["Diverged", "train", "training_threads"]
 
 #: Nested strategy: ``nested_tol`` is tested on an exponential mean of L_HJB (weight 0.04
 #: per epoch, about 25 epochs of memory) from this many epochs on.
@@ -34,22 +34,30 @@ class Diverged(Exception):
 
 
 @contextlib.contextmanager
-def torch_threads(count: int):
-    """torch's intra-op thread count set to ``count`` for the block and restored after (0: leave it).
+def training_threads(count: int):
+    """The threads of a training run for the block, restored after it.
 
-    NumPy's and SciPy's OpenBLAS run on one thread meanwhile (:mod:`codesign.blas`): their
-    spinning workers would take the cores from torch's."""
+    The fused kernel's pool runs on ``count`` threads (0: the CPUs this process may use,
+    :func:`codesign.cpus.usable_cpus`). torch's own operations run on one thread: a step is
+    hundreds of operations of some microseconds each, and each parallel one is an OpenMP
+    region whose end waits for every thread of the team, so when another process holds a
+    core a run slowed 5-9 times (``benchmarks/under_load.py``); on one thread they lose at
+    most a few per cent alone, and the numbers do not depend on ``count``. NumPy's and
+    SciPy's OpenBLAS run on one thread too (:mod:`codesign.blas`): their spinning workers
+    would take the cores from the kernel's."""
     import torch
 
+    from . import fused
+
     before = torch.get_num_threads()
-    if count:
-        torch.set_num_threads(int(count))
+    kernel_before = fused.set_threads(count)
+    torch.set_num_threads(1)
     try:
         with single_threaded_blas():
             yield
     finally:
-        if count:
-            torch.set_num_threads(before)
+        torch.set_num_threads(before)
+        fused.set_threads(kernel_before)
 
 
 def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:

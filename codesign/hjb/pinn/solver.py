@@ -17,7 +17,7 @@ from ..base import (HJBSolution, JointTrainingOutcome, JointTrainingSolver, Jour
                     hjb_residual, residual_samples)
 from .acceleration import Compiled, compile_mode
 from .checkpoint import fingerprint, load_checkpoint
-from .loop import Diverged, torch_threads, train
+from .loop import Diverged, training_threads, train
 from .stopping import CONVERGED, MAX_EPOCHS, StopRule
 from .value import PINNValue
 
@@ -114,7 +114,10 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     seed
         Seeds the initialisation and every sample (0).
     threads
-        torch threads for the solve, restored after it (0: leave torch's setting).
+        threads of the fused kernel during the solve (0, default: the CPUs this process may
+        use, its affinity capped by a cgroup quota). torch's own operations run on one
+        thread meanwhile, so that a run whose cores are shared slows in proportion to its
+        share; the numbers do not depend on ``threads``.
     compile, fused
         ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
         ``torch.compile`` (auto: in CPU runs of at least 8000 epochs where the fused kernel
@@ -263,7 +266,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
         t0 = time.perf_counter()
         net = warm_start.value_function.net if warm else None
-        with torch_threads(self.threads):
+        with training_threads(self.threads):
             sol = self._train_at(problem, rho, self.nested_warm_epochs if warm else self.nested_epochs, net, t0)
             if (warm and sol.success and np.isfinite(warm_start.residual)
                     and not sol.residual <= WARM_RESIDUAL_FACTOR * warm_start.residual):
@@ -305,7 +308,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
-        with torch_threads(self.threads):
+        with training_threads(self.threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
             tr.stop = stop_rule(self, tr, update_rho=True)
             start = 0
