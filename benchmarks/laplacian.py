@@ -54,6 +54,7 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
     import torch
 
     from codesign.hjb.pinn import PINNSolver
+    from codesign.hjb.pinn.residual import residual_from
     from codesign.hjb.pinn.trainer import Trainer as _Trainer
     from codesign.loading import load_problem
 
@@ -69,7 +70,7 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
             D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
             diag = [torch.autograd.grad(D[:, i].sum(), Xg, create_graph=True)[0][:, i] for i in range(pb.n)]
             lap_ = tr.iso * torch.stack(diag, 1).sum(1)
-            return tr._residual_from(b, V, D, lap_)
+            return residual_from(tr, b, V, D, lap_)
         tr._hjb_residual = naive
     tr.bench_threads = threads
     return tr

@@ -3,9 +3,10 @@
 Workloads, each a ``codesign solve … --solver pinn --strategy simultaneous`` with a fixed
 number of epochs (``stop=off``) and the default self-check:
 
-* ``planar``: the README's main job, 1500 epochs (a deterministic problem: its residual
+* ``planar``: the README's main job, 1500 epochs (ρ moves from epoch 1000 on; a deterministic problem: its residual
   needs first derivatives only, by double backward, so it always takes the tensor pass);
-* ``slqr10``: the stochastic LQR at d = 10, R = 4, 600 epochs, through the fused kernel;
+* ``slqr10``: the stochastic LQR at d = 10, R = 4, 800 epochs (ρ moves from epoch 300 on,
+  ``rho_warmup=300``, so that "the same ρ" tests a moving design), through the fused kernel;
 * ``slqr10-tensor``: the same with ``--option fused=off`` (a machine without a compiler).
 
 Scenarios: alone (before and after the others, to show the machine's drift; the ratios
@@ -42,9 +43,10 @@ from _common import machine, write  # noqa: E402
 ROOT = HERE.parent
 WORKLOADS = {
     "planar": ["planar", "--option", "epochs=1500"],
-    "slqr10": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=600"],
-    "slqr10-tensor": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=600",
-                      "--option", "fused=off"],
+    "slqr10": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=800",
+               "--option", "rho_warmup=300"],
+    "slqr10-tensor": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=800",
+                      "--option", "rho_warmup=300", "--option", "fused=off"],
 }
 SCENARIOS = ("alone", "busy1", "busy2", "pair", "alone_after")
 LIMITS = {"busy1": 2.5, "busy2": 4.0, "pair": 2.5}  # the acceptance, as ratios to alone

@@ -34,15 +34,16 @@ class Diverged(Exception):
 
 
 @contextlib.contextmanager
-def training_threads(count: int):
+def training_threads(count: int, torch_count: int = 1):
     """The threads of a training run for the block, restored after it.
 
     The fused kernel's pool runs on ``count`` threads (0: the CPUs this process may use,
     :func:`codesign.cpus.usable_cpus`). torch's own operations run on one thread: a step is
     hundreds of operations of some microseconds each, and each parallel one is an OpenMP
     region whose end waits for every thread of the team, so when another process holds a
-    core a run slowed 5-9 times (``benchmarks/under_load.py``); on one thread they lose at
-    most a few per cent alone, and the numbers do not depend on ``count``. NumPy's and
+    core a run slowed 4-9 times (``benchmarks/under_load.py``); on one thread (``torch_count``,
+    default 1) they lose 10-25% of an epoch alone at d = 10, and the numbers do not depend
+    on ``count``. NumPy's and
     SciPy's OpenBLAS run on one thread too (:mod:`codesign.blas`): their spinning workers
     would take the cores from the kernel's."""
     import torch
@@ -51,7 +52,7 @@ def training_threads(count: int):
 
     before = torch.get_num_threads()
     kernel_before = fused.set_threads(count)
-    torch.set_num_threads(1)
+    torch.set_num_threads(max(1, int(torch_count)))
     try:
         with single_threaded_blas():
             yield

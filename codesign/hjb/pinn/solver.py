@@ -118,6 +118,11 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         use, its affinity capped by a cgroup quota). torch's own operations run on one
         thread meanwhile, so that a run whose cores are shared slows in proportion to its
         share; the numbers do not depend on ``threads``.
+    torch_threads
+        threads of torch's own CPU operations during the solve (1). More speeds up a large
+        tensor pass (``fused=off``, or no C++ compiler) on a machine the run has to itself,
+        by 10-25% at d = 10 on 2 cores, but its OpenMP regions stall when another process
+        holds a core (4-5 times slower, ``benchmarks/under_load.py``); the numbers depend on it.
     compile, fused
         ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
         ``torch.compile`` (auto: in CPU runs of at least 8000 epochs where the fused kernel
@@ -171,6 +176,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     device: str = "cpu"
     seed: int = 0
     threads: int = 0
+    torch_threads: int = 1
     compile: str = "auto"
     fused: str = "auto"
     history_stride: int = 100
@@ -196,6 +202,10 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         for key in _AT_LEAST_ONE:
             if int(getattr(self, key)) < 1:
                 raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
+        if int(self.threads) < 0:
+            raise bad(f"pinn: threads must be ≥ 0 (0: the CPUs this process may use), got {self.threads!r}")
+        if int(self.torch_threads) < 1:
+            raise bad(f"pinn: torch_threads must be ≥ 1, got {self.torch_threads!r}")
         if not 0 <= int(self.seed) < 2 ** 32:
             raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
         if not (self.rho_tol >= 0 and 0 <= self.loss_rtol < 1):
@@ -266,7 +276,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
         t0 = time.perf_counter()
         net = warm_start.value_function.net if warm else None
-        with training_threads(self.threads):
+        with training_threads(self.threads, self.torch_threads):
             sol = self._train_at(problem, rho, self.nested_warm_epochs if warm else self.nested_epochs, net, t0)
             if (warm and sol.success and np.isfinite(warm_start.residual)
                     and not sol.residual <= WARM_RESIDUAL_FACTOR * warm_start.residual):
@@ -308,7 +318,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
-        with training_threads(self.threads):
+        with training_threads(self.threads, self.torch_threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
             tr.stop = stop_rule(self, tr, update_rho=True)
             start = 0
