@@ -138,3 +138,36 @@ def test_a_signal_while_a_solve_is_journalled_waits_until_it_is_on_disk(msd, tmp
     assert (tmp_path / "0000" / "model.txt").read_text() == "P"
     expect = RiccatiSolver().solve(msd, np.array([0.9, 1.4])).integral_V
     assert float.fromhex(index["solves"][0]["integral_V_hex"]) == expect
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig):
+    """Ctrl-C or SIGTERM while IPOPT runs (issue #19: a trajopt simultaneous solve went on to
+    the end and said success): the signal, raised here at IPOPT's third iteration, stops the
+    NLP at that iteration, and the result says interrupted, not success, with no J."""
+    import os
+    import signal
+
+    from codesign.hjb import GalerkinSolver
+    from codesign.outer.callback import SignalStop
+    from codesign.vocabulary import Status
+
+    planar = load_problem("planar")[0]
+    calls = []
+    original = SignalStop.eval
+
+    def eval_and_signal(self, arg):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), getattr(signal, sig))
+        return original(self, arg)
+
+    monkeypatch.setattr(SignalStop, "eval", eval_and_signal)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    r = solve_simultaneous(planar, GalerkinSolver(degree=4), check=None)
+    assert r.status == Status.INTERRUPTED and not r.success and "interrupted after" in r.message
+    assert len(calls) == 3 and r.nit <= 3 and np.isnan(r.fun)
+    assert planar.rho_lower[0] <= r.rho[0] <= planar.rho_upper[0]
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # handlers restored
+    uninterrupted = solve_simultaneous(planar, GalerkinSolver(degree=4), check=None)
+    assert uninterrupted.success and uninterrupted.nit > 3

@@ -26,6 +26,7 @@ from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTr
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 from ..selfcheck import SelfCheck
+from .callback import SignalStop
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_simultaneous"]
@@ -69,12 +70,17 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     iterations: list[HistoryRecord] = []
     opts = ipopt_settings(tol, max_iter, verbose, form.ipopt_options, ipopt_options)
     objective = problem.w_p * Jp + problem.w_c * form.integral_V
+    stop = SignalStop(w.shape[0])  # Ctrl-C and SIGTERM stop IPOPT at its next iteration
+    opts["iteration_callback"] = stop
     nlp = ca.nlpsol("simultaneous", "ipopt", {"x": w, "f": objective, "g": g}, opts)
-    sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    with stop.handling():
+        sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
     x = np.asarray(sol["x"]).ravel()
     rho_star, z_star = problem.clip_rho(x[: problem.l]), x[problem.l:]  # inside the bounds IPOPT relaxes
+    if stop.interrupted:
+        return _interrupted(problem, solver, rho_star, stats, float(sol["f"]), nz, time.perf_counter() - t0)
     inner = form.finish(rho_star, z_star)
     if not inner.success:
         success, status = False, inner.status
@@ -92,6 +98,17 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
         extra={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
     ), check)
+
+
+def _interrupted(problem, solver, rho, stats, objective, nz, wall) -> CoDesignResult:
+    """The partial result of an interrupted NLP: IPOPT's last iterate, unchecked, not a success."""
+    k = int(stats.get("iter_count", 0))
+    return CoDesignResult(
+        rho=rho, fun=float("nan"), integral_V=float("nan"), design_cost=problem.evaluate_design_cost(rho),
+        jac=np.full(problem.l, np.nan), success=False, status=Status.INTERRUPTED,
+        message=f"interrupted after {k} IPOPT iterations; rho is the last iterate, not a solution (rerun to finish)",
+        nit=k, nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
+        history=(), wall_time=wall, solution=None, extra={"nlp_objective": objective, "n_inner_unknowns": nz})
 
 
 def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcome) -> CoDesignResult:
