@@ -64,8 +64,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         linearisation: excludes the regulator HJB's spurious solutions) or ``residual`` (the
         paper's eq. (14)). See :mod:`~codesign.hjb.pinn.residual`.
     epochs
-        The most epochs of Algorithm 1 (default 10000); with ``stop`` it ends earlier once it
-        has converged.
+        The most epochs of Algorithm 1 (10000); ``stop`` ends it earlier once converged.
     stop, stop_window, rho_tol, loss_rtol, stop_cooldown
         Algorithm 1's convergence stop (``auto``/``on``: on; ``off``: run all ``epochs``). At the
         end of each window of ``stop_window`` epochs (1000, one policy round) it tests whether
@@ -83,17 +82,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     policy_update_every, policy_warmup
         Epochs between refreshes of the frozen policy (1000); with ``formulation=residual``,
         epochs of policy evaluation of the LQR control before the residual takes over (0).
-    origin_weight
+    origin_weight, lr, lr_final
         Regulators: the residual is divided by ‖ξ‖² + origin_weight (0.05; 0 turns it off).
-    lr, lr_final
         θ's Adam rate, cosine-decayed (3e-3 → 1e-4).
     n_interior, n_boundary, resample_every
         Samples per epoch inside 𝕏 (1000) and on the boundary (100); epochs an interior
         batch is reused (4).
-    mu_h, mu_b
-        Loss weights (1, 1).
-    grad_clip
-        θ's gradient norm is clipped to this multiple of its running mean (5; 0: off).
+    mu_h, mu_b, grad_clip
+        Loss weights (1, 1); θ's gradient norm clipped to this multiple of its running mean (5; 0: off).
     rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
         ρ's Adam rate, cosine-decayed (5e-3 → 5e-5), relative to |ρ_i| by default (floored
         at 1% of the half-width of its bounds); its second-moment decay (0.99).
@@ -113,16 +109,12 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         ``float32`` (default) or ``float64``; ``cpu`` (default) or ``cuda[:N]``.
     seed
         Seeds the initialisation and every sample (0).
-    threads
-        threads of the fused kernel during the solve (0, default: the CPUs this process may
-        use, its affinity capped by a cgroup quota). torch's own operations run on one
-        thread meanwhile, so that a run whose cores are shared slows in proportion to its
-        share; the numbers do not depend on ``threads``.
-    torch_threads
-        threads of torch's own CPU operations during the solve (1). More speeds up a large
-        tensor pass (``fused=off``, or no C++ compiler) on a machine the run has to itself,
-        by 10-25% at d = 10 on 2 cores, but its OpenMP regions stall when another process
-        holds a core (4-5 times slower, ``benchmarks/under_load.py``); the numbers depend on it.
+    threads, torch_threads
+        threads of the fused kernel (0, default: the CPUs this process may use, affinity
+        capped by a cgroup quota; the numbers do not depend on it) and of torch's own CPU
+        operations (1) during the solve. More torch threads speed up a large tensor pass
+        (``fused=off``) on a machine the run has to itself, but stall when another process
+        holds a core (``benchmarks/under_load.py``), and change the numbers.
     compile, fused
         ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
         ``torch.compile`` (auto: in CPU runs of at least 8000 epochs where the fused kernel
@@ -202,10 +194,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         for key in _AT_LEAST_ONE:
             if int(getattr(self, key)) < 1:
                 raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
-        if int(self.threads) < 0:
-            raise bad(f"pinn: threads must be ≥ 0 (0: the CPUs this process may use), got {self.threads!r}")
-        if int(self.torch_threads) < 1:
-            raise bad(f"pinn: torch_threads must be ≥ 1, got {self.torch_threads!r}")
+        if int(self.threads) < 0 or int(self.torch_threads) < 1:
+            raise bad(f"pinn: threads must be ≥ 0 (0: the usable CPUs) and torch_threads ≥ 1, "
+                      f"got {self.threads!r} and {self.torch_threads!r}")
         if not 0 <= int(self.seed) < 2 ** 32:
             raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
         if not (self.rho_tol >= 0 and 0 <= self.loss_rtol < 1):
