@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..hjb.base import HJBSolver, JournalledSolver
+from ..interrupts import interrupts_handled_by
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
@@ -68,7 +69,14 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
                           solver.nested_ipopt_options(), ipopt_options)
     opts["iteration_callback"] = cb.iteration_callback()
     nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
-    sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
+
+    def interrupt(signum, frame):
+        # mark the run, never raise: a KeyboardInterrupt raised at whichever Python bytecode
+        # IPOPT's callbacks happen to run would surface in CasADi as a failed solve (exit 1)
+        cb.interrupted = True
+
+    with interrupts_handled_by(interrupt):  # an inner solve installs its own handlers meanwhile
+        sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
     if cb.interrupted:
