@@ -218,9 +218,10 @@ class InnerSolveCallback(ca.Callback):
         """The most recent successful inner solution."""
         return self._warm
 
-    def iteration_callback(self) -> "_StopCallback":
-        """An IPOPT ``iteration_callback`` that stops the solve once the callback is interrupted."""
-        self._stop_callback = _StopCallback(self)
+    def iteration_callback(self) -> "SignalStop":
+        """An IPOPT ``iteration_callback`` that stops the solve once this callback is interrupted
+        (by an inner solve, or by a signal inside its ``handling()``)."""
+        self._stop_callback = SignalStop(self.problem.l, owner=self)
         return self._stop_callback
 
     # ---------------------------------------------------------------- CasADi API
@@ -287,53 +288,30 @@ class _JacobianCallback(ca.Callback):
             return [ca.DM(np.full((1, self.parent.problem.l), np.nan))]
 
 
-class _StopCallback(ca.Callback):
-    """Called by nlpsol at every iteration; returning 1 stops IPOPT (User_Requested_Stop)."""
-
-    def __init__(self, parent: InnerSolveCallback):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        self.construct("stop_when_interrupted", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        name = ca.nlpsol_out(i)
-        if name == "f":
-            return ca.Sparsity.scalar()
-        if name in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.parent.problem.l)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        try:
-            return [1 if self.parent.interrupted else 0]
-        except KeyboardInterrupt:
-            self.parent.interrupted = True
-            return [1]
-
-
 class SignalStop(ca.Callback):
     """An IPOPT ``iteration_callback`` for one NLP solve: SIGINT or SIGTERM during the solve
     (inside :meth:`handling`) sets ``interrupted``, and the next iteration stops IPOPT
     (User_Requested_Stop). IPOPT runs in C++, where Python's handlers cannot run; they run
-    when this callback is called, at every iteration, so the stop comes within one."""
+    when this callback is called, at every iteration, so the stop comes within one. With an
+    ``owner`` (an :class:`InnerSolveCallback`) the flag is the owner's ``interrupted``."""
 
-    def __init__(self, n_x: int):
+    def __init__(self, n_x: int, owner=None):
         ca.Callback.__init__(self)
         self.n_x = int(n_x)
-        self.interrupted = False
+        self._owner = owner
+        self._interrupted = False
         self.construct("stop_on_signal", {})
+
+    @property
+    def interrupted(self) -> bool:
+        return self._owner.interrupted if self._owner is not None else self._interrupted
+
+    @interrupted.setter
+    def interrupted(self, value: bool) -> None:
+        if self._owner is not None:
+            self._owner.interrupted = bool(value)
+        else:
+            self._interrupted = bool(value)
 
     def handling(self):
         """The block in which SIGINT and SIGTERM mark the solve interrupted."""

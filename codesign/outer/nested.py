@@ -16,7 +16,6 @@ import casadi as ca
 import numpy as np
 
 from ..hjb.base import HJBSolver, JournalledSolver
-from ..interrupts import interrupts_handled_by
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
@@ -67,15 +66,12 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     objective = problem.w_p * Jp + problem.w_c * cb(rho)
     opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                           solver.nested_ipopt_options(), ipopt_options)
-    opts["iteration_callback"] = cb.iteration_callback()
+    stop = opts["iteration_callback"] = cb.iteration_callback()
     nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
-
-    def interrupt(signum, frame):
-        # mark the run, never raise: a KeyboardInterrupt raised at whichever Python bytecode
-        # IPOPT's callbacks happen to run would surface in CasADi as a failed solve (exit 1)
-        cb.interrupted = True
-
-    with interrupts_handled_by(interrupt):  # an inner solve installs its own handlers meanwhile
+    # a signal marks the run, never raises: a KeyboardInterrupt raised at whichever Python
+    # bytecode IPOPT's callbacks happen to run would surface in CasADi as a failed solve
+    # (exit 1); an inner solve installs its own handlers meanwhile
+    with stop.handling():
         sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
     stats = nlp.stats()
     success, status, message = ipopt_status(stats)
