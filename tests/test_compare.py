@@ -17,13 +17,15 @@ def test_compare_lists_every_pair_with_results_or_reasons(tmp_path, capsys):
         assert lqr["V_rel_diff"] < 1e-10  # against the exact V
         lo, hi = lqr["J_sim_ci95"]
         assert lo <= 2.76549088673297 <= hi
-        assert rows[("galerkin", strategy)]["status"] == "not applicable"
-        assert "basis functions" in rows[("galerkin", strategy)]["note"]
+        # degree 8 in five dimensions: applicable since the integrals are exact (issue #18);
+        # V is quadratic, in the basis, so the optimum is the closed-form one
+        gal = rows[("galerkin", strategy)]
+        assert gal["status"] == "success" and abs(gal["rho"][0] - 0.97324755131957) < 1e-7
     with open(tmp_path / "comparison.csv") as fh:
         table = list(csv.reader(fh))
     assert len(table) == 5 and table[0][:3] == ["solver", "strategy", "status"]
     md = (tmp_path / "comparison.md").read_text()
-    assert md.count("\n| ") == 5 and "not applicable" in md
+    assert md.count("\n| ") == 5
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
     assert (tmp_path / "lqr-nested" / "result.json").is_file()
 

@@ -126,9 +126,24 @@ def test_solution_exposes_value_gradient_and_feedback(planar):
 
 
 def test_basis_too_large_is_refused():
-    pb = load_problem("stochastic_lqr", {"d": "10", "R": "4"})[0]
-    with pytest.raises(SolverNotApplicableError, match="basis functions"):
-        GalerkinSolver(degree=6).solve(pb, [1.0])
+    """Degree 8 at d = 20: 186166 basis functions and 1.39e9 monomials, refused before any build."""
+    pb = load_problem("stochastic_lqr", {"d": "20", "R": "4"})[0]
+    with pytest.raises(SolverNotApplicableError, match=r"186166 basis functions; exact integration: 1\.39e\+09 monomials"):
+        GalerkinSolver(degree=8).solve(pb, [1.0])
+
+
+@pytest.mark.parametrize("d", [10, 20])
+def test_exact_integration_matches_riccati_in_high_dimension(d):
+    """Issue #18: degree 2 at d = 10 and 20 (no tensor rule: 10^10 nodes and more) against the
+    closed-form Riccati solution, to 1e-8, value and gradient."""
+    pb = load_problem("stochastic_lqr", {"d": str(d), "R": "4"})[0]
+    g = GalerkinSolver(degree=2).solve(pb, [3.0])
+    r = RiccatiSolver().solve(pb, [3.0])
+    assert g.success and g.info["integration"] == "exact"
+    assert abs(g.integral_V / r.integral_V - 1) < 1e-8
+    assert abs(g.grad_integral_V[0] / r.grad_integral_V[0] - 1) < 1e-8
+    X = pb.sample(np.random.default_rng(1), 500)
+    np.testing.assert_allclose(g.value(X), pb.V_exact(X, [3.0]), rtol=1e-8, atol=1e-10)
 
 
 def test_non_stabilisable_start_is_reported(planar):
@@ -168,20 +183,20 @@ def test_uncertain_parameter_augmentation_matches_averaged_solves():
 def test_size_estimate_counts_the_nodes_the_quadrature_builds(name, params):
     """The refusal check's node count is the real one (it once said 2 for the 1-d ball)."""
     pb = load_problem(name, params)[0]
-    _, nodes = GalerkinSolver(degree=2, quadrature_order=5)._sizes(pb)
+    _, nodes = GalerkinSolver(degree=2, quadrature_order=5, integration="tensor")._sizes(pb)
     assert nodes == len(pb.domain.quadrature(5)[1])
 
 
 def test_a_build_larger_than_memory_is_refused_before_it_starts(monkeypatch):
     """d = 6 at degree 4 (1.06e6 nodes × 22 basis functions) needs about 100 GB; on this
     24 GB machine it once ran out of memory instead of being refused."""
-    import codesign.hjb.galerkin as gal
-    monkeypatch.setattr(gal, "_available_memory", lambda: 24e9)
+    import codesign.hjb.galerkin_plan as gal
+    monkeypatch.setattr(gal, "available_memory", lambda: 24e9)
     pb = load_problem("stochastic_lqr", {"d": "6", "R": "2"})[0]
     with pytest.raises(SolverNotApplicableError, match=r"about 98\.\d GB of memory .* 24\.0 GB available"):
-        GalerkinSolver(degree=4)._sizes(pb)
-    monkeypatch.setattr(gal, "_available_memory", lambda: 2e9)
+        GalerkinSolver(degree=4, integration="tensor")._sizes(pb)
+    monkeypatch.setattr(gal, "available_memory", lambda: 2e9)
     pb4 = load_problem("stochastic_lqr", {"d": "4", "R": "2"})[0]
-    GalerkinSolver(degree=2)._sizes(pb4)  # 2592 nodes × 1: about 8 MB, accepted
+    GalerkinSolver(degree=2, integration="tensor")._sizes(pb4)  # 2592 nodes × 1: about 8 MB, accepted
     with pytest.raises(SolverNotApplicableError, match="GB of memory"):
-        GalerkinSolver(degree=6)._sizes(pb4)  # 41472 nodes × 46: about 5.7 GB
+        GalerkinSolver(degree=6, integration="tensor")._sizes(pb4)  # 41472 nodes × 46: about 5.7 GB

@@ -23,11 +23,13 @@ F the HJB residual of :func:`~codesign.hjb.base.hjb_residual` (Kleinman's observ
 the Riccati equation). It converges quadratically and stops when r is solved to ``tol``.
 It starts from the LQR of the linearisation at 0, which must be stabilising.
 
-⟨a, b⟩ = ∫ ω a b is computed by tensor Gauss–Legendre on boxes and a product Gauss–Jacobi
-cubature on balls, with ``quadrature_order`` nodes per coordinate: exact for polynomial
-integrands of degree ≤ 2·order − 1 per coordinate (box) or in total (ball). The default
-order, ⌈(3·degree + 5)/2⌉, makes the integrals exact when f has degree ≤ 3, g degree ≤ 1
-and L̂, M degree ≤ 2·degree (both paper examples); otherwise it is a high-order rule.
+⟨a, b⟩ = ∫ ω a b is computed exactly from monomial moments where the problem is polynomial
+in the state, else by tensor Gauss cubature (``quadrature_order`` nodes per coordinate,
+default ⌈(3·degree + 5)/2⌉, exact for polynomial integrands of that order) or, where that
+would not fit, a scrambled Sobol' set with its error estimated (:mod:`.galerkin_plan`).
+The basis is of total degree ≤ ``degree`` or, with ``index_set="hyperbolic"``, the
+hyperbolic cross Π(1 + e_i) ≤ degree + 1 (Kalise & Kunisch 2018), which grows far slower
+with the dimension.
 
 dJ/dρ is exact for the projected equations: with r(c*, ρ) = 0 and I(c, ρ) = ⟨1, V_c⟩,
 dI/dρ = ∂I/∂ρ − λᵀ ∂r/∂ρ with ∂r/∂cᵀ λ = ∂I/∂c (implicit differentiation; CasADi AD).
@@ -36,50 +38,29 @@ dI/dρ = ∂I/∂ρ − λᵀ ∂r/∂ρ with ∂r/∂cᵀ λ = ∂I/∂c (impli
 from __future__ import annotations
 
 import math
-import os
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Optional, final
 
-import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from ..domains import Ball, Box
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
 from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
-from .galerkin_basis import GalerkinValue, count_monomials, is_symmetric, monomial_exponents
-from .galerkin_system import ProjectedSystem, build_system
+from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
+from .galerkin_exact import MomentSystem
+from .galerkin_plan import Plan, available_memory, plan
+from .galerkin_simultaneous import galerkin_simultaneous
+from .galerkin_system import build_system, sobol_rule
 from .riccati import discounted_care
 
 __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
-#: Refuse to build a system whose quadrature × basis work exceeds this many entries.
-MAX_WORK = 2e8
-#: Peak memory of a build per entry of that work (nodes × basis × (n_aug + 1)): measured
-#: 390–520 bytes on the stochastic LQR (d = 3…6, degree 2…6), mostly CasADi's per-node work
-#: vectors of the mapped residual; 600 leaves a margin.
-BYTES_PER_WORK_ENTRY = 600
 #: Compiled projected systems kept per solver (one per problem).
 _CACHED_SYSTEMS = 4
-
-
-def _available_memory() -> float:
-    """Bytes of memory available to a new allocation (MemAvailable; physical memory where
-    /proc/meminfo cannot be read; infinity where neither can)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, ValueError, OSError):
-        return math.inf
+_available_memory = available_memory  # kept for callers that patch it
 
 
 @final
@@ -95,8 +76,15 @@ class GalerkinSolver(AlgebraicSolver):
     basis
         ``auto`` (even monomials when the problem is symmetric, all otherwise), ``even``
         or ``full``.
+    index_set
+        ``total`` (total degree ≤ degree) or ``hyperbolic`` (Π(1 + e_i) ≤ degree + 1).
+    integration
+        ``auto``, ``exact``, ``tensor`` or ``sobol`` (see the module docstring); the choice
+        made is in ``solution.info["integration"]``.
     quadrature_order
-        Nodes per coordinate; default ⌈(3·degree + 5)/2⌉ (see the module docstring).
+        Tensor nodes per coordinate; default ⌈(3·degree + 5)/2⌉.
+    sobol_points
+        Points of the Sobol' rule; default the power of two ≥ 16 per basis function, ≥ 4096.
     phi_degree
         Degree in the uncertain parameters φ of each basis function.
     tol
@@ -111,7 +99,10 @@ class GalerkinSolver(AlgebraicSolver):
 
     degree: int = 8
     basis: str = "auto"
+    index_set: str = "total"
+    integration: str = "auto"
     quadrature_order: Optional[int] = None
+    sobol_points: Optional[int] = None
     phi_degree: int = 2
     tol: float = 1e-12
     max_iter: int = 50
@@ -120,6 +111,8 @@ class GalerkinSolver(AlgebraicSolver):
     name = "galerkin"
     #: The compiled systems of the most recent problems (at most ``_CACHED_SYSTEMS``).
     _cache: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
+    #: The integration plans of the most recent problems.
+    _plans: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
 
     # ------------------------------------------------------------------ set-up
     def check_applicable(self, problem: Problem) -> None:
@@ -127,8 +120,15 @@ class GalerkinSolver(AlgebraicSolver):
             raise SolverNotApplicableError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
         if self.basis not in ("auto", "even", "full"):
             raise SolverNotApplicableError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
+        if self.index_set not in ("total", "hyperbolic"):
+            raise SolverNotApplicableError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
+        if self.integration not in ("auto", "exact", "tensor", "sobol"):
+            raise SolverNotApplicableError(
+                f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
         if self.quadrature_order is not None and self.quadrature_order < 1:
             raise SolverNotApplicableError("galerkin: quadrature_order must be ≥ 1")
+        if self.sobol_points is not None and (not isinstance(self.sobol_points, int) or self.sobol_points < 16):
+            raise SolverNotApplicableError(f"galerkin: sobol_points must be an integer ≥ 16, got {self.sobol_points!r}")
         if problem.is_regulator and self.degree < 2:
             raise SolverNotApplicableError("galerkin: a regulator needs degree ≥ 2 (V is at least quadratic at 0)")
         if not problem.is_regulator:
@@ -138,7 +138,7 @@ class GalerkinSolver(AlgebraicSolver):
                     f"galerkin: on this domain the boundary factor has degree {bdeg}, so degree must be ≥ {bdeg} "
                     f"(got {self.degree})"
                 )
-        self._sizes(problem)  # refuses bases that are too large
+        self._plan(problem)  # refuses bases that are too large
 
     @staticmethod
     def _bubble_degree(problem: Problem) -> int:
@@ -154,33 +154,46 @@ class GalerkinSolver(AlgebraicSolver):
             lo, hi = 0, self.degree - self._bubble_degree(problem)
         return [d for d in range(lo, hi + 1) if not even or d % 2 == 0]
 
-    def _sizes(self, problem: Problem):
-        nb = count_monomials(problem.n, self._degrees(problem, self._use_even(problem)))
-        nb *= count_monomials(problem.p, range(self.phi_degree + 1)) if problem.p else 1
+    def _exponents(self, problem: Problem) -> list:
+        exps = monomial_exponents(problem.n, self._degrees(problem, self._use_even(problem)), problem.p,
+                                  self.phi_degree if problem.p else 0)
+        if self.index_set == "hyperbolic":
+            exps = [e for e in exps if math.prod(1 + k for k in e[: problem.n]) <= self.degree + 1]
+        return exps
+
+    def _tensor_nodes(self, problem: Problem) -> int:
         q = self._order()
-        if isinstance(problem.domain, Box):
-            nodes = q ** problem.n
-        else:
-            nodes = q ** (problem.n - 1) * 2 * q  # as Ball.quadrature builds it, n = 1 included
-        nodes *= q ** problem.p
-        work = float(nodes) * nb * (problem.n_aug + 1)
-        need, available = work * BYTES_PER_WORK_ENTRY, _available_memory()
-        if nb == 0 or work > MAX_WORK or need > 0.8 * available:
-            raise SolverNotApplicableError(
-                f"galerkin: degree {self.degree} in dimension {problem.n_aug} needs {nb} basis functions and "
-                f"{nodes:.3g} quadrature nodes; building it would take about {need / 1e9:.1f} GB of memory "
-                f"(this machine has {available / 1e9:.1f} GB available; the solver's work limit is "
-                f"{MAX_WORK:.0e} entries, this needs {work:.3g}). Lower the degree or quadrature_order, "
-                "or use the pinn solver"
-            )
-        return nb, nodes
+        nodes = q ** problem.n if isinstance(problem.domain, Box) else q ** (problem.n - 1) * 2 * q
+        return nodes * q ** problem.p
+
+    def _plan(self, problem: Problem) -> Plan:
+        hit = self._plans.get(id(problem))
+        if hit is not None and hit[0] is problem:
+            return hit[1]
+        p = self._make_plan(problem)
+        self._plans[id(problem)] = (problem, p)
+        while len(self._plans) > _CACHED_SYSTEMS:
+            self._plans.popitem(last=False)
+        return p
+
+    def _make_plan(self, problem: Problem) -> Plan:
+        exps = self._exponents(problem)
+        if not exps:
+            raise SolverNotApplicableError(f"galerkin: degree {self.degree} leaves no basis functions")
+        return plan(problem, exps, len(exps), self.integration, self._tensor_nodes(problem), self.sobol_points,
+                    self.degree)
+
+    def _sizes(self, problem: Problem):
+        """(basis size, nodes) of the chosen integration (nodes 0 for exact); refuses what does not fit."""
+        p = self._plan(problem)
+        return p.basis_size, p.nodes
 
     def _use_even(self, problem: Problem) -> bool:
         if self.basis != "auto":
             return self.basis == "even"
         return is_symmetric(problem)
 
-    def _system(self, problem: Problem) -> ProjectedSystem:
+    def _system(self, problem: Problem) -> object:
         key = id(problem)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is problem:
@@ -192,11 +205,23 @@ class GalerkinSolver(AlgebraicSolver):
             self._cache.popitem(last=False)
         return system
 
-    def _build(self, problem: Problem) -> ProjectedSystem:
-        even = self._use_even(problem)
-        exps = monomial_exponents(problem.n, self._degrees(problem, even), problem.p,
-                                  self.phi_degree if problem.p else 0)
-        return build_system(problem, exps, self._order())
+    def _build(self, problem: Problem):
+        p = self._plan(problem)
+        exps = self._exponents(problem)
+        info = {"integration": p.integration, "integration_reason": p.reason}
+        if p.integration == "exact":
+            system = MomentSystem(problem, exps, p.data, check_order=self._order())
+            system.info.update(info)
+            return system
+        if p.integration == "tensor":
+            q = self._order()
+            X, w = problem.aug_domain.quadrature(q)
+            rule = (X, w, problem.omega_quadrature(q)[1])
+            info["quadrature_order"] = q
+        else:
+            rule = sobol_rule(problem, p.nodes)
+        info["quadrature_nodes"] = p.nodes
+        return build_system(problem, exps, rule, info)
 
     # ------------------------------------------------------------------ solve
     def _initial_gain(self, problem: Problem, rho) -> np.ndarray:
@@ -230,7 +255,7 @@ class GalerkinSolver(AlgebraicSolver):
             c = warm_start.value_function.coefficients.copy()
         if c is None:
             K = self._initial_gain(problem, rho)
-            r0, J0 = (np.asarray(v) for v in sysm.policy_evaluation(np.zeros(nb), rho, K))
+            r0, J0 = (np.asarray(v) for v in sysm.policy_evaluation(rho, K))
             try:
                 c = -np.linalg.solve(J0, r0.ravel())
             except np.linalg.LinAlgError:
@@ -312,80 +337,28 @@ class GalerkinSolver(AlgebraicSolver):
         Xr = residual_samples(problem)
         res = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
         info = {"basis_size": len(c), "quadrature_nodes": sysm.n_nodes, "projected_residual": rnorm,
-                "even_basis": self._use_even(problem), "degree": self.degree, "quadrature_order": self._order()}
-        msg = (f"converged in {nit} iterations; {len(c)} basis functions, {sysm.n_nodes} quadrature nodes; "
+                "even_basis": self._use_even(problem), "degree": self.degree, "index_set": self.index_set,
+                **sysm.info}
+        if sysm.integration == "sobol":
+            info.update(sysm.error_estimate(c, rho))
+        how = (f"exact integrals ({sysm.info['monomials']} monomials)" if sysm.integration == "exact"
+               else f"{sysm.n_nodes} {sysm.integration} nodes")
+        msg = (f"converged in {nit} iterations; {len(c)} basis functions, {how}; "
                f"RMS HJB residual {res:.3g} on samples of ω")
         return HJBSolution(problem, rho, I, grad, V, res, True, Status.CONVERGED, msg,
                            False, self.name, nit=nit, info=info)
 
     # ------------------------------------------------------------------ simultaneous
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
-        """z = c (and a Lyapunov certificate); h(ρ, z) = r(c, ρ), the projected HJB.
-
-        The start is the converged SGA solution at ρ0. The projected HJB has other,
-        non-stabilising roots; for regulators a Lyapunov certificate that the feedback's
-        linearisation at 0 is Hurwitz excludes them. ``finish`` re-solves from the LQR
-        start at ρ* and compares the coefficients.
-        """
+        """z = c (and a Lyapunov certificate); h(ρ, z) = r(c, ρ), the projected HJB
+        (:func:`~codesign.hjb.galerkin_simultaneous.galerkin_simultaneous`)."""
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         start = self.solve(problem, rho0)
         if not start.success:
             raise SolverNotApplicableError(f"galerkin: no solution at rho0 to start from: {start.message}")
-        sysm = self._system(problem)
-        s = problem.symbolic
-        nb, n = len(sysm.exponents), problem.n
-        c = ca.SX.sym("c", nb)
-        r, I = sysm.residual(c, s.rho)
-        # Precondition: r̃ = J0⁻¹ r with J0 = ∂r/∂c at the start. The feasible set is the
-        # same, but the monomial basis's ill-conditioning no longer reaches IPOPT.
-        J0 = sysm.evaluate(start.value_function.coefficients, rho0)[1]
-        r = ca.DM(np.linalg.inv(J0)) @ r
-        z, z0, zlo, cons, ineq = c, list(start.value_function.coefficients), [-np.inf] * nb, [r], None
-        if problem.is_regulator:
-            ineq = sysm.values(c, s.rho).T  # V ≥ 0 at the quadrature nodes
-            # A Lyapunov certificate that the feedback's linearisation at 0 is Hurwitz:
-            # A_cl Y + Y A_clᵀ + I = 0 with Y = LLᵀ. A PSD solution exists only for a
-            # Hurwitz A_cl, so this excludes the non-stabilising roots of r = 0.
-            phi_mid = [0.5 * (u.low + u.high) for u in problem.uncertain]
-            x0 = ca.DM(np.concatenate([np.zeros(n), phi_mid]))
-            P2 = 0.5 * sysm.value_fns["d2V"](x0, s.rho, c)[:n, :n]
-            A, B = (ca.substitute(e, s.phi, ca.DM(phi_mid)) if problem.p else e for e in s.lq_expressions[:2])
-            Rinv = ca.DM(np.linalg.inv(problem.control_weight))
-            A_cl = A - 0.5 * problem.discount * ca.DM.eye(n) - B @ Rinv @ B.T @ P2
-            il, iu = np.tril_indices(n), np.triu_indices(n)
-            lv = ca.SX.sym("L", len(il[0]))
-            L = ca.SX.zeros(n, n)
-            for k, (a, b) in enumerate(zip(*il)):
-                L[a, b] = lv[k]
-            Y = L @ L.T
-            lyap = A_cl @ Y + Y @ A_cl.T + ca.DM.eye(n)
-            cons.append(ca.vertcat(*[lyap[a, b] for a, b in zip(*iu)]))
-            f0 = ca.Function("acl", [s.rho, c], [A_cl])
-            A0 = np.asarray(f0(rho0, start.value_function.coefficients))
-            Y0 = sla.solve_continuous_lyapunov(A0, -np.eye(n))
-            z = ca.vertcat(c, lv)
-            z0 += np.linalg.cholesky(Y0)[il].tolist()
-            zlo += np.where(il[0] == il[1], 0.0, -np.inf).tolist()
-
-        def finish(rho, z):
-            sol = self.solve(problem, rho)
-            if not sol.success:
-                return sol
-            cz = np.asarray(z[:nb])
-            gap = float(np.max(np.abs(sol.value_function.coefficients - cz)) / (1 + np.max(np.abs(cz))))
-            if gap > 1e-6:
-                return HJBSolution(problem, sol.rho, sol.integral_V, sol.grad_integral_V, sol.value_function,
-                                   sol.residual, False, "not_stabilising",
-                                   "the simultaneous NLP reached a root of the projected HJB that is not the "
-                                   f"stabilising one (coefficients differ by {gap:.2e})", False, self.name)
-            return sol
-
-        # Exact Hessians of the projected HJB are strongly indefinite away from the start and
-        # let IPOPT's first steps jump to other roots; L-BFGS steps stay on the branch.
-        return SimultaneousNLP(rho=s.rho, z=z, constraints=ca.vertcat(*cons), integral_V=I,
-                               z0=np.array(z0), finish=finish, z_lower=np.array(zlo), inequalities=ineq,
-                               ipopt_options={"hessian_approximation": "limited-memory"})
+        return galerkin_simultaneous(problem, self._system(problem), start, rho0,
+                                     lambda rho: self.solve(problem, rho))
 
 
 class _Failure(Exception):

@@ -23,12 +23,22 @@ def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0) -> 
     """
     out = []
     for d in sorted(set(degrees)):
-        xs = sorted((e for e in itertools.product(range(d + 1), repeat=n) if sum(e) == d), reverse=True)
+        xs = _of_degree(n, d)
         for dp in range(phi_degree + 1):
-            ps = sorted((e for e in itertools.product(range(dp + 1), repeat=n_phi) if sum(e) == dp),
-                        reverse=True) if n_phi else [()]
+            ps = _of_degree(n_phi, dp) if n_phi else [()]
             out.extend(ex + ep for ex in xs for ep in ps)
     return out
+
+
+def _of_degree(n: int, d: int) -> list[tuple[int, ...]]:
+    """Exponent tuples in n variables of total degree d, descending lexicographically."""
+    out = []
+    for combo in itertools.combinations_with_replacement(range(n), d):
+        e = [0] * n
+        for i in combo:
+            e[i] += 1
+        out.append(tuple(e))
+    return sorted(out, reverse=True)
 
 
 def value_expression(problem: Problem, exps, c):

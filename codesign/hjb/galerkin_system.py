@@ -1,5 +1,9 @@
-"""The Galerkin solver's projected equations, compiled: r(c, ρ) = ⟨χ_n, F(V_c)⟩ at the nodes of a
-quadrature rule on 𝕏 × Φ, the policy evaluation of an initial linear control, and ∫ωV_c.
+"""The Galerkin solver's projected equations at the nodes of a rule on 𝕏 × Φ, compiled:
+r(c, ρ) = ⟨χ_n, F(V_c)⟩, the policy evaluation of an initial linear control, and ∫ωV_c.
+
+The rule is the tensor Gauss cubature (exact for polynomial integrands up to its order) or,
+where that is too large, a scrambled Sobol' set (:func:`sobol_rule`). The exact alternative
+for polynomial problems is :mod:`~codesign.hjb.galerkin_exact`; both expose the same methods.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import numpy as np
 from ..problem import Problem
 from .galerkin_basis import value_expression, value_functions
 
-__all__ = ["ProjectedSystem", "build_system"]
+__all__ = ["ProjectedSystem", "build_system", "sobol_rule"]
 
 
 @dataclass
@@ -23,7 +27,7 @@ class ProjectedSystem:
     bubble_kind: str
     n_nodes: int
     residual: ca.Function          # (c, ρ) -> r, I  (MX, for the simultaneous NLP)
-    policy_evaluation: ca.Function  # (c, ρ, K) -> r_K (linear in c), ∂r_K/∂c
+    policy_function: ca.Function   # (c, ρ, K) -> r_K (linear in c), ∂r_K/∂c
     values: ca.Function            # (c, ρ) -> V at the nodes
     value_fns: dict
     node_all: ca.Function          # per-node F, V and their c- and ρ-gradients, mapped over the nodes
@@ -31,6 +35,8 @@ class ProjectedSystem:
     weights: np.ndarray            # (N,) projection weights (uniform law)
     omega_weights: np.ndarray      # (N,) weights of ω, for ∫ωV
     Psi: np.ndarray                # χ_n at the nodes, (nb, N)
+    info: dict                     # how it integrates, for solution.info
+    integration: str = "tensor"
 
     def evaluate(self, c, rho):
         """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64, from one mapped evaluation."""
@@ -39,10 +45,48 @@ class ProjectedSystem:
         w = self.omega_weights
         return (Pw @ F.ravel(), Pw @ dFdc.T, Pw @ dFdr.T, float(w @ V.ravel()), self.Psi @ w, dVdr @ w)
 
+    def error_estimate(self, c, rho) -> dict:
+        """For a Sobol' rule: the change of ∫ωV from swapping the rule for either half of it
+        (each half a Sobol' net), to first order in the coefficients:
+        ΔI = ½ (I₁ − I₂) + ∂I/∂c · ½ J⁻¹ (r₁ − r₂), with r_k, I_k the projected residual and ∫ωV on
+        half k at the solution and J = ∂r/∂c on the whole rule."""
+        F, V, dFdc = (np.asarray(v) for v in self.node_all(self.nodes, rho, c)[:3])
+        N = len(self.weights)
+        halves = (slice(0, N // 2), slice(N // 2, None))
+        r = [self.Psi[:, h] * (self.weights[h] / self.weights[h].sum()) @ F.ravel()[h] for h in halves]
+        w = self.omega_weights
+        I = [float(w[h] @ V.ravel()[h] / w[h].sum()) for h in halves]
+        J = (self.Psi * self.weights) @ dFdc.T
+        dc = np.linalg.solve(J, 0.5 * (r[0] - r[1]))
+        dI = 0.5 * (I[0] - I[1]) - (self.Psi @ w) @ dc
+        return {"integral_error_estimate": float(abs(dI)), "integral_halves": I}
 
-def build_system(problem: Problem, exps: list, q: int) -> ProjectedSystem:
-    """The projected equations of ``problem`` on the basis of exponents ``exps``, with the
-    order-``q`` rule on 𝕏 × Φ (uniform weights for ⟨·,·⟩, ω's for ∫ωV)."""
+    def policy_evaluation(self, rho, K):
+        """The projected generalised HJB of u = −Kx, linear in c: (r at c = 0, ∂r/∂c)."""
+        r0, J0 = self.policy_function(np.zeros(len(self.exponents)), rho, K)
+        return np.asarray(r0).ravel(), np.asarray(J0)
+
+
+def sobol_rule(problem: Problem, count: int, seed: int = 0):
+    """``count`` scrambled Sobol' points of the uniform law on 𝕏 × Φ (a ball's by rejection
+    from its bounding box) with equal weights, and ω's weights at them."""
+    from scipy.stats import qmc
+
+    dom = problem.aug_domain
+    lo, hi = (np.asarray(v, float) for v in dom.bounding_box())
+    eng = qmc.Sobol(dom.dim, scramble=True, seed=seed)
+    pts = np.empty((0, dom.dim))
+    while len(pts) < count:
+        X = lo + (hi - lo) * eng.random(max(count, 1024))
+        pts = np.concatenate([pts, X[dom.contains(X)]])
+    X = pts[:count]
+    h = problem.weight_density(X)
+    return X, np.full(count, 1.0 / count), h / h.sum()
+
+
+def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSystem:
+    """The projected equations of ``problem`` on the basis of exponents ``exps`` with
+    ``rule`` = (nodes (N, n_aug), weights of the uniform law for ⟨·,·⟩, weights of ω for ∫ωV)."""
     s = problem.symbolic
     n = problem.n
     xa, x, rho = s.xa, s.x, s.rho
@@ -64,9 +108,8 @@ def build_system(problem: Problem, exps: list, q: int) -> ProjectedSystem:
           + s.L - gamma * V)
 
     # quadrature on 𝕏 × Φ; ∫ω V uses ω = h·uniform, the projection ⟨·,·⟩ keeps the uniform weights
-    Xq, wq = problem.aug_domain.quadrature(q)
+    Xq, wq, wI = rule
     N = len(wq)
-    _, wI = problem.omega_quadrature(q)
     chi_f = ca.Function("chi", [xa], [chi])
     Psi = np.asarray(chi_f(Xq.T))  # (nb, N)
     Psi_w = ca.DM(Psi * wq[None, :])
@@ -87,4 +130,5 @@ def build_system(problem: Problem, exps: list, q: int) -> ProjectedSystem:
     policy_eval = ca.Function("galerkin_pe", [cm, rm, Km], [r0, ca.jacobian(r0, cm)])
     values = ca.Function("galerkin_V", [cm, rm], [Vq])
     return ProjectedSystem(exps, kind, N, residual, policy_eval, values, value_functions(problem, V, c),
-                           node_all=node_all, nodes=Xq.T, weights=wq, omega_weights=wI, Psi=Psi)
+                           node_all=node_all, nodes=Xq.T, weights=wq, omega_weights=wI, Psi=Psi,
+                           info=dict(info), integration=info["integration"])

@@ -1,0 +1,159 @@
+"""How the Galerkin solver integrates its projected equations, chosen before anything is built.
+
+Three ways, in the order ``integration="auto"`` tries them:
+
+- ``exact``: the problem is polynomial in the state (f, g, σ, L̂, M and ω's density; any
+  functions of ρ) on a box or a ball about the origin. The integrals are closed-form monomial
+  moments (:mod:`~codesign.hjb.galerkin_exact`); the cost grows with the number of basis
+  functions and monomials, not like order^d.
+- ``tensor``: the tensor Gauss cubature of ``quadrature_order`` nodes per coordinate (exact for
+  polynomial integrands up to that order); its work grows like order^d.
+- ``sobol``: a scrambled Sobol' set of ``sobol_points`` points (default the power of two ≥ 16
+  per basis function, at least 4096) where the tensor rule would not fit. Its integration error
+  is estimated by the two halves of the set (each a Sobol' net) and reported in
+  ``solution.info``.
+
+Each plan estimates the memory its build needs and is refused, with its numbers, where that
+exceeds what the machine has or the solver's work limit.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..domains import Ball, Box
+from ..errors import SolverNotApplicableError
+from ..problem import Problem
+from .galerkin_exact import bubble_exponents, exact_degree
+from .galerkin_moments import Monomials, moment_matrix_nnz
+from .polynomial import NotPolynomial, PolynomialData, problem_polynomials
+
+__all__ = ["Plan", "plan", "MAX_WORK", "BYTES_PER_WORK_ENTRY", "MAX_MOMENT_ENTRIES"]
+
+#: Refuse a nodal system whose nodes × basis × (n_aug + 1) work exceeds this many entries.
+MAX_WORK = 2e8
+#: Peak memory of a nodal build per entry of that work: measured 390–520 bytes on the
+#: stochastic LQR (d = 3…6, degree 2…6), mostly CasADi's per-node work vectors; 600 leaves a margin.
+BYTES_PER_WORK_ENTRY = 600
+#: Refuse an exact system with more moment entries than this.
+MAX_MOMENT_ENTRIES = 3e8
+#: Peak memory of an exact build per moment entry (the sparse matrix, its COO form and the
+#: block temporaries); the other arrays are counted separately.
+BYTES_PER_MOMENT_ENTRY = 64
+#: Refuse to enumerate more monomials than this.
+MAX_MONOMIALS = 3_000_000
+
+
+def available_memory() -> float:
+    """Bytes of memory available to a new allocation (MemAvailable; physical memory where
+    /proc/meminfo cannot be read; infinity where neither can)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return math.inf
+
+
+@dataclass
+class Plan:
+    """The chosen integration and its sizes."""
+
+    integration: str
+    basis_size: int
+    nodes: int                      # quadrature or Sobol' nodes (0 for exact)
+    monomials: int                  # monomials of the exact system's polynomials (0 for nodal)
+    memory: float                   # estimated peak bytes of the build
+    data: Optional[PolynomialData]  # the expansion, for exact
+    reason: str                     # why this integration
+
+    def describe(self) -> str:
+        if self.integration == "exact":
+            return f"exact monomial moments ({self.monomials} monomials)"
+        return f"{self.nodes} {'tensor Gauss' if self.integration == 'tensor' else 'Sobol'} nodes"
+
+
+def _polynomial(problem: Problem):
+    """The problem's polynomial expansion, or the reason there is none."""
+    dom = problem.aug_domain
+    if isinstance(dom, Ball) and np.any(np.asarray(dom.center) != 0):
+        return None, "the ball is not centred at the origin"
+    try:
+        return problem_polynomials(problem), ""
+    except NotPolynomial as e:
+        return None, f"not polynomial in the state ({e})"
+
+
+def _nodal(problem: Problem, nb: int, nodes: int, integration: str, reason: str) -> Plan:
+    work = float(nodes) * nb * (problem.n_aug + 1)
+    return Plan(integration, nb, nodes, 0, work * BYTES_PER_WORK_ENTRY, None, reason)
+
+
+def _exact(problem: Problem, exps, data: PolynomialData) -> Plan:
+    nb, nv = len(exps), problem.n_aug
+    D = exact_degree(problem, exps, data)
+    count = Monomials.count(nv, D)
+    if count > MAX_MONOMIALS:  # not enumerated: the universe alone would take this much
+        return Plan("exact", nb, 0, count, 8.0 * count * (nv + 1), data, "polynomial problem")
+    U = Monomials(nv, D)
+    Eb = bubble_exponents(problem)[0]
+    E = np.asarray(exps, np.int64)
+    supp = np.unique((U.code(E)[:, None] + U.code(Eb)[None, :]).ravel())
+    rows = U.exponents[U.index(supp)]
+    entries = moment_matrix_nnz(problem.aug_domain, rows, U.exponents)
+    memory = (entries * BYTES_PER_MOMENT_ENTRY + 8.0 * nb * (2048 + 6 * nb) + 8.0 * count * (3 * nv + 4 * problem.n))
+    plan = Plan("exact", nb, 0, count, memory, data, "polynomial problem")
+    plan.moment_entries = entries
+    return plan
+
+
+def _fits(p: Plan, available: float) -> bool:
+    if p.integration == "exact":
+        return (p.monomials <= MAX_MONOMIALS and getattr(p, "moment_entries", math.inf) <= MAX_MOMENT_ENTRIES
+                and p.memory <= 0.8 * available)
+    return p.memory / BYTES_PER_WORK_ENTRY <= MAX_WORK and p.memory <= 0.8 * available
+
+
+def plan(problem: Problem, exps, nb: int, integration: str, tensor_nodes: int, sobol_points: Optional[int],
+         degree: int) -> Plan:
+    """Choose the integration (or check the requested one) and refuse what would not fit."""
+    available = available_memory()
+    tried: list[Plan] = []
+    why = "requested"
+    if integration in ("auto", "exact"):
+        data, why = _polynomial(problem)
+        if data is not None:
+            tried.append(_exact(problem, exps, data))
+        elif integration == "exact":
+            raise SolverNotApplicableError(f"galerkin: integration=exact needs a polynomial problem: {why}. "
+                                           "Use integration=auto, tensor or sobol")
+    if integration == "tensor" or (integration == "auto" and not tried):
+        tried.append(_nodal(problem, nb, tensor_nodes, "tensor", why))
+    if integration == "sobol" or (integration == "auto" and tried and tried[-1].integration == "tensor"):
+        count = sobol_points or max(4096, 1 << math.ceil(math.log2(16 * max(nb, 1))))
+        tried.append(_nodal(problem, nb, count, "sobol", f"{why}; the tensor rule would not fit"))
+    for p in tried:
+        if _fits(p, available):
+            return p
+    parts = []
+    for p in tried:
+        size = (f"{p.monomials:.3g} monomials" + (f" and {p.moment_entries:.3g} moment entries"
+                                                   if hasattr(p, "moment_entries")
+                                                   else f" (over the limit of {MAX_MONOMIALS:.0e})")
+                if p.integration == "exact" else f"{p.nodes:.3g} nodes")
+        parts.append(f"{p.integration} integration: {size}, about {p.memory / 1e9:.1f} GB of memory")
+    raise SolverNotApplicableError(
+        f"galerkin: degree {degree} in dimension {problem.n_aug} needs {nb} basis functions; "
+        + "; ".join(parts) + f" (this machine has {available / 1e9:.1f} GB available; the limits are "
+        f"{MAX_WORK:.0e} nodal work entries, {MAX_MONOMIALS:.0e} monomials and {MAX_MOMENT_ENTRIES:.0e} moment entries). Lower the degree, "
+        "use index_set=hyperbolic, or use the pinn solver")
