@@ -29,7 +29,9 @@ the plant on which the PINN defaults were first tried by someone who did not cho
 
 from codesign import Box, Problem
 
-#: Solver settings this plant needs (Galerkin's default degree 8 would need ~45 GB here).
+#: The anchor's Galerkin degree (Hoshino's codesign_NOR), which reproduces its saved Jc = 347.261445.
+#: The solver's default degree 8 fits as well since its integrals are exact (0.4 s per solve;
+#: J = 347.557 at the anchor's optimum, against 347.2607 at degree 4 and 347.4315 at degree 6).
 SOLVER_DEFAULTS = {"galerkin": {"degree": 4}}
 
 

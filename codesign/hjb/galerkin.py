@@ -313,7 +313,7 @@ class GalerkinSolver(AlgebraicSolver):
         """For regulators: V ≥ 0 at the nodes and a Hurwitz linearisation of the feedback at 0."""
         if not problem.is_regulator:
             return
-        V = np.asarray(sysm.values(c, rho)).ravel()
+        V = sysm.check_values(c, rho)
         if np.min(V) < -1e-9 * max(1.0, np.max(np.abs(V))):
             raise _Failure(Status.NOT_STABILISING,
                            f"{what} gives a value function that is negative on the domain (min {np.min(V):.3g}): "

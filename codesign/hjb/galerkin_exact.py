@@ -30,8 +30,9 @@ from .polynomial import PolynomialData
 
 __all__ = ["MomentSystem", "exact_degree", "bubble_exponents"]
 
-#: Seed and number of the fixed samples of ω at which V ≥ 0 is checked (regulators).
-CHECK_SEED, CHECK_POINTS = 7, 2048
+#: Seed and number of the fixed samples of ω at which V ≥ 0 is checked (regulators), and how
+#: many of them the simultaneous NLP constrains (at d = 8 all 2048 took 76 s against 12 s).
+CHECK_SEED, CHECK_POINTS, NLP_CHECK_POINTS = 7, 2048, 512
 
 
 def bubble_exponents(problem: Problem):
@@ -60,13 +61,13 @@ def bubble_exponents(problem: Problem):
     return E, np.array(list(terms.values())), "box"
 
 
-def check_points(problem: Problem, order: int) -> np.ndarray:
+def check_points(problem: Problem, order: int) -> tuple[np.ndarray, bool]:
     """Where V ≥ 0 is checked: the nodes of the order-``order`` tensor rule where there are at
     most :data:`CHECK_POINTS` of them (those of the nodal systems), else fixed samples of ω."""
     dom = problem.aug_domain
     if order ** dom.dim * (2 if isinstance(dom, Ball) else 1) <= CHECK_POINTS:
-        return dom.quadrature(order)[0]
-    return problem.sample(np.random.default_rng(CHECK_SEED), CHECK_POINTS)
+        return dom.quadrature(order)[0], False
+    return problem.sample(np.random.default_rng(CHECK_SEED), CHECK_POINTS), True
 
 
 def exact_degree(problem: Problem, exps, data: PolynomialData) -> int:
@@ -113,10 +114,12 @@ class MomentSystem:
             self.omega = (moment_matrix(dom, U.exponents, Eh) @ h) / (uniform_moments(dom, Eh) @ h)
         self.dI_dc = self.Chi @ self.omega
         self._idx = {k: U.index(U.code(Ek)) for k, (Ek, _) in data.items.items()}
-        X = check_points(pb, check_order)
+        X, sampled = check_points(pb, check_order)
         self.nodes = X.T
         self.n_nodes = 0
-        Phi = evaluate_monomials(X, U.exponents[supp]) @ self.Chi[:, supp].T   # (N, nb)
+        self._Phi = Phi = evaluate_monomials(X, U.exponents[supp]) @ self.Chi[:, supp].T   # (N, nb)
+        if sampled:  # the NLP's V ≥ 0 rows: fewer (a dense block of the KKT matrix); the check keeps all
+            X, Phi = X[:NLP_CHECK_POINTS], Phi[:NLP_CHECK_POINTS]
         c = ca.SX.sym("c", nb)
         V, _, _ = value_expression(pb, exps, c)
         self.value_fns = value_functions(pb, V, c)
@@ -126,7 +129,8 @@ class MomentSystem:
             s = pb.symbolic
             Mf = ca.Function("M", [s.xa, s.rho], [s.M]).map(len(X))
             Vn = Vn + Mf(ca.DM(X.T), rm).T
-        self.values = ca.Function("galerkin_V_check", [cm, rm], [Vn.T])
+        self.values = ca.Function("galerkin_V_check", [cm, rm], [Vn.T])  # (for the NLP)
+        self._last = None
         self._residual_cb = _ResidualCallback(self)
         cx, rx = ca.MX.sym("c", nb), ca.MX.sym("rho", pb.l)
         a = data.coefficient_function(rx)[0]
@@ -136,6 +140,11 @@ class MomentSystem:
             I = I + ca.dot(ca.DM(self.omega[self._idx["M"]]), a[sl.start:sl.stop])
         self.residual = ca.Function("galerkin_r", [cx, rx], [self._residual_cb(ca.vertcat(cx, rx)), I])
         self.info = {"integration": "exact", "monomials": U.size, "moment_entries": self.moment_entries}
+
+    def check_values(self, c, rho) -> np.ndarray:
+        """V at all the check points (regulators: M = 0)."""
+        V = self._Phi @ np.asarray(c, float)
+        return V + self.problem.M(self.nodes.T, rho) if self.problem.symbolic.M is not None else V
 
     # ------------------------------------------------------------------ data at ρ
     def _data(self, rho):
@@ -202,7 +211,16 @@ class MomentSystem:
 
     # ------------------------------------------------------------------ the equations
     def evaluate(self, c, rho):
-        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64."""
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (the last point's are kept: IPOPT asks
+        for the residual and its Jacobian at the same point)."""
+        key = np.concatenate([np.asarray(c, float).ravel(), np.asarray(rho, float).ravel()]).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._evaluate(c, rho)
+        self._last = (key, out)
+        return out
+
+    def _evaluate(self, c, rho):
         pb, alg, n = self.problem, self.alg, self.problem.n
         vec, dvec = self._data(rho)
         zero = np.zeros(self.U.size)

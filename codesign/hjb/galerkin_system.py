@@ -45,6 +45,10 @@ class ProjectedSystem:
         w = self.omega_weights
         return (Pw @ F.ravel(), Pw @ dFdc.T, Pw @ dFdr.T, float(w @ V.ravel()), self.Psi @ w, dVdr @ w)
 
+    def check_values(self, c, rho) -> np.ndarray:
+        """V at the nodes."""
+        return np.asarray(self.values(c, rho)).ravel()
+
     def error_estimate(self, c, rho) -> dict:
         """For a Sobol' rule: the change of ∫ωV from swapping the rule for either half of it
         (each half a Sobol' net), to first order in the coefficients:

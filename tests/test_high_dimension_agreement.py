@@ -1,0 +1,68 @@
+"""Issue #18: Galerkin and the PINN agree in high dimension, each against a closed form.
+
+``problems/mixed_quartic.py`` at d = 6: a nonlinear regulator whose value function is quartic
+and couples every coordinate (V* = W(Qx)/ρ, Q the DCT matrix), with a closed-form optimum.
+Galerkin (degree 4, exact integration) contains V* and must meet it to round-off; the PINN
+(Algorithm 1) is an approximation, and its tolerances are those it was measured to reach.
+"""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codesign.hjb import GalerkinSolver, PINNSolver
+from codesign.loading import load_problem
+from codesign.outer import solve_nested, solve_simultaneous
+
+_spec = importlib.util.spec_from_file_location("mixed_quartic", Path(__file__).parents[1] / "problems" / "mixed_quartic.py")
+mq = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(mq)
+
+#: Galerkin against the closed form: V* is in the basis and the integrals are exact.
+GALERKIN_RHO_RTOL, GALERKIN_V_RTOL = 1e-6, 1e-9
+#: PINN, 3000 epochs (FAST): measured ρ +0.09% and +0.65%, V̂ relative L² error 0.78% and 1.02% (seeds 0, 1).
+FAST_RHO_RTOL, FAST_V_RTOL = 0.02, 0.025
+#: PINN defaults (slow): measured at d = 6, seed 0: ρ −0.64%, ∫ωV̂ +0.11%.
+DEFAULT_RHO_RTOL, DEFAULT_V_RTOL = 0.01, 0.02
+
+
+def _rel_l2(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+@pytest.fixture(scope="module")
+def d6():
+    return load_problem("problems/mixed_quartic.py", {"d": "6"})[0]
+
+
+@pytest.fixture(scope="module")
+def galerkin_d6(d6):
+    return solve_nested(d6, GalerkinSolver(degree=4), check=None)
+
+
+def _check(pb, gal, pinn, rho_tol, v_tol):
+    rho_star = mq.optimum(pb.n)[0]
+    X = pb.sample(np.random.default_rng(2024), 4096)
+    assert gal.success and abs(gal.rho[0] / rho_star - 1) < GALERKIN_RHO_RTOL
+    assert _rel_l2(gal.solution.value(X), pb.V_exact(X, gal.rho)) < GALERKIN_V_RTOL
+    assert abs(pinn.rho[0] / rho_star - 1) < rho_tol
+    V_pinn = pinn.solution.value(X)
+    assert _rel_l2(V_pinn, pb.V_exact(X, pinn.rho)) < v_tol
+    # and the two solvers against each other, at the PINN's design
+    at = GalerkinSolver(degree=4).solve(pb, pinn.rho)
+    assert _rel_l2(V_pinn, at.value(X)) < v_tol
+    assert abs(pinn.rho[0] / gal.rho[0] - 1) < rho_tol
+
+
+def test_galerkin_and_pinn_agree_in_six_dimensions(d6, galerkin_d6):
+    pinn = solve_simultaneous(d6, PINNSolver(epochs=3000, rho_warmup=300, progress="off"), check=None)
+    _check(d6, galerkin_d6, pinn, FAST_RHO_RTOL, FAST_V_RTOL)
+
+
+@pytest.mark.slow
+def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerkin_d6):
+    pinn = solve_simultaneous(d6, PINNSolver(progress="off"), check=None)
+    assert pinn.success, pinn.message
+    _check(d6, galerkin_d6, pinn, DEFAULT_RHO_RTOL, DEFAULT_V_RTOL)
