@@ -44,6 +44,7 @@ def _errors(pb, sol, rho):
 def galerkin_cell(pb, rho, **options) -> dict:
     solver = GalerkinSolver(**options)
     row = dict(options)
+    t0 = time.perf_counter()  # the plan (for exact: the polynomial expansion) is part of the solve
     try:
         plan = solver._plan(pb)
     except SolverNotApplicableError as e:
@@ -51,7 +52,6 @@ def galerkin_cell(pb, rho, **options) -> dict:
         return row
     row.update(basis_size=plan.basis_size, integration=plan.integration, nodes=plan.nodes,
                monomials=plan.monomials, memory_estimate_GB=plan.memory / 1e9)
-    t0 = time.perf_counter()
     sol = solver.solve(pb, rho)
     row["time_s"] = time.perf_counter() - t0
     row["status"] = sol.status
@@ -61,7 +61,7 @@ def galerkin_cell(pb, rho, **options) -> dict:
     return row
 
 
-def table_lqr(dims, degrees, budget):
+def table_lqr(dims, degrees, budget, tensor_max_dim):
     rows, base = [], {}
     for d in dims:
         pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
@@ -72,7 +72,7 @@ def table_lqr(dims, degrees, budget):
             pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
             row = {"d": d, "degree": D}
             for integ in ("exact", "tensor"):
-                if slow[integ]:
+                if slow[integ] or (integ == "tensor" and d > tensor_max_dim):
                     row[integ] = {"status": "skipped"}
                     continue
                 cell = galerkin_cell(pb, [1.0], degree=D, integration=integ)
@@ -137,7 +137,7 @@ def markdown(lqr_rows, base, q_rows) -> str:
               "included; exact: closed-form monomial moments; tensor: the product cubature on the ball (order^d "
               f"nodes). Baseline: the closed-form Riccati solve of the same problem in the same run "
               f"({min(base.values()) * 1e3:.2f}–{max(base.values()) * 1e3:.2f} ms). `refused`: above the solver's "
-              "work or memory limit; `skipped`: a lower d took longer than the budget.\n")
+              "work or memory limit; `skipped`: a lower d took longer than the budget (or, tensor, d > 6).\n")
     md += ["| d | basis (total) | monomials | Galerkin total [s] | V error | basis (hyp. cross) | hyp. cross [s] | "
            "V error | PINN [s] | PINN V error |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in q_rows:
@@ -177,8 +177,13 @@ def plot(lqr_rows, q_rows, path):
     save_figure(fig, path)
 
 
-def main(dims, degrees, qdims, pinn_dims, budget):
-    lqr_rows, base = table_lqr(dims, degrees, budget)
+def main(dims, degrees, qdims, pinn_dims, budget, tensor_max_dim, reuse_lqr=False):
+    if reuse_lqr:  # keep table 1 from the last run (its JSON), rerun table 2 only
+        import json
+        old = json.loads((RESULTS / "galerkin_dimension.json").read_text())
+        lqr_rows, base = old["lqr"], {int(k): v for k, v in old["baseline_riccati_s"].items()}
+    else:
+        lqr_rows, base = table_lqr(dims, degrees, budget, tensor_max_dim)
     q_rows = quartic(qdims, pinn_dims, budget)
     write("galerkin_dimension", {"machine": machine(), "baseline_riccati_s": base, "lqr": lqr_rows,
                                  "mixed_quartic": q_rows}, markdown(lqr_rows, base, q_rows))
@@ -192,6 +197,9 @@ if __name__ == "__main__":
     ap.add_argument("--quartic-dims", default="2,4,6,8,10,12,14")
     ap.add_argument("--pinn-dims", default="2,4,6,8,10")
     ap.add_argument("--budget", type=float, default=120.0)
+    ap.add_argument("--tensor-max-dim", type=int, default=6,
+                    help="largest d for the tensor rule (d = 8 at degree 2 would build 3.4e6 nodes, about 18 GB)")
+    ap.add_argument("--reuse-lqr", action="store_true", help="keep table 1 from the last run's JSON")
     a = ap.parse_args()
     ints = lambda s: [int(v) for v in s.split(",") if v]  # noqa: E731
-    main(ints(a.dims), ints(a.degrees), ints(a.quartic_dims), ints(a.pinn_dims), a.budget)
+    main(ints(a.dims), ints(a.degrees), ints(a.quartic_dims), ints(a.pinn_dims), a.budget, a.tensor_max_dim, a.reuse_lqr)

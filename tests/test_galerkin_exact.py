@@ -151,3 +151,20 @@ def test_simultaneous_galerkin_in_six_dimensions():
     res = solve_simultaneous(pb, GalerkinSolver(degree=4), check=None)
     assert res.success, res.message
     assert abs(res.rho[0] / mq.optimum(6)[0] - 1) < 1e-6
+
+
+def test_exact_integration_with_a_polynomial_weighting():
+    """ω ∝ (x1² + ½) on planar's square: the exact ω-moments against the tensor rule's."""
+    from codesign import Problem
+
+    planar = load_problem("planar", {})[0]
+    fields = {f: getattr(planar, f) for f in planar.__dataclass_fields__}
+    fields["weighting"] = lambda x, be: x[0] ** 2 + 0.5
+    pb = Problem(**fields)
+    ex = GalerkinSolver(degree=6).solve(pb, [2.0])
+    te = GalerkinSolver(degree=6, integration="tensor").solve(pb, [2.0])
+    assert ex.info["integration"] == "exact"
+    assert abs(ex.integral_V / te.integral_V - 1) < EXACT_VS_TENSOR_RTOL
+    np.testing.assert_allclose(ex.grad_integral_V, te.grad_integral_V, rtol=1e-8)
+    unweighted = GalerkinSolver(degree=6).solve(planar, [2.0])
+    assert abs(ex.integral_V / unweighted.integral_V - 1) > 1e-3  # the weighting matters

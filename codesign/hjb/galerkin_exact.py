@@ -151,7 +151,9 @@ class MomentSystem:
         a, da = self.data.at(rho)
         Us = self.U.size
         vec, dvec = {}, {}
-        for k, (_, sl) in self.data.items.items():
+        for k, (E, sl) in self.data.items.items():
+            if not len(E):  # identically zero: absent (a dense vector per empty entry of g, G, σσᵀ cost GBs)
+                continue
             v = np.zeros(Us)
             v[self._idx[k]] = a[sl]
             dv = np.zeros((da.shape[1], Us))
@@ -189,18 +191,19 @@ class MomentSystem:
                     out += (0.5 if i == k else 1.0) * alg.mul(S, alg.d(hi, k))
         return out
 
-    def _generator_rows(self, vec, drift):
-        """Rows P_j = ½ σσᵀ:∂²χ_j + driftᵀ∂χ_j − γχ_j (sparse, nb × U)."""
-        n, alg = self.problem.n, self.alg
-        P = -self.problem.discount * self.Chi
+    def _generator_jacobian(self, vec, drift) -> np.ndarray:
+        """⟨χ_n, 𝓛 χ_j⟩ with 𝓛χ = ½ σσᵀ:∂²χ + driftᵀ∂χ − γχ, term by term (so that only one
+        term's rows, a sparse nb × U matrix, exist at a time)."""
+        n, alg, M = self.problem.n, self.alg, self.ChiMom
+        J = -self.problem.discount * (M @ self.Chi.T).toarray()
         for i in range(n):
             if np.any(drift[i]):
-                P = P + alg.mul_rows(self.Dchi[i], drift[i])
+                J += (M @ alg.mul_rows(self.Dchi[i], drift[i]).T).toarray()
         for (i, k), D2 in self.D2chi.items():
             S = self._sym(vec, "S", i, k)
             if S is not None and np.any(S):
-                P = P + (0.5 if i == k else 1.0) * alg.mul_rows(D2, S)
-        return sp.csr_matrix(P)
+                J += (0.5 if i == k else 1.0) * (M @ alg.mul_rows(D2, S).T).toarray()
+        return J
 
     def _apply(self, vec, drift, h):
         """𝓛 h = ½ σσᵀ:∂²h + driftᵀ∂h − γh for a dense polynomial h."""
@@ -228,19 +231,18 @@ class MomentSystem:
         dV = [alg.d(V, i) for i in range(n)]
         w = self._closed_loop(vec, dV)
         f = [vec.get(f"f{i}", zero) for i in range(n)]
-        F = vec["L"] - pb.discount * V + sum(alg.mul(dV[i], f[i] - 0.25 * w[i]) for i in range(n))
+        F = vec.get("L", zero) - pb.discount * V + sum(alg.mul(dV[i], f[i] - 0.25 * w[i]) for i in range(n))
         if self.stochastic:
             F = F + self._second(vec, V)
         fcl = [f[i] - 0.5 * w[i] for i in range(n)]
-        P = self._generator_rows(vec, fcl)
         r = self.ChiMom @ F
-        Jc = (self.ChiMom @ P.T).toarray()
+        Jc = self._generator_jacobian(vec, fcl)
         l = pb.l
         Fr = np.zeros((l, self.U.size))
         for j in range(l):
             dj = {k: v[j] for k, v in dvec.items()}
             wj = self._closed_loop(dj, dV)
-            Fj = dj["L"] + sum(alg.mul(dV[i], dj.get(f"f{i}", zero) - 0.25 * wj[i]) for i in range(n))
+            Fj = dj.get("L", zero) + sum(alg.mul(dV[i], dj.get(f"f{i}", zero) - 0.25 * wj[i]) for i in range(n))
             if self.stochastic:
                 Fj = Fj + self._second(dj, V)
             if "M" in dj:
@@ -266,11 +268,10 @@ class MomentSystem:
         drift = [vec.get(f"f{i}", zero) + sum(alg.mul(vec[f"g{i}_{a}"], lin[a]) for a in range(pb.m)
                                               if f"g{i}_{a}" in vec) for i in range(n)]
         R = pb.control_weight
-        b = vec["L"] + sum(R[a, a2] * alg.mul(lin[a], lin[a2]) for a in range(pb.m) for a2 in range(pb.m) if R[a, a2])
+        b = vec.get("L", zero) + sum(R[a, a2] * alg.mul(lin[a], lin[a2]) for a in range(pb.m) for a2 in range(pb.m) if R[a, a2])
         if "M" in vec:
             b = b + self._apply(vec, drift, vec["M"])
-        P = self._generator_rows(vec, drift)
-        return self.ChiMom @ b, (self.ChiMom @ P.T).toarray()
+        return self.ChiMom @ b, self._generator_jacobian(vec, drift)
 
 
 class _ResidualCallback(ca.Callback):

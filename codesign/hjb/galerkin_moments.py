@@ -104,7 +104,7 @@ def moment_matrix_nnz(domain, Erows, Ecols) -> int:
     return int(sum(c * counts.get(k, 0) for k, c in zip(keys_r.tolist(), cr.tolist())))
 
 
-def moment_matrix(domain, Erows, Ecols, chunk: int = 4_000_000) -> sp.csr_matrix:
+def moment_matrix(domain, Erows, Ecols, chunk: int = 1_000_000) -> sp.csr_matrix:
     """Sparse matrix of E[x^{u + b}] for rows u of Erows and b of Ecols (blocks of equal parity)."""
     Erows, Ecols = np.asarray(Erows, np.int64), np.asarray(Ecols, np.int64)
     sym = symmetric_coordinates(domain)
