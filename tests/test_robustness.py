@@ -118,3 +118,35 @@ def test_a_wrong_input_matrix_shape_names_the_shape_it_must_have():
                 input_matrix=lambda x, rho, be: be.matrix([[0.0, 1.0], [1.0, 0.0]]),
                 state_cost=lambda x, rho, be: x[0] ** 2 + x[1] ** 2, control_weight=[[1.0]],
                 rho0=[1.0], rho_lower=[0.5], rho_upper=[2.0]).symbolic
+
+
+def test_a_drift_that_is_nan_on_a_small_disc_is_refused_when_defined():
+    """Issue #19: NaN on the disc |x − (0.5, 0.5)| < 0.1 (0.8% of the square) passed the 80-point check."""
+    from codesign.errors import ProblemDefinitionError
+    from codesign.loading import load_problem
+    from codesign import Problem
+
+    planar = load_problem("planar", {})[0]
+    fields = {f: getattr(planar, f) for f in planar.__dataclass_fields__}
+    base = planar.drift
+    # (1e-12·sqrt: CasADi folds 0·sqrt to 0; outside the disc this adds at most 1e-12)
+    fields["drift"] = lambda x, rho, be: base(x, rho, be) + 1e-12 * be.sqrt((x[0] - 0.5) ** 2 + (x[1] - 0.5) ** 2 - 0.01)
+    with pytest.raises(ProblemDefinitionError, match="drift is not finite at x"):
+        Problem(**fields)
+
+
+def test_a_solution_with_a_non_finite_residual_is_never_a_success():
+    """Whichever solver builds it, an HJBSolution that claims success with NaN is a failure."""
+    import numpy as np
+
+    from codesign.hjb.base import HJBSolution
+    from codesign.loading import load_problem
+    from codesign.vocabulary import Status
+
+    pb = load_problem("planar", {})[0]
+    ok = HJBSolution(pb, np.array([2.0]), 1.0, np.array([0.1]), None, 0.2, True, Status.CONVERGED, "fine", False, "x")
+    assert ok.success
+    for integral, grad, res in [(float("nan"), [0.1], 0.2), (1.0, [float("inf")], 0.2)]:
+        sol = HJBSolution(pb, np.array([2.0]), integral, np.array(grad), None, res, True, Status.CONVERGED, "fine",
+                          False, "x")
+        assert not sol.success and sol.status == Status.FAILED and "non-finite" in sol.message

@@ -131,6 +131,21 @@ class HJBSolution:
     nit: int = 0
     info: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        # Never a NaN success (issue #19): a solve that claims success with a non-finite ∫ωV or
+        # gradient is turned into a failure here, whichever solver built it. (The residual may be
+        # NaN by design: an open-loop solve has no V(x) to take it of; solvers that have one check it.)
+        if not self.success:
+            return
+        bad = [name for name, v in (("∫ωV", self.integral_V), ("d∫ωV/dρ", self.grad_integral_V))
+               if not np.all(np.isfinite(np.asarray(v, float)))]
+        if bad:
+            object.__setattr__(self, "success", False)
+            object.__setattr__(self, "status", Status.FAILED)
+            object.__setattr__(self, "message", f"{self.message}; but {' and '.join(bad)} is non-finite: the "
+                               "problem's functions are probably not finite somewhere on the domain, so this is "
+                               "not a solution")
+
     @property
     def J(self) -> float:
         """J(ρ) = w_p J_p(ρ) + w_c ∫ωV (paper eq. (9))."""

@@ -111,11 +111,12 @@ def check_boundary_condition(problem) -> None:
             )
 
 def check_finite_on_domain(problem) -> None:
-    """f, g, σ, L̂, M finite at samples of 𝕏 (and its boundary) for ρ0 and both bounds."""
+    """f, g, σ, L̂, M finite at 2048 samples of 𝕏 (and 128 of a box's boundary) for ρ0 and both bounds.
+    A smaller non-finite patch can still pass; a solve that meets it then fails (HJBSolution)."""
     rng = np.random.default_rng(0)
-    X = problem.sample(rng, 64)
+    X = problem.sample(rng, 2048)  # a non-finite patch of a few percent of 𝕏 is found (64 points missed a disc)
     if isinstance(problem.domain, Box):
-        X = np.vstack([X, problem.aug_domain.sample_boundary(rng, 16)])
+        X = np.vstack([X, problem.aug_domain.sample_boundary(rng, 128)])
     for rho in (problem.rho0, problem.rho_lower, problem.rho_upper):
         for fname in ("drift", "input_matrix", "diffusion", "state_cost", "terminal_cost"):
             if fname in ("diffusion", "terminal_cost") and getattr(problem, fname) is None:
