@@ -168,3 +168,17 @@ def test_exact_integration_with_a_polynomial_weighting():
     np.testing.assert_allclose(ex.grad_integral_V, te.grad_integral_V, rtol=1e-8)
     unweighted = GalerkinSolver(degree=6).solve(planar, [2.0])
     assert abs(ex.integral_V / unweighted.integral_V - 1) > 1e-3  # the weighting matters
+
+
+def test_sobol_rule_in_six_dimensions_recovers_the_closed_form():
+    """A deterministic problem on a Sobol' rule (the NumPy nodal system): V* = W(Qx)/ρ is in the
+    degree-4 span and solves the HJB pointwise, so the coefficients are exact for any rule; ∫ωV
+    carries the rule's integration error, which the reported estimate covers."""
+    pb = load_problem("problems/mixed_quartic.py", {"d": "6"})[0]
+    sol = GalerkinSolver(degree=4, integration="sobol").solve(pb, [1.3])
+    ref = GalerkinSolver(degree=4).solve(pb, [1.3])
+    assert sol.success and sol.info["integration"] == "sobol"
+    np.testing.assert_allclose(sol.value_function.coefficients, ref.value_function.coefficients, rtol=1e-8,
+                               atol=1e-10)
+    err = abs(sol.integral_V - mq.constant(6) / 1.3)
+    assert err <= 1.5 * sol.info["integral_error_estimate"]

@@ -51,6 +51,7 @@ from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
+from .galerkin_nodal import NumericNodalSystem
 from .galerkin_plan import Plan, available_memory, plan
 from .galerkin_simultaneous import galerkin_simultaneous
 from .galerkin_system import build_system, sobol_rule
@@ -221,6 +222,8 @@ class GalerkinSolver(AlgebraicSolver):
         else:
             rule = sobol_rule(problem, p.nodes)
         info["quadrature_nodes"] = p.nodes
+        if not problem.is_stochastic:
+            return NumericNodalSystem(problem, exps, rule, info)
         return build_system(problem, exps, rule, info)
 
     # ------------------------------------------------------------------ solve
@@ -345,7 +348,13 @@ class GalerkinSolver(AlgebraicSolver):
                 "even_basis": self._use_even(problem), "degree": self.degree, "index_set": self.index_set,
                 **sysm.info}
         if sysm.integration == "sobol":
+            # two estimates, the larger reported: the first-order effect of the rule on c and ∫ωV
+            # (its two half-nets), and ∫ωV of the same V on an independently scrambled set
             info.update(sysm.error_estimate(c, rho))
+            X2, _, w2 = sobol_rule(problem, sysm.n_nodes, seed=1)
+            I2 = float(w2 @ V.value(X2))
+            info["integral_independent_rule"] = I2
+            info["integral_error_estimate"] = max(info["integral_error_estimate"], abs(I - I2))
         how = (f"exact integrals ({sysm.info['monomials']} monomials)" if sysm.integration == "exact"
                else f"{sysm.n_nodes} {sysm.integration} nodes")
         msg = (f"converged in {nit} iterations; {len(c)} basis functions, {how}; "

@@ -95,6 +95,11 @@ def _polynomial(problem: Problem):
 
 
 def _nodal(problem: Problem, nb: int, nodes: int, integration: str, reason: str) -> Plan:
+    """A rule's plan: deterministic problems tabulate the basis in NumPy (galerkin_nodal.py, 8 bytes
+    per node × basis × (n + 3), doubled for temporaries), stochastic ones build CasADi's nodal system."""
+    if not problem.is_stochastic:
+        memory = 16.0 * nodes * nb * (problem.n_aug + 3) + 8.0 * nb * nb * 4
+        return Plan(integration, nb, nodes, 0, memory, None, reason)
     work = float(nodes) * nb * (problem.n_aug + 1)
     return Plan(integration, nb, nodes, 0, work * BYTES_PER_WORK_ENTRY, None, reason)
 
@@ -117,10 +122,12 @@ def _exact(problem: Problem, exps, data: PolynomialData) -> Plan:
     return plan
 
 
-def _fits(p: Plan, available: float) -> bool:
+def _fits(p: Plan, available: float, stochastic: bool) -> bool:
     if p.integration == "exact":
         return (p.monomials <= MAX_MONOMIALS and getattr(p, "moment_entries", math.inf) <= MAX_MOMENT_ENTRIES
                 and p.memory <= 0.8 * available)
+    if not stochastic:
+        return p.memory <= 0.8 * available
     return p.memory / BYTES_PER_WORK_ENTRY <= MAX_WORK and p.memory <= 0.8 * available
 
 
@@ -143,7 +150,7 @@ def plan(problem: Problem, exps, nb: int, integration: str, tensor_nodes: int, s
         count = sobol_points or max(4096, 1 << math.ceil(math.log2(16 * max(nb, 1))))
         tried.append(_nodal(problem, nb, count, "sobol", f"{why}; the tensor rule would not fit"))
     for p in tried:
-        if _fits(p, available):
+        if _fits(p, available, problem.is_stochastic):
             return p
     parts = []
     for p in tried:

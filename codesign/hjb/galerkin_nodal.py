@@ -1,0 +1,160 @@
+"""The Galerkin solver's projected equations on the nodes of a rule, in NumPy (deterministic problems).
+
+The same equations as :mod:`~codesign.hjb.galerkin_system`, r_n = Σ_k w_k χ_n(x_k) F(V_c)(x_k),
+but with the basis and its first derivatives tabulated at the nodes once (N × nb and n × N × nb
+arrays) and the problem's f, G = g R⁻¹ gᵀ, L̂, M and their ρ-derivatives evaluated at the nodes
+once per design by compiled CasADi functions. The c-Jacobian is one (nb × N)(N × nb) product:
+
+    ∂r/∂c = Ψ_w [Σ_i (f − ½ G ∂V_c)_i ∘ ∂_iχ − γχ],   Ψ_w = (w ∘ χ)ᵀ.
+
+Its memory is about 8 bytes × N × nb × (n + 3), against the CasADi nodal build's ~600 bytes ×
+N × nb × (n + 1): it is what makes the Sobol' rule usable for non-polynomial problems beyond
+d = 5. Stochastic problems keep the CasADi nodal build (the Hessian term).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..problem import Problem
+from .galerkin_basis import value_expression, value_functions
+from .galerkin_exact import NLP_CHECK_POINTS, _ResidualCallback, bubble_exponents
+from .galerkin_moments import evaluate_monomials
+
+__all__ = ["NumericNodalSystem", "BYTES_PER_NODE_BASIS"]
+
+#: Memory per node × basis function × (n + 3) of the tabulated basis (float64).
+BYTES_PER_NODE_BASIS = 8
+
+
+class NumericNodalSystem:
+    """Projected equations of a deterministic problem on a rule, evaluated with NumPy."""
+
+    def __init__(self, problem: Problem, exps: list, rule, info: dict):
+        pb = self.problem = problem
+        n, nb = pb.n, len(exps)
+        self.exponents = exps
+        X, w, wI = rule
+        self.nodes, self.weights, self.omega_weights = X.T, w, wI
+        self.n_nodes = len(w)
+        self.integration = info["integration"]
+        self.info = dict(info)
+        Eb, cb, self.bubble_kind = bubble_exponents(pb)
+        E = np.asarray(exps, np.int64)
+        mono = evaluate_monomials(X, E)                                    # (N, nb)
+        beta = evaluate_monomials(X, Eb) @ cb                               # (N,)
+        self.Phi = beta[:, None] * mono
+        dbeta = [evaluate_monomials(X, _lower(Eb, i)) @ (cb * Eb[:, i]) for i in range(n)]
+        self.dPhi = np.stack([dbeta[i][:, None] * mono + beta[:, None] * (evaluate_monomials(X, _lower(E, i)) * E[:, i])
+                              for i in range(n)])                           # (n, N, nb)
+        self.Psi_w = (self.Phi * w[:, None]).T                              # (nb, N)
+        s = pb.symbolic
+        G = s.g_phys @ ca.DM(np.linalg.inv(pb.control_weight)) @ s.g_phys.T
+        M = s.M if s.M is not None else ca.SX(0)
+        outs = [s.f_phys, ca.vec(G), s.L, M, ca.vec(s.g_phys)]
+        jac = [ca.jacobian(ca.vec(o), s.rho) for o in outs[:4]]
+        self._data_fn = ca.Function("nodal_data", [s.xa, s.rho], outs + jac).map(self.n_nodes)
+        gradM = ca.gradient(M, s.x) if s.M is not None else ca.SX.zeros(n, 1)
+        self._M_fn = ca.Function("nodal_M", [s.xa, s.rho], [gradM, ca.jacobian(gradM, s.rho)]).map(self.n_nodes)
+        c = ca.SX.sym("c", nb)
+        V, _, _ = value_expression(pb, exps, c)
+        self.value_fns = value_functions(pb, V, c)
+        cm, rm = ca.MX.sym("c", nb), ca.MX.sym("rho", pb.l)
+        sub = slice(0, min(self.n_nodes, NLP_CHECK_POINTS)) if self.integration == "sobol" else slice(None)
+        Vn = ca.mtimes(ca.DM(self.Phi[sub]), cm)
+        if s.M is not None:
+            Mf = ca.Function("M", [s.xa, s.rho], [s.M]).map(len(X[sub]))
+            Vn = Vn + Mf(ca.DM(X[sub].T), rm).T
+        self.values = ca.Function("galerkin_V_nodes", [cm, rm], [Vn.T])
+        self._last = None
+        self._residual_cb = _ResidualCallback(self)
+        cx, rx = ca.MX.sym("c", nb), ca.MX.sym("rho", pb.l)
+        self._IM = ca.Function("IM", [s.xa, s.rho], [M]).map(self.n_nodes)
+        I = ca.dot(ca.DM(self.Phi.T @ wI), cx) + (ca.mtimes(self._IM(ca.DM(X.T), rx), ca.DM(wI)) if s.M is not None else 0)
+        self.residual = ca.Function("galerkin_r", [cx, rx], [self._residual_cb(ca.vertcat(cx, rx)), I])
+
+    # ------------------------------------------------------------------ data at ρ
+    def _data(self, rho):
+        pb, n, l, N = self.problem, self.problem.n, self.problem.l, self.n_nodes
+        out = [np.asarray(v) for v in self._data_fn(self.nodes, np.asarray(rho, float))]
+        f, G, L, M, g = out[:5]
+        d = {"f": f.T, "G": G.T.reshape(N, n, n), "L": L.ravel(), "M": M.ravel(), "g": g.T.reshape(N, pb.m, n)}
+        jf, jG, jL, jM = out[5:]
+        d["df"] = jf.reshape(n, N, l).transpose(2, 1, 0)                    # (l, N, n)
+        d["dG"] = jG.reshape(n * n, N, l).transpose(2, 1, 0).reshape(l, N, n, n)
+        d["dL"] = jL.reshape(N, l).T
+        d["dM"] = jM.reshape(N, l).T
+        gM, jgM = (np.asarray(v) for v in self._M_fn(self.nodes, np.asarray(rho, float)))
+        d["gradM"] = gM.T                                                   # (N, n)
+        d["dgradM"] = jgM.reshape(n, N, l).transpose(2, 1, 0)               # (l, N, n)
+        return d
+
+    def _jacobian(self, drift) -> np.ndarray:
+        """Ψ_w [Σ_i drift_i ∘ ∂_iχ − γχ] (nb × nb)."""
+        A = -self.problem.discount * self.Phi
+        for i in range(self.problem.n):
+            A = A + drift[:, i:i + 1] * self.dPhi[i]
+        return self.Psi_w @ A
+
+    # ------------------------------------------------------------------ the equations
+    def evaluate(self, c, rho):
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (the last point's are kept)."""
+        key = np.concatenate([np.asarray(c, float).ravel(), np.asarray(rho, float).ravel()]).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._evaluate(np.asarray(c, float), rho)
+        self._last = (key, out)
+        return out
+
+    def _evaluate(self, c, rho):
+        pb, d = self.problem, self._data(rho)
+        gam = pb.discount
+        V = self.Phi @ c + d["M"]
+        dV = np.einsum("inj,j->ni", self.dPhi, c) + d["gradM"]               # (N, n)
+        w = np.einsum("nik,nk->ni", d["G"], dV)
+        F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * w, 1) + d["L"] - gam * V
+        fcl = d["f"] - 0.5 * w
+        r = self.Psi_w @ F
+        Jc = self._jacobian(fcl)
+        Fr = (np.einsum("lni,ni->ln", d["df"], dV) - 0.25 * np.einsum("ni,lnik,nk->ln", dV, d["dG"], dV)
+              + d["dL"] + np.einsum("ni,lni->ln", fcl, d["dgradM"]) - gam * d["dM"])
+        dr = self.Psi_w @ Fr.T
+        wI = self.omega_weights
+        return r, Jc, dr, float(wI @ V), self.Phi.T @ wI, d["dM"] @ wI
+
+    def policy_evaluation(self, rho, K):
+        """The projected generalised HJB of u = −Kx: (r at c = 0, ∂r/∂c)."""
+        pb, d = self.problem, self._data(rho)
+        x = self.nodes.T[:, : pb.n]
+        u = -x @ np.asarray(K).T                                            # (N, m)
+        drift = d["f"] + np.einsum("nmi,nm->ni", d["g"], u)
+        b = (d["L"] + np.einsum("na,ab,nb->n", u, pb.control_weight, u) + np.sum(drift * d["gradM"], 1)
+             - pb.discount * d["M"])
+        return self.Psi_w @ b, self._jacobian(drift)
+
+    def check_values(self, c, rho) -> np.ndarray:
+        return self.Phi @ np.asarray(c, float) + self._data(rho)["M"]
+
+    def error_estimate(self, c, rho) -> dict:
+        """As :meth:`~codesign.hjb.galerkin_system.ProjectedSystem.error_estimate`."""
+        pb, d = self.problem, self._data(rho)
+        V = self.Phi @ c + d["M"]
+        dV = np.einsum("inj,j->ni", self.dPhi, c) + d["gradM"]
+        F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * np.einsum("nik,nk->ni", d["G"], dV), 1) + d["L"] - pb.discount * V
+        N = self.n_nodes
+        halves = (slice(0, N // 2), slice(N // 2, None))
+        w, wI = self.weights, self.omega_weights
+        r = [(self.Phi[h] * (w[h] / w[h].sum())[:, None]).T @ F[h] for h in halves]
+        I = [float(wI[h] @ V[h] / wI[h].sum()) for h in halves]
+        J = self.evaluate(c, rho)[1]
+        dc = np.linalg.solve(J, 0.5 * (r[0] - r[1]))
+        dI = 0.5 * (I[0] - I[1]) - (self.Phi.T @ wI) @ dc
+        return {"integral_error_estimate": float(abs(dI)), "integral_halves": I}
+
+
+def _lower(E, i):
+    """Exponents with e_i lowered by one (clipped at 0; those rows carry a zero factor)."""
+    out = np.array(E, np.int64, copy=True)
+    out[:, i] = np.maximum(out[:, i] - 1, 0)
+    return out
