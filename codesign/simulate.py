@@ -231,8 +231,13 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     rho = problem.check_rho(rho)
     if samples < 2:
         raise UsageError(f"--samples must be at least 2, got {samples}")
-    if not dt > 0:
-        raise UsageError(f"--dt must be positive, got {dt}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise UsageError(f"--dt must be positive and finite, got {dt}")
+    if horizon is not None and not (math.isfinite(horizon) and horizon > 0):
+        raise UsageError(f"--horizon must be positive and finite, got {horizon}: with no time to run, J_sim would "
+                         "be V̂'s own prediction (the tail estimate), not a check of it")
+    if horizon is not None and problem.is_stochastic and horizon < 10 * dt:
+        raise UsageError(f"--horizon {horizon:g} is less than 10 steps of --dt {dt:g}: lower --dt or raise --horizon")
     if max_seconds is not None and not max_seconds > 0:
         raise UsageError(f"--max-seconds must be positive, got {max_seconds}")
     budget = Budget(max_seconds)

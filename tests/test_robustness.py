@@ -150,3 +150,20 @@ def test_a_solution_with_a_non_finite_residual_is_never_a_success():
         sol = HJBSolution(pb, np.array([2.0]), integral, np.array(grad), None, res, True, Status.CONVERGED, "fine",
                           False, "x")
         assert not sol.success and sol.status == Status.FAILED and "non-finite" in sol.message
+
+
+@pytest.mark.parametrize(("args", "reason"), [(["--horizon", "0"], "horizon must be positive"),
+                                              (["--horizon", "-1"], "horizon must be positive"),
+                                              (["--horizon", "inf"], "horizon must be positive and finite"),
+                                              (["--dt", "inf"], "dt must be positive and finite"),
+                                              (["--dt", "0.5", "--horizon", "1"], "less than 10 steps")])
+def test_simulate_settings_that_would_check_nothing_are_refused_before_any_work(args, reason, tmp_path, capsys):
+    """Issue #19: a zero horizon gave J_sim = the prediction by construction and overwrote simulation.json."""
+    out = str(tmp_path)
+    assert main(["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=2",
+                 "--out", out]) == 0
+    before = (tmp_path / "simulation.json").read_text() if (tmp_path / "simulation.json").exists() else None
+    assert main(["simulate", out, *args]) == 2
+    assert reason in capsys.readouterr().err
+    after = (tmp_path / "simulation.json").read_text() if (tmp_path / "simulation.json").exists() else None
+    assert before == after
