@@ -111,12 +111,17 @@ def check_boundary_condition(problem) -> None:
             )
 
 def check_finite_on_domain(problem) -> None:
-    """f, g, σ, L̂, M finite at 2048 samples of 𝕏 (and 128 of a box's boundary) for ρ0 and both bounds.
+    """f, g, σ, L̂, M finite at up to 2048 samples of 𝕏 (and 1/16 as many on a box's boundary) for ρ0 and both bounds.
     A smaller non-finite patch can still pass; a solve that meets it then fails (HJBSolution)."""
     rng = np.random.default_rng(0)
-    X = problem.sample(rng, 2048)  # a non-finite patch of a few percent of 𝕏 is found (64 points missed a disc)
+    # 2048 points find a non-finite patch of a few tenths of a percent of 𝕏 (80 missed a disc of
+    # 0.8%); capped at about 2e6 entries of g and σ per call (d = 200: 64 points, as before, where
+    # 2048 took 54 s)
+    width = problem.n_aug * (problem.m + (problem.noise_dim if problem.diffusion is not None else 0) + 2)
+    count = int(np.clip(2e6 / width, 64, 2048))
+    X = problem.sample(rng, count)
     if isinstance(problem.domain, Box):
-        X = np.vstack([X, problem.aug_domain.sample_boundary(rng, 128)])
+        X = np.vstack([X, problem.aug_domain.sample_boundary(rng, max(16, count // 16))])
     for rho in (problem.rho0, problem.rho_lower, problem.rho_upper):
         for fname in ("drift", "input_matrix", "diffusion", "state_cost", "terminal_cost"):
             if fname in ("diffusion", "terminal_cost") and getattr(problem, fname) is None:
