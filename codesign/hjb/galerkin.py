@@ -52,7 +52,7 @@ from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, r
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
 from .galerkin_nodal import NumericNodalSystem
-from .galerkin_plan import Plan, available_memory, plan
+from .galerkin_plan import Plan, plan
 from .galerkin_simultaneous import galerkin_simultaneous
 from .galerkin_system import build_system, sobol_rule
 from .riccati import discounted_care
@@ -61,7 +61,6 @@ __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
 #: Compiled projected systems kept per solver (one per problem).
 _CACHED_SYSTEMS = 4
-_available_memory = available_memory  # kept for callers that patch it
 
 
 @final
@@ -211,7 +210,7 @@ class GalerkinSolver(AlgebraicSolver):
         exps = self._exponents(problem)
         info = {"integration": p.integration, "integration_reason": p.reason}
         if p.integration == "exact":
-            system = MomentSystem(problem, exps, p.data, check_order=self._order())
+            system = MomentSystem(problem, exps, p.data, check_order=self._order(), universe=p.universe)
             system.info.update(info)
             return system
         if p.integration == "tensor":

@@ -18,6 +18,8 @@ expansion compiles once. The integrals are exact up to float64 round-off.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
@@ -25,6 +27,7 @@ import scipy.sparse as sp
 from ..domains import Ball
 from ..problem import Problem
 from .galerkin_basis import value_expression, value_functions
+from .galerkin_system import LastPoint
 from .galerkin_moments import Monomials, PolyAlgebra, evaluate_monomials, moment_matrix, uniform_moments
 from .polynomial import PolynomialData
 
@@ -82,16 +85,17 @@ def exact_degree(problem: Problem, exps, data: PolynomialData) -> int:
     return max(cands)
 
 
-class MomentSystem:
+class MomentSystem(LastPoint):
     """The projected equations of one (polynomial problem, basis), integrated exactly."""
 
     integration = "exact"
 
-    def __init__(self, problem: Problem, exps: list, data: PolynomialData, check_order: int):
+    def __init__(self, problem: Problem, exps: list, data: PolynomialData, check_order: int,
+                 universe: Optional[Monomials] = None):
         pb = self.problem = problem
         self.exponents, self.data = exps, data
         n, nv, dom = pb.n, pb.n_aug, pb.aug_domain
-        self.U = U = Monomials(nv, exact_degree(pb, exps, data))
+        self.U = U = universe if universe is not None else Monomials(nv, exact_degree(pb, exps, data))
         self.alg = alg = PolyAlgebra(U, n)
         Eb, cb, self.bubble_kind = bubble_exponents(pb)
         E = np.asarray(exps, np.int64)
@@ -130,7 +134,6 @@ class MomentSystem:
             Mf = ca.Function("M", [s.xa, s.rho], [s.M]).map(len(X))
             Vn = Vn + Mf(ca.DM(X.T), rm).T
         self.values = ca.Function("galerkin_V_check", [cm, rm], [Vn.T])  # (for the NLP)
-        self._last = None
         self._residual_cb = _ResidualCallback(self)
         cx, rx = ca.MX.sym("c", nb), ca.MX.sym("rho", pb.l)
         a = data.coefficient_function(rx)[0]
@@ -213,17 +216,8 @@ class MomentSystem:
         return out + (self._second(vec, h) if self.stochastic else 0)
 
     # ------------------------------------------------------------------ the equations
-    def evaluate(self, c, rho):
-        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (the last point's are kept: IPOPT asks
-        for the residual and its Jacobian at the same point)."""
-        key = np.concatenate([np.asarray(c, float).ravel(), np.asarray(rho, float).ravel()]).tobytes()
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
-        out = self._evaluate(c, rho)
-        self._last = (key, out)
-        return out
-
     def _evaluate(self, c, rho):
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (:class:`LastPoint` keeps the last)."""
         pb, alg, n = self.problem, self.alg, self.problem.n
         vec, dvec = self._data(rho)
         zero = np.zeros(self.U.size)

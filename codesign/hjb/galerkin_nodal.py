@@ -21,6 +21,7 @@ from ..problem import Problem
 from .galerkin_basis import value_expression, value_functions
 from .galerkin_exact import NLP_CHECK_POINTS, _ResidualCallback, bubble_exponents
 from .galerkin_moments import evaluate_monomials
+from .galerkin_system import LastPoint, half_net_estimate
 
 __all__ = ["NumericNodalSystem", "BYTES_PER_NODE_BASIS"]
 
@@ -28,7 +29,7 @@ __all__ = ["NumericNodalSystem", "BYTES_PER_NODE_BASIS"]
 BYTES_PER_NODE_BASIS = 8
 
 
-class NumericNodalSystem:
+class NumericNodalSystem(LastPoint):
     """Projected equations of a deterministic problem on a rule, evaluated with NumPy."""
 
     def __init__(self, problem: Problem, exps: list, rule, info: dict):
@@ -67,7 +68,6 @@ class NumericNodalSystem:
             Mf = ca.Function("M", [s.xa, s.rho], [s.M]).map(len(X[sub]))
             Vn = Vn + Mf(ca.DM(X[sub].T), rm).T
         self.values = ca.Function("galerkin_V_nodes", [cm, rm], [Vn.T])
-        self._last = None
         self._residual_cb = _ResidualCallback(self)
         cx, rx = ca.MX.sym("c", nb), ca.MX.sym("rho", pb.l)
         self._IM = ca.Function("IM", [s.xa, s.rho], [M]).map(self.n_nodes)
@@ -98,22 +98,19 @@ class NumericNodalSystem:
         return self.Psi_w @ A
 
     # ------------------------------------------------------------------ the equations
-    def evaluate(self, c, rho):
-        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (the last point's are kept)."""
-        key = np.concatenate([np.asarray(c, float).ravel(), np.asarray(rho, float).ravel()]).tobytes()
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
-        out = self._evaluate(np.asarray(c, float), rho)
-        self._last = (key, out)
-        return out
-
-    def _evaluate(self, c, rho):
-        pb, d = self.problem, self._data(rho)
-        gam = pb.discount
+    def _at_nodes(self, c, d):
+        """V, ∂ₓV, G∂ₓV and the HJB residual F at the nodes."""
         V = self.Phi @ c + d["M"]
         dV = np.einsum("inj,j->ni", self.dPhi, c) + d["gradM"]               # (N, n)
         w = np.einsum("nik,nk->ni", d["G"], dV)
-        F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * w, 1) + d["L"] - gam * V
+        F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * w, 1) + d["L"] - self.problem.discount * V
+        return V, dV, w, F
+
+    def _evaluate(self, c, rho):
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (:class:`LastPoint` keeps the last)."""
+        d = self._data(rho)
+        gam = self.problem.discount
+        V, dV, w, F = self._at_nodes(c, d)
         fcl = d["f"] - 0.5 * w
         r = self.Psi_w @ F
         Jc = self._jacobian(fcl)
@@ -137,20 +134,10 @@ class NumericNodalSystem:
         return self.Phi @ np.asarray(c, float) + self._data(rho)["M"]
 
     def error_estimate(self, c, rho) -> dict:
-        """As :meth:`~codesign.hjb.galerkin_system.ProjectedSystem.error_estimate`."""
-        pb, d = self.problem, self._data(rho)
-        V = self.Phi @ c + d["M"]
-        dV = np.einsum("inj,j->ni", self.dPhi, c) + d["gradM"]
-        F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * np.einsum("nik,nk->ni", d["G"], dV), 1) + d["L"] - pb.discount * V
-        N = self.n_nodes
-        halves = (slice(0, N // 2), slice(N // 2, None))
-        w, wI = self.weights, self.omega_weights
-        r = [(self.Phi[h] * (w[h] / w[h].sum())[:, None]).T @ F[h] for h in halves]
-        I = [float(wI[h] @ V[h] / wI[h].sum()) for h in halves]
-        J = self.evaluate(c, rho)[1]
-        dc = np.linalg.solve(J, 0.5 * (r[0] - r[1]))
-        dI = 0.5 * (I[0] - I[1]) - (self.Phi.T @ wI) @ dc
-        return {"integral_error_estimate": float(abs(dI)), "integral_halves": I}
+        """:func:`~codesign.hjb.galerkin_system.half_net_estimate` at the solution c."""
+        c = np.asarray(c, float)
+        V, _, _, F = self._at_nodes(c, self._data(rho))
+        return half_net_estimate(self.Phi.T, self.weights, self.omega_weights, F, V, self.evaluate(c, rho)[1])
 
 
 def _lower(E, i):

@@ -26,7 +26,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..domains import Ball, Box
+from ..domains import Ball
 from ..errors import SolverNotApplicableError
 from ..problem import Problem
 from .galerkin_exact import bubble_exponents, exact_degree
@@ -76,6 +76,8 @@ class Plan:
     memory: float                   # estimated peak bytes of the build
     data: Optional[PolynomialData]  # the expansion, for exact
     reason: str                     # why this integration
+    moment_entries: Optional[int] = None  # exact: entries of the moment matrix (None: not counted)
+    universe: Optional[Monomials] = None  # exact: the monomials, handed to the build
 
     def describe(self) -> str:
         if self.integration == "exact":
@@ -117,14 +119,12 @@ def _exact(problem: Problem, exps, data: PolynomialData) -> Plan:
     rows = U.exponents[U.index(supp)]
     entries = moment_matrix_nnz(problem.aug_domain, rows, U.exponents)
     memory = (entries * BYTES_PER_MOMENT_ENTRY + 8.0 * nb * (2048 + 6 * nb) + 8.0 * count * (3 * nv + 4 * problem.n))
-    plan = Plan("exact", nb, 0, count, memory, data, "polynomial problem")
-    plan.moment_entries = entries
-    return plan
+    return Plan("exact", nb, 0, count, memory, data, "polynomial problem", moment_entries=entries, universe=U)
 
 
 def _fits(p: Plan, available: float, stochastic: bool) -> bool:
     if p.integration == "exact":
-        return (p.monomials <= MAX_MONOMIALS and getattr(p, "moment_entries", math.inf) <= MAX_MOMENT_ENTRIES
+        return (p.moment_entries is not None and p.moment_entries <= MAX_MOMENT_ENTRIES
                 and p.memory <= 0.8 * available)
     if not stochastic:
         return p.memory <= 0.8 * available
@@ -155,7 +155,7 @@ def plan(problem: Problem, exps, nb: int, integration: str, tensor_nodes: int, s
     parts = []
     for p in tried:
         size = (f"{p.monomials:.3g} monomials" + (f" and {p.moment_entries:.3g} moment entries"
-                                                   if hasattr(p, "moment_entries")
+                                                   if p.moment_entries is not None
                                                    else f" (over the limit of {MAX_MONOMIALS:.0e})")
                 if p.integration == "exact" else f"{p.nodes:.3g} nodes")
         parts.append(f"{p.integration} integration: {size}, about {p.memory / 1e9:.1f} GB of memory")

@@ -16,7 +16,38 @@ import numpy as np
 from ..problem import Problem
 from .galerkin_basis import value_expression, value_functions
 
-__all__ = ["ProjectedSystem", "build_system", "sobol_rule"]
+__all__ = ["ProjectedSystem", "build_system", "sobol_rule", "LastPoint", "half_net_estimate"]
+
+
+class LastPoint:
+    """``evaluate(c, ρ)`` through ``_evaluate``, keeping the last point's result: IPOPT asks for
+    the residual and its Jacobian at the same point (the systems whose residual is a Callback)."""
+
+    _last = None
+
+    def evaluate(self, c, rho):
+        """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64."""
+        key = np.concatenate([np.asarray(c, float).ravel(), np.asarray(rho, float).ravel()]).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._evaluate(np.asarray(c, float), rho)
+        self._last = (key, out)
+        return out
+
+
+def half_net_estimate(Psi, weights, omega_weights, F, V, J) -> dict:
+    """For a Sobol' rule: the change of ∫ωV from swapping the rule for either half of it (each
+    half a Sobol' net), to first order in the coefficients:
+    ΔI = ½ (I₁ − I₂) − ∂I/∂c · ½ J⁻¹ (r₁ − r₂), with r_k, I_k the projected residual and ∫ωV on
+    half k at the solution (Psi: χ at the nodes (nb, N); F, V: at the nodes) and J = ∂r/∂c on
+    the whole rule."""
+    N = len(weights)
+    halves = (slice(0, N // 2), slice(N // 2, None))
+    r = [Psi[:, h] @ (weights[h] / weights[h].sum() * F[h]) for h in halves]
+    I = [float(omega_weights[h] @ V[h] / omega_weights[h].sum()) for h in halves]
+    dc = np.linalg.solve(J, 0.5 * (r[0] - r[1]))
+    dI = 0.5 * (I[0] - I[1]) - (Psi @ omega_weights) @ dc
+    return {"integral_error_estimate": float(abs(dI)), "integral_halves": I}
 
 
 @dataclass
@@ -50,20 +81,10 @@ class ProjectedSystem:
         return np.asarray(self.values(c, rho)).ravel()
 
     def error_estimate(self, c, rho) -> dict:
-        """For a Sobol' rule: the change of ∫ωV from swapping the rule for either half of it
-        (each half a Sobol' net), to first order in the coefficients:
-        ΔI = ½ (I₁ − I₂) + ∂I/∂c · ½ J⁻¹ (r₁ − r₂), with r_k, I_k the projected residual and ∫ωV on
-        half k at the solution and J = ∂r/∂c on the whole rule."""
+        """:func:`half_net_estimate` at the solution c."""
         F, V, dFdc = (np.asarray(v) for v in self.node_all(self.nodes, rho, c)[:3])
-        N = len(self.weights)
-        halves = (slice(0, N // 2), slice(N // 2, None))
-        r = [self.Psi[:, h] * (self.weights[h] / self.weights[h].sum()) @ F.ravel()[h] for h in halves]
-        w = self.omega_weights
-        I = [float(w[h] @ V.ravel()[h] / w[h].sum()) for h in halves]
         J = (self.Psi * self.weights) @ dFdc.T
-        dc = np.linalg.solve(J, 0.5 * (r[0] - r[1]))
-        dI = 0.5 * (I[0] - I[1]) - (self.Psi @ w) @ dc
-        return {"integral_error_estimate": float(abs(dI)), "integral_halves": I}
+        return half_net_estimate(self.Psi, self.weights, self.omega_weights, F.ravel(), V.ravel(), J)
 
     def policy_evaluation(self, rho, K):
         """The projected generalised HJB of u = −Kx, linear in c: (r at c = 0, ∂r/∂c)."""

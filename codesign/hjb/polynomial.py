@@ -51,9 +51,6 @@ def _coef_const(c):
 class _Poly(dict):
     """{exponent code: coefficient}; a coefficient is a float or an SX scalar of ρ."""
 
-    def degree(self, n):
-        return max((sum(_decode(k, n)) for k in self), default=0)
-
     def is_constant(self):
         return all(k == 0 for k in self)
 
@@ -164,7 +161,7 @@ def _apply(op, args, ins, consts, n):
         den = args[-1]
         if not den.is_constant():
             raise NotPolynomial("a division by an expression of the state")
-        inv = _coef_const(1.0 / ca.SX(den.constant())) if not isinstance(den.constant(), float) else 1.0 / den.constant()
+        inv = _coef_const(1.0 / ca.SX(den.constant()))
         return _scale(args[0], inv) if op == _OP["DIV"] else _Poly({0: inv})
     if op in (_OP["POW"], _OP["CONSTPOW"]):
         base, ex = args

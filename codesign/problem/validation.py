@@ -117,7 +117,7 @@ def check_finite_on_domain(problem) -> None:
     # 2048 points find a non-finite patch of a few tenths of a percent of 𝕏 (80 missed a disc of
     # 0.8%); capped at about 2e6 entries of g and σ per call (d = 200: 64 points, as before, where
     # 2048 took 54 s)
-    width = problem.n_aug * (problem.m + (problem.noise_dim if problem.diffusion is not None else 0) + 2)
+    width = problem.n_aug * (problem.m + problem.noise_dim + 2)
     count = int(np.clip(2e6 / width, 64, 2048))
     X = problem.sample(rng, count)
     if isinstance(problem.domain, Box):
