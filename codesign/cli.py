@@ -30,6 +30,7 @@ from .io import read_json, write_json_atomic
 from .loading import load_problem_and_defaults, parse_assignments, parse_value
 from .registry import PLANNED, SOLVERS, make_solver
 from .runs import STRATEGIES, evaluate, load_run, prepare_folder, run, save_run
+from .outer import Polish
 from .selfcheck import SelfCheck
 
 __all__ = ["main"]
@@ -58,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--check", action="append", default=[], metavar="NAME=VALUE",
                    help="self-check setting: samples, tolerance, seed, dt, rtol, horizon, enabled "
                         "(e.g. tolerance=0.05; enabled=false skips it)")
+    s.add_argument("--polish", action="append", default=[], metavar="NAME=VALUE",
+                   help="polish of Algorithm 1's design on the closed loop's design gradient: steps, trust, xtol, "
+                        "rtol, max_seconds (e.g. steps=0 turns it off)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from the checkpoint in --out (same options and seed)")
     m = sub.add_parser("simulate", help="run a result's control law in closed loop and compare J with the prediction")
@@ -146,15 +150,20 @@ def _solver_options(items) -> tuple[dict, str]:
     return options, reference
 
 
+def _settings(cls, items, flag):
+    """``FLAG NAME=VALUE`` strings as the typed settings dataclass ``cls``."""
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for k, v in parse_assignments(items, flag).items():
+        if k not in hints:
+            raise UsageError(f"{flag} has no setting {k!r}; choose from {', '.join(hints)}")
+        values[k] = parse_value(v, hints[k], f"{flag} {k}")
+    return cls(**values)
+
+
 def _self_check(items) -> SelfCheck:
     """``--check NAME=VALUE`` strings as the typed :class:`~codesign.selfcheck.SelfCheck`."""
-    hints = typing.get_type_hints(SelfCheck)
-    values = {}
-    for k, v in parse_assignments(items, "--check").items():
-        if k not in hints:
-            raise UsageError(f"--check has no setting {k!r}; choose from {', '.join(hints)}")
-        values[k] = parse_value(v, hints[k], f"--check {k}")
-    return SelfCheck(**values)
+    return _settings(SelfCheck, items, "--check")
 
 
 def _simulate(args) -> int:
@@ -241,7 +250,7 @@ def _run(args) -> int:
     if args.command == "solve":
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
         result = run(problem, solver, strategy, out, resume=args.resume, ipopt_options=ipopt, verbose=args.verbose,
-                     reference=reference, check=_self_check(args.check))
+                     reference=reference, check=_self_check(args.check), polish=_settings(Polish, args.polish, "--polish"))
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]

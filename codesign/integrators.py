@@ -44,9 +44,14 @@ class Budget:
 
 
 def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_value, tail_tol: float = 1e-10,
-                            budget: Budget | None = None, method: str = "DOP853", settle_tol: float = 0.0):
+                            budget: Budget | None = None, method: str = "DOP853", settle_tol: float = 0.0,
+                            channels: int = 1):
     """All trajectories as one ODE, in chunks of 5 time units. A trajectory that leaves
     100 domain widths is stopped by an event and marked diverged; the rest go on.
+
+    With ``channels`` > 1 the closed loop's running cost is (N, channels): the first column
+    is the cost, the others more discounted integrands (the design gradient of
+    :mod:`codesign.outer.polish`), whose integrals are ``info["channels"]`` (N, channels − 1).
 
     ``method`` is solve_ivp's: ``DOP853`` (explicit, for tight tolerances) or ``BDF``
     (implicit, for stiff closed loops: its finite-difference Jacobian is block-diagonal, one
@@ -60,6 +65,8 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
     N, na = X0.shape
     gamma = problem.discount
     bound = 100.0 * problem.domain.extent()
+    c = int(channels)
+    width = na + c
 
     def rhs_for(rows):
         M = len(rows)
@@ -67,18 +74,22 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
         def rhs(t, y):
             if budget is not None:
                 budget.check(f" at t = {t:.4g}")
-            Y = y.reshape(M, na + 1)
+            Y = y.reshape(M, width)
             X = Y[:, :na]
             dx, L = closed_loop(X, t, rows)
-            return np.hstack([dx, (math.exp(-gamma * t) * L)[:, None]]).ravel()
+            return np.hstack([dx, (math.exp(-gamma * t) * L).reshape(M, c)]).ravel()
 
         def escape(t, y):  # crosses zero when some trajectory leaves the bound
-            return bound - np.max(np.abs(y.reshape(M, na + 1)[:, : problem.n]))
+            return bound - np.max(np.abs(y.reshape(M, width)[:, : problem.n]))
 
         escape.terminal = True
         return rhs, escape
 
-    Y = np.hstack([X0, np.zeros((N, 1))])
+    Y = np.hstack([X0, np.zeros((N, c))])
+    # one trajectory's Jacobian block: nothing depends on the cost columns, so their columns
+    # are empty (n_aug finite-difference groups, not n_aug + channels)
+    block = np.zeros((width, width))
+    block[:, :na] = 1.0
     active = np.arange(N)
     diverged = np.zeros(N, bool)
     t0, chunk = 0.0, (20.0 if method in ("BDF", "Radau") else 5.0)  # implicit: fewer restarts
@@ -88,17 +99,17 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
         before = Y[:, na].copy()
         t1 = min(t0 + chunk, horizon)
         rhs, escape = rhs_for(active)
-        implicit = {"jac_sparsity": sp.block_diag([np.ones((na + 1, na + 1))] * len(active), format="csc")} \
+        implicit = {"jac_sparsity": sp.block_diag([block] * len(active), format="csc")} \
             if method in ("BDF", "Radau") else {}
         sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method=method, rtol=rtol, atol=rtol * 1e-2,
                         t_eval=np.linspace(t0, t1, 26)[1:], events=escape, **implicit)
         nfev += sol.nfev
         t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else t0
         y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else Y[active].ravel())
-        Y[active] = y_end.reshape(len(active), na + 1)
+        Y[active] = y_end.reshape(len(active), width)
         for k, tk in enumerate(sol.t):
             frame = paths[-1].copy()
-            frame[active] = sol.y[:, k].reshape(len(active), na + 1)[:, :na]
+            frame[active] = sol.y[:, k].reshape(len(active), width)[:, :na]
             ts.append(float(tk))
             paths.append(frame)
         if sol.status == -1 or not np.all(np.isfinite(Y[active])):  # the integrator failed
@@ -138,6 +149,8 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
             "integrator": f"{method} rtol {rtol:g}", "divergence_bound": bound,
             "reached_means": f"|x| < {REACHED_RADIUS:g} × the domain's extent, or remaining cost < "
                              f"{REACHED_TAIL:g} × the cost so far"}
+    if c > 1:
+        info["channels"] = Y[:, na + 1:].copy()
     return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
 
 

@@ -27,7 +27,7 @@ from .hjb.riccati import QuadraticValue, RiccatiSolver
 from .hjb.trajopt import OpenLoopValue
 from .io import read_json, write_json_atomic
 from .loading import load_problem
-from .outer import CoDesignResult, evaluate_design, solve_nested, solve_simultaneous
+from .outer import CoDesignResult, Polish, evaluate_design, solve_nested, solve_simultaneous
 from .plots import plot_training_history
 from .problem import Problem
 from .registry import solver_from_options
@@ -54,7 +54,7 @@ def resumable(solver: HJBSolver, strategy: str) -> bool:
 
 def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume: bool = False,
         ipopt_options: Optional[dict] = None, verbose: bool = False, reference: str = "",
-        check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
+        check: Optional[SelfCheck] = SelfCheck(), polish: Optional[Polish] = Polish()) -> CoDesignResult:
     """Co-design ``problem`` with ``solver`` by ``strategy`` (``nested`` or ``simultaneous``).
 
     With a result folder ``out``, a resumable solver checkpoints into it and ``resume``
@@ -69,6 +69,8 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
     elif resume:
         raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
                          "(they are short); run without --resume")
+    if strategy == "simultaneous":
+        kwargs["polish"] = polish
     strategy_fn = solve_nested if strategy == "nested" else solve_simultaneous
     result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, check=check, **kwargs)
     return _with_reference(problem, result, reference)
@@ -137,9 +139,25 @@ def result_record(result: CoDesignResult, *, problem_name: str, params: dict, op
     }
     if sol is not None:
         rec["inner"] = {"exact": sol.exact, "status": sol.status, "message": sol.message,
-                        "residual_rms": sol.residual, "info": sol.info}
+                        "residual_rms": sol.residual, "info": _compact(sol.info)}
     rec.update(result.extra)
     return rec
+
+
+#: result.json keeps an inner solver's array-valued info (Riccati's P and K) up to this many
+#: numbers; a larger one (d = 200: 40000 each, 1.2 MB) is named with its shape only, as the
+#: solution itself is in solution.json.
+INFO_ARRAY_LIMIT = 1024
+
+
+def _compact(info: dict) -> dict:
+    out = {}
+    for key, value in (info or {}).items():
+        size = np.size(value) if isinstance(value, (list, tuple, np.ndarray)) else 0
+        if size > INFO_ARRAY_LIMIT:
+            value = f"array of shape {list(np.shape(value))}: see solution.json"
+        out[key] = value
+    return out
 
 
 def save_run(out, result: CoDesignResult, problem: Problem, params: dict, options: dict, seed, spec: str,

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -29,7 +30,7 @@ from .problem import Problem
 from .integrators import SimulationBudgetError
 from .simulate import simulate
 
-__all__ = ["SelfCheck", "CheckOutcome", "check_solution"]
+__all__ = ["SelfCheck", "CheckOutcome", "check_solution", "check_horizon", "initial_states"]
 
 #: Entropy that keeps the initial states' random stream apart from the noise's.
 INITIAL_STATES_STREAM = 20
@@ -128,12 +129,29 @@ def check_solution(problem: Problem, rho, value_function: ValueFunction, check: 
                             message=f"self-check did not finish: {e}")
 
 
+def check_horizon(problem: Problem, check: SelfCheck) -> Optional[float]:
+    """The check's final time: its ``horizon``, else e^{−γT} = CHECK_DISCOUNT_TAIL for a discounted
+    problem (what is left after T is far below the tolerance, and is added from V̂ at the
+    paths' ends; half the simulator's default of e^{−γT} = 1e-8), else None (the simulator's)."""
+    if check.horizon:
+        return float(check.horizon)
+    if problem.discount > 0:
+        return -math.log(CHECK_DISCOUNT_TAIL) / problem.discount
+    return None
+
+
+def initial_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.ndarray]:
+    """The check's initial states x_i ~ ω and their probability weights w_i ∝ h(x_i), from a
+    stream of their own (drawn from the noise's stream, simulate's default_rng(seed), a path's
+    first increments would repeat its start)."""
+    count = int(check.paths if problem.is_stochastic else check.samples)
+    X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, check.seed]), count)
+    h = problem.weight_density(X0)
+    return X0, h / h.sum()
+
+
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
-    horizon = check.horizon or None
-    if horizon is None and problem.discount > 0:
-        # e^{−γT} = CHECK_DISCOUNT_TAIL: what is left after T is far below the tolerance (and
-        # is added from V̂ at the paths' ends), at half the simulator's default of e^{−γT} = 1e-8
-        horizon = -math.log(CHECK_DISCOUNT_TAIL) / problem.discount
+    horizon = check_horizon(problem, check)
     if isinstance(value_function, OpenLoopValue):
         count = int(check.paths if problem.is_stochastic else check.samples)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
@@ -141,12 +159,8 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
         X0, w0, cost = sim.trajectories
         predicted_i = np.repeat(value_function.values, max(1, len(X0) // len(value_function.values)))
     else:
-        # the initial states from a stream of their own: drawn from the noise's stream
-        # (simulate's default_rng(seed)), a path's first increments would repeat its start
-        count = int(check.paths if problem.is_stochastic else check.samples)
-        X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, check.seed]), count)
-        h = problem.weight_density(X0)
-        w0 = h / h.sum()
+        X0, w0 = initial_states(problem, check)
+        count = len(X0)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
                        max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED)

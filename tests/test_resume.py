@@ -28,8 +28,9 @@ def _strip(record):
     drop = {"wall_time_s", "message", "resumed_at_epoch", "inner"}
     rec = {k: v for k, v in record.items() if k not in drop}
     rec["history"] = [{k: v for k, v in h.items() if k != "wall_time_s"} for h in record["history"]]
-    if isinstance(rec.get("self_check"), dict):
-        rec["self_check"] = {k: v for k, v in rec["self_check"].items() if k != "wall_time_s"}
+    for key in ("self_check", "polish"):
+        if isinstance(rec.get(key), dict):
+            rec[key] = {k: v for k, v in rec[key].items() if k != "wall_time_s"}
     return rec
 
 

@@ -22,7 +22,8 @@ import numpy as np
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 
-__all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "JointTrainingOutcome",
+__all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "NoisySolver",
+           "JointTrainingOutcome",
            "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual", "exact_value_errors",
            "residual_samples", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
 
@@ -81,7 +82,9 @@ def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.n
         F = F - problem.discount * V.value(X)
     if problem.is_stochastic:
         s = problem.sigma(X, rho)
-        F = F + 0.5 * np.einsum("niw,njw,nij->n", s, s, V.hessian(X))
+        # tr(σσᵀ∂²V) = Σ σ ⊙ (∂²V σ), the product batched through BLAS (einsum's own loop over
+        # n²w terms per point took 20 s at n = 200)
+        F = F + 0.5 * np.sum(s * np.matmul(V.hessian(X), s), axis=(1, 2))
     return F
 
 
@@ -292,6 +295,12 @@ class JointTrainingOutcome:
     extra: dict = field(default_factory=dict)
 
 
+class NoisySolver(HJBSolver):
+    """An inner solver whose ∫ωV differs from solve to solve at the same design by training
+    noise (a trained network): the nested strategy measures that noise at its start and
+    stops IPOPT where further steps are below it (:func:`codesign.outer.nested.solve_nested`)."""
+
+
 class JointTrainingSolver(HJBSolver):
     """A solver that trains V̂(ρ, ·) and ρ together (the paper's Algorithm 1) instead of an NLP."""
 
@@ -299,6 +308,11 @@ class JointTrainingSolver(HJBSolver):
     def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:
         """Run Algorithm 1 from ρ0; with ``checkpoint`` a file for the training state, and
         ``resume`` to continue from it."""
+
+    @abc.abstractmethod
+    def solution_at(self, solution: HJBSolution, rho) -> HJBSolution:
+        """The trained V̂(ρ', ·) of ``solution`` at another design ρ' (V̂ is parametric in ρ),
+        with its ∫ωV̂, gradient and residual there (:mod:`codesign.outer.polish`)."""
 
 
 def residual_samples(problem: Problem, count: int = 1024, seed: int = RESIDUAL_SAMPLES_SEED) -> np.ndarray:

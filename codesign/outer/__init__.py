@@ -2,7 +2,8 @@
 
 from .callback import InnerSolveCallback
 from .nested import solve_nested
+from .polish import Polish
 from .result import CoDesignResult, evaluate_design
 from .simultaneous import solve_simultaneous
 
-__all__ = ["InnerSolveCallback", "CoDesignResult", "evaluate_design", "solve_nested", "solve_simultaneous"]
+__all__ = ["InnerSolveCallback", "CoDesignResult", "Polish", "evaluate_design", "solve_nested", "solve_simultaneous"]

@@ -26,6 +26,7 @@ callback ``interrupted``; later evaluations return NaN at once and
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import time
 from collections import OrderedDict
@@ -43,6 +44,11 @@ from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 
 __all__ = ["SignalStop", "InnerSolveCallback"]
+
+
+def _key(rho, again: bool = False) -> bytes:
+    """The cache and journal key of a solve at ρ (a repeated solve, :meth:`InnerSolveCallback.resolve`, apart)."""
+    return np.asarray(rho, dtype=float).ravel().tobytes() + (b"#again" if again else b"")
 
 
 @contextmanager
@@ -102,6 +108,9 @@ class InnerSolveCallback(ca.Callback):
         self._cache: OrderedDict[bytes, HJBSolution] = OrderedDict()
         self._cache_size = cache_size
         self._warm: HJBSolution | None = None
+        #: an optional d∫ωV/dρ of a fresh solution that replaces the solver's own (the
+        #: closed loop's, for a network: :mod:`codesign.outer.polish`), set by the strategy
+        self.gradient = None
         self._jacobian_callback = None
         self.journal = None if journal is None else Path(journal)
         self._records: list[dict] = []
@@ -125,7 +134,8 @@ class InnerSolveCallback(ca.Callback):
                 raise UsageError(f"the journal {index} was written by a different run (problem, parameters, "
                                  f"options or seed differ); resume with the same ones, or delete {self.journal}")
             self._records = records
-            self._replay = {np.array([float.fromhex(v) for v in r["rho_hex"]]).tobytes(): r for r in records}
+            self._replay = {_key(np.array([float.fromhex(v) for v in r["rho_hex"]]), r.get("again", False)): r
+                            for r in records}
         self._fingerprint = fingerprint
         self._write_journal()
 
@@ -144,11 +154,11 @@ class InnerSolveCallback(ca.Callback):
             vf, rec["residual"] if rec["residual"] is not None else nan, rec["success"], Status(rec["status"]),
             rec["message"], False, self.solver.name, nit=rec.get("nit", 0), info=rec.get("info", {}))
 
-    def _journal(self, rho, sol: HJBSolution, ok: bool) -> None:
+    def _journal(self, rho, sol: HJBSolution, ok: bool, again: bool) -> None:
         with _signals_held():
-            self._journal_now(rho, sol, ok)
+            self._journal_now(rho, sol, ok, again)
 
-    def _journal_now(self, rho, sol: HJBSolution, ok: bool) -> None:
+    def _journal_now(self, rho, sol: HJBSolution, ok: bool, again: bool) -> None:
         k = len(self._records)
         model = None
         if ok and sol.value_function is not None:
@@ -159,7 +169,7 @@ class InnerSolveCallback(ca.Callback):
             "integral_V_hex": float(sol.integral_V).hex() if ok else None,
             "grad_hex": [float(v).hex() for v in sol.grad_integral_V] if ok else None,
             "residual": float(sol.residual), "status": sol.status, "message": sol.message, "nit": sol.nit,
-            "info": sol.info, "model": model, "wall_time_s": self.history[-1].wall_time_s,
+            "info": sol.info, "model": model, "wall_time_s": self.history[-1].wall_time_s, "again": again,
         })
         self._write_journal()
 
@@ -178,8 +188,37 @@ class InnerSolveCallback(ca.Callback):
             self.replayed += 1
             wall = rec.get("wall_time_s", 0.0)
         else:
-            sol = self.solver.solve(self.problem, rho, warm_start=self._warm)
+            sol = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=self._warm))
             wall = time.perf_counter() - t0
+        return self._record(rho, key, sol, wall, rec)
+
+    def resolve(self, rho) -> HJBSolution:
+        """Solve at ρ once more, warm-started from the last solution (not from the cache): the
+        nested strategy's measurement of a noisy solver's noise. Journalled like any solve."""
+        rho = np.asarray(rho, dtype=float).ravel()
+        key = _key(rho, again=True)
+        t0 = time.perf_counter()
+        rec = self._replay.get(key)
+        if rec is not None:
+            sol = self._from_record(rec)
+            self.replayed += 1
+            wall = rec.get("wall_time_s", 0.0)
+        else:
+            sol = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=self._warm))
+            wall = time.perf_counter() - t0
+        return self._record(rho, key, sol, wall, rec)
+
+    def _with_gradient(self, sol: HJBSolution) -> HJBSolution:
+        if self.gradient is None or not sol.success:
+            return sol
+        g = self.gradient(sol)
+        if g is None or not np.all(np.isfinite(g)):
+            return sol
+        g = np.asarray(g, float)
+        return dataclasses.replace(sol, grad_integral_V=g,
+                                   info={**sol.info, "grad_integral_V_network": [float(v) for v in sol.grad_integral_V]})
+
+    def _record(self, rho, key, sol, wall, rec) -> HJBSolution:
         self.nsolves += 1
         ok = sol.success and np.isfinite(sol.integral_V)
         if ok:
@@ -190,7 +229,7 @@ class InnerSolveCallback(ca.Callback):
                                           integral_V=float(sol.integral_V), residual=float(sol.residual),
                                           success=bool(ok), wall_time_s=wall))
         if self.journal is not None and rec is None:
-            self._journal(rho, sol, ok)
+            self._journal(rho, sol, ok, again=key == _key(rho, again=True))
         self._cache[key] = sol
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)

@@ -15,10 +15,11 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..hjb.base import HJBSolver, JournalledSolver
+from ..hjb.base import HJBSolver, JournalledSolver, NoisySolver
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
+from .polish import applies, closed_loop_integral_gradient
 from ..selfcheck import SelfCheck
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
@@ -61,22 +62,31 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     journal = checkpoint if isinstance(solver, JournalledSolver) else None
     cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
-    rho = ca.MX.sym("rho", problem.l)
-    Jp = problem.symbolic.design_cost_function(rho)
-    objective = problem.w_p * Jp + problem.w_c * cb(rho)
-    opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
-                          solver.nested_ipopt_options(), ipopt_options)
-    stop = opts["iteration_callback"] = cb.iteration_callback()
-    nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
+    stop = cb.iteration_callback()
+    floor, stats = {}, {}
     # a signal marks the run, never raises: a KeyboardInterrupt raised at whichever Python
     # bytecode IPOPT's callbacks happen to run would surface in CasADi as a failed solve
     # (exit 1); an inner solve installs its own handlers meanwhile
     with stop.handling():
-        sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
-    stats = nlp.stats()
-    success, status, message = ipopt_status(stats)
+        if isinstance(solver, NoisySolver):
+            def closed_loop(sol):  # None: keep the solver's own gradient
+                return closed_loop_integral_gradient(problem, sol, check) if applies(problem, sol) is None else None
+
+            cb.gradient = closed_loop
+            floor = _noise_floor(problem, cb, rho0)
+        if not cb.interrupted:
+            rho = ca.MX.sym("rho", problem.l)
+            Jp = problem.symbolic.design_cost_function(rho)
+            objective = problem.w_p * Jp + problem.w_c * cb(rho)
+            opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
+                                  solver.nested_ipopt_options(), floor.get("ipopt"), ipopt_options)
+            opts["iteration_callback"] = stop
+            nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
+            sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
+            stats = nlp.stats()
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
+    success, status, message = ipopt_status(stats)
     # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
     # solve at the clipped point is the cached one unless a bound was active)
     rho_star = problem.clip_rho(np.asarray(sol["x"]).ravel())
@@ -94,8 +104,43 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
-        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {},
+        extra={**({"replayed_inner_solves": cb.replayed} if journal is not None else {}),
+               **({"noise_floor": {**floor, "inner_solves": cb.nsolves}} if floor else {})},
     ), check)
+
+
+#: IPOPT stops once two successive iterations change J by less than this many times the
+#: measured noise of w_c ∫ωV̂ (acceptable_obj_change_tol, with acceptable_iter = 2).
+NOISE_MULTIPLE = 3.0
+
+
+def _noise_floor(problem: Problem, cb: InnerSolveCallback, rho0) -> dict:
+    """The noise of a noisy inner solver's ∫ωV at ρ0 and the IPOPT options it sets.
+
+    The first solve at ρ0 is repeated, warm-started from itself (as every later solve is
+    from its predecessor): the difference of the two ∫ωV̂ is the noise σ of one warm solve.
+    IPOPT's acceptable test then stops where two successive iterations change J by less than
+    ``NOISE_MULTIPLE`` · w_c σ (relative to max(1, |J|), as IPOPT scales it), with the
+    gradient test relaxed to 1e-2. Where the closed loop's design gradient applies
+    (deterministic regulators, :mod:`.polish`), the inner solves' d∫ωV/dρ comes from it
+    instead of from the network's ∂V̂/∂ρ."""
+    first = cb._guarded(rho0)
+    if first is None or not first.success:
+        return {}
+    try:
+        again = cb.resolve(rho0)
+    except KeyboardInterrupt:
+        cb.interrupted = True
+        return {}
+    if not again.success:
+        return {}
+    noise = abs(again.integral_V - first.integral_V)
+    J = problem.objective(rho0, first.integral_V)
+    change = max(NOISE_MULTIPLE * problem.w_c * noise / max(1.0, abs(J)), 1e-9)
+    gradient = "closed loop" if applies(problem, first) is None else "network"
+    return {"noise_integral_V": float(noise), "integral_V_solves": [first.integral_V, again.integral_V],
+            "gradient": gradient,
+            "ipopt": {"acceptable_obj_change_tol": float(change), "acceptable_iter": 2, "acceptable_tol": 1e-2}}
 
 
 def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:

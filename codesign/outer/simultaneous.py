@@ -27,6 +27,7 @@ from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 from ..selfcheck import SelfCheck
 from .callback import SignalStop
+from .polish import Polish, polished
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_simultaneous"]
@@ -35,22 +36,25 @@ __all__ = ["solve_simultaneous"]
 def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                        max_iter: int = 500, ipopt_options: Optional[dict] = None,
                        verbose: bool = False, checkpoint=None, resume: bool = False,
-                       check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
+                       check: Optional[SelfCheck] = SelfCheck(), polish: Optional[Polish] = Polish()) -> CoDesignResult:
     """Solve the co-design problem with ρ and the inner unknowns together.
 
     Parameters are those of :func:`~codesign.outer.nested.solve_nested`. An
     :class:`~codesign.hjb.base.AlgebraicSolver` is solved as one IPOPT NLP (``tol``,
     ``max_iter``, ``ipopt_options``, ``verbose``); a
     :class:`~codesign.hjb.base.JointTrainingSolver` runs Algorithm 1, with ``checkpoint``
-    a file for its training state and ``resume`` to continue from it. ``check`` is the
-    self-check of the final design (:mod:`codesign.selfcheck`; None skips it).
+    a file for its training state and ``resume`` to continue from it, and its design is then
+    polished on the closed loop's design gradient (``polish``, :mod:`~codesign.outer.polish`;
+    None skips it). ``check`` is the self-check of the final design (:mod:`codesign.selfcheck`;
+    None skips it).
     """
     solver.check_applicable(problem)
     check_ipopt_options(ipopt_options)
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     if isinstance(solver, JointTrainingSolver):
         out = solver.train_jointly(problem, rho0, checkpoint=checkpoint, resume=resume)
-        return self_checked(problem, _from_training(problem, solver, out), check)
+        result = polished(problem, solver, _from_training(problem, solver, out), polish, check)
+        return self_checked(problem, result, check)
     if not isinstance(solver, AlgebraicSolver):
         raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
     t0 = time.perf_counter()

@@ -111,6 +111,16 @@ class SymbolicProblem:
             raise ValueError(f"problem {self.problem.name!r} has no exact_value")
         return ca.Function("exact_hess", [self.xa, self.rho], [ca.hessian(self.V_exact, self.xa)[0]])
 
+    @functools.cached_property
+    def hamiltonian_drho_function(self) -> ca.Function:
+        """∂_ρ[L̂ + pᵀ(f + g u)] at fixed (x, p, u), a function of ([x, φ,] ρ, p (n), u (m)) → (l, 1): the
+        integrand of a fixed policy's design gradient (:mod:`codesign.outer.polish`)."""
+        pb = self.problem
+        p, u = ca.SX.sym("p", pb.n), ca.SX.sym("u", pb.m)
+        H = self.L + ca.dot(p, self.f_phys + self.g_phys @ u)
+        args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
+        return ca.Function("hamiltonian_drho", args + [p, u], [ca.gradient(H, self.rho)])
+
     def _call(self, fname, xa, rho, be, expect):
         pb = self.problem
         fn = getattr(pb, fname)

@@ -290,6 +290,15 @@ class Problem:
         """∂M/∂ρ, (N, l)."""
         return self.symbolic.evaluate("terminal_cost_drho", X, rho)
 
+    def hamiltonian_drho(self, X, rho, dV, U) -> np.ndarray:
+        """∂_ρ[L̂ + ∂ₓVᵀ(f + g u)] with ∂ₓV = ``dV`` (N, n) and u = ``U`` (N, m) held fixed, (N, l)."""
+        s = self.symbolic
+        X = np.atleast_2d(np.asarray(X, float))
+        R = np.asarray(rho, float).reshape(-1, 1)
+        args = [X[:, : self.n].T, X[:, self.n:].T, R] if self.p else [X.T, R]
+        out = s.hamiltonian_drho_function(*args, np.asarray(dV, float).T, np.asarray(U, float).T)
+        return np.asarray(out).T.reshape(len(X), self.l)
+
     def V_exact(self, X, rho) -> np.ndarray:
         """The exact value function, where the problem gives one, (N,)."""
         return self.symbolic.evaluate("exact_value", X, rho)

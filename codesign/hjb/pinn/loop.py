@@ -120,6 +120,9 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
             tr.Lr = tr.rho_step(epochs)
         tr.last = {"L_HJB": lh, "L_bdry": lb}
         if tr.stop.observe(k, lh, lambda: tr.rho.detach().cpu().numpy(), epochs) == CONVERGED:
+            if update_rho:  # the mean of the cool-down's iterates (stopping.py)
+                with tr.torch.no_grad():
+                    tr.rho.copy_(tr.torch.as_tensor(tr.stop.average(), dtype=tr.rho.dtype))
             _record(tr, k, lh, lb, stopped=CONVERGED)
             return done_saved
         if k % s.history_stride == 0 or k == epochs - 1:

@@ -22,10 +22,16 @@ from torch import nn
 
 from . import fused
 
-__all__ = ["ValueNetwork", "QUADRATIC_HEADS"]
+__all__ = ["ValueNetwork", "QUADRATIC_HEADS", "tile_designs"]
 
 #: Heads whose output is an (n × n) matrix A_θ with V̂ = s‖A ξ‖².
 QUADRATIC_HEADS = ("quadratic", "riccati")
+
+
+def tile_designs(designs, count: int):
+    """``count`` rows that cycle through the rows of ``designs``: row i is designs[i % U]."""
+    reps = -(-count // designs.shape[0])
+    return designs.repeat(reps, 1)[:count]
 
 
 class ValueNetwork(nn.Module):
@@ -124,8 +130,12 @@ class ValueNetwork(nn.Module):
             z = torch.tanh(layer(z))
         return self.layers[-1](z)
 
-    def forward(self, rho, x):
-        """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,)."""
+    def forward(self, rho, x, designs=None):
+        """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,).
+
+        ``designs`` (U, l), optional: the distinct rows of a per-point ρ that tiles them (row i
+        is ``designs[i % U]``, :func:`tile_designs`); the Riccati head's pass at x = 0 then runs
+        on these U rows instead of N."""
         o = self._trunk(self._inputs(rho, x))
         if self.output in QUADRATIC_HEADS:
             q = self.n_quad
@@ -136,6 +146,9 @@ class ValueNetwork(nn.Module):
                 # so that ∂ₓV̂ does not differentiate through it
                 if rho.ndim == 1 or rho.shape[0] == 1:  # one design for every point: one row
                     o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
+                elif designs is not None:  # U designs tiled over the N points: U rows
+                    o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))),
+                                      x.shape[0])
                 else:
                     o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
                 lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)

@@ -26,7 +26,8 @@ class Batch:
 
     X (N, n_aug), ρ_i (N, l), f (N, n), g (N, n, m), L̂ (N,); σ (N, n_aug, w) where it is
     not isotropic; M with its derivatives (the bubble head); u (N, m) the frozen policy's
-    control (policy iteration). ``epoch`` and ``policy_round`` say when it was drawn.
+    control (policy iteration); ``designs`` the distinct rows of ρ_i where they tile the batch
+    (the Riccati head). ``epoch`` and ``policy_round`` say when it was drawn.
     """
 
     epoch: int
@@ -39,6 +40,7 @@ class Batch:
     sigma: Any = None
     u: Any = None
     M: Optional[tuple] = None
+    designs: Any = None  # (U, l) the distinct ρ_i, tiled over the points (the Riccati head)
 
     def __getitem__(self, name: str):
         return getattr(self, name)
@@ -97,7 +99,7 @@ def batch_residual(tr, b: Batch):
     if not pb.is_stochastic:
         # first derivatives only: double backward is cheaper here than the forward pass
         Xg = X.detach().requires_grad_(True)
-        V = tr.net(rho_i, Xg)
+        V = tr.net(rho_i, Xg, b.designs)
         D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
         lap = 0.0
     elif tr.iso is not None:

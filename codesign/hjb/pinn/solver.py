@@ -13,13 +13,12 @@ import numpy as np
 from ...errors import SolverNotApplicableError, UsageError
 from ...problem import Problem
 from ...vocabulary import HistoryRecord, Status
-from ..base import (HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, exact_value_errors,
-                    hjb_residual, residual_samples)
+from ..base import HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, NoisySolver
 from .acceleration import Compiled, compile_mode
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, training_threads, train
-from .stopping import CONVERGED, MAX_EPOCHS, StopRule
-from .value import PINNValue
+from .stopping import CONVERGED, MAX_EPOCHS, stop_rule
+from .value import PINNValue, evaluated_solution
 
 __all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
 
@@ -38,7 +37,7 @@ _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update
 
 @final
 @dataclass(frozen=True)
-class PINNSolver(JournalledSolver, JointTrainingSolver):
+class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     """Physics-informed network V̂(ρ, x; θ) for the HJB equation, parametric in ρ.
 
     Every default is chosen to reach the accuracy of the README's tables without tuning;
@@ -67,12 +66,13 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
         The most epochs of Algorithm 1 (10000); ``stop`` ends it earlier once converged.
     stop, stop_window, rho_tol, loss_rtol, stop_cooldown
         Algorithm 1's convergence stop (``auto``/``on``: on; ``off``: run all ``epochs``). At the
-        end of each window of ``stop_window`` epochs (1000, one policy round) it tests whether
-        ρ moved by at most ``rho_tol`` (5e-3, about the jitter of ρ's noisy steps late in a
-        run) relative since the last window's end, and whether the window's mean L_HJB is not
-        below (1 − ``loss_rtol``) (0.35) × the last window's. The first time both hold both
-        rates decay over ``stop_cooldown`` (1000) epochs and the run stops, converged. See
-        :mod:`~codesign.hjb.pinn.stopping`.
+        end of each window of ``stop_window`` epochs (500, one policy round) it tests whether
+        the window's mean ρ moved by at most ``rho_tol`` (1e-2: ρ need only be within reach of
+        the polish that follows, :mod:`~codesign.outer.polish`) relative from the last
+        window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.35)
+        × the last window's. The first time both hold both rates decay over ``stop_cooldown``
+        (500) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
+        converged. See :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
         Epochs of a nested inner solve from a fresh network (4000) and from the previous
         design's network (1000). A warm solve whose RMS residual ends above
@@ -80,7 +80,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     nested_tol
         An inner solve also stops once the running mean of L_HJB falls below this (default 0: off).
     policy_update_every, policy_warmup
-        Epochs between refreshes of the frozen policy (1000); with ``formulation=residual``,
+        Epochs between refreshes of the frozen policy (500); with ``formulation=residual``,
         epochs of policy evaluation of the LQR control before the residual takes over (0).
     origin_weight, lr, lr_final
         Regulators: the residual is divided by ‖ξ‖² + origin_weight (0.05; 0 turns it off).
@@ -91,11 +91,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     mu_h, mu_b, grad_clip
         Loss weights (1, 1); θ's gradient norm clipped to this multiple of its running mean (5; 0: off).
     rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
-        ρ's Adam rate, cosine-decayed (5e-3 → 5e-5), relative to |ρ_i| by default (floored
-        at 1% of the half-width of its bounds); its second-moment decay (0.99).
+        ρ's Adam rate, cosine-decayed (1e-3 → 5e-5), relative to |ρ_i| by default (floored
+        at 1% of the half-width of its bounds); its second-moment decay (0.99). Far from the
+        optimum the speed limit below binds, not the rate; near it the rate sets how far ρ's
+        noisy steps wander (about ±0.02 on planar at 5e-3, ±0.006 at 1e-3).
     rho_update_every, rho_warmup, rho_max_step
-        N_up, epochs between ρ steps (1); θ epochs before the first ρ step (1000); each ρ
-        step is clipped to rho_max_step · N_up exploration widths (0.002; 0: off).
+        N_up, epochs between ρ steps (1); θ epochs before the first ρ step (300); each ρ
+        step is clipped to rho_max_step · N_up exploration widths (0.0075, about 1e-3 of |ρ|
+        per epoch: planar's ρ doubles in about 700 epochs; 0: off).
     n_rho
         N_r, samples of ω in the ρ loss (256).
     noise, noise_scale, noise_relative
@@ -133,14 +136,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     formulation: str = "auto"
     epochs: int = 10000
     stop: str = "auto"
-    stop_window: int = 1000
-    rho_tol: float = 5e-3
+    stop_window: int = 500
+    rho_tol: float = 1e-2
     loss_rtol: float = 0.35
-    stop_cooldown: int = 1000
+    stop_cooldown: int = 500
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
     nested_tol: float = 0.0
-    policy_update_every: int = 1000
+    policy_update_every: int = 500
     policy_warmup: int = 0
     lr: float = 3e-3
     lr_final: float = 1e-4
@@ -151,13 +154,13 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
     mu_h: float = 1.0
     mu_b: float = 1.0
     grad_clip: float = 5.0
-    rho_lr: float = 5e-3
+    rho_lr: float = 1e-3
     rho_lr_final: float = 5e-5
     rho_lr_relative: bool = True
     rho_beta2: float = 0.99
     rho_update_every: int = 1
-    rho_warmup: int = 1000
-    rho_max_step: float = 0.002
+    rho_warmup: int = 300
+    rho_max_step: float = 0.0075
     n_rho: int = 256
     noise: str = "gaussian"
     noise_scale: float = 0.15
@@ -359,17 +362,22 @@ class PINNSolver(JournalledSolver, JointTrainingSolver):
                                     history=_records(tr), wall_time=wall,
                                     extra={**extra, "resumed_at_epoch": start, "stop": stop})
 
+    def solution_at(self, solution: HJBSolution, rho) -> HJBSolution:
+        """The trained network of ``solution`` evaluated at the design ρ (V̂ is parametric in ρ).
+        The Riccati head keeps its expansion about the trained design, the one its training saw
+        for the explored designs ρ_i around it."""
+        pb = solution.problem
+        rho = pb.check_rho(rho)
+        V = solution.value_function
+        V = PINNValue(V.net, rho, V.config, pb)
+        info = {**solution.info, "trained_at_rho": [float(v) for v in solution.rho]}
+        what = (f"the network trained at ρ = {np.round(solution.rho, 6).tolist()} ({solution.nit} epochs), "
+                f"evaluated at ρ = {np.round(rho, 6).tolist()}")
+        return evaluated_solution(pb, V, rho, info, what, self.name, solution.nit)
+
 
 def _at(epoch) -> str:
     return "never" if epoch is None else f"at epoch {epoch}"
-
-
-def stop_rule(solver: PINNSolver, tr, update_rho: bool) -> StopRule:
-    """The convergence stop of a run (:mod:`.stopping`), from the solver's options; ρ's change
-    is measured relative to max(|ρ_i|, the floor of the trainer's relative ρ step)."""
-    return StopRule(window=int(solver.stop_window), rho_tol=float(solver.rho_tol), loss_rtol=float(solver.loss_rtol),
-                    cooldown=int(solver.stop_cooldown), rho_warmup=int(solver.rho_warmup), update_rho=update_rho,
-                    floor=tr.rho_floor.detach().cpu().double().numpy().tolist(), enabled=solver.stop != "off")
 
 
 def _records(tr) -> tuple[HistoryRecord, ...]:
@@ -378,23 +386,14 @@ def _records(tr) -> tuple[HistoryRecord, ...]:
 
 def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
     """The solution at ρ (default: the trained ρ, which float32 training has rounded)."""
-    torch, pb = tr.torch, tr.pb
+    pb = tr.pb
     rho = tr.rho.detach().cpu().numpy().astype(float) if rho is None else np.asarray(rho, float)
     V = PINNValue(tr.net, rho, {"hidden": list(tr.s.hidden), "output": tr.net.output}, pb)
     tr.refresh_riccati(V.net, rho)  # the Hessian at 0 exactly P(ρ), in float64
-    X, w = pb.omega_points()
-    r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
-    with torch.enable_grad():
-        integral = (torch.as_tensor(w) * V.torch_value(r64, torch.as_tensor(X))).sum()
-        (grad,) = torch.autograd.grad(integral, [r64])
-    res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, residual_samples(pb)) ** 2)))
     info = {"epochs": tr.epoch + 1, "L_HJB": tr.last.get("L_HJB"), "L_bdry": tr.last.get("L_bdry"),
             "formulation": tr.formulation, "wall_time_s": wall_time,
             "laplacian": ("hutchinson" if tr.hutchinson else "exact") if pb.is_stochastic else "none",
             "compiled": bool(tr.compiled and not (isinstance(tr._derivatives, Compiled) and tr._derivatives.failed)),
-            "fused": bool(tr.fused), **exact_value_errors(pb, rho, V)}
-    ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
-    msg = (f"trained {tr.epoch + 1} epochs ({tr.formulation}); final L_HJB {tr.last.get('L_HJB', 0):.3g}, "
-           f"RMS HJB residual {res:.3g} on samples of ω")
-    return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
-                       Status.TRAINED if ok else Status.FAILED, msg, False, tr.s.name, nit=tr.epoch + 1, info=info)
+            "fused": bool(tr.fused)}
+    what = f"trained {tr.epoch + 1} epochs ({tr.formulation}); final L_HJB {tr.last.get('L_HJB', 0):.3g}"
+    return evaluated_solution(pb, V, rho, info, what, tr.s.name, tr.epoch + 1)

@@ -31,12 +31,20 @@ from .checkpoint import fingerprint
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
 
-__all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED"]
+__all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED", "STATES_PER_DESIGN", "RICCATI_REFRESH_RTOL"]
 
 #: The Hutchinson probes' generator is seeded with the solver's seed plus this offset.
 PROBE_SEED_OFFSET = 7919
 #: Seed of the samples of ω on which the LQR value's scale (the network's output scale) is taken.
 VALUE_SCALE_SEED = 0
+#: With the Riccati head a batch draws one design ρ_i per this many states (the designs tile
+#: the batch): the head's pass at x = 0 then runs on N/8 rows, not N (about 15% of a
+#: planar θ step), and ρ_i still varies from point to point within each group of 8.
+STATES_PER_DESIGN = 8
+#: During training the Riccati head is re-expanded once ρ has moved by this much (relative,
+#: as the stop rule measures it) from its expansion point; the final solution is expanded
+#: exactly at ρ. Its first-order expansion spans the exploration width (15%) anyway.
+RICCATI_REFRESH_RTOL = 5e-3
 
 
 class Trainer:
@@ -115,7 +123,7 @@ class Trainer:
         self.M_depends_on_x = problem.terminal_cost is not None and bool(
             __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
         self.epoch = 0
-        #: the convergence stop (off unless the run sets one: :func:`.solver.stop_rule`)
+        #: the convergence stop (off unless the run sets one: :func:`.stopping.stop_rule`)
         self.stop = StopRule.off()
         self.policy_round = 0
         self.policy_epochs = solver.policy_warmup
@@ -165,15 +173,21 @@ class Trainer:
             return None
         return L.T, dL.transpose(0, 2, 1)
 
-    def refresh_riccati(self, net=None, rho=None) -> None:
+    def refresh_riccati(self, net=None, rho=None, rtol: float = 0.0) -> None:
         """Re-expand the Riccati head of ``net`` (default: the trained one) about ρ (default: the
-        current one); a design without a stabilising LQR keeps the last expansion."""
+        current one) unless ρ is within ``rtol`` (relative) of its expansion point; a design
+        without a stabilising LQR keeps the last expansion."""
         net = self.net if net is None else net
         if net.output != "riccati":
             return
         rho = self.rho.detach() if rho is None else self.torch.as_tensor(rho)
-        if self.torch.equal(rho.to(net.riccati_rho), net.riccati_rho):
+        at = net.riccati_rho
+        if self.torch.equal(rho.to(at), at):
             return
+        if rtol > 0:
+            scale = self.torch.maximum(at.abs(), self.rho_floor.to(at))
+            if float(((rho.to(at) - at).abs() / scale).max()) <= rtol:
+                return
         factor = self.riccati_factor(rho.cpu().numpy())
         if factor is not None:
             t = net.riccati_rho
@@ -189,9 +203,9 @@ class Trainer:
     def _t(self, a):
         return self.torch.as_tensor(a, dtype=self.dtype, device=self.device)
 
-    def value(self, net, rho, X):
+    def value(self, net, rho, X, designs=None):
         """V̂ = network output (+ the Dirichlet data M for the bubble head)."""
-        V = net(rho, X)
+        V = net(rho, X, designs)
         if net.output == "ball_bubble":
             V = V + self.tp.terminal_cost(X, rho.expand(X.shape[0], -1) if rho.ndim == 1 else rho)
         return V
@@ -220,7 +234,7 @@ class Trainer:
             Xb = np.hstack([Xb, pb.sample(self.rng, count)[:, pb.n:]])
         return Xb
 
-    def _policy_gradient(self, rho_i, X):
+    def _policy_gradient(self, rho_i, X, designs=None):
         """∂ₓV of the frozen policy network (or of the LQR quadratic in round 0), (N, n)."""
         torch = self.torch
         with torch.no_grad():
@@ -230,7 +244,7 @@ class Trainer:
                 return X.new_zeros(X.shape[0], self.pb.n)
         with torch.enable_grad():
             Xg = X.detach().requires_grad_(True)
-            return torch.autograd.grad(self.value(self.target, rho_i, Xg).sum(), Xg)[0][:, : self.pb.n]
+            return torch.autograd.grad(self.value(self.target, rho_i, Xg, designs).sum(), Xg)[0][:, : self.pb.n]
 
     def _batch(self) -> Batch:
         """The interior batch of this epoch: the cached one, or fresh samples every ``resample_every`` epochs."""
@@ -241,16 +255,23 @@ class Trainer:
             stale = True
         if not stale:
             return self._cache
-        self.refresh_riccati()  # the Riccati head follows ρ, once per batch
+        self.refresh_riccati(rtol=RICCATI_REFRESH_RTOL)  # the Riccati head follows ρ
         X = self._t(pb.sample(self.rng, s.n_interior))
-        rho_i = self._sample_rho(s.n_interior)
+        designs = None
+        if self.net.output == "riccati":
+            from .network import tile_designs
+
+            designs = self._sample_rho(-(-s.n_interior // STATES_PER_DESIGN))
+            rho_i = tile_designs(designs, s.n_interior)
+        else:
+            rho_i = self._sample_rho(s.n_interior)
         f, g, L = tp.drift_input_cost(X, rho_i)
         sigma = tp.diffusion(X, rho_i) if pb.is_stochastic and self.iso is None else None
         M = terminal_derivatives(self, X, rho_i, sigma) if self.net.output == "ball_bubble" else None
         u = None
         if uses_policy:
-            u = tp.feedback(g, self._policy_gradient(rho_i, X))
-        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M)
+            u = tp.feedback(g, self._policy_gradient(rho_i, X, designs))
+        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M, designs)
         return self._cache
 
     def _hjb_residual(self, b: Batch):

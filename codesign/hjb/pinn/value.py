@@ -11,9 +11,10 @@ import numpy as np
 from ...errors import UsageError
 from ...io import atomic_file
 from ...problem import Problem
-from ..base import TorchValueFunction
+from ...vocabulary import Status
+from ..base import HJBSolution, TorchValueFunction, exact_value_errors, hjb_residual, residual_samples
 
-__all__ = ["PINNValue"]
+__all__ = ["PINNValue", "evaluated_solution"]
 
 
 class PINNValue(TorchValueFunction):
@@ -93,3 +94,21 @@ class PINNValue(TorchValueFunction):
             raise UsageError(f"cannot read the trained network {path} ({type(e).__name__}); "
                              "it is corrupt or not a codesign model: solve again") from None
         return cls(net, data["rho"], data["config"], problem)
+
+
+def evaluated_solution(pb, V: PINNValue, rho, info: dict, what: str, name: str, nit: int) -> HJBSolution:
+    """The solution of the network V at ρ: ∫ωV̂ and its ρ-gradient on ω's points, the RMS HJB
+    residual on the fixed residual samples, and the exact-value errors where there is one."""
+    import torch
+
+    X, w = pb.omega_points()
+    r64 = torch.tensor(rho, dtype=torch.float64, requires_grad=True)
+    with torch.enable_grad():
+        integral = (torch.as_tensor(w) * V.torch_value(r64, torch.as_tensor(X))).sum()
+        (grad,) = torch.autograd.grad(integral, [r64])
+    res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, residual_samples(pb)) ** 2)))
+    ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
+    msg = f"{what}, RMS HJB residual {res:.3g} on samples of ω"
+    return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
+                       Status.TRAINED if ok else Status.FAILED, msg, False, name, nit=nit,
+                       info={**info, **exact_value_errors(pb, rho, V)})

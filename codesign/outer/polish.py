@@ -1,0 +1,253 @@
+"""Algorithm 1's design, polished with the closed loop's own design gradient.
+
+Algorithm 1 learns ∂V̂/∂ρ only from the exploration noise ρ_i = ρ + ε_i, and its ρ stops where
+that learned derivative balances the design cost. Near the optimum dJ/dρ is a small difference
+of two large terms, so a 1% error in d∫ωV̂/dρ moves planar's ρ by about 0.01 (seeds land
+between 2.118 and 2.145 around ρ* = 2.1274), and on a flat direction (the load-positioning
+plant's base stiffness) it moves ρ across much of its range.
+
+The closed loop measures that derivative without ∂V̂/∂ρ. For the feedback u = π(x) held
+fixed, W = ∂V^π/∂ρ solves the HJB linearised in ρ along the closed loop, so from x₀
+
+    W(x₀) = ∫₀^∞ e^{−γt} ∂_ρ[L̂ + ∂ₓVᵀ(f + g u)](x(t); ρ) dt,
+
+and at the optimal policy W = dV*/dρ (the envelope theorem: the policy's own ρ-dependence
+is second order). ∂ₓV̂ stands in for ∂ₓV, an error of first order in ∂ₓV̂'s, which the PINN
+fits far better than ∂V̂/∂ρ. The integrand is integrated beside the cost (the self-check's
+BDF integration) from the Gauss nodes x_i of ω (up to n_aug = 4; beyond, the self-check's
+samples x_i ~ ω); over ω it enters as a control variate, so that the nodes integrate only
+the network's error:
+
+    d∫ωV/dρ ≈ ∫ω ∂_ρV̂ (quadrature)  +  Σ_i w_i (W(x_i) − ∂_ρV̂(x_i)).
+
+A step then solves the box-constrained Newton problem min gᵀΔ + ½ΔᵀHΔ with g that gradient
+(plus w_p∇J_p), H the network's Hessian of J in ρ with its eigenvalues floored, and Δ within
+the bounds and a trust region of ``trust`` (5%) of |ρ_i|, well inside the explored width; V̂
+is parametric in ρ, so the solution is evaluated at the new design. A bound whose gradient
+points outward stays active. The steps stop once one moves ρ by less than ``xtol``.
+
+This applies to deterministic regulators (the trajectories end at the origin); elsewhere
+the result is left as Algorithm 1 found it, with the reason recorded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..errors import UsageError
+from ..hjb.base import JointTrainingSolver, TorchValueFunction
+from ..integrators import Budget, SimulationBudgetError, deterministic_regulator
+from ..problem import Problem
+from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
+from .result import CoDesignResult
+
+__all__ = ["Polish", "polished", "polish_states", "applies", "closed_loop_integral_gradient"]
+
+
+@dataclass(frozen=True)
+class Polish:
+    """Settings of the polish of Algorithm 1's design (``--polish NAME=VALUE``).
+
+    Parameters
+    ----------
+    steps
+        Newton steps at most (3; 0 turns the polish off).
+    trust
+        Largest step, relative to max(|ρ_i|, 1% of the half-width of its bounds) (0.05).
+    xtol
+        The polish stops after a step below this, relative as ``trust`` (1e-4).
+    rtol
+        Relative tolerance of the BDF integration of the gradient (1e-4).
+    max_seconds
+        Wall-clock budget of all steps (120); where it runs out the last accepted design stays.
+    """
+
+    steps: int = 3
+    trust: float = 0.05
+    xtol: float = 1e-4
+    rtol: float = 1e-4
+    max_seconds: float = 120.0
+
+    def __post_init__(self):
+        if int(self.steps) < 0:
+            raise UsageError(f"polish: steps must be ≥ 0 (0: off), got {self.steps!r}")
+        for name in ("trust", "xtol", "rtol", "max_seconds"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise UsageError(f"polish: {name} must be a positive finite number, got {v!r}")
+
+
+def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResult, polish: Optional[Polish],
+             check: Optional[SelfCheck]) -> CoDesignResult:
+    """``result`` of Algorithm 1 with its design polished (module docstring), or as it was where
+    the polish does not apply; ``extra["polish"]`` records what was done."""
+    sol = result.solution
+    if polish is None or polish.steps == 0 or not result.success or sol is None:
+        return result
+    vf = sol.value_function
+    why = applies(problem, sol)
+    if why:
+        return dataclasses.replace(result, extra={**result.extra, "polish": {"applied": False, "reason": why}})
+    t0 = time.perf_counter()
+    check = check or SelfCheck()
+    X0, w0 = polish_states(problem, check)
+    horizon = check_horizon(problem, check) or 200.0  # the simulator's default for regulators
+    half = 0.5 * (problem.rho_upper - problem.rho_lower)
+    floor = np.where(np.isfinite(half), 0.01 * half, 1e-3)
+    rho = np.asarray(result.rho, float)
+    steps, note = [], "converged"
+    budget = Budget(polish.max_seconds)
+    for _ in range(int(polish.steps)):
+        try:
+            g_sim, g_net, H = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
+        except SimulationBudgetError as e:
+            note = f"stopped: {e}"
+            break
+        if not (np.all(np.isfinite(g_sim)) and np.all(np.isfinite(H))):
+            note = "stopped: the closed loop's design gradient is not finite"
+            break
+        scale = np.maximum(np.abs(rho), floor)
+        step = _newton_step(g_sim, H, rho, problem.rho_lower, problem.rho_upper, polish.trust * scale)
+        steps.append({"rho": rho.tolist(), "gradient_closed_loop": g_sim.tolist(), "gradient_network": g_net.tolist(),
+                      "step": step.tolist()})
+        rho = problem.clip_rho(rho + step)
+        if np.max(np.abs(step) / scale) <= polish.xtol:
+            break
+    else:
+        note = f"the maximum of {polish.steps} steps was reached"
+    record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
+              "wall_time_s": time.perf_counter() - t0}
+    if np.array_equal(rho, result.rho):
+        return dataclasses.replace(result, extra={**result.extra, "polish": record})
+    inner = solver.solution_at(sol, rho)
+    if not inner.success:
+        record["rejected"] = f"the solution at the polished design failed: {inner.message}"
+        return dataclasses.replace(result, extra={**result.extra, "polish": record})
+    moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
+    return dataclasses.replace(
+        result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
+        jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
+        message=f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}",
+        extra={**result.extra, "polish": record})
+
+
+def applies(problem: Problem, solution) -> Optional[str]:
+    """None where the closed loop's design gradient applies to ``solution``, else why not."""
+    if problem.is_stochastic or not problem.is_regulator:
+        return "the polish integrates deterministic regulators only"
+    if solution is None or not isinstance(solution.value_function, TorchValueFunction):
+        return "the polish needs a value function parametric in ρ"
+    return None
+
+
+def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[SelfCheck] = None,
+                                  polish: Polish = Polish()) -> np.ndarray:
+    """d∫ωV/dρ at ``solution``'s design from its closed loop (module docstring), for the nested
+    strategy's inner solves; NaN where the loop diverges."""
+    if not problem.w_c:
+        return np.zeros(problem.l)
+    check = check or SelfCheck()
+    X0, w0 = polish_states(problem, check)
+    horizon = check_horizon(problem, check) or 200.0
+    g, _, _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float), X0, w0, horizon,
+                         polish, Budget(polish.max_seconds), hessian=False)
+    return (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c
+
+
+def polish_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.ndarray]:
+    """Where the trajectories start: up to n_aug = 4 the tensor Gauss rule of ω of order
+    max(3, samples^(1/n_aug)) (8² = 64 nodes in 2-d, 4³ in 3-d, 3⁴ = 81 in 4-d: the
+    integrand is smooth, and 64 samples of ω would leave a Monte Carlo error of about 8% of
+    the network's own error in ∂V̂/∂ρ), beyond it the self-check's samples of ω."""
+    na = problem.n_aug
+    if na > 4:
+        return initial_states(problem, check)
+    return problem.omega_quadrature(max(3, int(round(int(check.samples) ** (1.0 / na)))))
+
+
+#: Nodes of the rule on which the network's ∫ω∂_ρV̂ and its ρ-Hessian are taken (the full
+#: ω rule, 2·10⁵ nodes in 4-d, made the Hessian cost as much as the simulation).
+CURVATURE_NODES = 4096
+
+
+def _curvature_points(problem):
+    na = problem.n_aug
+    if na <= 4:
+        return problem.omega_quadrature(max(3, int(CURVATURE_NODES ** (1.0 / na))))
+    X = problem.sample(np.random.default_rng(0), CURVATURE_NODES)
+    h = problem.weight_density(X)
+    return X, h / h.sum()
+
+
+def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool = True):
+    """dJ/dρ from the closed loop (control variate on V̂'s own ∂_ρV̂), the network's dJ/dρ and
+    its Hessian in ρ, at ρ."""
+    import torch
+
+    l = problem.l
+    loop = _loop_with_design_gradient(problem, rho, vf)
+    _, _, diverged, _, _, info = deterministic_regulator(
+        problem, rho, loop, X0, horizon, polish.rtol, vf.value, CHECK_TAIL, budget=budget,
+        method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
+    if np.any(diverged):
+        return np.full(l, np.nan), np.full(l, np.nan), np.full((l, l), np.nan)
+    W = info["channels"]  # (N, l): W(x_i)
+    tp = problem.torch(dtype=torch.float64)
+    X0t, w0t = torch.as_tensor(X0), torch.as_tensor(w0)
+    Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
+    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)
+    with torch.enable_grad():
+        (dV_states,) = torch.autograd.grad((w0t * vf.torch_value(r, X0t)).sum(), [r])
+        I_net = (wq * vf.torch_value(r, Xq)).sum()
+        J_net = problem.w_p * tp.design_cost(r) + problem.w_c * I_net
+        (dI_net,) = torch.autograd.grad(I_net, [r], retain_graph=True)
+        (g_net,) = torch.autograd.grad(J_net, [r], create_graph=hessian)
+        H = torch.stack([torch.autograd.grad(g_net[i], [r], retain_graph=True)[0] for i in range(l)]) \
+            if hessian else torch.full((l, l), float("nan"))
+    dI = dI_net.numpy() + (np.asarray(w0) @ W - dV_states.numpy())
+    H = H.detach().numpy()
+    return problem.objective_gradient(rho, dI), g_net.detach().numpy(), 0.5 * (H + H.T)
+
+
+def _loop_with_design_gradient(problem, rho, vf):
+    """The closed loop of V̂'s feedback with, beside the running cost, ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at
+    u held fixed (the integrand of W): ∂ₓV̂ in one batched torch call, the rest from the
+    problem's compiled CasADi functions."""
+    import torch
+
+    r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
+    Rm = np.asarray(problem.control_weight, float)
+    n, p = problem.n, problem.p
+
+    def dynamics(X, t, rows):
+        Xt = torch.as_tensor(np.asarray(X, float)).requires_grad_(True)
+        with torch.enable_grad():
+            dV = torch.autograd.grad(vf.torch_value(r, Xt).sum(), Xt)[0][:, :n].numpy()
+        U = problem.feedback(X, rho, np.hstack([dV, np.zeros((len(X), p))]) if p else dV)
+        dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
+        cost = problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+        return dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)])
+
+    return dynamics
+
+
+def _newton_step(g, H, rho, lo, hi, radius):
+    """argmin gᵀΔ + ½ΔᵀHΔ over the box ∩ trust region, H with its eigenvalues floored at 1e-3 of
+    the largest (a direction the network sees as flat or concave gets a long step, which the
+    trust region bounds)."""
+    from scipy.optimize import minimize
+
+    vals, vecs = np.linalg.eigh(H)
+    top = max(np.max(np.abs(vals)), 1e-12)
+    Hp = (vecs * np.maximum(np.abs(vals), 1e-3 * top)) @ vecs.T
+    lower = np.maximum(lo - rho, -radius)
+    upper = np.minimum(hi - rho, radius)
+    res = minimize(lambda d: (g @ d + 0.5 * d @ Hp @ d, g + Hp @ d), np.zeros_like(rho), jac=True,
+                   method="L-BFGS-B", bounds=list(zip(lower, upper)), options={"ftol": 1e-15, "gtol": 1e-14})
+    return np.clip(res.x, lower, upper)

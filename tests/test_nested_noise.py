@@ -1,0 +1,40 @@
+"""The nested strategy with a noisy inner solver (the PINN, issue #17): the noise of ∫ωV̂
+measured at the start sets IPOPT's stop, and the inner solves' d∫ωV/dρ is the closed loop's."""
+
+import json
+
+import numpy as np
+import pytest
+
+from codesign.cli import main
+from codesign.loading import load_problem
+from codesign.outer.nested import NOISE_MULTIPLE
+
+TINY = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "--option", "hidden=16,16",
+        "--option", "n_interior=200", "--option", "policy_update_every=100", "--option", "threads=1",
+        "--ipopt", "max_iter=3", "--check", "enabled=false"]
+
+
+def test_a_nested_pinn_run_measures_its_noise_and_records_it(tmp_path):
+    main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY, "--out", str(tmp_path)])
+    rec = json.loads((tmp_path / "result.json").read_text())
+    floor = rec["noise_floor"]
+    I0, I1 = floor["integral_V_solves"]
+    assert floor["noise_integral_V"] == abs(I1 - I0) > 0
+    pb = load_problem("planar")[0]
+    J0 = pb.objective(pb.rho0, I0)
+    assert floor["ipopt"]["acceptable_obj_change_tol"] == pytest.approx(
+        NOISE_MULTIPLE * pb.w_c * abs(I1 - I0) / max(1.0, abs(J0)))
+    assert floor["inner_solves"] == rec["nfev"] >= 3  # the repeated solve at ρ0 included
+    # the inner solves' gradient is the closed loop's; the network's is kept beside it
+    assert floor["gradient"] == "closed loop"
+    info = rec["inner"]["info"]
+    assert len(info["grad_integral_V_network"]) == 1
+    assert np.isfinite(rec["grad_J"]).all()
+    journal = json.loads((tmp_path / "inner_solves" / "solves.json").read_text())["solves"]
+    assert [r["again"] for r in journal[:2]] == [False, True] and journal[0]["rho"] == journal[1]["rho"]
+
+
+def test_exact_inner_solvers_are_not_treated_as_noisy(tmp_path):
+    main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--out", str(tmp_path)])
+    assert "noise_floor" not in json.loads((tmp_path / "result.json").read_text())
