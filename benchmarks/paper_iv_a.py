@@ -1,7 +1,7 @@
 """The experiment of the paper's §IV-A: exploration noise on/off × N_up = 1 / 500, ten seeds each.
 
-Planar problem, PINN Algorithm 1 with the default options except the two factors and the
-head (``output=quadratic``, see PAPER_HEAD).
+Planar problem, PINN Algorithm 1 with the default options except the two factors, the
+head (``output=quadratic``, see PAPER_HEAD) and the polish (off, PAPER_POLISH).
 Each configuration is a resumable ``codesign sweep`` (rerunning the script skips the
 finished seeds). Writes benchmarks/results/paper_iv_a/{table.md, rho_bands.png,
 loss_bands.png} and one sweep folder per configuration.
@@ -34,6 +34,9 @@ CONFIGS = {
     "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": 500, **PAPER_HEAD},
     "no noise, N_up = 500": {"noise": "none", "rho_update_every": 500, **PAPER_HEAD},
 }
+#: Algorithm 1 as the paper runs it: without the polish of its design on the closed loop's
+#: gradient (codesign.outer.polish), which would move every run's ρ towards ρ* by up to 28%.
+PAPER_POLISH = {"steps": 0}
 GALERKIN_10 = 2.1274  # ρ* of the degree-10 Galerkin solver (README)
 
 
@@ -46,7 +49,7 @@ def main(seeds=10, workers=2):
     results = {}
     for label, opts in CONFIGS.items():
         folder = out / label.replace(" ", "").replace(",", "_").replace("=", "")
-        rows = sweep("planar", range(seeds), folder, options=opts, workers=workers)
+        rows = sweep("planar", range(seeds), folder, options=opts, workers=workers, polish=PAPER_POLISH)
         results[label] = rows
     md = ["| configuration | seeds finished | ρ final (mean ± std) | J (mean ± std) | J simulated (mean ± std) |",
           "|---|---|---|---|---|"]

@@ -96,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--no-simulate", action="store_true", help="skip the closed-loop simulation of each seed")
     w.add_argument("--check", action="append", default=[], metavar="NAME=VALUE",
                    help="self-check setting of every seed (as for solve)")
+    w.add_argument("--polish", action="append", default=[], metavar="NAME=VALUE",
+                   help="polish setting of every seed (as for solve)")
     w.add_argument("--samples", type=int, default=2000, help="simulation paths for stochastic problems")
     w.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY-sweep)")
     w.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -202,7 +204,8 @@ def _sweep(args) -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     rows = sweep(args.problem, seeds, out, solver=args.solver, strategy=args.strategy, options=typed,
                  params=params, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
-                 simulate=not args.no_simulate, samples=args.samples, check=dataclasses.asdict(_self_check(args.check)))
+                 simulate=not args.no_simulate, samples=args.samples, check=dataclasses.asdict(_self_check(args.check)),
+                 polish=dataclasses.asdict(_settings(Polish, args.polish, "--polish")))
     print((out / "summary.md").read_text())
     figures = read_json(out / "summary.json").get("figures") or []
     print(f"wrote {out / 'summary.md'}, summary.csv" + (f" and {' and '.join(figures)}" if figures else

@@ -2,7 +2,7 @@
 
 Python runs signal handlers in the main thread, whichever thread the signal reached, and
 only the main thread may install them; elsewhere the block runs with the handlers as
-they are.
+they are. :class:`SignalStop` carries a signal into an IPOPT solve, which runs in C++.
 """
 
 from __future__ import annotations
@@ -11,7 +11,9 @@ import signal
 import threading
 from contextlib import contextmanager
 
-__all__ = ["interrupts_handled_by"]
+import casadi as ca
+
+__all__ = ["interrupts_handled_by", "SignalStop"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -32,3 +34,64 @@ def interrupts_handled_by(handler):
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+
+
+class SignalStop(ca.Callback):
+    """An IPOPT ``iteration_callback`` for one NLP solve: SIGINT or SIGTERM during the solve
+    (inside :meth:`handling`) sets ``interrupted``, and the next iteration stops IPOPT
+    (User_Requested_Stop). IPOPT runs in C++, where Python's handlers cannot run; they run
+    when this callback is called, at every iteration, so the stop comes within one. With an
+    ``owner`` (an :class:`InnerSolveCallback`) the flag is the owner's ``interrupted``."""
+
+    def __init__(self, n_x: int, owner=None):
+        ca.Callback.__init__(self)
+        self.n_x = int(n_x)
+        self._owner = owner
+        self._interrupted = False
+        self.construct("stop_on_signal", {})
+
+    @property
+    def interrupted(self) -> bool:
+        return self._owner.interrupted if self._owner is not None else self._interrupted
+
+    @interrupted.setter
+    def interrupted(self, value: bool) -> None:
+        if self._owner is not None:
+            self._owner.interrupted = bool(value)
+        else:
+            self._interrupted = bool(value)
+
+    def handling(self):
+        """The block in which SIGINT and SIGTERM mark the solve interrupted."""
+
+        def request(signum, frame):
+            self.interrupted = True
+
+        return interrupts_handled_by(request)
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.n_x)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        try:
+            return [1 if self.interrupted else 0]
+        except KeyboardInterrupt:
+            self.interrupted = True
+            return [1]

@@ -36,6 +36,7 @@ from .cpus import usable_cpus
 from .errors import UsageError
 from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
+from .outer import Polish
 from .registry import solver_from_options, solver_options
 from .runs import prepare_folder, resumable, run, save_run
 from .selfcheck import SelfCheck
@@ -62,6 +63,7 @@ class SweepJob:
     simulate: bool = True
     samples: int = 2000
     check: dict = field(default_factory=dict)  #: the self-check's settings (SelfCheck fields)
+    polish: dict = field(default_factory=dict)  #: the polish's settings (Polish fields)
     extra: dict = field(default_factory=dict)
 
 
@@ -120,7 +122,7 @@ def run_seed(job: SweepJob) -> dict:
     prepare_folder(folder, resume=resumable(solver, job.strategy))
     try:
         result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy),
-                     check=SelfCheck(**job.check))
+                     check=SelfCheck(**job.check), polish=Polish(**job.polish))
     except KeyboardInterrupt:
         return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
                 "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
@@ -138,13 +140,16 @@ def run_seed(job: SweepJob) -> dict:
 
 def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simultaneous", options=None,
           params=None, workers: int = 2, executor: str = "process", scheduler: str | None = None,
-          simulate: bool = True, samples: int = 2000, check: dict | None = None, log=print) -> list[dict]:
+          simulate: bool = True, samples: int = 2000, check: dict | None = None, polish: dict | None = None,
+          log=print) -> list[dict]:
     """Run ``seeds`` in parallel, resumably; write the summary and the band figures into ``out``.
 
     ``options`` are the solver's typed settings (parsed once, by the caller), which travel
-    to the workers as they are; ``check`` the self-check's (:class:`~codesign.selfcheck.SelfCheck`).
+    to the workers as they are; ``check`` the self-check's (:class:`~codesign.selfcheck.SelfCheck`)
+    and ``polish`` the polish's (:class:`~codesign.outer.polish.Polish`).
     """
     SelfCheck(**(check or {}))  # refuse bad settings before any worker starts
+    Polish(**(polish or {}))
     out = Path(out)
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -154,7 +159,7 @@ def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simul
     problem, params = load_problem(spec, {k: str(v) for k, v in (params or {}).items()})
     threads = max(1, usable_cpus() // workers)
     jobs = [SweepJob(spec, params, solver, strategy, dict(options or {}), s, str(out / f"seed-{s}"), threads,
-                     simulate, samples, dict(check or {})) for s in seeds]
+                     simulate, samples, dict(check or {}), dict(polish or {})) for s in seeds]
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if executor == "process":

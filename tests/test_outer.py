@@ -171,3 +171,30 @@ def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig)
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # handlers restored
     uninterrupted = solve_simultaneous(planar, GalerkinSolver(degree=4), check=None)
     assert uninterrupted.success and uninterrupted.nit > 3
+
+
+def test_a_trajopt_run_stops_at_an_interrupt_in_its_start_solve(monkeypatch):
+    """The trajopt simultaneous NLP starts from an inner solve at ρ0, an IPOPT run of its own
+    (issue #19: a signal there waited for it to finish): a SIGINT at that solve's second
+    iteration stops it, and the co-design result says interrupted at ρ0, without a J."""
+    import os
+    import signal
+
+    from codesign.hjb import TrajoptSolver
+    from codesign.interrupts import SignalStop
+    from codesign.vocabulary import Status
+
+    planar = load_problem("planar")[0]
+    calls = []
+    original = SignalStop.eval
+
+    def eval_and_signal(self, arg):
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return original(self, arg)
+
+    monkeypatch.setattr(SignalStop, "eval", eval_and_signal)
+    r = solve_simultaneous(planar, TrajoptSolver(), check=None)
+    assert r.status == Status.INTERRUPTED and np.isnan(r.fun) and r.nit == 0 and len(calls) == 2
+    np.testing.assert_array_equal(r.rho, planar.rho0)

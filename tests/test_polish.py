@@ -12,7 +12,7 @@ from codesign.errors import UsageError
 from codesign.hjb.base import HJBSolution, JointTrainingSolver, TorchValueFunction
 from codesign.loading import load_problem
 from codesign.outer import Polish
-from codesign.outer.polish import _gradients, _newton_step, polish_states, polished
+from codesign.outer.polish import _bfgs, _gradients, _newton_step, polish_states, polished
 from codesign.outer.result import CoDesignResult
 from codesign.integrators import Budget
 from codesign.selfcheck import SelfCheck
@@ -80,6 +80,15 @@ def test_a_newton_step_stays_in_the_bounds_and_the_trust_region():
     step = _newton_step(g, H, rho, lo, hi, np.array([2.0, 2.0, 0.05]))
     # unconstrained: +1; at the bound 0.5: −0.5 (not −2); the concave direction gets |H| = 4 and the trust radius
     np.testing.assert_allclose(step, [1.0, -0.5, -0.05], atol=1e-8)
+
+
+def test_the_closed_loops_gradients_give_a_flat_direction_its_curvature():
+    """The network sees no curvature along ρ_2 (the plant's base stiffness); a step of 1 there
+    that changed the closed loop's gradient by 2 sets it to 2, the other direction kept."""
+    H = _bfgs(np.diag([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.0, 2.0]))
+    np.testing.assert_allclose(H, np.diag([1.0, 2.0]), atol=1e-9)
+    # a gradient change against the step (yᵀs ≤ 0) leaves the curvature as it was
+    np.testing.assert_array_equal(_bfgs(np.eye(2), np.array([1.0, 0.0]), np.array([-1.0, 0.0])), np.eye(2))
 
 
 class OffInRho(TorchValueFunction):

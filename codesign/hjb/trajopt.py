@@ -49,6 +49,7 @@ import numpy as np
 
 from ..domains import gauss_legendre_box
 from ..errors import SolverNotApplicableError
+from ..interrupts import SignalStop
 from ..problem import Problem
 from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, ValueFunction
@@ -242,10 +243,11 @@ class TrajoptSolver(AlgebraicSolver):
             return cache[1]
         rho = (ca.SX if problem.is_regulator else ca.MX).sym("rho", problem.l)
         b = build(self, problem, rho)
+        stop = SignalStop(b["w"].shape[0])  # Ctrl-C and SIGTERM stop the solve at its next iteration
         nlp = ca.nlpsol("trajopt", "ipopt", {"x": b["w"], "p": rho, "f": b["integral"], "g": b["g"]},
-                        self._ipopt(b))
+                        {**self._ipopt(b), "iteration_callback": stop})
         costs = ca.Function("costs", [b["w"], rho], [b["costs"]])
-        out = (nlp, costs, b)
+        out = (nlp, costs, b, stop)
         self._nlp_cache["nested"] = (problem, out)  # the last problem's NLP only
         return out
 
@@ -260,11 +262,15 @@ class TrajoptSolver(AlgebraicSolver):
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
         t0 = time.perf_counter()
-        nlp, costs, b = self._nlp(problem)
+        nlp, costs, b, stop = self._nlp(problem)
         if x0 is None:
             x0 = guess(self, problem, rho, b)
         ng = b["g"].shape[0]
-        sol = nlp(x0=x0, p=rho, lbx=b["lbw"], ubx=b["ubw"], lbg=np.zeros(ng), ubg=np.zeros(ng))
+        stop.interrupted = False
+        with stop.handling():
+            sol = nlp(x0=x0, p=rho, lbx=b["lbw"], ubx=b["ubw"], lbg=np.zeros(ng), ubg=np.zeros(ng))
+        if stop.interrupted:  # the caller's interrupt handling takes it from here
+            raise KeyboardInterrupt
         stats = nlp.stats()
         w = np.asarray(sol["x"]).ravel()
         integral = float(sol["f"])

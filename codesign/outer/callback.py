@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..hjb.base import HJBSolution, HJBSolver
-from ..interrupts import interrupts_handled_by
+from ..interrupts import SignalStop, interrupts_handled_by
 from ..io import read_json, write_json_atomic
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
@@ -325,64 +325,3 @@ class _JacobianCallback(ca.Callback):
         except KeyboardInterrupt:
             self.parent.interrupted = True
             return [ca.DM(np.full((1, self.parent.problem.l), np.nan))]
-
-
-class SignalStop(ca.Callback):
-    """An IPOPT ``iteration_callback`` for one NLP solve: SIGINT or SIGTERM during the solve
-    (inside :meth:`handling`) sets ``interrupted``, and the next iteration stops IPOPT
-    (User_Requested_Stop). IPOPT runs in C++, where Python's handlers cannot run; they run
-    when this callback is called, at every iteration, so the stop comes within one. With an
-    ``owner`` (an :class:`InnerSolveCallback`) the flag is the owner's ``interrupted``."""
-
-    def __init__(self, n_x: int, owner=None):
-        ca.Callback.__init__(self)
-        self.n_x = int(n_x)
-        self._owner = owner
-        self._interrupted = False
-        self.construct("stop_on_signal", {})
-
-    @property
-    def interrupted(self) -> bool:
-        return self._owner.interrupted if self._owner is not None else self._interrupted
-
-    @interrupted.setter
-    def interrupted(self, value: bool) -> None:
-        if self._owner is not None:
-            self._owner.interrupted = bool(value)
-        else:
-            self._interrupted = bool(value)
-
-    def handling(self):
-        """The block in which SIGINT and SIGTERM mark the solve interrupted."""
-
-        def request(signum, frame):
-            self.interrupted = True
-
-        return interrupts_handled_by(request)
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        name = ca.nlpsol_out(i)
-        if name == "f":
-            return ca.Sparsity.scalar()
-        if name in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.n_x)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        try:
-            return [1 if self.interrupted else 0]
-        except KeyboardInterrupt:
-            self.interrupted = True
-            return [1]

@@ -15,11 +15,11 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..hjb.base import HJBSolver, JournalledSolver, NoisySolver
+from ..hjb.base import HJBSolver, JournalledSolver, NoisySolver, TorchValueFunction
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
-from .polish import applies, closed_loop_integral_gradient
+from .polish import applies, closed_loop_integral_gradient, network_hessian
 from ..selfcheck import SelfCheck
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
@@ -138,9 +138,16 @@ def _noise_floor(problem: Problem, cb: InnerSolveCallback, rho0) -> dict:
     J = problem.objective(rho0, first.integral_V)
     change = max(NOISE_MULTIPLE * problem.w_c * noise / max(1.0, abs(J)), 1e-9)
     gradient = "closed loop" if applies(problem, first) is None else "network"
+    ipopt = {"acceptable_obj_change_tol": float(change), "acceptable_iter": 2, "acceptable_tol": 1e-2}
+    if isinstance(first.value_function, TorchValueFunction):
+        # L-BFGS's first step is −g/σ with σ = limited_memory_init_val (1 by default): planar's
+        # went from ρ = 1 to 6.2 and back to 0.15, a fresh inner solve each. σ = the largest
+        # eigenvalue of the network's Hessian of J in ρ makes it a (conservative) Newton step.
+        top = float(np.max(np.linalg.eigvalsh(network_hessian(problem, first))))
+        if np.isfinite(top) and top > 0:
+            ipopt["limited_memory_init_val"] = top
     return {"noise_integral_V": float(noise), "integral_V_solves": [first.integral_V, again.integral_V],
-            "gradient": gradient,
-            "ipopt": {"acceptable_obj_change_tol": float(change), "acceptable_iter": 2, "acceptable_tol": 1e-2}}
+            "gradient": gradient, "ipopt": ipopt}
 
 
 def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:

@@ -21,10 +21,13 @@ the network's error:
     d∫ωV/dρ ≈ ∫ω ∂_ρV̂ (quadrature)  +  Σ_i w_i (W(x_i) − ∂_ρV̂(x_i)).
 
 A step then solves the box-constrained Newton problem min gᵀΔ + ½ΔᵀHΔ with g that gradient
-(plus w_p∇J_p), H the network's Hessian of J in ρ with its eigenvalues floored, and Δ within
-the bounds and a trust region of ``trust`` (5%) of |ρ_i|, well inside the explored width; V̂
-is parametric in ρ, so the solution is evaluated at the new design. A bound whose gradient
-points outward stays active. The steps stop once one moves ρ by less than ``xtol``.
+(plus w_p∇J_p), H the network's Hessian of J in ρ with its eigenvalues floored at the first
+step and its BFGS update by the closed loop's gradients after it (a direction the network
+sees as flat gets its curvature from them), and Δ within the bounds and a trust region of
+``trust`` (5%) of |ρ_i|, and all steps together within ``reach`` (15%, the exploration
+noise's width, on which V̂ was trained) of the trained design; V̂ is parametric in ρ, so the solution is
+evaluated at the new design. A bound whose gradient points outward stays active. The steps
+stop once one moves ρ by less than ``xtol``.
 
 This applies to deterministic regulators (the trajectories end at the origin); elsewhere
 the result is left as Algorithm 1 found it, with the reason recorded.
@@ -47,7 +50,7 @@ from ..problem import Problem
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
 from .result import CoDesignResult
 
-__all__ = ["Polish", "polished", "polish_states", "applies", "closed_loop_integral_gradient"]
+__all__ = ["Polish", "polished", "polish_states", "applies", "closed_loop_integral_gradient", "network_hessian"]
 
 
 @dataclass(frozen=True)
@@ -57,9 +60,13 @@ class Polish:
     Parameters
     ----------
     steps
-        Newton steps at most (3; 0 turns the polish off).
+        Newton steps at most (5; 0 turns the polish off).
     trust
         Largest step, relative to max(|ρ_i|, 1% of the half-width of its bounds) (0.05).
+    reach
+        Farthest the steps together move ρ from the trained design, relative as ``trust``
+        (0.15: the width of Algorithm 1's exploration noise, the region V̂ was trained on;
+        a polish that ends there says so, as the trained design was far from optimal).
     xtol
         The polish stops after a step below this, relative as ``trust`` (1e-4).
     rtol
@@ -68,8 +75,9 @@ class Polish:
         Wall-clock budget of all steps (120); where it runs out the last accepted design stays.
     """
 
-    steps: int = 3
+    steps: int = 5
     trust: float = 0.05
+    reach: float = 0.15
     xtol: float = 1e-4
     rtol: float = 1e-4
     max_seconds: float = 120.0
@@ -77,7 +85,7 @@ class Polish:
     def __post_init__(self):
         if int(self.steps) < 0:
             raise UsageError(f"polish: steps must be ≥ 0 (0: off), got {self.steps!r}")
-        for name in ("trust", "xtol", "rtol", "max_seconds"):
+        for name in ("trust", "reach", "xtol", "rtol", "max_seconds"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UsageError(f"polish: {name} must be a positive finite number, got {v!r}")
@@ -101,8 +109,11 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     half = 0.5 * (problem.rho_upper - problem.rho_lower)
     floor = np.where(np.isfinite(half), 0.01 * half, 1e-3)
     rho = np.asarray(result.rho, float)
+    trained = rho.copy()
+    reach_scale = np.maximum(np.abs(trained), floor)
     steps, note = [], "converged"
     budget = Budget(polish.max_seconds)
+    last = None  # (ρ, closed-loop gradient, curvature) of the previous step
     for _ in range(int(polish.steps)):
         try:
             g_sim, g_net, H = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
@@ -112,8 +123,13 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
         if not (np.all(np.isfinite(g_sim)) and np.all(np.isfinite(H))):
             note = "stopped: the closed loop's design gradient is not finite"
             break
+        if last is not None:  # the curvature the closed loop's gradients show along the last step
+            H = _bfgs(last[2], rho - last[0], g_sim - last[1])
+        last = (rho.copy(), g_sim, H)
         scale = np.maximum(np.abs(rho), floor)
-        step = _newton_step(g_sim, H, rho, problem.rho_lower, problem.rho_upper, polish.trust * scale)
+        lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
+        hi = np.minimum(problem.rho_upper, trained + polish.reach * reach_scale)
+        step = _newton_step(g_sim, H, rho, lo, hi, polish.trust * scale)
         steps.append({"rho": rho.tolist(), "gradient_closed_loop": g_sim.tolist(), "gradient_network": g_net.tolist(),
                       "step": step.tolist()})
         rho = problem.clip_rho(rho + step)
@@ -121,6 +137,8 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
             break
     else:
         note = f"the maximum of {polish.steps} steps was reached"
+    if np.any(np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9)):
+        note += f"; ρ is at the polish's reach ({polish.reach:.0%} of |ρ| from the trained design)"
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
               "wall_time_s": time.perf_counter() - t0}
     if np.array_equal(rho, result.rho):
@@ -158,6 +176,22 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
     g, _, _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float), X0, w0, horizon,
                          polish, Budget(polish.max_seconds), hessian=False)
     return (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c
+
+
+def network_hessian(problem: Problem, solution) -> np.ndarray:
+    """The Hessian in ρ of J = w_p J_p + w_c ∫ωV̂ of a parametric value function at its design."""
+    import torch
+
+    tp = problem.torch(dtype=torch.float64)
+    Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
+    vf = solution.value_function
+
+    def J(r):
+        return problem.w_p * tp.design_cost(r) + problem.w_c * (wq * vf.torch_value(r, Xq)).sum()
+
+    r = torch.tensor(np.asarray(solution.rho, float), dtype=torch.float64)
+    H = torch.autograd.functional.hessian(J, r).detach().numpy()
+    return 0.5 * (H + H.T)
 
 
 def polish_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.ndarray]:
@@ -235,6 +269,20 @@ def _loop_with_design_gradient(problem, rho, vf):
         return dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)])
 
     return dynamics
+
+
+def _bfgs(H, s, y):
+    """The BFGS update of the curvature H by the step s and the change y of the gradient (kept
+    as it was where yᵀs ≤ 0, which a convex model cannot take). The network's Hessian starts
+    it; along a direction the network sees as flat (the plant's base stiffness) the closed
+    loop's own gradients then set the step."""
+    sy = float(s @ y)
+    if sy <= 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)) or not np.any(s):
+        return H
+    vals, vecs = np.linalg.eigh(H)
+    Hp = (vecs * np.maximum(np.abs(vals), 1e-3 * max(np.max(np.abs(vals)), 1e-12))) @ vecs.T
+    Hs = Hp @ s
+    return Hp - np.outer(Hs, Hs) / float(s @ Hs) + np.outer(y, y) / sy
 
 
 def _newton_step(g, H, rho, lo, hi, radius):

@@ -26,7 +26,7 @@ from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTr
 from ..problem import Problem
 from ..vocabulary import HistoryRecord, Status
 from ..selfcheck import SelfCheck
-from .callback import SignalStop
+from ..interrupts import SignalStop
 from .polish import Polish, polished
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
@@ -58,7 +58,10 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     if not isinstance(solver, AlgebraicSolver):
         raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
     t0 = time.perf_counter()
-    form = solver.simultaneous_formulation(problem, rho0)
+    try:  # its start may be a solve of its own (trajopt's at ρ0), which a signal stops
+        form = solver.simultaneous_formulation(problem, rho0)
+    except KeyboardInterrupt:
+        return _interrupted(problem, solver, rho0, {}, float("nan"), 0, time.perf_counter() - t0)
     Jp = problem.symbolic.design_cost_function(form.rho) if isinstance(form.rho, ca.MX) else problem.symbolic.Jp
     w = ca.vertcat(form.rho, form.z)
     nz = form.z.shape[0]

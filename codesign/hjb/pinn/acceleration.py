@@ -16,7 +16,7 @@ from ...errors import UsageError
 from . import fused
 
 __all__ = ["HUTCHINSON_ABOVE", "FUSED_EXACT_UP_TO", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
-           "isotropic_diffusion", "fused_kernel_applies", "use_compile"]
+           "isotropic_diffusion", "fused_kernel_applies", "fused_gradient_applies", "use_compile"]
 
 #: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
 HUTCHINSON_ABOVE = 20
@@ -89,6 +89,25 @@ def fused_kernel_applies(solver, problem, iso: Optional[float], device, n_layers
                              "install a C++ compiler (g++) or use fused=auto")
         warnings.warn(f"pinn: the fused Laplacian kernel could not be built ({fused.build_error}); "
                       "using the tensor implementation", RuntimeWarning, stacklevel=3)
+        return False
+    return True
+
+
+def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) -> bool:
+    """Whether a deterministic problem's residual takes V̂ and ∂ₓV̂ from the fused kernel
+    (:meth:`ValueNetwork.value_and_gradient`: one forward pass of first derivatives with the
+    kernel's backward, instead of torch's double backward; about half a planar θ step). The
+    ``fused`` option as for :func:`fused_kernel_applies`."""
+    mode = compile_mode(solver.fused)
+    applies = (not problem.is_stochastic and device.type == "cpu" and n_layers >= 3 and output != "ball_bubble")
+    if mode == "off" or not applies:
+        return False
+    if fused.library() is None:
+        if mode == "on":
+            raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
+                             "install a C++ compiler (g++) or use fused=auto")
+        warnings.warn(f"pinn: the fused kernel could not be built ({fused.build_error}); "
+                      "using torch's double backward", RuntimeWarning, stacklevel=3)
         return False
     return True
 

@@ -2,7 +2,7 @@
 // blocked over the batch (codesign.hjb.fused builds and loads this file).
 //
 // Network: z0 = (ρ̃, x̃) ∈ R^{D0}; a_1 = W_1 z0 + b_1; h_i = tanh(a_i); a_{i+1} = W_{i+1} h_i + b_{i+1}
-// for the m hidden layers, o = w_o · h_m + b_o. With k shared directions d_j (in the
+// for the m hidden layers, o = W_o h_m + b_o (nout outputs, W_o nout × H_m). With k shared directions d_j (in the
 // normalised input, columns l.. of z0) and weights w_j it returns o, D_j = ∂_j o and
 // Lap = Σ_j w_j ∂_j² o, the recursion of ValueNetwork.derivatives in codesign/hjb/network.py:
 //   ∂_j h = s ⊙ ∂_j a,  Σ_j w_j ∂_j² h = s ⊙ (Σ_j w_j ∂_j² a − 2 h ⊙ Σ_j w_j (∂_j a)²),  s = 1 − h².
@@ -54,12 +54,12 @@ inline void vtanh(int n, const double* a, double* r) { vdTanh(n, a, r); }
 
 template <class T>
 struct Net {
-    int N, D0, l, k, m;
+    int N, D0, l, k, m, nout;
     const int* H;     // m hidden widths
     const T* z0;      // N × D0
     const T* dx;      // k × (D0 − l)
     const T* w;       // k
-    const T* const* W;  // m + 1 weights, W[i] is H[i] × H[i−1] (H[−1] = D0, H[m] = 1)
+    const T* const* W;  // m + 1 weights, W[i] is H[i] × H[i−1] (H[−1] = D0, H[m] = nout)
     const T* const* b;  // m + 1 biases
     T* const* Hs;     // m: N × H[i], tanh(a_i)
     T* const* LA;     // m: N × H[i], Σ_j w_j ∂_j² a_i (index 0 unused)
@@ -199,25 +199,27 @@ void forward_block(const Net<T>& n, int n0, int nc, T* o, T* Do, T* Lo) {
                  Hn);
             gemm(false, true, nc, Hn, Hi, T(1), hi, Hi, n.W[i + 1], Hi, T(0), a, Hn);
             gemm(false, true, nc, Hn, Hi, T(1), L, Hi, n.W[i + 1], Hi, T(0), n.LA[i + 1] + (size_t)n0 * Hn, Hn);
-        } else {  // output layer
-            const T* wo = n.W[m];
-            for (int r = 0; r < nc; ++r) {
-                T ov = n.b[m][0], lv = 0;
-                for (int p = 0; p < Hi; ++p) {
-                    ov += wo[p] * hi[r * Hi + p];
-                    lv += wo[p] * L[r * Hi + p];
-                }
-                o[n0 + r] = ov;
-                Lo[n0 + r] = lv;
-                for (int j = 0; j < k; ++j) {
-                    const T* Dr = Da + ((size_t)r * k + j) * Hi;
-                    const T* sr = s + (size_t)r * Hi;
-                    T dv = 0;
+        } else {  // output layer: o (N × nout), Do (N × k × nout), Lo (N × nout)
+            const int Q = n.nout;
+            for (int r = 0; r < nc; ++r)
+                for (int qo = 0; qo < Q; ++qo) {
+                    const T* wo = n.W[m] + (size_t)qo * Hi;
+                    T ov = n.b[m][qo], lv = 0;
+                    for (int p = 0; p < Hi; ++p) {
+                        ov += wo[p] * hi[r * Hi + p];
+                        lv += wo[p] * L[r * Hi + p];
+                    }
+                    o[(size_t)(n0 + r) * Q + qo] = ov;
+                    Lo[(size_t)(n0 + r) * Q + qo] = lv;
+                    for (int j = 0; j < k; ++j) {
+                        const T* Dr = Da + ((size_t)r * k + j) * Hi;
+                        const T* sr = s + (size_t)r * Hi;
+                        T dv = 0;
 #pragma omp simd reduction(+ : dv)
-                    for (int p = 0; p < Hi; ++p) dv += wo[p] * sr[p] * Dr[p];
-                    Do[(size_t)(n0 + r) * k + j] = dv;
+                        for (int p = 0; p < Hi; ++p) dv += wo[p] * sr[p] * Dr[p];
+                        Do[((size_t)(n0 + r) * k + j) * Q + qo] = dv;
+                    }
                 }
-            }
         }
     }
 }
@@ -255,35 +257,41 @@ void backward_block(const Net<T>& n, int n0, int nc, const T* go, const T* gDo, 
         layer_state(n, m - 1, n0, nc, s, L);
         const T* __restrict h = n.Hs[m - 1] + (size_t)n0 * Hm;
         const T* __restrict Da = n.DA[m - 1] + (size_t)n0 * k * Hm;
-        const T* __restrict wo = n.W[m];
-        T* __restrict gWo = g.gW[m].data();
-        T gbo = 0;
-        for (int r = 0; r < nc; ++r) {
-            const T gor = go[n0 + r], glr = gLo[n0 + r];
-            const T* __restrict sr = s + (size_t)r * Hm;
-            const T* __restrict Lr = L + (size_t)r * Hm;
-            const T* __restrict hr = h + (size_t)r * Hm;
-            T* __restrict ghr = gh + (size_t)r * Hm;
-            T* __restrict gLr = gL + (size_t)r * Hm;
-            gbo += gor;
-#pragma omp simd
-            for (int p = 0; p < Hm; ++p) {
-                gWo[p] += gor * hr[p] + glr * Lr[p];
-                ghr[p] = gor * wo[p];
-                gLr[p] = glr * wo[p];
-            }
-            for (int j = 0; j < k; ++j) {
-                const T gd = gDo[(size_t)(n0 + r) * k + j];
-                const T* __restrict Dr = Da + ((size_t)r * k + j) * Hm;
-                T* __restrict gr = gDh + ((size_t)r * k + j) * Hm;
+        const int Q = n.nout;
+        std::fill(gh, gh + (size_t)nc * Hm, T(0));
+        std::fill(gL, gL + (size_t)nc * Hm, T(0));
+        std::fill(gDh, gDh + (size_t)nc * k * Hm, T(0));
+        for (int qo = 0; qo < Q; ++qo) {
+            const T* __restrict wo = n.W[m] + (size_t)qo * Hm;
+            T* __restrict gWo = g.gW[m].data() + (size_t)qo * Hm;
+            T gbo = 0;
+            for (int r = 0; r < nc; ++r) {
+                const T gor = go[(size_t)(n0 + r) * Q + qo], glr = gLo[(size_t)(n0 + r) * Q + qo];
+                const T* __restrict sr = s + (size_t)r * Hm;
+                const T* __restrict Lr = L + (size_t)r * Hm;
+                const T* __restrict hr = h + (size_t)r * Hm;
+                T* __restrict ghr = gh + (size_t)r * Hm;
+                T* __restrict gLr = gL + (size_t)r * Hm;
+                gbo += gor;
 #pragma omp simd
                 for (int p = 0; p < Hm; ++p) {
-                    gWo[p] += gd * sr[p] * Dr[p];
-                    gr[p] = gd * wo[p];
+                    gWo[p] += gor * hr[p] + glr * Lr[p];
+                    ghr[p] += gor * wo[p];
+                    gLr[p] += glr * wo[p];
+                }
+                for (int j = 0; j < k; ++j) {
+                    const T gd = gDo[((size_t)(n0 + r) * k + j) * Q + qo];
+                    const T* __restrict Dr = Da + ((size_t)r * k + j) * Hm;
+                    T* __restrict gr = gDh + ((size_t)r * k + j) * Hm;
+#pragma omp simd
+                    for (int p = 0; p < Hm; ++p) {
+                        gWo[p] += gd * sr[p] * Dr[p];
+                        gr[p] += gd * wo[p];
+                    }
                 }
             }
+            g.gb[m][qo] += gbo;
         }
-        g.gb[m][0] += gbo;
     }
     for (int i = m - 1; i >= 1; --i) {
         const int Hi = n.H[i], Hp = n.H[i - 1];
@@ -427,8 +435,8 @@ struct Layout {
     Layout(const Net<T>& n) {
         const int m = n.m, H0 = n.H[0];
         auto add = [&](size_t count) { at.push_back(total); len.push_back(count); total += count; };
-        for (int i = 0; i <= m; ++i) add((size_t)(i == m ? 1 : n.H[i]) * (i == 0 ? n.D0 : n.H[i - 1]));
-        for (int i = 0; i <= m; ++i) add(i == m ? 1 : n.H[i]);
+        for (int i = 0; i <= m; ++i) add((size_t)(i == m ? n.nout : n.H[i]) * (i == 0 ? n.D0 : n.H[i - 1]));
+        for (int i = 0; i <= m; ++i) add(i == m ? n.nout : n.H[i]);
         add(n.factored ? (size_t)H0 * n.k * n.H[1] : (size_t)n.k * H0);
         add(H0);
     }
@@ -503,31 +511,31 @@ void backward(const Net<T>& n, const T* go, const T* gDo, const T* gLo, T* const
 }
 
 template <class T>
-Net<T> make_net(int N, int D0, int l, int k, int m, const int* H, const T* z0, const T* dx, const T* w,
+Net<T> make_net(int N, int D0, int l, int k, int m, int nout, const int* H, const T* z0, const T* dx, const T* w,
                 const T* const* W, const T* const* b, T* const* Hs, T* const* LA, T* const* DA, T* const* QS, T* A,
                 T* M, T* q) {
     const bool factored = (size_t)H[0] * k * H[1] * sizeof(T) <= FACTOR_LIMIT;
-    return Net<T>{N, D0, l, k, m, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q, factored};
+    return Net<T>{N, D0, l, k, m, nout, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q, factored};
 }
 
 }  // namespace
 
 #define CODESIGN_ENTRY(T, suffix)                                                                                 \
-    extern "C" int codesign_fl_forward_##suffix(int N, int D0, int l, int k, int m, const int* H, const T* z0,  \
+    extern "C" int codesign_fl_forward_##suffix(int N, int D0, int l, int k, int m, int nout, const int* H, const T* z0, \
                                                  const T* dx, const T* w, const T* const* W, const T* const* b,  \
                                                  T* const* Hs, T* const* LA, T* const* DA, T* const* QS, T* A, T* M, T* q, T* o, \
                                                  T* Do, T* Lo, int nthreads, int block) {                         \
-        if (m < 2 || N < 1 || k < 1) return 1;                                                                    \
-        forward(make_net<T>(N, D0, l, k, m, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q), o, Do, Lo, nthreads, block); \
+        if (m < 2 || N < 1 || k < 1 || nout < 1) return 1;                                                        \
+        forward(make_net<T>(N, D0, l, k, m, nout, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q), o, Do, Lo, nthreads, block); \
         return 0;                                                                                                 \
     }                                                                                                             \
-    extern "C" int codesign_fl_backward_##suffix(int N, int D0, int l, int k, int m, const int* H, const T* z0, \
+    extern "C" int codesign_fl_backward_##suffix(int N, int D0, int l, int k, int m, int nout, const int* H, const T* z0, \
                                                   const T* dx, const T* w, const T* const* W, const T* const* b, \
                                                   T* const* Hs, T* const* LA, T* const* DA, T* const* QS, T* A, T* M, T* q,    \
                                                   const T* go, const T* gDo, const T* gLo, T* const* gW,         \
                                                   T* const* gb, int nthreads, int block) {                       \
-        if (m < 2 || N < 1 || k < 1) return 1;                                                                    \
-        backward(make_net<T>(N, D0, l, k, m, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q), go, gDo, gLo, gW, gb,      \
+        if (m < 2 || N < 1 || k < 1 || nout < 1) return 1;                                                        \
+        backward(make_net<T>(N, D0, l, k, m, nout, H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q), go, gDo, gLo, gW, gb, \
                  nthreads, block);                                                                                \
         return 0;                                                                                                 \
     }

@@ -123,7 +123,7 @@ def _load() -> ctypes.CDLL:
         _prune(cache, keep=4)
     lib = ctypes.CDLL(str(path))
     i, p = ctypes.c_int, ctypes.c_void_p
-    head = [i, i, i, i, i] + [p] * 13  # sizes; H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q
+    head = [i, i, i, i, i, i] + [p] * 13  # sizes (N, D0, l, k, m, nout); H, z0, dx, w, W, b, Hs, LA, DA, QS, A, M, q
     for sfx in ("f32", "f64"):
         fwd, bwd = getattr(lib, f"codesign_fl_forward_{sfx}"), getattr(lib, f"codesign_fl_backward_{sfx}")
         fwd.restype = bwd.restype = ctypes.c_int
@@ -145,7 +145,7 @@ def _prune(cache: Path, keep: int) -> None:
 def applies(net, z0, dx, weights) -> bool:
     """Whether the fused pass can stand in for the tensor one on these inputs."""
     return (z0.device.type == "cpu" and z0.dtype in (torch.float32, torch.float64) and dx.ndim == 2
-            and len(net.layers) >= 3 and net.layers[-1].out_features == 1
+            and len(net.layers) >= 3
             and not (z0.requires_grad or dx.requires_grad or (torch.is_tensor(weights) and weights.requires_grad))
             and (weights is None or not torch.is_tensor(weights) or weights.ndim == 1)
             and all(p.device.type == "cpu" and p.dtype == z0.dtype for p in net.parameters())
@@ -212,12 +212,13 @@ class _Pass(torch.autograd.Function):
         k = dx.shape[0]
         Ws, bs = params[0::2], params[1::2]
         widths = tuple(W.shape[0] for W in Ws[:-1])
+        Q = Ws[-1].shape[0]
         key = (N, D0, k, widths, z0.dtype)
         bufs = _buffers(key, z0, N, k, widths)
-        o, Do, Lo = z0.new_empty(N), z0.new_empty(N, k), z0.new_empty(N)
+        o, Do, Lo = z0.new_empty(N, Q), z0.new_empty(N, k, Q), z0.new_empty(N, Q)
         sfx = "f32" if z0.dtype == torch.float32 else "f64"
         wp, bp = _ptrs(Ws), _ptrs(bs)
-        _call(lib, "forward", sfx, N, D0, D0 - dx.shape[1], k, len(widths), bufs.ptrs[0], z0.data_ptr(),
+        _call(lib, "forward", sfx, N, D0, D0 - dx.shape[1], k, len(widths), Q, bufs.ptrs[0], z0.data_ptr(),
               dx.data_ptr(), w.data_ptr(), wp, bp, *bufs.ptrs[1:], o.data_ptr(), Do.data_ptr(), Lo.data_ptr())
         if keep:  # a backward will follow
             ctx.save_for_backward(z0, dx, w, *Ws, *bs)
@@ -240,12 +241,13 @@ class _Pass(torch.autograd.Function):
         ctx.buffers = None
         N, D0 = z0.shape
         k = dx.shape[0]
-        go = z0.new_zeros(N) if go is None else go.contiguous()
-        gDo = z0.new_zeros(N, k) if gDo is None else gDo.contiguous()
-        gLo = z0.new_zeros(N) if gLo is None else gLo.contiguous()
+        Q = rest[n_layers - 1].shape[0]
+        go = z0.new_zeros(N, Q) if go is None else go.contiguous()
+        gDo = z0.new_zeros(N, k, Q) if gDo is None else gDo.contiguous()
+        gLo = z0.new_zeros(N, Q) if gLo is None else gLo.contiguous()
         grads = [torch.empty_like(t) for t in rest]
         gW, gb = grads[:n_layers], grads[n_layers:]
-        _call(lib, "backward", sfx, N, D0, D0 - dx.shape[1], k, n_layers - 1, bufs.ptrs[0], z0.data_ptr(),
+        _call(lib, "backward", sfx, N, D0, D0 - dx.shape[1], k, n_layers - 1, Q, bufs.ptrs[0], z0.data_ptr(),
               dx.data_ptr(), w.data_ptr(), wp, bp, *bufs.ptrs[1:], go.data_ptr(), gDo.data_ptr(), gLo.data_ptr(),
               _ptrs(gW), _ptrs(gb))
         _release(key, bufs)
@@ -256,7 +258,8 @@ class _Pass(torch.autograd.Function):
 
 def trunk(net, z0, dx, weights):
     """(o, D, Lap) of the network's last layer at z0 along the shared directions dx (k, n_in)
-    in normalised coordinates, with Σ_j w_j second derivatives (weights None, a float or (k,))."""
+    in normalised coordinates, with Σ_j w_j second derivatives (weights None, a float or (k,)):
+    (N,), (N, k), (N,) for one output, (N, Q), (N, k, Q), (N, Q) for Q (the quadratic heads)."""
     k = dx.shape[0]
     if weights is None:
         w = z0.new_zeros(k)
@@ -268,4 +271,7 @@ def trunk(net, z0, dx, weights):
     if not all(p.is_contiguous() for p in params):
         raise ValueError("fused: the network's parameters must be contiguous")
     keep = torch.is_grad_enabled() and any(p.requires_grad for p in params)
-    return _Pass.apply(keep, z0.detach().contiguous(), dx.detach().contiguous(), w, *params)
+    o, Do, Lo = _Pass.apply(keep, z0.detach().contiguous(), dx.detach().contiguous(), w, *params)
+    if net.layers[-1].out_features == 1:  # one output: (N,), (N, k), (N,)
+        return o.squeeze(1), Do.squeeze(2), Lo.squeeze(1)
+    return o, Do, Lo

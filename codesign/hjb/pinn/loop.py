@@ -13,6 +13,7 @@ import sys
 import time
 
 from ...blas import single_threaded_blas
+from ...cpus import usable_cpus
 from ...interrupts import interrupts_handled_by
 from ...progress import ProgressBar
 from .checkpoint import save_checkpoint
@@ -51,7 +52,8 @@ def training_threads(count: int, torch_count: int = 1):
     from . import fused
 
     before = torch.get_num_threads()
-    kernel_before = fused.set_threads(count)
+    # resolved once: usable_cpus() reads the cgroup files, 0.4 ms at each of a run's kernel calls
+    kernel_before = fused.set_threads(int(count) or usable_cpus())
     torch.set_num_threads(max(1, int(torch_count)))
     try:
         with single_threaded_blas():

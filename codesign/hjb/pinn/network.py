@@ -163,6 +163,40 @@ class ValueNetwork(nn.Module):
             return self.value_scale * (1 - (xi * xi).sum(1)) * o
         return self.value_scale * o
 
+    def value_and_gradient(self, rho, x, designs=None):
+        """V̂ (N,) and ∂ₓV̂ (N, n_in) in one pass of the fused kernel (first derivatives along the
+        coordinate axes, differentiable in θ by the kernel's own backward), for every head; the
+        deterministic residual needs nothing more, and this costs about half the double
+        backward through torch. ``designs`` as in :meth:`forward`. Needs the fused kernel
+        (:func:`fused.applies`)."""
+        z0 = self._inputs(rho, x)
+        N, n = x.shape
+        dx = torch.diag(1.0 / self.x_scale)  # the axes, in normalised input coordinates
+        o, Do, _ = fused.trunk(self, z0, dx, None)
+        vs = self.value_scale
+        if self.output in QUADRATIC_HEADS:
+            q = self.n_quad
+            xi = x[:, :q] / self.x_scale[:q]
+            A = o.view(N, q, q)
+            if self.output == "riccati":
+                if rho.ndim == 1 or rho.shape[0] == 1:
+                    o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
+                elif designs is not None:
+                    o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))), N)
+                else:
+                    o0 = self._trunk(self._inputs(rho, x.new_zeros(N, self.n_in)))
+                lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
+                A = lt + (A - o0.reshape(-1, q, q))
+            y = torch.einsum("nkj,nj->nk", A, xi)
+            dy = torch.einsum("nakj,nj->nak", Do.view(N, n, q, q), xi)  # ∂_a of A, times ξ
+            dy = dy + torch.cat([(A / self.x_scale[:q]).transpose(1, 2), A.new_zeros(N, n - q, q)], 1)  # A ∂_a ξ
+            return vs * (y * y).sum(1), 2 * vs * torch.einsum("nk,nak->na", y, dy)
+        if self.output == "softplus":
+            return vs * nn.functional.softplus(o), vs * torch.sigmoid(o).unsqueeze(1) * Do
+        if self.output == "ball_bubble":
+            raise NotImplementedError("value_and_gradient: the ball_bubble head goes through derivatives()")
+        return vs * o, vs * Do
+
     def derivatives(self, rho, x, directions, weights=None):
         """V̂, its derivatives along ``directions`` and a weighted sum of second derivatives.
 

@@ -96,8 +96,12 @@ def batch_residual(tr, b: Batch):
             dirs, w = _probes(tr, X, b.sigma)
             laps.append(tr._derivatives(rho_i, X, dirs, w)[2])
         return tuple(residual_from(tr, b, V, D, lap) for lap in laps)
-    if not pb.is_stochastic:
-        # first derivatives only: double backward is cheaper here than the forward pass
+    if not pb.is_stochastic and tr.fused_gradient:
+        # first derivatives only, from the fused kernel: its forward pass and hand-written backward
+        V, D = tr.net.value_and_gradient(rho_i, X, b.designs)
+        lap = 0.0
+    elif not pb.is_stochastic:
+        # first derivatives only: double backward is cheaper here than torch's forward pass
         Xg = X.detach().requires_grad_(True)
         V = tr.net(rho_i, Xg, b.designs)
         D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]

@@ -394,6 +394,6 @@ def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
             "formulation": tr.formulation, "wall_time_s": wall_time,
             "laplacian": ("hutchinson" if tr.hutchinson else "exact") if pb.is_stochastic else "none",
             "compiled": bool(tr.compiled and not (isinstance(tr._derivatives, Compiled) and tr._derivatives.failed)),
-            "fused": bool(tr.fused)}
+            "fused": bool(tr.fused or tr.fused_gradient)}
     what = f"trained {tr.epoch + 1} epochs ({tr.formulation}); final L_HJB {tr.last.get('L_HJB', 0):.3g}"
     return evaluated_solution(pb, V, rho, info, what, tr.s.name, tr.epoch + 1)

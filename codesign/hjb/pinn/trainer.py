@@ -25,8 +25,9 @@ from ...domains import Ball
 from ...errors import SolverNotApplicableError
 from ..riccati import lqr_of_linearisation
 from ..riccati_sensitivity import cholesky_sensitivity, riccati_sensitivity
-from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_kernel_applies,
-                           isotropic_diffusion, use_compile)
+from .adam import Adam
+from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_gradient_applies,
+                           fused_kernel_applies, isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
@@ -99,9 +100,9 @@ class Trainer:
         if factor is not None:
             self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
         self.target = _frozen_copy(self.net)
-        self.opt = _adam(self.net.parameters(), solver.lr)
+        self.opt = Adam(self.net.parameters(), solver.lr)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
-        self.rho_opt = torch.optim.Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
+        self.rho_opt = Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
         # the relative ρ step's floor near ρ_i = 0: 1% of the half-width of the bounds
         self.rho_floor = self._t(np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3))
@@ -116,6 +117,9 @@ class Trainer:
             solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
         self.fused = fusable and not self.hutchinson
         self.net.fused = self.fused
+        #: a deterministic residual's V̂ and ∂ₓV̂ from the fused kernel (residual.py)
+        self.fused_gradient = fused_gradient_applies(solver, problem, self.device, len(self.net.layers),
+                                                     self.net.output)
         # compiled: the derivative pass as one compiled graph (compiling the whole residual
         # measured no faster)
         self.compiled = use_compile(solver, problem, self.hutchinson, self.fused, self.device, epochs)
@@ -350,14 +354,6 @@ class Trainer:
                 self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()
-
-
-def _adam(params, lr):
-    import torch
-    try:  # the fused kernel is about twice as fast on CPU and CUDA
-        return torch.optim.Adam(params, lr=lr, fused=True)
-    except (RuntimeError, TypeError):
-        return torch.optim.Adam(params, lr=lr)
 
 
 def _frozen_copy(net):
