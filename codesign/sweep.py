@@ -21,11 +21,13 @@ finished seeds.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
 import os
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,8 +69,14 @@ class SweepJob:
     extra: dict = field(default_factory=dict)
 
 
+#: Whether this worker process is running a seed (an idle worker lets an interrupt pass:
+#: raised in the pool's queue wait, it would kill the worker and break the pool).
+_running = False
+
+
 def _interrupt(signum, frame):
-    raise KeyboardInterrupt
+    if _running:
+        raise KeyboardInterrupt
 
 
 def _worker_init():
@@ -77,6 +85,23 @@ def _worker_init():
     # run answers by finishing its epoch, checkpointing and returning a partial result.
     os.setpgrp()
     signal.signal(signal.SIGTERM, _interrupt)
+
+
+@contextlib.contextmanager
+def _children_ignore_signals():
+    """SIGINT and SIGTERM ignored while worker processes are started: an ignored signal stays
+    ignored across their exec, so a worker that is still starting when the sweep forwards an
+    interrupt survives it instead of dying (a broken pool, every seed lost), and
+    :func:`_worker_init` then installs its handler."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def _done(folder: Path, want_sim: bool) -> dict | None:
@@ -106,6 +131,15 @@ def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
 
 def run_seed(job: SweepJob) -> dict:
     """Run (or resume, or skip) one seed; returns its summary row."""
+    global _running
+    _running = True
+    try:
+        return _run_seed(job)
+    finally:
+        _running = False
+
+
+def _run_seed(job: SweepJob) -> dict:
     folder = Path(job.out)
     done = _done(folder, job.simulate)
     if done is not None:
@@ -184,7 +218,8 @@ def _run_processes(jobs, workers, log):
     rows, interrupted = [], False
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked torch or CasADi state
     ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-    futures = {ex.submit(run_seed, j): j for j in jobs}
+    with _children_ignore_signals():  # the workers are started here, in submit
+        futures = {ex.submit(run_seed, j): j for j in jobs}
     try:
         for fut in cf.as_completed(futures):
             rows.append(_collect(fut, futures[fut], log))
