@@ -2,9 +2,11 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from codesign.cli import main
+from codesign.loading import load_problem
 
 
 def test_a_nan_evaluation_is_a_failure_not_a_success(tmp_path):
@@ -167,3 +169,17 @@ def test_simulate_settings_that_would_check_nothing_are_refused_before_any_work(
     assert reason in capsys.readouterr().err
     after = (tmp_path / "simulation.json").read_text() if (tmp_path / "simulation.json").exists() else None
     assert before == after
+
+
+def test_high_dimensional_diagnostics_stay_small():
+    """Issue #19: at d = 200 the residual's 1024 samples were 1.2 GB of g and σ and 35 s of an
+    evaluate, and result.json held Riccati's P and K (1.2 MB): the samples are capped by the
+    size of the matrices per point (64 at d = 200, all 1024 up to d = 20) and large info
+    arrays are named by their shape (they are in solution.json)."""
+    from codesign.hjb.base import residual_samples
+    from codesign.runs import _compact
+
+    assert len(residual_samples(load_problem("stochastic_lqr", {"d": "200"})[0])) == 64
+    assert len(residual_samples(load_problem("stochastic_lqr", {"d": "20"})[0])) == 1024
+    info = _compact({"P": np.zeros((200, 200)).tolist(), "c": 1.5, "small": [1.0, 2.0]})
+    assert info == {"P": "array of shape [200, 200]: see solution.json", "c": 1.5, "small": [1.0, 2.0]}

@@ -315,8 +315,18 @@ class JointTrainingSolver(HJBSolver):
         with its ∫ωV̂, gradient and residual there (:mod:`codesign.outer.polish`)."""
 
 
+#: The residual's samples hold at most about this many entries of g, σ and ∂²V together:
+#: at n = 200 with 200 noise channels, 1024 points were 1.2 GB of dense arrays and 35 s
+#: of an ``evaluate`` (DM conversion and an n²w product per point), 64 points take 2 s.
+RESIDUAL_ENTRIES = 4e6
+
+
 def residual_samples(problem: Problem, count: int = 1024, seed: int = RESIDUAL_SAMPLES_SEED) -> np.ndarray:
-    """Fixed samples of ω on which residuals are reported, the same for every solver."""
+    """Fixed samples of ω on which residuals are reported, the same for every solver: ``count``
+    of them, fewer (at least 64) where the problem's matrices per point are large."""
+    n = problem.n_aug
+    per_point = n * (problem.m + (problem.noise_dim + n if problem.is_stochastic else 0) + 2)
+    count = int(min(count, max(64, RESIDUAL_ENTRIES // per_point)))
     return problem.sample(np.random.default_rng(seed), count)
 
 
