@@ -12,7 +12,7 @@ from codesign.errors import UsageError
 from codesign.hjb.base import HJBSolution, JointTrainingSolver, TorchValueFunction
 from codesign.loading import load_problem
 from codesign.outer import Polish
-from codesign.outer.polish import _bfgs, _gradients, _newton_step, polish_states, polished
+from codesign.outer.polish import _gradients, _newton_step, _secant, polish_states, polished
 from codesign.outer.result import CoDesignResult
 from codesign.integrators import Budget
 from codesign.selfcheck import SelfCheck
@@ -85,10 +85,13 @@ def test_a_newton_step_stays_in_the_bounds_and_the_trust_region():
 def test_the_closed_loops_gradients_give_a_flat_direction_its_curvature():
     """The network sees no curvature along ρ_2 (the plant's base stiffness); a step of 1 there
     that changed the closed loop's gradient by 2 sets it to 2, the other direction kept."""
-    H = _bfgs(np.diag([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.0, 2.0]))
-    np.testing.assert_allclose(H, np.diag([1.0, 2.0]), atol=1e-9)
-    # a gradient change against the step (yᵀs ≤ 0) leaves the curvature as it was
-    np.testing.assert_array_equal(_bfgs(np.eye(2), np.array([1.0, 0.0]), np.array([-1.0, 0.0])), np.eye(2))
+    H = _secant(np.diag([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.0, 2.0]))
+    np.testing.assert_allclose(H, np.diag([1.0, 2.0]), atol=1e-12)
+    # a gradient change against the step leaves that curvature as it was; a steep coordinate
+    # (secant 1000) does not raise a flat one's (secant 0.5)
+    np.testing.assert_array_equal(_secant(np.eye(2), np.array([1.0, 0.0]), np.array([-1.0, 0.0])), np.eye(2))
+    H = _secant(np.eye(2), np.array([-0.45, -0.006]), np.array([-0.225, -6.0]))
+    np.testing.assert_allclose(np.diag(H), [0.5, 1000.0])
 
 
 class OffInRho(TorchValueFunction):

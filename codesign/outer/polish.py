@@ -22,8 +22,8 @@ the network's error:
 
 A step then solves the box-constrained Newton problem min gᵀΔ + ½ΔᵀHΔ with g that gradient
 (plus w_p∇J_p), H the network's Hessian of J in ρ with its eigenvalues floored at the first
-step and its BFGS update by the closed loop's gradients after it (a direction the network
-sees as flat gets its curvature from them), and Δ within the bounds and a trust region of
+step and, after it, the closed loop's own secant curvature along each coordinate that moved
+(a direction the network sees as flat gets its curvature from them), and Δ within the bounds and a trust region of
 ``trust`` (5%) of |ρ_i|, and all steps together within ``reach`` (15%, the exploration
 noise's width, on which V̂ was trained) of the trained design; V̂ is parametric in ρ, so the solution is
 evaluated at the new design. A bound whose gradient points outward stays active. The steps
@@ -43,6 +43,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..cpus import torch_on_one_thread
 from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
 from ..integrators import Budget, SimulationBudgetError, deterministic_regulator
@@ -91,6 +92,7 @@ class Polish:
                 raise UsageError(f"polish: {name} must be a positive finite number, got {v!r}")
 
 
+@torch_on_one_thread()  # many small torch operations: as fast on one thread, and no stalls under load
 def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResult, polish: Optional[Polish],
              check: Optional[SelfCheck]) -> CoDesignResult:
     """``result`` of Algorithm 1 with its design polished (module docstring), or as it was where
@@ -124,7 +126,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
             note = "stopped: the closed loop's design gradient is not finite"
             break
         if last is not None:  # the curvature the closed loop's gradients show along the last step
-            H = _bfgs(last[2], rho - last[0], g_sim - last[1])
+            H = _secant(last[2], rho - last[0], g_sim - last[1])
         last = (rho.copy(), g_sim, H)
         scale = np.maximum(np.abs(rho), floor)
         lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
@@ -164,6 +166,7 @@ def applies(problem: Problem, solution) -> Optional[str]:
     return None
 
 
+@torch_on_one_thread()
 def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[SelfCheck] = None,
                                   polish: Polish = Polish()) -> np.ndarray:
     """d∫ωV/dρ at ``solution``'s design from its closed loop (module docstring), for the nested
@@ -271,18 +274,19 @@ def _loop_with_design_gradient(problem, rho, vf):
     return dynamics
 
 
-def _bfgs(H, s, y):
-    """The BFGS update of the curvature H by the step s and the change y of the gradient (kept
-    as it was where yᵀs ≤ 0, which a convex model cannot take). The network's Hessian starts
-    it; along a direction the network sees as flat (the plant's base stiffness) the closed
-    loop's own gradients then set the step."""
-    sy = float(s @ y)
-    if sy <= 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)) or not np.any(s):
-        return H
-    vals, vecs = np.linalg.eigh(H)
-    Hp = (vecs * np.maximum(np.abs(vals), 1e-3 * max(np.max(np.abs(vals)), 1e-12))) @ vecs.T
-    Hs = Hp @ s
-    return Hp - np.outer(Hs, Hs) / float(s @ Hs) + np.outer(y, y) / sy
+def _secant(H, s, y):
+    """The curvature after a step s that changed the closed loop's gradient by y: along each
+    coordinate that moved, its own secant y_i/s_i where that is positive (a convex model),
+    else what it was; off the diagonal nothing. A full BFGS update let one steep coordinate
+    (the plant's d_B, whose gradient swings by 33 across its optimum) inflate the curvature of
+    a flat one moving towards its bound (k_B), whose steps then shrank to 0.08 with its
+    gradient still 0.7; the trust region bounds what the decoupled model can do."""
+    d = np.diag(H).copy()
+    moved = np.abs(s) > 1e-12 * max(1.0, float(np.max(np.abs(s))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(moved, y / np.where(moved, s, 1.0), 0.0)
+    d = np.where(moved & (c > 0), c, d)
+    return np.diag(d)
 
 
 def _newton_step(g, H, rho, lo, hi, radius):
