@@ -1,10 +1,9 @@
 """Repeated experiments over seeds: ``codesign sweep``.
 
 Each seed runs as ``codesign solve`` would, in its own folder ``OUT/seed-K/`` (result,
-solution, model, checkpoint), and its control law is then simulated
-(``simulation.json``). The sweep writes ``summary.md``, ``summary.csv`` and
-``summary.json`` (mean and standard deviation of the final ρ, J and simulated J) and
-two figures with ±1 std bands, ``rho_band.png`` and ``loss_band.png``.
+solution, model, checkpoint), its control law then simulated (``simulation.json``). The
+sweep writes ``summary.{md,csv,json}`` (mean and standard deviation of the final ρ, J and
+simulated J) and two figures with ±1 std bands, ``rho_band.png`` and ``loss_band.png``.
 
 Executors:
 
@@ -14,9 +13,8 @@ Executors:
   ``LocalCluster`` by default, or an existing scheduler given by its address.
 
 Sweeps are resumable: a seed whose folder holds a finished result (and simulation) is
-skipped; an interrupted seed continues from its checkpoint (PINN runs). Ctrl-C or
-SIGTERM asks every running seed to checkpoint and stop, then writes the summary of the
-finished seeds.
+skipped; an interrupted seed continues from its checkpoint (PINN runs). Ctrl-C or SIGTERM
+asks every running seed to checkpoint and stop, then writes the finished seeds' summary.
 """
 
 from __future__ import annotations
@@ -69,9 +67,7 @@ class SweepJob:
     extra: dict = field(default_factory=dict)
 
 
-#: Whether this worker process is running a seed (an idle worker lets an interrupt pass:
-#: raised in the pool's queue wait, it would kill the worker and break the pool).
-_running = False
+_running = False  #: a seed is running here (an idle worker lets an interrupt pass, not to break the pool)
 
 
 def _interrupt(signum, frame):
@@ -89,10 +85,8 @@ def _worker_init():
 
 @contextlib.contextmanager
 def _children_ignore_signals():
-    """SIGINT and SIGTERM ignored while worker processes are started: an ignored signal stays
-    ignored across their exec, so a worker that is still starting when the sweep forwards an
-    interrupt survives it instead of dying (a broken pool, every seed lost), and
-    :func:`_worker_init` then installs its handler."""
+    """SIGINT and SIGTERM ignored while workers start (it survives their exec): one still starting
+    when an interrupt is forwarded lives on (not a broken pool) until :func:`_worker_init`."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -121,12 +115,11 @@ def _done(folder: Path, want_sim: bool) -> dict | None:
 
 
 def _row(rec: dict, sim: dict | None, skipped: bool = False) -> dict:
+    sim = sim or {}
     return {"seed": rec.get("seed"), "status": rec.get("status"), "rho": rec.get("rho"), "J": rec.get("J"),
-            "J_sim": None if sim is None else sim.get("J_sim"),
-            "J_sim_ci95": None if sim is None else sim.get("J_sim_ci95"),
-            "fraction_diverged": None if sim is None else sim.get("fraction_diverged"),
-            "wall_time_s": rec.get("wall_time_s"), "skipped": skipped, "message": rec.get("message"),
-            "history": rec.get("history", [])}
+            "J_sim": sim.get("J_sim"), "J_sim_ci95": sim.get("J_sim_ci95"),
+            "fraction_diverged": sim.get("fraction_diverged"), "wall_time_s": rec.get("wall_time_s"),
+            "skipped": skipped, "message": rec.get("message"), "history": rec.get("history", [])}
 
 
 def run_seed(job: SweepJob) -> dict:
