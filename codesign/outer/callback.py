@@ -181,22 +181,16 @@ class InnerSolveCallback(ca.Callback):
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        t0 = time.perf_counter()
-        rec = self._replay.get(key)
-        if rec is not None:
-            sol = self._from_record(rec)
-            self.replayed += 1
-            wall = rec.get("wall_time_s", 0.0)
-        else:
-            sol = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=self._warm))
-            wall = time.perf_counter() - t0
-        return self._record(rho, key, sol, wall, rec)
+        return self._solve(rho, key)
 
     def resolve(self, rho) -> HJBSolution:
         """Solve at ρ once more, warm-started from the last solution (not from the cache): the
         nested strategy's measurement of a noisy solver's noise. Journalled like any solve."""
         rho = np.asarray(rho, dtype=float).ravel()
-        key = _key(rho, again=True)
+        return self._solve(rho, _key(rho, again=True))
+
+    def _solve(self, rho, key) -> HJBSolution:
+        """The solve under ``key``: replayed from the journal, or solved warm-started."""
         t0 = time.perf_counter()
         rec = self._replay.get(key)
         if rec is not None:

@@ -83,14 +83,20 @@ def fused_kernel_applies(solver, problem, iso: Optional[float], device, n_layers
                and device.type == "cpu" and n_layers >= 3)
     if mode == "off" or not applies or (mode == "auto" and compile_mode(solver.compile) == "on"):
         return False
-    if fused.library() is None:
-        if mode == "on":
-            raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
-                             "install a C++ compiler (g++) or use fused=auto")
-        warnings.warn(f"pinn: the fused Laplacian kernel could not be built ({fused.build_error}); "
-                      "using the tensor implementation", RuntimeWarning, stacklevel=3)
-        return False
-    return True
+    return _kernel_built(mode, "the fused Laplacian kernel", "the tensor implementation")
+
+
+def _kernel_built(mode: str, what: str, instead: str) -> bool:
+    """Whether the fused kernel is built; where it is not, ``fused=on`` raises and ``auto``
+    warns (once per process) that ``instead`` is used."""
+    if fused.library() is not None:
+        return True
+    if mode == "on":
+        raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
+                         "install a C++ compiler (g++) or use fused=auto")
+    warnings.warn(f"pinn: {what} could not be built ({fused.build_error}); using {instead}", RuntimeWarning,
+                  stacklevel=4)
+    return False
 
 
 def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) -> bool:
@@ -102,14 +108,7 @@ def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) 
     applies = (not problem.is_stochastic and device.type == "cpu" and n_layers >= 3 and output != "ball_bubble")
     if mode == "off" or not applies:
         return False
-    if fused.library() is None:
-        if mode == "on":
-            raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
-                             "install a C++ compiler (g++) or use fused=auto")
-        warnings.warn(f"pinn: the fused kernel could not be built ({fused.build_error}); "
-                      "using torch's double backward", RuntimeWarning, stacklevel=3)
-        return False
-    return True
+    return _kernel_built(mode, "the fused kernel", "torch's double backward")
 
 
 def use_compile(solver, problem, hutchinson: bool, fused_pass: bool, device, epochs: int) -> bool:
