@@ -33,7 +33,7 @@ class Status(str, enum.Enum):
     TRAINED = "trained"  #: a network trained for its budget, finite throughout
     SOLVED = "solved"  #: an inner NLP solved (trajopt)
     NOT_STABILISING = "not_stabilising"  #: the solution found does not stabilise the plant
-    NOT_CONVERGED = "not_converged"  #: an iteration ran out of iterations
+    NOT_CONVERGED = "not_converged"  #: an iteration ran out of iterations (or a polish stopped at its reach)
     FAILED = "failed"
     # rows of ``codesign compare``
     NOT_APPLICABLE = "not applicable"

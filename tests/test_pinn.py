@@ -123,7 +123,9 @@ def test_galerkin_and_pinn_agree_on_planar(planar, planar_pinn_at_2):
 
 def test_solution_is_populated_and_reloadable(planar, planar_pinn_at_2, tmp_path):
     sol = planar_pinn_at_2
-    assert sol.success and np.isfinite(sol.residual) and sol.info["epochs"] == 3000
+    assert sol.success and np.isfinite(sol.residual)
+    # the inner solve stopped on its loss plateau, before its maximum, and says so
+    assert sol.info["stop"]["reason"] == "converged" and sol.info["epochs"] == sol.info["stop"]["epochs"] < 3000
     X = _grid(5)
     assert sol.policy(X).shape == (25, 1)
     sol.value_function.save(tmp_path)
@@ -169,16 +171,29 @@ def test_unavailable_device_is_refused(planar):
         PINNSolver(device="cuda").solve(planar, [2.0])
 
 
+def _short_run(epochs, folder):
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", f"epochs={epochs}",
+               "--option", "rho_warmup=100", "--option", "stop=off", "--seed", "1", "--out", str(folder)])
+    return rc, json.loads((folder / "result.json").read_text())
+
+
 def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
-    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
-               "--option", "rho_warmup=100", "--option", "stop=off", "--seed", "1", "--out", str(tmp_path)])
-    rec = json.loads((tmp_path / "result.json").read_text())
-    # 300 epochs do not train V̂: the self-check (issue #20) says so, with exit status 1
+    rc, rec = _short_run(150, tmp_path)
+    # 150 epochs do not train V̂: the self-check (issue #20) says so, with exit status 1
     assert rc == 1 and rec["status"] == "unverified" and not rec["self_check"]["passed"]
     assert rec["seed"] == 1 and rec["options"]["seed"] == 1 and rec["strategy"] == "simultaneous"
     assert rec["history"][0]["epoch"] == 0 and "L_HJB" in rec["history"][-1]
     for f in ("model.pt", "rho.png", "loss.png", "solution.json"):
         assert (tmp_path / f).is_file()
+
+
+def test_a_polish_cut_off_at_its_reach_is_not_a_success(tmp_path):
+    # 300 epochs leave ρ near 1.2 of ρ* = 2.127: V̂ is good there (the self-check passes), but
+    # the polish's Newton steps run into their reach (15%), so the design is no optimum
+    rc, rec = _short_run(300, tmp_path)
+    assert rc == 1 and rec["status"] == "not_converged" and "reach" in rec["polish"]["stopped"]
+    assert rec["rho"][0] == pytest.approx(1.15 * rec["polish"]["rho_trained"][0], rel=1e-9)
+    assert rec["rho"][0] < 2.0
 
 
 @pytest.mark.slow

@@ -57,7 +57,9 @@ def test_state_round_trips():
 
 
 def _solve(out, *options, resume=False):
+    # the stop alone: no self-check and no polish (200 epochs leave ρ beyond the polish's reach)
     args = ["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--check", "enabled=false",
+            "--polish", "steps=0",
             "--option", "rho_warmup=50", "--option", "stop_window=50", "--option", "stop_cooldown=50",
             "--option", "policy_update_every=50", "--option", "checkpoint_every=50", "--out", str(out)]
     for o in options:

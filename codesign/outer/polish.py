@@ -48,6 +48,7 @@ from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
 from ..integrators import Budget, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
+from ..vocabulary import Status
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
 from .result import CoDesignResult
 
@@ -67,7 +68,8 @@ class Polish:
     reach
         Farthest the steps together move ρ from the trained design, relative as ``trust``
         (0.15: the width of Algorithm 1's exploration noise, the region V̂ was trained on;
-        a polish that ends there says so, as the trained design was far from optimal).
+        a polish cut off there, inside the bounds, leaves the run ``not_converged``: the trained
+        design was too far from optimal).
     xtol
         The polish stops after a step below this, relative as ``trust`` (1e-4).
     rtol
@@ -139,7 +141,10 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
             break
     else:
         note = f"the maximum of {polish.steps} steps was reached"
-    if np.any(np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9)):
+    # a design the steps left on the reach (not on a bound) is where they were cut off, not an optimum
+    inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
+    at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
+    if at_reach:
         note += f"; ρ is at the polish's reach ({polish.reach:.0%} of |ρ| from the trained design)"
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
               "wall_time_s": time.perf_counter() - t0}
@@ -150,11 +155,16 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
         record["rejected"] = f"the solution at the polished design failed: {inner.message}"
         return dataclasses.replace(result, extra={**result.extra, "polish": record})
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
+    message = f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}"
+    status = {}
+    if at_reach:  # Algorithm 1's design was too far from the optimum for the polish to finish
+        status = {"success": False, "status": Status.NOT_CONVERGED}
+        message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from Algorithm 1's "
+                   f"design), so ρ is not an optimum; train longer (raise epochs, or leave stop on); {message}")
     return dataclasses.replace(
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
-        message=f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}",
-        extra={**result.extra, "polish": record})
+        message=message, extra={**result.extra, "polish": record}, **status)
 
 
 def applies(problem: Problem, solution) -> Optional[str]:

@@ -213,18 +213,19 @@ def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfC
     feedback does not realise the cost V̂ predicts becomes :attr:`Status.UNVERIFIED`.
 
     A run that ended at its iteration or epoch maximum is checked too, and keeps its status
-    with the verdict in its message. Exact solutions (closed forms, checked by their own residual) and failed runs
+    with the verdict in its message (one whose polish was cut off at its reach becomes
+    unverified where the check fails). Exact solutions (closed forms, checked by their own residual) and failed runs
     are returned as they are; the outcome is recorded in ``extra["self_check"]``.
     """
     sol = result.solution
-    checkable = result.success or result.status == Status.MAXIMUM_ITERATIONS_EXCEEDED
+    checkable = result.success or result.status in (Status.MAXIMUM_ITERATIONS_EXCEEDED, Status.NOT_CONVERGED)
     if check is None or not check.enabled or not checkable or sol is None or sol.value_function is None:
         return result
     if sol.exact:
         return dataclasses.replace(result, extra={**result.extra, "self_check": "exact solution"})
     out = check_solution(problem, result.rho, sol.value_function, check)
     extra = {**result.extra, "self_check": out.to_dict()}
-    if out.passed or not result.success:  # a run stopped at its maximum keeps that status
+    if out.passed or result.status == Status.MAXIMUM_ITERATIONS_EXCEEDED:  # a run stopped at its maximum keeps it
         return dataclasses.replace(result, extra=extra, message=f"{result.message}; {out.message}")
     return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, extra=extra,
                                message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

@@ -66,21 +66,23 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         The most epochs of Algorithm 1 (10000); ``stop`` ends it earlier once converged.
     stop, stop_window, rho_tol, loss_rtol, stop_cooldown
         Algorithm 1's convergence stop (``auto``/``on``: on; ``off``: run all ``epochs``). At the
-        end of each window of ``stop_window`` epochs (500, one policy round) it tests whether
+        end of each window of ``stop_window`` epochs (250, one policy round) it tests whether
         the window's mean ρ moved by at most ``rho_tol`` (1e-2: ρ need only be within reach of
         the polish that follows, :mod:`~codesign.outer.polish`) relative from the last
         window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.35)
         × the last window's. The first time both hold both rates decay over ``stop_cooldown``
-        (500) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
+        (250) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
         converged. See :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
-        Epochs of a nested inner solve from a fresh network (4000) and from the previous
-        design's network (1000). A warm solve whose RMS residual ends above
+        The most epochs of a nested inner solve from a fresh network (4000) and from the
+        previous design's network (1000). With ``stop`` on, an inner solve ends once its HJB
+        loss has settled (the loss test of Algorithm 1's stop, then the cool-down; its info
+        records ``stop``). A warm solve whose RMS residual ends above
         ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh.
     nested_tol
         An inner solve also stops once the running mean of L_HJB falls below this (default 0: off).
     policy_update_every, policy_warmup
-        Epochs between refreshes of the frozen policy (500); with ``formulation=residual``,
+        Epochs between refreshes of the frozen policy (250); with ``formulation=residual``,
         epochs of policy evaluation of the LQR control before the residual takes over (0).
     origin_weight, lr, lr_final
         Regulators: the residual is divided by ‖ξ‖² + origin_weight (0.05; 0 turns it off).
@@ -91,14 +93,15 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     mu_h, mu_b, grad_clip
         Loss weights (1, 1); θ's gradient norm clipped to this multiple of its running mean (5; 0: off).
     rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
-        ρ's Adam rate, cosine-decayed (1e-3 → 5e-5), relative to |ρ_i| by default (floored
+        ρ's Adam rate, cosine-decayed (2e-3 → 5e-5), relative to |ρ_i| by default (floored
         at 1% of the half-width of its bounds); its second-moment decay (0.99). Far from the
         optimum the speed limit below binds, not the rate; near it the rate sets how far ρ's
-        noisy steps wander (about ±0.02 on planar at 5e-3, ±0.006 at 1e-3).
+        noisy steps wander (about ±0.02 on planar at 5e-3, ±0.006 at 1e-3); the cool-down's
+        mean and the polish take out what is left.
     rho_update_every, rho_warmup, rho_max_step
         N_up, epochs between ρ steps (1); θ epochs before the first ρ step (300); each ρ
-        step is clipped to rho_max_step · N_up exploration widths (0.0075, about 1e-3 of |ρ|
-        per epoch: planar's ρ doubles in about 700 epochs; 0: off).
+        step is clipped to rho_max_step · N_up exploration widths (0.015, about 2e-3 of |ρ|
+        per epoch: planar's ρ doubles in about 350 epochs; 0: off).
     n_rho
         N_r, samples of ω in the ρ loss (256).
     noise, noise_scale, noise_relative
@@ -136,14 +139,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     formulation: str = "auto"
     epochs: int = 10000
     stop: str = "auto"
-    stop_window: int = 500
+    stop_window: int = 250
     rho_tol: float = 1e-2
     loss_rtol: float = 0.35
-    stop_cooldown: int = 500
+    stop_cooldown: int = 250
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
     nested_tol: float = 0.0
-    policy_update_every: int = 500
+    policy_update_every: int = 250
     policy_warmup: int = 0
     lr: float = 3e-3
     lr_final: float = 1e-4
@@ -154,13 +157,13 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     mu_h: float = 1.0
     mu_b: float = 1.0
     grad_clip: float = 5.0
-    rho_lr: float = 1e-3
+    rho_lr: float = 2e-3
     rho_lr_final: float = 5e-5
     rho_lr_relative: bool = True
     rho_beta2: float = 0.99
     rho_update_every: int = 1
     rho_warmup: int = 300
-    rho_max_step: float = 0.0075
+    rho_max_step: float = 0.015
     n_rho: int = 256
     noise: str = "gaussian"
     noise_scale: float = 0.15
@@ -289,6 +292,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         tr = Trainer(self, problem, rho, epochs=epochs)
         if net is not None:
             tr.load_network(net)
+        # the loss test alone (ρ is fixed): the solve ends once L_HJB has stopped improving
+        tr.stop = stop_rule(self, tr, update_rho=False)
         try:
             train(tr, epochs, update_rho=False)
             if tr.interrupted:
@@ -296,7 +301,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         except Diverged as e:
             return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
                                False, Status.DIVERGED, str(e), False, self.name, nit=e.epoch)
-        return _solution(tr, time.perf_counter() - t0, rho=rho)
+        sol = _solution(tr, time.perf_counter() - t0, rho=rho)
+        stop = tr.stop.summary(tr.epoch + 1, epochs)
+        return dataclasses.replace(sol, info={**sol.info, "stop": {k: stop[k] for k in _INNER_STOP}})
 
     # ------------------------------------------------------------------ Algorithm 1
     def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:
@@ -374,6 +381,10 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         what = (f"the network trained at ρ = {np.round(solution.rho, 6).tolist()} ({solution.nit} epochs), "
                 f"evaluated at ρ = {np.round(rho, 6).tolist()}")
         return evaluated_solution(pb, V, rho, info, what, self.name, solution.nit)
+
+
+#: What an inner solve's info records about its stop.
+_INNER_STOP = ("reason", "epochs", "max_epochs", "loss_settled_at", "cooldown_from")
 
 
 def _at(epoch) -> str:
