@@ -82,6 +82,17 @@ def test_a_newton_step_stays_in_the_bounds_and_the_trust_region():
     np.testing.assert_allclose(step, [1.0, -0.5, -0.05], atol=1e-8)
 
 
+def test_a_steep_coordinate_does_not_shorten_a_flat_ones_step():
+    # the secants' diagonal model on the plant: k_B flat (∂J/∂k_B = 0.59, secant 0.02), d_B steep
+    g, H = np.array([0.59, -11.2]), np.diag([0.02, 6300.0])
+    rho, lo, hi = np.array([10.86, 0.278]), np.array([10.0, 0.1]), np.array([20.0, 1.0])
+    step = _newton_step(g, H, rho, lo, hi, np.array([0.54, 0.014]))
+    np.testing.assert_allclose(step, [-0.54, 11.2 / 6300.0], rtol=1e-12)  # k_B: the trust radius
+    # and one in the full (network Hessian) model keeps the shared eigenvalue floor
+    full = _newton_step(g, np.array([[0.02, 0.1], [0.1, 6300.0]]), rho, lo, hi, np.array([0.54, 0.014]))
+    assert -0.54 <= full[0] < -0.05 and abs(full[1]) <= 0.014
+
+
 def test_the_closed_loops_gradients_give_a_flat_direction_its_curvature():
     """The network sees no curvature along ρ_2 (the plant's base stiffness); a step of 1 there
     that changed the closed loop's gradient by 2 sets it to 2, the other direction kept."""

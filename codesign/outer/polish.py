@@ -302,14 +302,21 @@ def _secant(H, s, y):
 def _newton_step(g, H, rho, lo, hi, radius):
     """argmin gᵀΔ + ½ΔᵀHΔ over the box ∩ trust region, H with its eigenvalues floored at 1e-3 of
     the largest (a direction the network sees as flat or concave gets a long step, which the
-    trust region bounds)."""
+    trust region bounds). A diagonal H (the secants' decoupled model) is solved coordinate by
+    coordinate with |H_ii|: a floor shared across coordinates let the plant's steep d_B
+    (secant 6300) hold its flat k_B to steps of 0.1 (0.59/6.3) with ∂J/∂k_B still 0.6."""
     from scipy.optimize import minimize
 
+    lower = np.maximum(lo - rho, -radius)
+    upper = np.minimum(hi - rho, radius)
+    if np.count_nonzero(H - np.diag(np.diag(H))) == 0:
+        c = np.abs(np.diag(H))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(c > 0, -g / np.where(c > 0, c, 1.0), -np.sign(g) * np.inf)
+        return np.clip(np.nan_to_num(step, nan=0.0), lower, upper)
     vals, vecs = np.linalg.eigh(H)
     top = max(np.max(np.abs(vals)), 1e-12)
     Hp = (vecs * np.maximum(np.abs(vals), 1e-3 * top)) @ vecs.T
-    lower = np.maximum(lo - rho, -radius)
-    upper = np.minimum(hi - rho, radius)
     res = minimize(lambda d: (g @ d + 0.5 * d @ Hp @ d, g + Hp @ d), np.zeros_like(rho), jac=True,
                    method="L-BFGS-B", bounds=list(zip(lower, upper)), options={"ftol": 1e-15, "gtol": 1e-14})
     return np.clip(res.x, lower, upper)

@@ -51,11 +51,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         ``auto`` (default: ``riccati`` for deterministic regulators without uncertain
         parameters whose linearisation has an LQR, ``quadratic`` for other regulators,
         ``ball_bubble`` for exit-time problems on a ball, ``softplus`` otherwise),
-        ``softplus`` (the paper's), ``linear``, ``quadratic`` (V̂ = s‖A_θ ξ‖², V(0) = 0 exactly),
-        ``riccati`` (the quadratic head with ∂²V̂(0) = 2P(ρ), the Riccati solution of the
-        linearisation, which is exact for the HJB's value: the network learns only the
-        O(‖x‖³) rest) or ``ball_bubble`` (V̂ = M + (1 − ‖ξ‖²)·o, V = M on the sphere exactly).
-        See :class:`~codesign.hjb.pinn.network.ValueNetwork`.
+        ``softplus`` (the paper's), ``linear``, ``quadratic``, ``riccati`` or ``ball_bubble``:
+        see :class:`~codesign.hjb.pinn.network.ValueNetwork`.
     formulation
         ``auto`` (default: ``residual`` for stochastic exit-time problems,
         ``policy_iteration`` otherwise), ``policy_iteration`` (the generalised HJB of a frozen
@@ -80,7 +77,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         records ``stop``). A warm solve whose RMS residual ends above
         ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh.
     nested_tol
-        An inner solve also stops once the running mean of L_HJB falls below this (default 0: off).
+        An inner solve also stops once the running mean of L_HJB falls below this (0: off).
     policy_update_every, policy_warmup
         Epochs between refreshes of the frozen policy (250); with ``formulation=residual``,
         epochs of policy evaluation of the LQR control before the residual takes over (0).
@@ -94,44 +91,37 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         Loss weights (1, 1); θ's gradient norm clipped to this multiple of its running mean (5; 0: off).
     rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
         ρ's Adam rate, cosine-decayed (2e-3 → 5e-5), relative to |ρ_i| by default (floored
-        at 1% of the half-width of its bounds); its second-moment decay (0.99). Far from the
-        optimum the speed limit below binds, not the rate; near it the rate sets how far ρ's
-        noisy steps wander (about ±0.02 on planar at 5e-3, ±0.006 at 1e-3); the cool-down's
-        mean and the polish take out what is left.
+        at 1% of the half-width of its bounds); its second-moment decay (0.99). Near the
+        optimum the rate sets how far ρ's noisy steps wander; the cool-down's mean and the
+        polish take that out.
     rho_update_every, rho_warmup, rho_max_step
         N_up, epochs between ρ steps (1); θ epochs before the first ρ step (300); each ρ
         step is clipped to rho_max_step · N_up exploration widths (0.015, about 2e-3 of |ρ|
         per epoch: planar's ρ doubles in about 350 epochs; 0: off).
-    n_rho
-        N_r, samples of ω in the ρ loss (256).
-    noise, noise_scale, noise_relative
-        Exploration noise ρ_i = ρ + ε_i: ``gaussian`` (default), ``uniform`` or ``none``, of
-        width noise_scale (0.15), relative to |ρ| by default; the network learns ∂V̂/∂ρ from it.
+    n_rho, noise, noise_scale, noise_relative
+        N_r, samples of ω in the ρ loss (256). Exploration noise ρ_i = ρ + ε_i: ``gaussian``
+        (default), ``uniform`` or ``none``, of width noise_scale (0.15), relative to |ρ| by
+        default; the network learns ∂V̂/∂ρ from it.
     laplacian, probes
         The diffusion term: ``exact`` (a forward pass of first and second derivatives),
         ``hutchinson`` (two groups of ``probes`` = 8 Rademacher probes) or ``auto`` (default:
         exact up to n = 20, up to n = 100 where the fused kernel runs it).
-    dtype, device
-        ``float32`` (default) or ``float64``; ``cpu`` (default) or ``cuda[:N]``.
-    seed
-        Seeds the initialisation and every sample (0).
+    dtype, device, seed
+        ``float32`` (default) or ``float64``; ``cpu`` (default) or ``cuda[:N]``; the seed of
+        the initialisation and of every sample (0).
     threads, torch_threads
-        threads of the fused kernel (0, default: the CPUs this process may use, affinity
-        capped by a cgroup quota; the numbers do not depend on it) and of torch's own CPU
-        operations (1) during the solve. More torch threads speed up a large tensor pass
-        (``fused=off``) on a machine the run has to itself, but stall when another process
-        holds a core (``benchmarks/under_load.py``), and change the numbers.
+        threads of the fused kernel (0, default: the CPUs this process may use; the numbers
+        do not depend on it) and of torch's own CPU operations (1; more stall when another
+        process holds a core, ``benchmarks/under_load.py``, and change the numbers).
     compile, fused
         ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
-        ``torch.compile`` (auto: in CPU runs of at least 8000 epochs where the fused kernel
-        does not run), and run the exact pass through the fused CPU kernel
-        (:mod:`~codesign.hjb.pinn.fused`; auto: where it applies and builds). See
+        ``torch.compile`` (auto: CPU runs of ≥ 8000 epochs without the fused kernel), and run
+        it through the fused CPU kernel (auto: where it applies and builds). See
         :mod:`~codesign.hjb.pinn.acceleration`.
     history_stride, checkpoint_every
         Epochs between history records (100) and between checkpoints of Algorithm 1 (500).
     progress, verbose
-        ``auto`` (a progress bar when stderr is a terminal), ``on`` or ``off``; ``verbose``
-        shows it on any stderr.
+        ``auto`` (a progress bar on a terminal), ``on`` or ``off``; ``verbose`` shows it anywhere.
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
