@@ -194,6 +194,7 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
+    sigma_of = _diffusion(problem, rho)
     exit_problem = not problem.is_regulator
     X = X0.copy()
     alive = np.ones(N, bool)
@@ -212,9 +213,9 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
             break
         x = X[idx]
         drift, L = closed_loop(x, t, idx)
-        sig = problem.sigma(x, rho)
+        sig = sigma_of(x)
         dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
-        xn = x + dt * drift + np.einsum("niw,nw->ni", sig, dW)
+        xn = x + dt * drift + np.matmul(sig, dW[:, :, None])[:, :, 0]
         disc = math.exp(-gamma * t)
         if exit_problem:
             d0 = problem.domain.distance_inside(x[:, :n])
@@ -228,7 +229,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
             inside = ~out
             if inside.any():  # Brownian-bridge crossing between two inside points
                 nrm = problem.domain.outward_normal(x[inside, :n])
-                sn2 = np.einsum("ni,niw,njw,nj->n", nrm, sig[inside, :n], sig[inside, :n], nrm)
+                sn = np.matmul(nrm[:, None, :], sig[inside, :n])[:, 0]  # σᵀν: the normal's noise
+                sn2 = (sn * sn).sum(1)
                 p = np.exp(-2 * d0[inside] * d1[inside] / np.maximum(sn2 * dt, 1e-300))
                 bridge = rng.random(inside.sum()) < p
                 ii = np.flatnonzero(inside)[bridge]
@@ -264,3 +266,19 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
             "still_inside_at_horizon": int(still.sum()) if exit_problem else None}
     reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
     return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info
+
+
+def _diffusion(problem, rho):
+    """X ↦ σ(X; ρ) (N, n_aug, w) from the problem's torch form in float64: one batched call per
+    step (the CasADi form's conversion of its (n·N × w) output to NumPy cost 1.5 ms a step at
+    256 paths, d = 10)."""
+    import torch
+
+    tp = problem.torch(dtype=torch.float64)
+    r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
+
+    def sigma(X):
+        with torch.no_grad():
+            return tp.diffusion(torch.as_tensor(np.ascontiguousarray(X, float)), r).numpy()
+
+    return sigma
