@@ -295,6 +295,21 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
         assert abs(tr.rho.item() - before) <= cap * (1 + 1e-6) + np.spacing(np.float32(tr.rho.item()))
 
 
+def test_rho_slows_down_while_the_hjb_loss_is_above_its_best(planar):
+    """rho_track: with the mean L_HJB at 10 times its lowest value, ρ's speed limit is 4/10 of itself."""
+    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.01, rho_lr=1.0, rho_track=4.0), planar, np.array([2.0]))
+    tr.track(1.0)
+    for _ in range(400):  # the exponential mean climbs to 10: within 4e-4 after 400 epochs
+        tr.track(10.0)
+    assert tr.loss_best == 1.0 and tr.tracking_factor() == pytest.approx(0.4, rel=1e-3)
+    before = tr.rho.item()
+    tr.rho_step(100)
+    cap = 0.01 * 0.15 * abs(before) * tr.tracking_factor()
+    assert abs(tr.rho.item() - before) <= cap * (1 + 1e-6) + np.spacing(np.float32(tr.rho.item()))
+    assert abs(tr.rho.item() - before) >= 0.99 * cap  # rho_lr = 1: the (lowered) cap binds
+    assert _Trainer(PINNSolver(rho_track=0.0), planar, np.array([2.0])).tracking_factor() == 1.0
+
+
 def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(planar):
     tr = _Trainer(PINNSolver(seed=0, grad_clip=5.0, hidden=(16, 16), n_interior=200), planar, np.array([2.0]))
     for _ in range(20):

@@ -51,7 +51,7 @@ def _state_dict(tr, next_epoch: int) -> dict:
         "lqr": None if tr.lqr is None else torch.as_tensor(tr.lqr, dtype=torch.float64),
         "cache": None if tr._cache is None else tr._cache.state(), "history": list(tr.history),
         "last": dict(tr.last), "Lr": tr.Lr, "grad_norm": tr.grad_norm, "elapsed": tr.elapsed(),
-        "stop": tr.stop.state(),
+        "stop": tr.stop.state(), "track": [tr.loss_mean, tr.loss_best],
     }
 
 
@@ -99,6 +99,7 @@ def load_checkpoint(tr, path) -> int:
     tr._cache = None if st["cache"] is None else Batch.from_state(st["cache"])
     tr.history, tr.last, tr.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
     tr.grad_norm = st.get("grad_norm")
+    tr.loss_mean, tr.loss_best = st.get("track", [None, None])
     tr.stop = tr.stop.resumed(st["stop"])  # this run's settings, the checkpoint's progress
     tr.elapsed_before = float(st["elapsed"])
     tr.epoch = int(st["next_epoch"]) - 1

@@ -118,6 +118,7 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
                 _record(tr, k, lh, lb, stopped="nested_tol")
                 tr.last = {"L_HJB": lh, "L_bdry": lb}
                 return done_saved
+        tr.track(lh)
         if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
             tr.Lr = tr.rho_step(epochs)
         tr.last = {"L_HJB": lh, "L_bdry": lb}

@@ -94,10 +94,11 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         at 1% of the half-width of its bounds); its second-moment decay (0.99). Near the
         optimum the rate sets how far ρ's noisy steps wander; the cool-down's mean and the
         polish take that out.
-    rho_update_every, rho_warmup, rho_max_step
+    rho_update_every, rho_warmup, rho_max_step, rho_track
         N_up, epochs between ρ steps (1); θ epochs before the first ρ step (300); each ρ
         step is clipped to rho_max_step · N_up exploration widths (0.015, about 2e-3 of |ρ|
-        per epoch: planar's ρ doubles in about 350 epochs; 0: off).
+        per epoch; 0: off), times min(1, rho_track · L*/L̄), L̄ a 50-epoch mean of L_HJB and
+        L* its lowest (4; 0: off): ρ moves only as fast as V̂ keeps up.
     n_rho, noise, noise_scale, noise_relative
         N_r, samples of ω in the ρ loss (256). Exploration noise ρ_i = ρ + ε_i: ``gaussian``
         (default), ``uniform`` or ``none``, of width noise_scale (0.15), relative to |ρ| by
@@ -118,10 +119,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         ``torch.compile`` (auto: CPU runs of ≥ 8000 epochs without the fused kernel), and run
         it through the fused CPU kernel (auto: where it applies and builds). See
         :mod:`~codesign.hjb.pinn.acceleration`.
-    history_stride, checkpoint_every
-        Epochs between history records (100) and between checkpoints of Algorithm 1 (500).
-    progress, verbose
-        ``auto`` (a progress bar on a terminal), ``on`` or ``off``; ``verbose`` shows it anywhere.
+    history_stride, checkpoint_every, progress, verbose
+        Epochs between history records (100) and checkpoints (500); a progress bar: ``auto``
+        (on a terminal), ``on`` or ``off``; ``verbose`` shows it anywhere.
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
@@ -154,6 +154,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     rho_update_every: int = 1
     rho_warmup: int = 300
     rho_max_step: float = 0.015
+    rho_track: float = 4.0
     n_rho: int = 256
     noise: str = "gaussian"
     noise_scale: float = 0.15
@@ -197,10 +198,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
             raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
         if not (self.rho_tol >= 0 and 0 <= self.loss_rtol < 1):
             raise bad(f"pinn: rho_tol must be ≥ 0 and loss_rtol in [0, 1), got {self.rho_tol!r}, {self.loss_rtol!r}")
-        if not self.nested_tol >= 0:
-            raise bad(f"pinn: nested_tol must be ≥ 0, got {self.nested_tol!r}")
-        if not self.grad_clip >= 0:
-            raise bad(f"pinn: grad_clip must be ≥ 0 (0: no clipping), got {self.grad_clip!r}")
+        for key in ("nested_tol", "grad_clip", "rho_track"):  # 0: off
+            if not 0 <= getattr(self, key) < float("inf"):
+                raise bad(f"pinn: {key} must be ≥ 0 and finite (0: off), got {getattr(self, key)!r}")
         if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
             raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
         if not 0 <= self.rho_beta2 < 1:

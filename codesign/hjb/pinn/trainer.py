@@ -32,7 +32,8 @@ from .checkpoint import fingerprint
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
 
-__all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED", "STATES_PER_DESIGN", "RICCATI_REFRESH_RTOL"]
+__all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED", "STATES_PER_DESIGN", "RICCATI_REFRESH_RTOL",
+           "TRACK_WEIGHT"]
 
 #: The Hutchinson probes' generator is seeded with the solver's seed plus this offset.
 PROBE_SEED_OFFSET = 7919
@@ -42,6 +43,9 @@ VALUE_SCALE_SEED = 0
 #: the batch): the head's pass at x = 0 then runs on N/8 rows, not N (about 15% of a
 #: planar θ step), and ρ_i still varies from point to point within each group of 8.
 STATES_PER_DESIGN = 8
+#: Weight of the newest epoch in the exponential mean of L_HJB that ``rho_track`` compares
+#: with its lowest value so far (a memory of about 50 epochs).
+TRACK_WEIGHT = 0.02
 #: During training the Riccati head is re-expanded once ρ has moved by this much (relative,
 #: as the stop rule measures it) from its expansion point; the final solution is expanded
 #: exactly at ρ. Its first-order expansion spans the exploration width (15%) anyway.
@@ -133,6 +137,9 @@ class Trainer:
         self.policy_epochs = solver.policy_warmup
         self._cache: Optional[Batch] = None
         self.grad_norm: Optional[float] = None  # running mean of θ's gradient norm (grad_clip)
+        #: an exponential mean of L_HJB (weight TRACK_WEIGHT) and its lowest value so far (rho_track)
+        self.loss_mean: Optional[float] = None
+        self.loss_best: Optional[float] = None
         self.history: list[dict] = []
         self.last = {}
         self.Lr = float("nan")
@@ -326,6 +333,20 @@ class Trainer:
         self.opt.step()
         return loss_h.item(), loss_b.item()
 
+    def track(self, loss_h: float) -> None:
+        """Record epoch's L_HJB in its exponential mean and that mean's lowest value so far."""
+        m = loss_h if self.loss_mean is None else (1 - TRACK_WEIGHT) * self.loss_mean + TRACK_WEIGHT * loss_h
+        self.loss_mean = m
+        self.loss_best = m if self.loss_best is None else min(self.loss_best, m)
+
+    def tracking_factor(self) -> float:
+        """The fraction of ρ's speed limit in force: 1 while the mean L_HJB is within ``rho_track``
+        times its best, falling as 1/L beyond (ρ moves only as fast as V̂ keeps up with it)."""
+        k = self.s.rho_track
+        if k <= 0 or not self.loss_mean or self.loss_best is None:
+            return 1.0
+        return min(1.0, k * self.loss_best / self.loss_mean)
+
     def rho_loss(self, rho, X, h):
         pb = self.pb
         V = self.value(self.net, rho, X)
@@ -350,7 +371,8 @@ class Trainer:
                 self.rho.copy_(before + (self.rho - before) * torch.maximum(before.abs(), self.rho_floor))
             if s.rho_max_step > 0:
                 width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
-                cap = s.rho_max_step * width * s.rho_update_every  # a speed limit per epoch of training
+                # a speed limit per epoch of training, lowered while V̂ lags behind ρ
+                cap = s.rho_max_step * width * s.rho_update_every * self.tracking_factor()
                 self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()
