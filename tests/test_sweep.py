@@ -12,7 +12,7 @@ from codesign.cli import main
 #: here, the sweep mechanics are what is tested.
 TINY = ["--option", "epochs=600", "--option", "rho_warmup=100", "--option", "hidden=16,16",
         "--option", "n_interior=200", "--option", "checkpoint_every=100", "--option", "history_stride=20",
-        "--option", "stop=off", "--check", "enabled=false"]
+        "--option", "stop=off", "--check", "enabled=false", "--polish", "steps=0"]  # the sweep's machinery, not the polish
 
 
 def _sweep(out, seeds=3, *extra):
