@@ -334,7 +334,7 @@ class Trainer:
         return loss_h.item(), loss_b.item()
 
     def track(self, loss_h: float) -> None:
-        """Record epoch's L_HJB in its exponential mean and that mean's lowest value so far."""
+        """Record this epoch's L_HJB in its exponential mean and that mean's lowest value so far."""
         m = loss_h if self.loss_mean is None else (1 - TRACK_WEIGHT) * self.loss_mean + TRACK_WEIGHT * loss_h
         self.loss_mean = m
         self.loss_best = m if self.loss_best is None else min(self.loss_best, m)
@@ -343,7 +343,7 @@ class Trainer:
         """The fraction of ρ's speed limit in force: 1 while the mean L_HJB is within ``rho_track``
         times its best, falling as 1/L beyond (ρ moves only as fast as V̂ keeps up with it)."""
         k = self.s.rho_track
-        if k <= 0 or not self.loss_mean or self.loss_best is None:
+        if k <= 0 or not self.loss_mean:  # off, or no epoch recorded yet (both are set together)
             return 1.0
         return min(1.0, k * self.loss_best / self.loss_mean)
 
