@@ -4,6 +4,7 @@ every reader with exit 2 and a message, never exit 0 (a silently wrong answer), 
 ("this is a bug") and never a traceback."""
 
 import json
+import os
 import shutil
 
 import pytest
@@ -53,7 +54,10 @@ def _corrupt(folder, other, op, name, k):
     elif op == "rho":
         _edit(path, lambda d: d.__setitem__("rho", [float(v) + 0.25 * (1 + k % 4) for v in d["rho"]]))
     elif op == "problem":
-        _edit(path, lambda d: d.__setitem__("problem", ["stochastic_lqr", "planar_uncertain", "nevistic_primbs"][k % 3]))
+        def other_problem(d):  # always a different problem from the run's own
+            names = [n for n in ("stochastic_lqr", "planar_uncertain", "nevistic_primbs") if n != d["problem"]]
+            d["problem"] = names[k % len(names)]
+        _edit(path, other_problem)
     elif op == "params":
         _edit(path, lambda d: d.__setitem__("params", {"d": 7 + k % 5}))
     elif op == "solver":
@@ -72,7 +76,7 @@ _op = st.tuples(st.sampled_from(["truncate", "delete", "garbage", "not_an_object
                                  "params", "solver", "value_kind"]), st.integers(0, 10_000))
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=int(os.environ.get("CODESIGN_PROPERTY_EXAMPLES", 200)), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(which=st.sampled_from(["planar", "slqr"]), ops=st.dictionaries(st.sampled_from(FILES), _op, min_size=1))
 def test_a_broken_result_folder_is_refused_with_exit_2(good_folders, which, ops, tmp_path_factory, capsys):
     kinds = [op for op, _ in ops.values()]
