@@ -2,27 +2,37 @@
 regulators, one trajectory at a time with an exit event for deterministic exit-time problems,
 and Euler–Maruyama with interpolated and Brownian-bridge exits for stochastic problems.
 
-Each takes the closed loop ``closed_loop(X, t, rows) -> (f + g u (N, n_aug), L̂ + uᵀRu (N,))``
-for the batch X of the trajectories ``rows`` and returns the discounted cost of every
-trajectory with what happened to it; :mod:`codesign.simulate` turns that into J_sim.
+Each takes the closed loop ``closed_loop(X, t, rows) ->`` :class:`Flow` (f + g u, L̂ + uᵀRu and,
+for a feedback law, the ∂ₓV̂ it came from) for the batch X of the trajectories ``rows`` and
+returns the discounted cost of every trajectory with what happened to it;
+:mod:`codesign.simulate` turns that into J_sim.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 from .errors import CodesignError
 
 __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
-           "Budget", "SimulationBudgetError"]
+           "Budget", "SimulationBudgetError", "Flow"]
 
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
 REACHED_TAIL = 1e-6
+
+
+class Flow(NamedTuple):
+    """A closed loop evaluated at a batch of N states."""
+
+    drift: np.ndarray  #: f + g u (N, n_aug)
+    cost: np.ndarray  #: L̂ + uᵀRu (N,)
+    value_gradient: Optional[np.ndarray] = None  #: ∂ₓV̂ (N, n) of a feedback law (None: open loop)
 
 
 class SimulationBudgetError(CodesignError):
@@ -76,7 +86,7 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
                 budget.check(f" at t = {t:.4g}")
             Y = y.reshape(M, width)
             X = Y[:, :na]
-            dx, L = closed_loop(X, t, rows)
+            dx, L, _ = closed_loop(X, t, rows)
             return np.hstack([dx, (math.exp(-gamma * t) * L).reshape(M, c)]).ravel()
 
         def escape(t, y):  # crosses zero when some trajectory leaves the bound
@@ -166,7 +176,7 @@ def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Bud
         def rhs(t, y, i=i):
             if budget is not None:
                 budget.check(f" at trajectory {i + 1} of {len(X0)}")
-            dx, L = closed_loop(y[None, :na], t, np.array([i]))
+            dx, L, _ = closed_loop(y[None, :na], t, np.array([i]))
             return np.concatenate([dx[0], [math.exp(-gamma * t) * L[0]]])
 
         def event(t, y):
@@ -191,6 +201,14 @@ def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Bud
 
 def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_value, n_plot=20,
                    budget: Budget | None = None):
+    """Euler–Maruyama paths from X0 to ``horizon`` (or their exit); returns (cost, exited,
+    reached, diverged, times, sample paths, info, martingale).
+
+    ``martingale`` (N,) is Σ_k e^{−γt_k} ∂ₓV̂(X_k)ᵀσ(X_k)ΔW_k over each path's steps inside 𝕏 where
+    the law is a feedback (:attr:`Flow.value_gradient`; zeros for open loop): every term has
+    mean zero (X_k is known before ΔW_k is drawn), and by Itô's formula cost − V̂(x₀) −
+    martingale is, for a V̂ that solves its own HJB, e^{−γτ}(M − V̂)(X_τ) plus the step's
+    error, so it serves as a control variate of the cost's Monte Carlo noise."""
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
@@ -199,6 +217,7 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     X = X0.copy()
     alive = np.ones(N, bool)
     cost = np.zeros(N)
+    mart = np.zeros(N)
     exited = np.zeros(N, bool)
     steps = int(math.ceil(horizon / dt))
     keep = min(n_plot, N)
@@ -212,11 +231,14 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
         if not len(idx):
             break
         x = X[idx]
-        drift, L = closed_loop(x, t, idx)
+        drift, L, dV = closed_loop(x, t, idx)
         sig = sigma_of(x)
         dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
-        xn = x + dt * drift + np.matmul(sig, dW[:, :, None])[:, :, 0]
+        noise = np.matmul(sig, dW[:, :, None])[:, :, 0]
+        xn = x + dt * drift + noise
         disc = math.exp(-gamma * t)
+        if dV is not None:
+            mart[idx] += disc * np.einsum("ni,ni->n", dV[:, :n], noise[:, :n])
         if exit_problem:
             d0 = problem.domain.distance_inside(x[:, :n])
             d1 = problem.domain.distance_inside(xn[:, :n])
@@ -265,7 +287,7 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     info = {"dt": dt, "t_final": t, "steps": k + 1, "tail_max": float(np.max(np.abs(tail))) if N else 0.0,
             "still_inside_at_horizon": int(still.sum()) if exit_problem else None}
     reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
-    return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info
+    return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info, mart
 
 
 def _diffusion(problem, rho):

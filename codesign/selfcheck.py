@@ -9,7 +9,13 @@ cost from the one V̂ predicts: this check measures both on the same initial sta
     predicted = Σ_i w_i · V̂(x_i),
 
 x_i ~ ω with weights w_i ∝ h(x_i), and passes when |realised − predicted| ≤ tolerance·|predicted|
-(+ 2 standard errors of the paired Monte Carlo difference for stochastic problems). The
+(+ 2 standard errors of the paired Monte Carlo difference for stochastic problems). A stochastic
+problem's realised cost is that of each path less its Itô martingale Σ e^{−γt}∂ₓV̂ᵀσΔW, a
+control variate of mean zero (:func:`~codesign.integrators.euler_maruyama`): for a V̂ that
+solves its HJB, cost − V̂(x₀) − martingale is nearly deterministic, so the difference's
+standard error falls from about 4% of V to 0.3% on 64 paths of the stochastic LQR at d = 10
+(and a V̂ that does not solve it leaves the mean difference, which the martingale does not
+change, to show it). The
 open-loop ``trajopt`` baseline replays its controls from its own initial states instead.
 A result that fails is reported with :attr:`~codesign.vocabulary.Status.UNVERIFIED`.
 """
@@ -40,8 +46,10 @@ CHECK_TAIL = 1e-4
 #: ... or once every cost grew by less than this fraction over the integrator's last chunk
 #: of time (20 units), which does not rely on V̂.
 CHECK_SETTLED = 1e-5
-#: Discounted problems are simulated to the time T with e^{−γT} = this (T = 9.2 for γ = 1).
-CHECK_DISCOUNT_TAIL = 1e-4
+#: Discounted problems are simulated to the time T with e^{−γT} = this (T = 4.6 for γ = 1): the
+#: cost after T, about this fraction of the whole, is V̂'s, so an error of V̂ there reaches the
+#: check at 1e-2 of its size, far below the tolerance (1e-4 took twice the steps).
+CHECK_DISCOUNT_TAIL = 1e-2
 
 
 @dataclass(frozen=True)
@@ -53,9 +61,10 @@ class SelfCheck:
     samples
         Initial states drawn from ω (64) for deterministic problems.
     paths
-        Paths of a stochastic problem (256): the paired Monte Carlo difference's standard
-        error, which widens the tolerance, falls like 1/√paths (about 4% of V at 256 on the
-        stochastic LQR, 8% at 64).
+        Paths of a stochastic problem (64): the paired Monte Carlo difference's standard
+        error, which widens the tolerance, falls like 1/√paths (with the martingale control
+        variate about 0.3% of V at 64 on the stochastic LQR at d = 10, 0.15% at 256; without
+        it 8% and 4%).
     tolerance
         Relative disagreement allowed between the realised and the predicted cost (0.02).
     seed
@@ -66,7 +75,7 @@ class SelfCheck:
         Relative tolerance of the ODE integrator of deterministic problems (1e-6; regulators
         run the implicit BDF, suited to the stiff closed loops of large cost weights).
     horizon
-        Final time (0: e^{−γT} = 1e-4 for discounted problems, else the simulator's default,
+        Final time (0: e^{−γT} = 1e-2 for discounted problems, else the simulator's default,
         200 for deterministic regulators).
     max_seconds
         Wall-clock budget of the check (120); a check that does not finish in it fails.
@@ -75,7 +84,7 @@ class SelfCheck:
     """
 
     samples: int = 64
-    paths: int = 256
+    paths: int = 64
     tolerance: float = 0.02
     seed: int = 0
     dt: float = 2e-3
@@ -132,7 +141,7 @@ def check_solution(problem: Problem, rho, value_function: ValueFunction, check: 
 def check_horizon(problem: Problem, check: SelfCheck) -> Optional[float]:
     """The check's final time: its ``horizon``, else e^{−γT} = CHECK_DISCOUNT_TAIL for a discounted
     problem (what is left after T is far below the tolerance, and is added from V̂ at the
-    paths' ends; half the simulator's default of e^{−γT} = 1e-8), else None (the simulator's)."""
+    paths' ends), else None (the simulator's)."""
     if check.horizon:
         return float(check.horizon)
     if problem.discount > 0:
@@ -165,6 +174,8 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
                        max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
         _, _, cost = sim.trajectories
+        if sim.martingale is not None:  # the zero-mean control variate of the paths' noise
+            cost = cost - sim.martingale
         predicted_i = value_function.value(X0)
     predicted = float(np.sum(w0 * predicted_i))
     finite = bool(np.all(np.isfinite(cost)) and np.all(np.isfinite(predicted_i)))
@@ -183,7 +194,9 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     else:
         message = (f"self-check {'passed' if passed else 'failed'}: on {what} the feedback realises a cost of "
                    f"{realised:.6g} where V̂ predicts {predicted:.6g} ({rel:+.2%}; tolerance ±{check.tolerance:.1%}"
-                   + (f" + 2 × {se / scale:.2%} standard error" if se else "") + ")")
+                   + (f" + 2 × {se / scale:.2%} standard error" if se else "")
+                   + (", martingale control variate" if problem.is_stochastic and sim.martingale is not None else "")
+                   + ")")
     return CheckOutcome(passed=bool(passed), realised=realised, predicted=predicted, relative_difference=float(rel),
                         standard_error=se, tolerance=float(check.tolerance), samples=int(len(X0)),
                         fraction_diverged=float(sim.fraction_diverged), wall_time_s=time.perf_counter() - t0,

@@ -37,10 +37,11 @@ from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care
-from .integrators import Budget, deterministic_exit, deterministic_regulator, euler_maruyama
+from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama
 from .problem import Problem
 
-__all__ = ["SimulationResult", "simulate", "feedback", "initial_state_rule", "closed_loop", "torch_closed_loop"]
+__all__ = ["SimulationResult", "simulate", "feedback", "initial_state_rule", "closed_loop", "feedback_closed_loop",
+           "torch_closed_loop"]
 
 _Z95 = 1.959963984540054
 
@@ -67,11 +68,15 @@ class SimulationResult:
     sample_paths: tuple = field(default=(), repr=False)
     #: The initial states, their weights and each one's realised cost (not written to JSON).
     trajectories: tuple = field(default=(), repr=False)
+    #: Stochastic problems under a feedback: each path's Σ e^{−γt}∂ₓV̂ᵀσΔW, a zero-mean control
+    #: variate of its cost (:func:`~codesign.integrators.euler_maruyama`; not written to JSON).
+    martingale: Optional[np.ndarray] = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("sample_paths")
         d.pop("trajectories")
+        d.pop("martingale")
         d["J_sim_ci95"] = [float(v) for v in self.J_sim_ci95]
         return d
 
@@ -109,15 +114,31 @@ def feedback(problem: Problem, rho, value_function: ValueFunction):
 
 
 def closed_loop(problem: Problem, rho, u_of):
-    """(f + g u, L̂ + uᵀRu) at a batch under the control law ``u_of(X, t, rows) -> (N, m)``, in NumPy."""
+    """The :class:`~codesign.integrators.Flow` (f + g u, L̂ + uᵀRu) at a batch under the control
+    law ``u_of(X, t, rows) -> (N, m)``, in NumPy."""
     Rm = np.asarray(problem.control_weight, float)
 
     def dynamics(X, t, rows):
-        U = u_of(X, t, rows)
-        dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
-        return dx, problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
+        return _flow(problem, rho, Rm, X, u_of(X, t, rows))
 
     return dynamics
+
+
+def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
+    """:func:`closed_loop` of the feedback u = −½R⁻¹gᵀ∂ₓV̂ of any value function, ∂ₓV̂ in its Flow."""
+    rho = np.asarray(rho, float)
+    Rm = np.asarray(problem.control_weight, float)
+
+    def dynamics(X, t, rows):
+        dV = value_function.gradient(X)
+        return _flow(problem, rho, Rm, X, problem.feedback(X, rho, dV))._replace(value_gradient=dV)
+
+    return dynamics
+
+
+def _flow(problem, rho, Rm, X, U) -> Flow:
+    dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
+    return Flow(dx, problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U))
 
 
 def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction):
@@ -139,7 +160,7 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
             dx = f + torch.einsum("nim,nm->ni", g, u)
             cost = L + torch.einsum("nm,mk,nk->n", u, tp.R, u)
         dx = dx.numpy()
-        return (np.hstack([dx, np.zeros((len(dx), p))]) if p else dx), cost.numpy()
+        return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy())
 
     return dynamics
 
@@ -269,8 +290,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         if isinstance(value_function, TorchValueFunction):
             law = torch_closed_loop(problem, rho, value_function)
         else:
-            fb = feedback(problem, rho, value_function)
-            law = closed_loop(problem, rho, lambda X, t, idx: fb(X))
+            law = feedback_closed_loop(problem, rho, value_function)
         tail_value = value_function.value
         kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂"
         rule = None if problem.is_stochastic or initial_states is not None else initial_state_rule(problem)
@@ -286,10 +306,10 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
             h = problem.weight_density(X0)
             w0 = h / h.sum()
 
-    reached = exited = None
+    reached = exited = martingale = None
     if problem.is_stochastic:
-        cost, ex, re, diverged, ts, paths, info = euler_maruyama(problem, rho, law, X0, w0, dt, horizon, rng,
-                                                                 tail_value, budget=budget)
+        cost, ex, re, diverged, ts, paths, info, martingale = euler_maruyama(problem, rho, law, X0, w0, dt, horizon,
+                                                                             rng, tail_value, budget=budget)
         exited, reached = (ex, None) if not problem.is_regulator else (None, re)
         method = (f"{kind}; Euler–Maruyama, dt = {dt:g}, {len(X0)} paths"
                   + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))
@@ -335,6 +355,6 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         fraction_diverged=float(np.mean(diverged)),
         worst_case={"x0": X0[worst].tolist(), "cost": float(cost[worst])},
         relative_difference=rel, wall_time_s=time.perf_counter() - t_start, details=info,
-        trajectories=(X0, w0, cost),
+        trajectories=(X0, w0, cost), martingale=None if open_loop else martingale,
         sample_paths=(ts, paths[:, np.unique(np.linspace(0, paths.shape[1] - 1, 24).round().astype(int))]),
     )

@@ -52,9 +52,24 @@ def test_the_check_on_a_stochastic_problem_allows_for_its_monte_carlo_error(slqr
     """The Riccati feedback is exact: the paired difference is Monte Carlo and time-step error only."""
     sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
     out = check_solution(slqr5, sol.rho, sol.value_function, SelfCheck(seed=1))
-    assert out.samples == 256  # paths, for a stochastic problem
+    assert out.samples == 64  # paths, for a stochastic problem
     assert out.passed and out.standard_error > 0
     assert abs(out.realised - out.predicted) <= 0.02 * out.predicted + 2 * out.standard_error
+
+
+def test_the_martingale_control_variate_has_mean_zero_and_removes_most_of_the_noise(slqr5):
+    """Σ e^{−γt}∂ₓV̂ᵀσΔW over each path has mean zero (to 3 standard errors), and for the exact V
+    (the Riccati solution) cost − V(x₀) − martingale varies far less than cost − V(x₀)."""
+    from codesign.simulate import simulate
+
+    sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
+    sim = simulate(slqr5, sol.rho, sol.value_function, samples=512, seed=3, dt=2e-3)
+    X0, w0, cost = sim.trajectories
+    N, mart = len(cost), sim.martingale
+    assert mart.shape == cost.shape and np.all(np.isfinite(mart)) and np.std(mart) > 0
+    assert abs(mart.mean()) <= 3 * np.std(mart, ddof=1) / np.sqrt(N)
+    raw = N * w0 * (cost - sol.value_function.value(X0))
+    assert np.std(raw - N * w0 * mart) <= 0.25 * np.std(raw)
 
 
 def test_the_cli_reports_unverified_with_exit_1_and_can_skip_the_check(tmp_path):

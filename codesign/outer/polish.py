@@ -46,7 +46,7 @@ import numpy as np
 from ..cpus import torch_on_one_thread
 from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
-from ..integrators import Budget, SimulationBudgetError, deterministic_regulator
+from ..integrators import Budget, Flow, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
 from ..vocabulary import Status
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
@@ -279,7 +279,7 @@ def _loop_with_design_gradient(problem, rho, vf):
         U = problem.feedback(X, rho, np.hstack([dV, np.zeros((len(X), p))]) if p else dV)
         dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
         cost = problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)
-        return dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)])
+        return Flow(dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)]), dV)
 
     return dynamics
 
