@@ -66,8 +66,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         end of each window of ``stop_window`` epochs (250, one policy round) it tests whether
         the window's mean ρ moved by at most ``rho_tol`` (1e-2: ρ need only be within reach of
         the polish that follows, :mod:`~codesign.outer.polish`) relative from the last
-        window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.35)
-        × the last window's. The first time both hold both rates decay over ``stop_cooldown``
+        window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.2)
+        × the last window's (0.2 ≈ 1 − √0.65: the rate per epoch of 35% per 500-epoch
+        window, session 12's; 35% per 250 epochs let d = 5 seed 1 stop at ρ −2.4%). The first time both hold both rates decay over ``stop_cooldown``
         (250) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
         converged. See :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
@@ -131,7 +132,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     stop: str = "auto"
     stop_window: int = 250
     rho_tol: float = 1e-2
-    loss_rtol: float = 0.35
+    loss_rtol: float = 0.2
     stop_cooldown: int = 250
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
