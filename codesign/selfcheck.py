@@ -13,7 +13,7 @@ x_i ~ ω with weights w_i ∝ h(x_i), and passes when |realised − predicted| �
 problem's realised cost is that of each path less its Itô martingale Σ e^{−γt}∂ₓV̂ᵀσΔW, a
 control variate of mean zero (:func:`~codesign.integrators.euler_maruyama`): for a V̂ that
 solves its HJB, cost − V̂(x₀) − martingale is nearly deterministic, so the difference's
-standard error falls from about 4% of V to 0.3% on 64 paths of the stochastic LQR at d = 10
+standard error falls from about 4% of V to 0.2% on 128 paths of the stochastic LQR at d = 10
 (and a V̂ that does not solve it leaves the mean difference, which the martingale does not
 change, to show it). The
 open-loop ``trajopt`` baseline replays its controls from its own initial states instead.
@@ -61,10 +61,11 @@ class SelfCheck:
     samples
         Initial states drawn from ω (64) for deterministic problems.
     paths
-        Paths of a stochastic problem (64): the paired Monte Carlo difference's standard
+        Paths of a stochastic problem (128): the paired Monte Carlo difference's standard
         error, which widens the tolerance, falls like 1/√paths (with the martingale control
-        variate about 0.3% of V at 64 on the stochastic LQR at d = 10, 0.15% at 256; without
-        it 8% and 4%).
+        variate about 0.2% of V at 128 on the stochastic LQR at d = 10, R = 4, and 0.6% at
+        d = 5, R = 2, where more paths exit; without it 4–8%). The steps, not the paths,
+        cost the time: 3.3, 4.0 and 4.9 s for 64, 128 and 256 paths at d = 10.
     tolerance
         Relative disagreement allowed between the realised and the predicted cost (0.02).
     seed
@@ -72,8 +73,10 @@ class SelfCheck:
     dt
         Euler–Maruyama step of stochastic problems (2e-3).
     rtol
-        Relative tolerance of the ODE integrator of deterministic problems (1e-6; regulators
-        run the implicit BDF, suited to the stiff closed loops of large cost weights).
+        Relative tolerance of the ODE integrator of deterministic problems (1e-4, as the
+        polish's; regulators run the implicit BDF, suited to the stiff closed loops of large
+        cost weights). Against 1e-6 the realised cost moved by at most 0.02% on planar,
+        Nevistić–Primbs and the plant, a hundredth of the tolerance, in half the time.
     horizon
         Final time (0: e^{−γT} = 1e-2 for discounted problems, else the simulator's default,
         200 for deterministic regulators).
@@ -84,11 +87,11 @@ class SelfCheck:
     """
 
     samples: int = 64
-    paths: int = 64
+    paths: int = 128
     tolerance: float = 0.02
     seed: int = 0
     dt: float = 2e-3
-    rtol: float = 1e-6
+    rtol: float = 1e-4
     horizon: float = 0.0
     max_seconds: float = 120.0
     enabled: bool = True

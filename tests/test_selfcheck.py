@@ -52,7 +52,7 @@ def test_the_check_on_a_stochastic_problem_allows_for_its_monte_carlo_error(slqr
     """The Riccati feedback is exact: the paired difference is Monte Carlo and time-step error only."""
     sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
     out = check_solution(slqr5, sol.rho, sol.value_function, SelfCheck(seed=1))
-    assert out.samples == 64  # paths, for a stochastic problem
+    assert out.samples == SelfCheck().paths == 128  # paths, for a stochastic problem
     assert out.passed and out.standard_error > 0
     assert abs(out.realised - out.predicted) <= 0.02 * out.predicted + 2 * out.standard_error
 
