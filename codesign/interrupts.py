@@ -91,7 +91,8 @@ class SignalStop(ca.Callback):
 
     def eval(self, arg):
         try:
-            return [1 if self.interrupted else 0]
+            stop = self._owner.next_iteration() if self._owner is not None else False
+            return [1 if self.interrupted or stop else 0]
         except KeyboardInterrupt:
             self.interrupted = True
             return [1]

@@ -69,8 +69,7 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
     elif resume:
         raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
                          "(they are short); run without --resume")
-    if strategy == "simultaneous":
-        kwargs["polish"] = polish
+    kwargs["polish"] = polish
     strategy_fn = solve_nested if strategy == "nested" else solve_simultaneous
     result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, check=check, **kwargs)
     return _with_reference(problem, result, reference)

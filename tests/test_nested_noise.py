@@ -38,3 +38,31 @@ def test_a_nested_pinn_run_measures_its_noise_and_records_it(tmp_path):
 def test_exact_inner_solvers_are_not_treated_as_noisy(tmp_path):
     main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--out", str(tmp_path)])
     assert "noise_floor" not in json.loads((tmp_path / "result.json").read_text())
+
+
+def test_a_line_search_that_stalls_stops_ipopt_and_leaves_the_inner_solves_alone():
+    """More than ``stall_trials`` inner solves within one IPOPT iteration: the next evaluation is
+    NaN without a solve, and the iteration callback then stops IPOPT."""
+    from codesign.hjb import RiccatiSolver
+    from codesign.outer.callback import InnerSolveCallback
+
+    pb = load_problem("stochastic_lqr", {"d": "3"})[0]
+    cb = InnerSolveCallback(pb, RiccatiSolver())
+    cb.stall_trials = 2
+    assert np.isfinite(cb._value(np.array([1.0]))) and np.isfinite(cb._value(np.array([1.1])))
+    assert not cb.stalled and cb.nsolves == 2
+    assert np.isnan(cb._value(np.array([1.2]))) and cb.stalled and cb.nsolves == 2
+    assert cb.next_iteration() is True
+    cb.stalled = False  # a fresh iteration counts its trials afresh
+    assert np.isfinite(cb._value(np.array([1.2]))) and cb.nsolves == 3
+
+
+def test_a_stalled_nested_pinn_run_without_the_polish_is_not_converged(tmp_path, monkeypatch):
+    import codesign.outer.nested as nested
+
+    monkeypatch.setattr(nested, "STALL_TRIALS", 1)
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY[:-4], "--ipopt", "max_iter=20",
+               "--check", "enabled=false", "--polish", "steps=0", "--out", str(tmp_path)])
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert rc == 1 and rec["status"] == "not_converged" and not rec["success"]
+    assert "stalled" in rec["message"] and "no polish took it on" in rec["message"]

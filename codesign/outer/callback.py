@@ -105,6 +105,12 @@ class InnerSolveCallback(ca.Callback):
         self.replayed = 0
         self.last_error: str | None = None
         self.interrupted = False
+        #: a noisy solver's line-search stall: more than ``stall_trials`` inner solves within one
+        #: IPOPT iteration (0: never) sets ``stalled``; later evaluations return NaN at once and
+        #: the next iteration stops IPOPT, whose last iterate the strategy then hands on
+        self.stall_trials = 0
+        self.stalled = False
+        self._trials = 0
         self._cache: OrderedDict[bytes, HJBSolution] = OrderedDict()
         self._cache_size = cache_size
         self._warm: HJBSolution | None = None
@@ -174,8 +180,8 @@ class InnerSolveCallback(ca.Callback):
         self._write_journal()
 
     # ---------------------------------------------------------------- the solves
-    def solution_at(self, rho) -> HJBSolution:
-        """The inner solution at ρ (cached)."""
+    def solution_at(self, rho) -> HJBSolution | None:
+        """The inner solution at ρ (cached); None once a line search has stalled (``stalled``)."""
         rho = np.asarray(rho, dtype=float).ravel()
         key = rho.tobytes()
         if key in self._cache:
@@ -189,9 +195,14 @@ class InnerSolveCallback(ca.Callback):
         rho = np.asarray(rho, dtype=float).ravel()
         return self._solve(rho, _key(rho, again=True))
 
-    def _solve(self, rho, key) -> HJBSolution:
-        """The solve under ``key``: replayed from the journal, or solved warm-started."""
+    def _solve(self, rho, key) -> HJBSolution | None:
+        """The solve under ``key``: replayed from the journal, or solved warm-started; None
+        (not solved) where it would be one trial too many of a stalled line search."""
         t0 = time.perf_counter()
+        if self.stall_trials and self._trials >= self.stall_trials:
+            self.stalled = True
+            return None
+        self._trials += 1
         rec = self._replay.get(key)
         if rec is not None:
             sol = self._from_record(rec)
@@ -230,7 +241,7 @@ class InnerSolveCallback(ca.Callback):
         return sol
 
     def _guarded(self, rho) -> HJBSolution | None:
-        if self.interrupted:
+        if self.interrupted or self.stalled:
             return None
         try:
             return self.solution_at(rho)
@@ -246,6 +257,11 @@ class InnerSolveCallback(ca.Callback):
         sol = self._guarded(rho)
         ok = sol is not None and sol.success
         return np.asarray(sol.grad_integral_V, float) if ok else np.full(self.problem.l, np.nan)
+
+    def next_iteration(self) -> bool:
+        """IPOPT finished an iteration: whether to stop it (a stall); the trials count afresh."""
+        self._trials = 0
+        return self.stalled
 
     def last_good(self) -> HJBSolution | None:
         """The most recent successful inner solution."""

@@ -9,17 +9,18 @@ by L-BFGS (the Callback supplies first derivatives only).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Optional
 
 import casadi as ca
 import numpy as np
 
-from ..hjb.base import HJBSolver, JournalledSolver, NoisySolver, TorchValueFunction
+from ..hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, NoisySolver, TorchValueFunction
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
-from .polish import applies, closed_loop_integral_gradient, network_hessian
+from .polish import Polish, applies, closed_loop_integral_gradient, network_hessian, polished
 from ..selfcheck import SelfCheck
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
@@ -29,7 +30,7 @@ __all__ = ["solve_nested"]
 def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float = 1e-10,
                  max_iter: int = 200, ipopt_options: Optional[dict] = None,
                  verbose: bool = False, checkpoint=None, resume: bool = False,
-                 check: Optional[SelfCheck] = SelfCheck()) -> CoDesignResult:
+                 check: Optional[SelfCheck] = SelfCheck(), polish: Optional[Polish] = Polish()) -> CoDesignResult:
     """Minimise J(ρ) with IPOPT, solving the HJB at each iterate.
 
     Parameters
@@ -55,6 +56,14 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         uninterrupted one would have.
     check
         The self-check of the final design (:mod:`codesign.selfcheck`); None skips it.
+    polish
+        A noisy solver whose network is parametric in ρ (the PINN) has IPOPT's design
+        polished on the closed loop's design gradient (:mod:`.polish`), in up to
+        ``POLISH_ROUNDS`` rounds, each from a fresh inner solve where the last stopped at its
+        reach; None skips it. IPOPT's line search compares noisy values of J, so along a
+        direction where J is flat within the noise (the plant's base stiffness) it stalls:
+        the load-positioning plant's run backtracked for 15 inner solves at k_B = 14.44
+        (J 0.35% above the optimum at k_B = 10, the noise of one solve 0.15%).
     """
     solver.check_applicable(problem)
     check_ipopt_options(ipopt_options)
@@ -74,6 +83,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
 
             cb.gradient = closed_loop
             floor = _noise_floor(problem, cb, rho0)
+            if polish is not None and isinstance(solver, JointTrainingSolver):
+                cb.stall_trials = STALL_TRIALS
         if not cb.interrupted:
             rho = ca.MX.sym("rho", problem.l)
             Jp = problem.symbolic.design_cost_function(rho)
@@ -84,9 +95,14 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
             nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
             sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
             stats = nlp.stats()
+    stalled, cb.stalled, cb.stall_trials = cb.stalled, False, 0
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
     success, status, message = ipopt_status(stats)
+    if stalled:  # the polish takes IPOPT's last iterate on from here (or the run is not converged)
+        success, status = True, Status.SUCCESS
+        message = (f"IPOPT's line search stalled at the noise floor of J after {int(stats.get('iter_count', 0))} "
+                   f"iterations ({STALL_TRIALS} inner solves without an accepted step)")
     # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
     # solve at the clipped point is the cached one unless a bound was active)
     rho_star = problem.clip_rho(np.asarray(sol["x"]).ravel())
@@ -97,7 +113,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     elif cb.last_error and not success:
         message = f"{message}; last inner failure: {cb.last_error}"
     J = inner.J if inner.success else float("nan")
-    return self_checked(problem, CoDesignResult(
+    result = CoDesignResult(
         rho=rho_star, fun=J, integral_V=float(inner.integral_V),
         design_cost=problem.evaluate_design_cost(rho_star),
         jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
@@ -106,7 +122,48 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         wall_time=time.perf_counter() - t0, solution=inner,
         extra={**({"replayed_inner_solves": cb.replayed} if journal is not None else {}),
                **({"noise_floor": {**floor, "inner_solves": cb.nsolves}} if floor else {})},
-    ), check)
+    )
+    if polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver):
+        result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
+    if stalled and not result.extra.get("polish", {}).get("applied"):
+        result = dataclasses.replace(result, success=False, status=Status.NOT_CONVERGED,
+                                     message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
+    return self_checked(problem, result, check)
+
+
+#: Rounds of polish (and inner solve) after a noisy solver's IPOPT run at most.
+POLISH_ROUNDS = 4
+#: A noisy solver's IPOPT line search counts as stalled after this many inner solves in one
+#: iteration (a step accepted at once takes 1; planar's run never took more than 2).
+STALL_TRIALS = 4
+
+
+def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesignResult:
+    """IPOPT's design polished on the closed loop's gradient with the final inner solve's
+    network; where a round stops at its reach (``not_converged``), the next starts from an
+    inner solve at the design it reached (warm, from the last)."""
+    rounds, message = [], result.message
+    for k in range(POLISH_ROUNDS):
+        if not result.success or cb.interrupted:
+            break
+        done = polished(problem, solver, result, polish, check)
+        record = done.extra.get("polish", {})
+        rounds.append({"rho_from": [float(v) for v in result.rho], "rho_to": [float(v) for v in done.rho],
+                       "stopped": record.get("stopped", record.get("reason", ""))})
+        if not record.get("applied") or done.status != Status.NOT_CONVERGED or k == POLISH_ROUNDS - 1:
+            result = done
+            break
+        inner = cb._guarded(done.rho)  # a fresh inner solve where this round's reach ended
+        if inner is None or not inner.success:
+            result = done
+            break
+        message = f"{message}; polish round {k + 1} stopped at its reach, solved again at ρ = {np.round(done.rho, 6).tolist()}"
+        result = dataclasses.replace(done, fun=inner.J, integral_V=float(inner.integral_V), jac=inner.grad_J,
+                                     solution=inner, success=True, status=Status.SUCCESS, message=message)
+    extra = {**result.extra, "polish_rounds": rounds}
+    if "noise_floor" in extra:
+        extra["noise_floor"] = {**extra["noise_floor"], "inner_solves": cb.nsolves}
+    return dataclasses.replace(result, nfev=cb.nsolves, wall_time=time.perf_counter() - t0, extra=extra)
 
 
 #: IPOPT stops once two successive iterations change J by less than this many times the

@@ -159,7 +159,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     status = {}
     if at_reach:  # Algorithm 1's design was too far from the optimum for the polish to finish
         status = {"success": False, "status": Status.NOT_CONVERGED}
-        message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from Algorithm 1's "
+        message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from the trained "
                    f"design), so ρ is not an optimum; train longer (raise epochs, or leave stop on); {message}")
     return dataclasses.replace(
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),

@@ -67,8 +67,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         the window's mean ρ moved by at most ``rho_tol`` (1e-2: ρ need only be within reach of
         the polish that follows, :mod:`~codesign.outer.polish`) relative from the last
         window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.2)
-        × the last window's (0.2 ≈ 1 − √0.65: the rate per epoch of 35% per 500-epoch
-        window, session 12's; 35% per 250 epochs let d = 5 seed 1 stop at ρ −2.4%). The first time both hold both rates decay over ``stop_cooldown``
+        × the last window's (0.2 ≈ 1 − √0.65: per epoch, 35% per 500-epoch window). The first time both hold both rates decay over ``stop_cooldown``
         (250) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
         converged. See :mod:`~codesign.hjb.pinn.stopping`.
     nested_epochs, nested_warm_epochs
