@@ -14,9 +14,10 @@ from ...errors import SolverNotApplicableError, UsageError
 from ...problem import Problem
 from ...vocabulary import HistoryRecord, Status
 from ..base import HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, NoisySolver
-from .acceleration import Compiled, compile_mode
+from .acceleration import Compiled
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, training_threads, train
+from .options import validate_options
 from .stopping import CONVERGED, MAX_EPOCHS, stop_rule
 from .value import PINNValue, evaluated_solution
 
@@ -25,15 +26,6 @@ __all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
 #: A warm-started inner solve whose RMS HJB residual ends above this multiple of its warm
 #: start's is solved again from a fresh network.
 WARM_RESIDUAL_FACTOR = 3.0
-
-_CHOICES = {"formulation": ("auto", "residual", "policy_iteration"),
-            "output": ("auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"),
-            "noise": ("gaussian", "uniform", "none"), "laplacian": ("auto", "exact", "hutchinson"),
-            "progress": ("auto", "on", "off"), "dtype": ("float32", "float64"), "stop": ("auto", "on", "off")}
-_AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary",
-                 "n_rho", "resample_every", "rho_update_every", "history_stride", "checkpoint_every", "stop_window",
-                 "stop_cooldown")
-
 
 @final
 @dataclass(frozen=True)
@@ -177,37 +169,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
 
     def __post_init__(self):
         """Check every option when the solver is built, before any solve."""
-        bad = SolverNotApplicableError
-        for key, allowed in _CHOICES.items():
-            if getattr(self, key) not in allowed:
-                raise bad(f"pinn: {key} must be {', '.join(allowed[:-1])} or {allowed[-1]}, got {getattr(self, key)!r}")
-        for key in ("compile", "fused"):
-            if compile_mode(getattr(self, key)) is None:
-                raise bad(f"pinn: {key} must be auto, on or off, got {getattr(self, key)!r}")
-        if int(self.probes) < 1:
-            raise bad(f"pinn: probes must be ≥ 1, got {self.probes!r}")
-        if not self.hidden or any(int(h) < 1 for h in self.hidden):
-            raise bad(f"pinn: hidden must be positive widths, got {self.hidden!r}")
-        for key in _AT_LEAST_ONE:
-            if int(getattr(self, key)) < 1:
-                raise bad(f"pinn: {key} must be ≥ 1, got {getattr(self, key)!r}")
-        if int(self.threads) < 0 or int(self.torch_threads) < 1:
-            raise bad(f"pinn: threads must be ≥ 0 (0: the usable CPUs) and torch_threads ≥ 1, "
-                      f"got {self.threads!r} and {self.torch_threads!r}")
-        if not 0 <= int(self.seed) < 2 ** 32:
-            raise bad(f"pinn: seed must be a whole number 0 … {2 ** 32 - 1}, got {self.seed!r}")
-        if not (self.rho_tol >= 0 and 0 <= self.loss_rtol < 1):
-            raise bad(f"pinn: rho_tol must be ≥ 0 and loss_rtol in [0, 1), got {self.rho_tol!r}, {self.loss_rtol!r}")
-        for key in ("nested_tol", "grad_clip", "rho_track"):  # 0: off
-            if not 0 <= getattr(self, key) < float("inf"):
-                raise bad(f"pinn: {key} must be ≥ 0 and finite (0: off), got {getattr(self, key)!r}")
-        if not (self.lr > 0 and self.rho_lr > 0 and self.noise_scale >= 0):
-            raise bad("pinn: learning rates must be positive and noise_scale ≥ 0")
-        if not 0 <= self.rho_beta2 < 1:
-            raise bad(f"pinn: rho_beta2 must be in [0, 1) (Adam's second-moment decay), got {self.rho_beta2!r}")
-        dev = str(self.device)
-        if not (dev == "cpu" or dev.startswith("cuda")):
-            raise bad(f"pinn: device must be cpu or cuda[:N], got {dev!r}")
+        validate_options(self)
 
     # ------------------------------------------------------------------ checks
     def check_applicable(self, problem: Problem) -> None:
