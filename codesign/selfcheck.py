@@ -164,6 +164,7 @@ def initial_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.n
 
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     horizon = check_horizon(problem, check)
+    controlled = False  # whether the paths' martingale control variate was subtracted
     if isinstance(value_function, OpenLoopValue):
         count = int(check.paths if problem.is_stochastic else check.samples)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
@@ -177,7 +178,8 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
                        max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
         _, _, cost = sim.trajectories
-        if sim.martingale is not None:  # the zero-mean control variate of the paths' noise
+        controlled = sim.martingale is not None  # stochastic problems only
+        if controlled:
             cost = cost - sim.martingale
         predicted_i = value_function.value(X0)
     predicted = float(np.sum(w0 * predicted_i))
@@ -198,7 +200,7 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
         message = (f"self-check {'passed' if passed else 'failed'}: on {what} the feedback realises a cost of "
                    f"{realised:.6g} where V̂ predicts {predicted:.6g} ({rel:+.2%}; tolerance ±{check.tolerance:.1%}"
                    + (f" + 2 × {se / scale:.2%} standard error" if se else "")
-                   + (", martingale control variate" if problem.is_stochastic and sim.martingale is not None else "")
+                   + (", martingale control variate" if controlled else "")
                    + ")")
     return CheckOutcome(passed=bool(passed), realised=realised, predicted=predicted, relative_difference=float(rel),
                         standard_error=se, tolerance=float(check.tolerance), samples=int(len(X0)),

@@ -70,6 +70,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     t0 = time.perf_counter()
     rho0 = problem.check_rho(problem.rho0 if rho0 is None else rho0)
     journal = checkpoint if isinstance(solver, JournalledSolver) else None
+    # a noisy solver whose network is parametric in ρ: IPOPT may stall, and the polish takes over
+    polishes = polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver)
     cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
     stop = cb.iteration_callback()
     floor, stats = {}, {}
@@ -83,7 +85,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
 
             cb.gradient = closed_loop
             floor = _noise_floor(problem, cb, rho0)
-            if polish is not None and isinstance(solver, JointTrainingSolver):
+            if polishes:
                 cb.stall_trials = STALL_TRIALS
         if not cb.interrupted:
             rho = ca.MX.sym("rho", problem.l)
@@ -123,7 +125,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         extra={**({"replayed_inner_solves": cb.replayed} if journal is not None else {}),
                **({"noise_floor": {**floor, "inner_solves": cb.nsolves}} if floor else {})},
     )
-    if polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver):
+    if polishes:
         result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
     if stalled and not result.extra.get("polish", {}).get("applied"):
         result = dataclasses.replace(result, success=False, status=Status.NOT_CONVERGED,
