@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from codesign.cli import main
+from codesign.hjb.base import HJBSolution, HJBSolver
+from codesign.vocabulary import Status
 from codesign.loading import load_problem
 from codesign.outer.nested import NOISE_MULTIPLE
 
@@ -59,10 +61,61 @@ def test_a_line_search_that_stalls_stops_ipopt_and_leaves_the_inner_solves_alone
 
 def test_a_stalled_nested_pinn_run_without_the_polish_is_not_converged(tmp_path, monkeypatch):
     import codesign.outer.nested as nested
+    from codesign.outer.callback import InnerSolveCallback
 
     monkeypatch.setattr(nested, "STALL_TRIALS", 1)
+    # every warm solve kept, so that this tiny run's line search backtracks (re-solving the
+    # unverified ones afresh let it converge)
+    monkeypatch.setattr(InnerSolveCallback, "_unverified", lambda self, sol: False)
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY[:-4], "--ipopt", "max_iter=20",
                "--check", "enabled=false", "--polish", "steps=0", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "not_converged" and not rec["success"]
     assert "stalled" in rec["message"] and "no polish took it on" in rec["message"]
+
+
+class _WarmBiased(HJBSolver):
+    """A solver whose warm-started solves come out 6% high (as the plant's warm chain did) and
+    whose fresh ones are right: ∫ωV = 1 + ρ² fresh, 1.06(1 + ρ²) warm."""
+
+    name = "warm_biased"
+
+    def __init__(self):
+        self.calls = []
+
+    def check_applicable(self, problem):
+        pass
+
+    def solve(self, problem, rho, warm_start=None):
+        rho = np.asarray(rho, float)
+        self.calls.append("warm" if warm_start is not None else "fresh")
+        value = (1.0 + float(rho @ rho)) * (1.06 if warm_start is not None else 1.0)
+        return HJBSolution(problem, rho, value, 2.0 * rho, None, 0.0, True, Status.SUCCESS, "ok", False, self.name,
+                           nit=10, info={})
+
+
+def test_a_warm_solve_its_closed_loop_contradicts_is_solved_afresh():
+    """The closed loop (here: realising 1 + ρ², the truth) disagrees with a warm solve's ∫ωV by
+    6%, beyond a 2% tolerance: the solve is repeated from scratch and its record says why; within
+    a 10% tolerance the warm solve stands; the noise floor's repeated solve is never redone."""
+    from codesign.outer.callback import InnerSolveCallback
+    from codesign.outer.polish import ClosedLoopGradient
+
+    pb = load_problem("stochastic_lqr", {"d": "3"})[0]
+    for tolerance, kept in ((0.02, False), (0.10, True)):
+        solver = _WarmBiased()
+        cb = InnerSolveCallback(pb, solver)
+        cb.gradient = lambda sol: ClosedLoopGradient(2.0 * sol.rho, 1.0 + float(sol.rho @ sol.rho), sol.integral_V)
+        cb.verify_tolerance = tolerance
+        first = cb.solution_at(np.array([1.0]))
+        assert first.integral_V == pytest.approx(2.0) and solver.calls == ["fresh"]
+        again = cb.resolve(np.array([1.0]))  # the noise measurement: warm, kept whatever it says
+        assert again.integral_V == pytest.approx(2.12) and solver.calls == ["fresh", "warm"]
+        sol = cb.solution_at(np.array([2.0]))
+        if kept:
+            assert sol.integral_V == pytest.approx(5.3) and solver.calls == ["fresh", "warm", "warm"]
+        else:
+            assert sol.integral_V == pytest.approx(5.0) and solver.calls == ["fresh", "warm", "warm", "fresh"]
+            record = sol.info["warm_start_unverified"]
+            assert record["integral_V"] == pytest.approx(5.3) and record["relative_difference"] == pytest.approx(5 / 5.3 - 1)
+            assert sol.info["closed_loop"]["relative_difference"] == pytest.approx(0.0) and sol.nit == 20

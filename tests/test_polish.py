@@ -65,7 +65,7 @@ def test_the_closed_loop_gradient_is_exact_whatever_the_networks_rho_derivative(
     pb, rho = nevistic, 1.8
     vf = WrongInRho(rho, k)
     X0, w0 = polish_states(pb, SelfCheck())  # the 8 × 8 Gauss rule of ω
-    g_sim, g_net, H = _gradients(pb, vf, np.array([rho]), X0, w0, 200.0, Polish(), Budget(None))
+    g_sim, g_net, H, _ = _gradients(pb, vf, np.array([rho]), X0, w0, 200.0, Polish(), Budget(None))
     exact = _exact_dJ(pb, rho)
     assert g_sim[0] == pytest.approx(exact, abs=1e-4)
     if k != 1.0:

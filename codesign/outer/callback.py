@@ -115,8 +115,13 @@ class InnerSolveCallback(ca.Callback):
         self._cache_size = cache_size
         self._warm: HJBSolution | None = None
         #: an optional d∫ωV/dρ of a fresh solution that replaces the solver's own (the
-        #: closed loop's, for a network: :mod:`codesign.outer.polish`), set by the strategy
+        #: closed loop's, for a network: :mod:`codesign.outer.polish`), set by the strategy:
+        #: sol ↦ a :class:`~codesign.outer.polish.ClosedLoopGradient`, or None
         self.gradient = None
+        #: a warm-started solve whose closed loop realises a cost more than this fraction away
+        #: from its ∫ωV̂ (``gradient``'s realised and predicted) is solved again from scratch
+        #: (None: never), set by the strategy
+        self.verify_tolerance = None
         self._jacobian_callback = None
         self.journal = None if journal is None else Path(journal)
         self._records: list[dict] = []
@@ -210,18 +215,43 @@ class InnerSolveCallback(ca.Callback):
             wall = rec.get("wall_time_s", 0.0)
         else:
             sol = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=self._warm))
+            warm = sol.info.get("warm_started", self._warm is not None)  # the solver may have started afresh
+            if warm and key != _key(rho, again=True) and self._unverified(sol):
+                sol = self._solved_afresh(rho, sol)
             wall = time.perf_counter() - t0
         return self._record(rho, key, sol, wall, rec)
 
     def _with_gradient(self, sol: HJBSolution) -> HJBSolution:
         if self.gradient is None or not sol.success:
             return sol
-        g = self.gradient(sol)
-        if g is None or not np.all(np.isfinite(g)):
+        loop = self.gradient(sol)
+        if loop is None:
             return sol
-        g = np.asarray(g, float)
+        info = {**sol.info, "closed_loop": loop.to_dict()}
+        g = np.asarray(loop.gradient, float)
+        if not np.all(np.isfinite(g)):
+            return dataclasses.replace(sol, info=info)
         return dataclasses.replace(sol, grad_integral_V=g,
-                                   info={**sol.info, "grad_integral_V_network": [float(v) for v in sol.grad_integral_V]})
+                                   info={**info, "grad_integral_V_network": [float(v) for v in sol.grad_integral_V]})
+
+    def _unverified(self, sol: HJBSolution) -> bool:
+        """Whether a solve's closed loop disagrees with its ∫ωV̂ by more than ``verify_tolerance``."""
+        loop = sol.info.get("closed_loop")
+        if self.verify_tolerance is None or not sol.success or loop is None:
+            return False
+        return not abs(loop["relative_difference"]) <= self.verify_tolerance
+
+    def _solved_afresh(self, rho, warm: HJBSolution) -> HJBSolution:
+        """A warm-started solve that its own closed loop contradicts, solved again from scratch.
+
+        Warm starts carry a network from design to design along IPOPT's path; on the
+        load-positioning plant the chain's policy iteration settled on a V̂ 6% above what its
+        feedback realises at residuals a fresh solve also has, so no residual bar told them
+        apart, while the closed loop (integrated for the gradient anyway) does."""
+        fresh = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=None))
+        return dataclasses.replace(fresh, nit=warm.nit + fresh.nit, info={
+            **fresh.info, "warm_start_unverified": {"epochs": warm.nit, "integral_V": float(warm.integral_V),
+                                                    **warm.info["closed_loop"]}})
 
     def _record(self, rho, key, sol, wall, rec) -> HJBSolution:
         self.nsolves += 1

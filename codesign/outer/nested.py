@@ -84,6 +84,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
                 return closed_loop_integral_gradient(problem, sol, check) if applies(problem, sol) is None else None
 
             cb.gradient = closed_loop
+            cb.verify_tolerance = (check or SelfCheck()).tolerance
             floor = _noise_floor(problem, cb, rho0)
             if polishes:
                 cb.stall_trials = STALL_TRIALS

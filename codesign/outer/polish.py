@@ -52,7 +52,8 @@ from ..vocabulary import Status
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
 from .result import CoDesignResult
 
-__all__ = ["Polish", "polished", "polish_states", "applies", "closed_loop_integral_gradient", "network_hessian"]
+__all__ = ["Polish", "polished", "polish_states", "applies", "ClosedLoopGradient", "closed_loop_integral_gradient",
+           "network_hessian"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     last = None  # (ρ, closed-loop gradient, curvature) of the previous step
     for _ in range(int(polish.steps)):
         try:
-            g_sim, g_net, H = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
+            g_sim, g_net, H, _ = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
         except SimulationBudgetError as e:
             note = f"stopped: {e}"
             break
@@ -176,19 +177,42 @@ def applies(problem: Problem, solution) -> Optional[str]:
     return None
 
 
+@dataclass(frozen=True)
+class ClosedLoopGradient:
+    """d∫ωV/dρ from the closed loop, and what the loop realised on the way.
+
+    ``realised`` = Σ w_i cost_i and ``predicted`` = Σ w_i V̂(x_i) on the same nodes of ω: the
+    self-check's comparison (:mod:`codesign.selfcheck`) at no extra cost, since the costs are
+    integrated beside the gradient."""
+
+    gradient: np.ndarray
+    realised: float
+    predicted: float
+
+    @property
+    def relative_difference(self) -> float:
+        """(realised − predicted)/|predicted|; NaN where the loop diverged."""
+        return (self.realised - self.predicted) / abs(self.predicted) if self.predicted else float("nan")
+
+    def to_dict(self) -> dict:
+        return {"realised": float(self.realised), "predicted": float(self.predicted),
+                "relative_difference": float(self.relative_difference)}
+
+
 @torch_on_one_thread()
 def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[SelfCheck] = None,
-                                  polish: Polish = Polish()) -> np.ndarray:
+                                  polish: Polish = Polish()) -> ClosedLoopGradient:
     """d∫ωV/dρ at ``solution``'s design from its closed loop (module docstring), for the nested
-    strategy's inner solves; NaN where the loop diverges."""
-    if not problem.w_c:
-        return np.zeros(problem.l)
+    strategy's inner solves, with the loop's realised and V̂'s predicted cost; NaN where the
+    loop diverges."""
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
     horizon = check_horizon(problem, check) or 200.0
-    g, _, _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float), X0, w0, horizon,
-                         polish, Budget(polish.max_seconds), hessian=False)
-    return (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c
+    g, _, _, (realised, predicted) = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
+                                                X0, w0, horizon, polish, Budget(polish.max_seconds), hessian=False)
+    dI = (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c if problem.w_c \
+        else np.zeros(problem.l)
+    return ClosedLoopGradient(dI, realised, predicted)
 
 
 def network_hessian(problem: Problem, solution) -> np.ndarray:
@@ -233,20 +257,22 @@ def _curvature_points(problem):
 
 
 def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool = True):
-    """dJ/dρ from the closed loop (control variate on V̂'s own ∂_ρV̂), the network's dJ/dρ and
-    its Hessian in ρ, at ρ."""
+    """dJ/dρ from the closed loop (control variate on V̂'s own ∂_ρV̂), the network's dJ/dρ, its
+    Hessian in ρ, and (realised, predicted): Σ w_i cost_i of the loop and Σ w_i V̂(x_i), at ρ."""
     import torch
 
     l = problem.l
     loop = _loop_with_design_gradient(problem, rho, vf)
-    _, _, diverged, _, _, info = deterministic_regulator(
+    cost, _, diverged, _, _, info = deterministic_regulator(
         problem, rho, loop, X0, horizon, polish.rtol, vf.value, CHECK_TAIL, budget=budget,
         method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
-    if np.any(diverged):
-        return np.full(l, np.nan), np.full(l, np.nan), np.full((l, l), np.nan)
-    W = info["channels"]  # (N, l): W(x_i)
     tp = problem.torch(dtype=torch.float64)
     X0t, w0t = torch.as_tensor(X0), torch.as_tensor(w0)
+    with torch.no_grad():
+        predicted = float((w0t * vf.torch_value(torch.as_tensor(np.asarray(rho, float)), X0t)).sum())
+    if np.any(diverged):
+        return np.full(l, np.nan), np.full(l, np.nan), np.full((l, l), np.nan), (float("inf"), predicted)
+    W = info["channels"]  # (N, l): W(x_i)
     Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
     r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)
     with torch.enable_grad():
@@ -259,7 +285,8 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
             if hessian else torch.full((l, l), float("nan"))
     dI = dI_net.numpy() + (np.asarray(w0) @ W - dV_states.numpy())
     H = H.detach().numpy()
-    return problem.objective_gradient(rho, dI), g_net.detach().numpy(), 0.5 * (H + H.T)
+    realised = float(np.asarray(w0) @ np.asarray(cost, float))
+    return problem.objective_gradient(rho, dI), g_net.detach().numpy(), 0.5 * (H + H.T), (realised, predicted)
 
 
 def _loop_with_design_gradient(problem, rho, vf):

@@ -67,7 +67,10 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         previous design's network (1000). With ``stop`` on, an inner solve ends once its HJB
         loss has settled (the loss test of Algorithm 1's stop, then the cool-down; its info
         records ``stop``). A warm solve whose RMS residual ends above
-        ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh.
+        ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh, and so is
+        (by the nested strategy) one whose closed loop realises a cost more than the
+        self-check's tolerance away from its ∫ωV̂ (:mod:`codesign.outer.callback`); its info
+        records ``warm_started``.
     nested_tol
         An inner solve also stops once the running mean of L_HJB falls below this (0: off).
     policy_update_every, policy_warmup
@@ -235,7 +238,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
                 sol = self._train_at(problem, rho, self.nested_epochs, None, t0)
                 sol = dataclasses.replace(sol, nit=first.nit + sol.nit, info={
                     **sol.info, "warm_start_retrained": {"epochs": first.nit, "residual": first.residual}})
-        return sol
+                warm = False
+        return dataclasses.replace(sol, info={**sol.info, "warm_started": bool(warm)})
 
     def _train_at(self, problem, rho, epochs, net, t0) -> HJBSolution:
         """Train at the fixed design ρ for ``epochs`` epochs, from ``net`` if given."""
