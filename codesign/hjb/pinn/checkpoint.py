@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from ...domains import Box
 from ...errors import UsageError
 from ...io import atomic_file
 from .residual import Batch
@@ -49,6 +50,8 @@ def _state_dict(tr, next_epoch: int) -> dict:
         "policy_round": tr.policy_round,
         "policy_epochs": tr.policy_epochs,
         "lqr": None if tr.lqr is None else torch.as_tensor(tr.lqr, dtype=torch.float64),
+        "region": None if tr.region is None else torch.as_tensor([tr.region.lower, tr.region.upper],
+                                                                 dtype=torch.float64),
         "cache": None if tr._cache is None else tr._cache.state(), "history": list(tr.history),
         "last": dict(tr.last), "Lr": tr.Lr, "grad_norm": tr.grad_norm, "elapsed": tr.elapsed(),
         "stop": tr.stop.state(), "track": [tr.loss_mean, tr.loss_best],
@@ -96,6 +99,8 @@ def load_checkpoint(tr, path) -> int:
     tr.torch_gen.set_state(st["torch_gen"].cpu())
     tr.policy_round, tr.policy_epochs = int(st["policy_round"]), int(st["policy_epochs"])
     tr.lqr = None if st["lqr"] is None else st["lqr"].numpy()
+    region = st.get("region")
+    tr.region = None if region is None else Box(tuple(region[0].tolist()), tuple(region[1].tolist()))
     tr._cache = None if st["cache"] is None else Batch.from_state(st["cache"])
     tr.history, tr.last, tr.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
     tr.grad_norm = st.get("grad_norm")

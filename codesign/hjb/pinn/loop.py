@@ -109,6 +109,8 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
             tr.policy_round += 1
             if tr.policy_round == 1 and update_rho:
                 tr.lqr = None
+        if k > 0 and k % s.policy_update_every == 0 and update_rho:
+            tr.refresh_region()  # the residual's sampling box follows ρ
         lh, lb = tr.theta_step(epochs)
         if not (math.isfinite(lh) and math.isfinite(lb)):
             raise Diverged(k, lh, lb)

@@ -29,6 +29,7 @@ from .adam import Adam
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_gradient_applies,
                            fused_kernel_applies, isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
+from .region import training_box
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
 
@@ -77,6 +78,8 @@ class Trainer:
         rc = np.asarray(rho0, float)
         rs = np.minimum(half, np.maximum(np.abs(rc), 0.1 * half))
         self.lqr = self._lqr(rho0)
+        #: the box the residual is sampled on where a regulator's closed loop leaves 𝕏 (None: ω's domain)
+        self.region = training_box(problem, rho0, self.lqr)
         scale = 1.0
         if self.lqr is not None:
             Xs = problem.sample(np.random.default_rng(VALUE_SCALE_SEED), 512)[:, :n]
@@ -204,6 +207,15 @@ class Trainer:
             t = net.riccati_rho
             net.set_riccati(rho.to(t), *(self.torch.as_tensor(a).to(t) for a in factor))
 
+    def refresh_region(self) -> None:
+        """The residual's sampling box at the current ρ (:mod:`.region`)."""
+        rho = self.rho.detach().cpu().numpy().astype(float)
+        self.region = training_box(self.pb, rho, self._lqr(rho))
+
+    def _interior(self, count) -> np.ndarray:
+        """Interior collocation points: uniform on ω's domain, or on the widened box."""
+        return (self.pb if self.region is None else self.region).sample(self.rng, count)
+
     def load_network(self, net):
         self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
         self.refresh_riccati()
@@ -267,7 +279,7 @@ class Trainer:
         if not stale:
             return self._cache
         self.refresh_riccati(rtol=RICCATI_REFRESH_RTOL)  # the Riccati head follows ρ
-        X = self._t(pb.sample(self.rng, s.n_interior))
+        X = self._t(self._interior(s.n_interior))
         designs = None
         if self.net.output == "riccati":
             from .network import tile_designs
