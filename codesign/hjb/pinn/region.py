@@ -25,7 +25,7 @@ import numpy as np
 from ...domains import Box
 from ...problem import Problem
 
-__all__ = ["training_box", "REACH_CAP", "REACH_SAMPLES"]
+__all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_SAMPLES"]
 
 #: Samples of ω whose linear closed loop sets the training box.
 REACH_SAMPLES = 256
@@ -76,3 +76,17 @@ def reach_factors(problem: Problem, rho, P) -> Optional[np.ndarray]:
         X = X @ E
         np.maximum(top, np.abs(X), out=top)
     return np.clip(np.max(top, axis=0) / h, 1.0, REACH_CAP)
+
+
+def boundary_points(problem: Problem, rng: np.random.Generator, count: int) -> np.ndarray:
+    """Where the boundary condition is imposed, (count, n_aug): the origin for a regulator
+    (V(0) = 0, with φ drawn from Φ), else uniform on ∂𝕏 (with φ from Φ)."""
+    if problem.is_regulator:
+        X = np.zeros((count, problem.n_aug))
+        if problem.p:
+            X[:, problem.n:] = problem.sample(rng, count)[:, problem.n:]
+        return X
+    Xb = problem.domain.sample_boundary(rng, count)
+    if problem.p:
+        Xb = np.hstack([Xb, problem.sample(rng, count)[:, problem.n:]])
+    return Xb

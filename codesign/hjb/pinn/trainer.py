@@ -29,7 +29,7 @@ from .adam import Adam
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_gradient_applies,
                            fused_kernel_applies, isotropic_diffusion, use_compile)
 from .checkpoint import fingerprint
-from .region import training_box
+from .region import boundary_points, training_box
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
 
@@ -245,18 +245,6 @@ class Trainer:
             eps = np.zeros((count, self.pb.l))
         return self.torch.clamp(base + self._t(eps), self.lo, self.hi)
 
-    def _boundary_points(self, count):
-        pb = self.pb
-        if pb.is_regulator:
-            X = np.zeros((count, pb.n_aug))
-            if pb.p:
-                X[:, pb.n:] = pb.sample(self.rng, count)[:, pb.n:]
-            return X
-        Xb = pb.domain.sample_boundary(self.rng, count)
-        if pb.p:
-            Xb = np.hstack([Xb, pb.sample(self.rng, count)[:, pb.n:]])
-        return Xb
-
     def _policy_gradient(self, rho_i, X, designs=None):
         """∂ₓV of the frozen policy network (or of the LQR quadratic in round 0), (N, n)."""
         torch = self.torch
@@ -321,7 +309,7 @@ class Trainer:
         if self.net.meets_boundary_exactly:  # V(0) = 0, or V = M on the sphere
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
-            Xb = self._t(self._boundary_points(s.n_boundary))
+            Xb = self._t(boundary_points(self.pb, self.rng, s.n_boundary))
             rho_b = self._sample_rho(s.n_boundary)
             Vb = self.net(rho_b, Xb)
             target = self.tp.terminal_cost(Xb, rho_b) if not pb.is_regulator else torch.zeros_like(Vb)
