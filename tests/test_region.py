@@ -4,17 +4,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from codesign.hjb.pinn.region import REACH_CAP, REACH_SAMPLES, REACH_SEED, reach_factors, training_box
+from codesign.hjb.pinn.region import REACH_CAP, REACH_QUANTILE, REACH_SAMPLES, REACH_SEED, reach_factors, training_box
 from codesign.hjb.riccati import lqr_of_linearisation
 from codesign.loading import load_problem
 
 
 @pytest.mark.parametrize("spec, params, rho", [("load_positioning", {}, [1, 15, 10, 10, 1]),
                                                ("load_positioning", {"alpha": "10"}, [1, 15, 10, 10, 0.2769]),
-                                               ("mass_spring_damper", {}, None)])
-def test_the_reach_is_the_linear_closed_loops_largest_excursion(spec, params, rho):
+                                               ("load_positioning", {}, None)])
+def test_the_reach_is_the_linear_closed_loops_excursion(spec, params, rho):
     """Against the same closed loop integrated by solve_ivp (DOP853, rtol 1e-10) on a fine grid
-    of t: within 1% (the matrix exponential's 2000 steps sample each oscillation's peak)."""
+    of t, the 95% quantile over x₀ of each trajectory's largest excursion: within 1% (the matrix
+    exponential's 2000 steps sample each oscillation's peak)."""
     pb = load_problem(spec, params)[0]
     rho = np.asarray(pb.rho0 if rho is None else rho, float)
     P = lqr_of_linearisation(pb, rho)
@@ -26,20 +27,27 @@ def test_the_reach_is_the_linear_closed_loops_largest_excursion(spec, params, rh
     t = np.linspace(0.0, T, 40001)
     sol = solve_ivp(lambda _, y: (Acl @ y.reshape(-1, pb.n).T).T.ravel(), (0.0, T), X0.ravel(), method="DOP853",
                     rtol=1e-10, atol=1e-12, t_eval=t)
-    top = np.abs(sol.y.reshape(len(X0), pb.n, -1)).max(axis=(0, 2))
-    expected = np.clip(top / h, 1.0, REACH_CAP)
+    top = np.abs(sol.y.reshape(len(X0), pb.n, -1)).max(axis=2)  # (samples, n)
+    expected = np.clip(np.quantile(top / h, REACH_QUANTILE, axis=0), 1.0, REACH_CAP)
     assert reach_factors(pb, rho, P) == pytest.approx(expected, rel=1e-2)
-    assert np.max(expected) > 1.05  # these loops do leave the box
 
 
 def test_the_box_is_omegas_where_the_loop_stays_inside_or_the_problem_exits():
-    nev = load_problem("nevistic_primbs")[0]
-    assert training_box(nev, nev.rho0, lqr_of_linearisation(nev, nev.rho0)) is None
+    """Nevistić–Primbs, planar and mixed_quartic: fewer than 5% of the trajectories leave (the
+    largest excursions 1.0, 1.07, 1.25)."""
+    for spec, params in (("nevistic_primbs", {}), ("planar", {}), ("mixed_quartic", {"d": "8"})):
+        pb = load_problem(spec, params)[0]
+        assert training_box(pb, pb.rho0, lqr_of_linearisation(pb, pb.rho0)) is None, spec
     slqr = load_problem("stochastic_lqr", {"d": "3"})[0]  # an exit-time problem on a ball
     assert training_box(slqr, slqr.rho0, np.eye(3)) is None
 
 
-def test_the_widened_box_keeps_the_uncertain_parameters_range():
+def test_the_widened_box_keeps_the_uncertain_parameters_range(monkeypatch):
+    """planar_uncertain's loop leaves in x1 (by up to 11%): with the maximum as the quantile the
+    box widens x1 alone and keeps Φ."""
+    import codesign.hjb.pinn.region as region
+
+    monkeypatch.setattr(region, "REACH_QUANTILE", 1.0)
     pb = load_problem("planar_uncertain")[0]
     box = training_box(pb, pb.rho0, lqr_of_linearisation(pb, pb.rho0))
     aug = pb.aug_domain

@@ -8,12 +8,17 @@ plant at α = 10 (base damping 0.28) 30 of the self-check's 64 trajectories leav
 (the base position by up to 1.54 of its half-width); the network's V̂ was 3.9% above the
 cost its feedback realised from those states and 0.9% from the rest, 2.0% over ω.
 
-The training box is ω's box with each state's half-width scaled by the largest excursion
-|x_i(t)|/half-width_i of the linearisation's LQR closed loop, x(t) = e^{(A − BK)t}x₀, from
-``REACH_SAMPLES`` samples of ω (floored at 1, capped at ``REACH_CAP``): a matrix exponential,
-microseconds, so it follows ρ at every policy refresh. Where every trajectory stays inside
-(planar, Nevistić–Primbs) the box is ω's and training is unchanged. Exit-time problems
-(their trajectories stop at ∂𝕏) and problems on a ball keep ω's domain.
+The training box is ω's box with each state's half-width scaled by the ``REACH_QUANTILE``
+(95%) quantile over x₀ of the largest excursion max_t |x_i(t)|/half-width_i of the
+linearisation's LQR closed loop, x(t) = e^{(A − BK)t}x₀, from ``REACH_SAMPLES`` samples of ω
+(floored at 1, capped at ``REACH_CAP``): a matrix exponential stepped in NumPy, 40–70 ms on
+the plant, so it follows ρ at every policy refresh. The quantile, not the maximum: a few states at ω's corners whose
+loop leaves a little (planar's x1 by 7%, mixed_quartic's by up to 25%) add little to ∫ωV,
+and widening the box for them thins the residual on ω (mixed_quartic at d = 8: V̂'s error
+1.3% → 2.5%). Where 95% of the trajectories stay inside (planar, Nevistić–Primbs,
+mixed_quartic) the box is ω's and training is unchanged; the plant's base leaves it by up
+to 1.8× in velocity. Exit-time problems (their trajectories stop at ∂𝕏) and problems on a
+ball keep ω's domain.
 """
 
 from __future__ import annotations
@@ -25,10 +30,12 @@ import numpy as np
 from ...domains import Box
 from ...problem import Problem
 
-__all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_SAMPLES"]
+__all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_QUANTILE", "REACH_SAMPLES"]
 
 #: Samples of ω whose linear closed loop sets the training box.
 REACH_SAMPLES = 256
+#: The quantile over the samples of the excursion that sizes the box.
+REACH_QUANTILE = 0.95
 #: The training box is at most this many times ω's box in each state.
 REACH_CAP = 2.0
 #: Time steps of the linear closed loop.
@@ -53,8 +60,9 @@ def training_box(problem: Problem, rho, P: Optional[np.ndarray]) -> Optional[Box
 
 
 def reach_factors(problem: Problem, rho, P) -> Optional[np.ndarray]:
-    """max over samples x₀ ~ ω and t ≥ 0 of |x_i(t) − c_i|/half-width_i of ẋ = (A − BK)x, floored
-    at 1 and capped at ``REACH_CAP``, (n,); None where the closed loop is not stable."""
+    """The ``REACH_QUANTILE`` quantile over samples x₀ ~ ω of max_{t ≥ 0} |x_i(t) − c_i|/half-width_i
+    of ẋ = (A − BK)x, floored at 1 and capped at ``REACH_CAP``, (n,); None where the closed loop
+    is not stable."""
     n = problem.n
     d = problem.linear_quadratic_data(rho, problem.uncertain_midpoint)
     K = np.linalg.solve(np.atleast_2d(problem.control_weight), np.asarray(d.B).T @ np.asarray(P))  # u = −Kx
@@ -64,18 +72,20 @@ def reach_factors(problem: Problem, rho, P) -> Optional[np.ndarray]:
         return None
     c, h = (np.asarray(a, float)[:n] for a in problem.domain.center_and_half_widths())
     X = problem.sample(np.random.default_rng(REACH_SEED), REACH_SAMPLES)[:, :n] - c
-    # to 8 slowest decay times, in REACH_STEPS steps (coarse for a fast mode: the maximum is
-    # then a little under-estimated, which only leaves the box a little smaller)
-    dt = 8.0 / (-float(np.max(lam.real))) / REACH_STEPS
-    dt = min(dt, 0.1 / float(np.max(np.abs(lam))) * 10.0)
+    # to 4 slowest decay times (amplitudes e^{-4} of the start: no later peak), in steps of at
+    # most 0.2/|λ|max (a fifth of a radian of the fastest mode: each trajectory's peak within
+    # 1%) and at least REACH_STEPS of them
+    T = 4.0 / (-float(np.max(lam.real)))
+    dt = min(T / REACH_STEPS, 0.2 / float(np.max(np.abs(lam))))
+    steps = int(min(np.ceil(T / dt), 50 * REACH_STEPS))
     from scipy.linalg import expm
 
     E = expm(Acl * dt).T
     top = np.abs(X)
-    for _ in range(REACH_STEPS):
+    for _ in range(steps):
         X = X @ E
         np.maximum(top, np.abs(X), out=top)
-    return np.clip(np.max(top, axis=0) / h, 1.0, REACH_CAP)
+    return np.clip(np.quantile(top / h, REACH_QUANTILE, axis=0), 1.0, REACH_CAP)
 
 
 def boundary_points(problem: Problem, rng: np.random.Generator, count: int) -> np.ndarray:
