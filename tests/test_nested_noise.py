@@ -119,3 +119,19 @@ def test_a_warm_solve_its_closed_loop_contradicts_is_solved_afresh():
             record = sol.info["warm_start_unverified"]
             assert record["integral_V"] == pytest.approx(5.3) and record["relative_difference"] == pytest.approx(5 / 5.3 - 1)
             assert sol.info["closed_loop"]["relative_difference"] == pytest.approx(0.0) and sol.nit == 20
+
+
+@pytest.mark.parametrize("polish, status", [([], None), (["--polish", "steps=0"], "maximum_iterations_exceeded")])
+def test_a_nested_pinn_run_at_ipopts_iteration_limit_is_handed_to_the_polish(tmp_path, polish, status):
+    """IPOPT stopped by its iteration limit (here 1): the polish takes its iterate on (its
+    rounds are recorded and the status is the polish's); with the polish off the run keeps
+    IPOPT's status."""
+    rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY[:-4], "--ipopt", "max_iter=1",
+               "--check", "enabled=false", *polish, "--out", str(tmp_path)])
+    rec = json.loads((tmp_path / "result.json").read_text())
+    assert "IPOPT reached its limit of 1 iterations" in rec["message"]
+    if status is None:
+        assert rec["polish_rounds"] and rec["status"] in ("success", "not_converged")
+        assert rc == (0 if rec["status"] == "success" else 1)
+    else:
+        assert rc == 1 and rec["status"] == status and "no polish took it on" in rec["message"]

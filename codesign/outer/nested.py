@@ -63,7 +63,10 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         reach; None skips it. IPOPT's line search compares noisy values of J, so along a
         direction where J is flat within the noise (the plant's base stiffness) it stalls:
         the load-positioning plant's run backtracked for 15 inner solves at k_B = 14.44
-        (J 0.35% above the optimum at k_B = 10, the noise of one solve 0.15%).
+        (J 0.35% above the optimum at k_B = 10, the noise of one solve 0.15%). The polish
+        also takes over where IPOPT reaches its iteration limit (at α = 10 its L-BFGS steps,
+        scaled by d_B's curvature, moved k_B by 1e-3 an iteration); a stall or limit that no
+        polish takes on is ``not_converged`` or ``maximum_iterations_exceeded``.
     """
     solver.check_applicable(problem)
     check_ipopt_options(ipopt_options)
@@ -102,10 +105,17 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
     success, status, message = ipopt_status(stats)
-    if stalled:  # the polish takes IPOPT's last iterate on from here (or the run is not converged)
+    # the polish takes IPOPT's last iterate on from a stall, or from its iteration limit (steps
+    # that crawl along a direction where J is flat within the noise: the plant's k_B at α = 10
+    # moved by 1e-3 an iteration); or the run is not converged
+    limited = polishes and status == Status.MAXIMUM_ITERATIONS_EXCEEDED and not cb.interrupted
+    if stalled:
         success, status = True, Status.SUCCESS
         message = (f"IPOPT's line search stalled at the noise floor of J after {int(stats.get('iter_count', 0))} "
                    f"iterations ({STALL_TRIALS} inner solves without an accepted step)")
+    elif limited:
+        success, status = True, Status.SUCCESS
+        message = f"IPOPT reached its limit of {int(stats.get('iter_count', 0))} iterations"
     # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
     # solve at the clipped point is the cached one unless a bound was active)
     rho_star = problem.clip_rho(np.asarray(sol["x"]).ravel())
@@ -128,9 +138,10 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     )
     if polishes:
         result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
-    if stalled and not result.extra.get("polish", {}).get("applied"):
-        result = dataclasses.replace(result, success=False, status=Status.NOT_CONVERGED,
-                                     message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
+    if (stalled or limited) and not result.extra.get("polish", {}).get("applied"):
+        result = dataclasses.replace(
+            result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
+            message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
     return self_checked(problem, result, check)
 
 
