@@ -36,7 +36,7 @@ import numpy as np
 from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .hjb.base import TorchValueFunction, ValueFunction
-from .hjb.riccati import discounted_care
+from .hjb.riccati import discounted_care, lqr_gain
 from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama
 from .problem import Problem
 
@@ -168,7 +168,7 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
 def _lqr_gain(problem, rho, phi):
     d = problem.linear_quadratic_data(rho, list(phi))
     P = discounted_care(d, problem.control_weight, problem.discount, regularisation=1e-12)
-    return np.linalg.solve(problem.control_weight, d.B.T @ P)
+    return lqr_gain(problem, d.B, P)
 
 
 def _open_loop(problem: Problem, rho, ol):

@@ -55,7 +55,7 @@ from .galerkin_nodal import NumericNodalSystem
 from .galerkin_plan import Plan, plan
 from .galerkin_simultaneous import galerkin_simultaneous
 from .galerkin_system import build_system, sobol_rule
-from .riccati import discounted_care
+from .riccati import discounted_care, lqr_gain
 
 __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
@@ -234,7 +234,7 @@ class GalerkinSolver(AlgebraicSolver):
             raise _Failure(Status.NOT_STABILISING,
                            "no stabilising initial control: the linearisation at 0 is not stabilisable, so "
                            "the LQR gain cannot start the successive approximation")
-        return np.linalg.solve(problem.control_weight, d.B.T @ P)
+        return lqr_gain(problem, d.B, P)
 
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
         self.check_applicable(problem)

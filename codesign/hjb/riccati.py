@@ -37,7 +37,7 @@ from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .quadratic_value import QuadraticValue
 
-__all__ = ["RiccatiSolver", "QuadraticValue", "discounted_care", "lqr_of_linearisation", "riccati_constraints"]
+__all__ = ["RiccatiSolver", "QuadraticValue", "discounted_care", "lqr_gain", "lqr_of_linearisation", "riccati_constraints"]
 
 
 def discounted_care(d: LinearQuadraticData, R, gamma: float, regularisation: float = 0.0) -> np.ndarray:
@@ -52,6 +52,11 @@ def discounted_care(d: LinearQuadraticData, R, gamma: float, regularisation: flo
     n = d.A.shape[0]
     Q = d.Q + regularisation * np.eye(n) if regularisation else d.Q
     return sla.solve_continuous_are(d.A - 0.5 * gamma * np.eye(n), d.B, Q, R)
+
+
+def lqr_gain(problem: Problem, B, P) -> np.ndarray:
+    """K = R⁻¹BᵀP of the LQR u = −Kx (the HJB's u* = −½R⁻¹gᵀ∂ₓV with V = xᵀPx)."""
+    return np.linalg.solve(problem.control_weight, np.asarray(B).T @ np.asarray(P))
 
 
 def lqr_of_linearisation(problem: Problem, rho, phi=None, regularisation: float = 1e-12) -> np.ndarray:

@@ -268,15 +268,16 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
         method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
     tp = problem.torch(dtype=torch.float64)
     X0t, w0t = torch.as_tensor(X0), torch.as_tensor(w0)
-    with torch.no_grad():
-        predicted = float((w0t * vf.torch_value(torch.as_tensor(np.asarray(rho, float)), X0t)).sum())
+    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)
+    with torch.enable_grad():
+        V_states = (w0t * vf.torch_value(r, X0t)).sum()  # Σ w_i V̂(x_i): the prediction, and its ∂_ρ
+    predicted = float(V_states.detach())
     if np.any(diverged):
         return np.full(l, np.nan), np.full(l, np.nan), np.full((l, l), np.nan), (float("inf"), predicted)
     W = info["channels"]  # (N, l): W(x_i)
     Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
-    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)
     with torch.enable_grad():
-        (dV_states,) = torch.autograd.grad((w0t * vf.torch_value(r, X0t)).sum(), [r])
+        (dV_states,) = torch.autograd.grad(V_states, [r])
         I_net = (wq * vf.torch_value(r, Xq)).sum()
         J_net = problem.w_p * tp.design_cost(r) + problem.w_c * I_net
         (dI_net,) = torch.autograd.grad(I_net, [r], retain_graph=True)

@@ -29,6 +29,7 @@ import numpy as np
 
 from ...domains import Box
 from ...problem import Problem
+from ..riccati import lqr_gain
 
 __all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_QUANTILE", "REACH_SAMPLES"]
 
@@ -38,7 +39,7 @@ REACH_SAMPLES = 256
 REACH_QUANTILE = 0.95
 #: The training box is at most this many times ω's box in each state.
 REACH_CAP = 2.0
-#: Time steps of the linear closed loop.
+#: Time steps of the linear closed loop, at least (more where a fast mode needs them).
 REACH_STEPS = 2000
 #: Seed of those samples (apart from the training's own stream).
 REACH_SEED = 11
@@ -65,8 +66,7 @@ def reach_factors(problem: Problem, rho, P) -> Optional[np.ndarray]:
     is not stable."""
     n = problem.n
     d = problem.linear_quadratic_data(rho, problem.uncertain_midpoint)
-    K = np.linalg.solve(np.atleast_2d(problem.control_weight), np.asarray(d.B).T @ np.asarray(P))  # u = −Kx
-    Acl = np.asarray(d.A) - np.asarray(d.B) @ K
+    Acl = np.asarray(d.A) - np.asarray(d.B) @ lqr_gain(problem, d.B, P)
     lam = np.linalg.eigvals(Acl)
     if not np.all(np.isfinite(lam)) or np.max(lam.real) >= 0:
         return None
