@@ -212,9 +212,10 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
-    sigma_of = _diffusion(problem, rho)
+    sigma_at, sigma_const = _diffusion(problem, rho)
     exit_problem = not problem.is_regulator
     X = X0.copy()
+    dist = problem.domain.distance_inside(X0[:, :n]) if exit_problem else None  # each step's d1 is the next's d0
     alive = np.ones(N, bool)
     cost = np.zeros(N)
     mart = np.zeros(N)
@@ -232,16 +233,21 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
             break
         x = X[idx]
         drift, L, dV = closed_loop(x, t, idx)
-        sig = sigma_of(x)
-        dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
-        noise = np.matmul(sig, dW[:, :, None])[:, :, 0]
+        if sigma_const is not None:  # additive noise: one product for the batch
+            dW = rng.standard_normal((len(idx), sigma_const.shape[1])) * math.sqrt(dt)
+            noise = dW @ sigma_const.T
+        else:
+            sig = sigma_at(x)
+            dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
+            noise = np.matmul(sig, dW[:, :, None])[:, :, 0]
         xn = x + dt * drift + noise
         disc = math.exp(-gamma * t)
         if dV is not None:
             mart[idx] += disc * np.einsum("ni,ni->n", dV[:, :n], noise[:, :n])
         if exit_problem:
-            d0 = problem.domain.distance_inside(x[:, :n])
+            d0 = dist[idx]
             d1 = problem.domain.distance_inside(xn[:, :n])
+            dist[idx] = d1
             out = d1 <= 0
             s = np.ones(len(idx))
             xe = xn.copy()
@@ -251,7 +257,10 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
             inside = ~out
             if inside.any():  # Brownian-bridge crossing between two inside points
                 nrm = problem.domain.outward_normal(x[inside, :n])
-                sn = np.matmul(nrm[:, None, :], sig[inside, :n])[:, 0]  # σᵀν: the normal's noise
+                if sigma_const is not None:  # σᵀν: the normal's noise
+                    sn = nrm @ sigma_const[:n]
+                else:
+                    sn = np.matmul(nrm[:, None, :], sig[inside, :n])[:, 0]
                 sn2 = (sn * sn).sum(1)
                 p = np.exp(-2 * d0[inside] * d1[inside] / np.maximum(sn2 * dt, 1e-300))
                 bridge = rng.random(inside.sum()) < p
@@ -291,9 +300,11 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
 
 
 def _diffusion(problem, rho):
-    """X ↦ σ(X; ρ) (N, n_aug, w) from the problem's torch form in float64: one batched call per
-    step (the CasADi form's conversion of its (n·N × w) output to NumPy cost 1.5 ms a step at
-    256 paths, d = 10)."""
+    """(X ↦ σ(X; ρ) (N, n_aug, w), and σ (n_aug, w) where it does not depend on the state, else
+    None). σ(X) comes from the problem's torch form in float64, one batched call per step (the
+    CasADi form's conversion of its (n·N × w) output to NumPy cost 1.5 ms a step at 256 paths,
+    d = 10); additive noise, whose CasADi expression does not depend on x, is evaluated once."""
+    import casadi as ca
     import torch
 
     tp = problem.torch(dtype=torch.float64)
@@ -303,4 +314,6 @@ def _diffusion(problem, rho):
         with torch.no_grad():
             return tp.diffusion(torch.as_tensor(np.ascontiguousarray(X, float)), r).numpy()
 
-    return sigma
+    s = problem.symbolic
+    constant = None if ca.depends_on(s.sigma, s.xa) else sigma(np.zeros((1, problem.n_aug)))[0]
+    return sigma, constant

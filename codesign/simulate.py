@@ -143,7 +143,7 @@ def _flow(problem, rho, Rm, X, U) -> Flow:
 
 def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction):
     """:func:`closed_loop` of the feedback of a torch value function, one batched torch call per
-    evaluation: f, g and L̂ from the problem's torch form, ∂ₓV̂ by autograd (float64)."""
+    evaluation: f, g and L̂ from the problem's torch form, ∂ₓV̂ from its ``torch_gradient`` (float64)."""
     import torch
 
     tp = problem.torch(dtype=torch.float64)
@@ -151,14 +151,13 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
     n, p = problem.n, problem.p
 
     def dynamics(X, t, rows):
-        Xt = torch.as_tensor(np.asarray(X, float)).requires_grad_(True)
-        with torch.enable_grad():
-            dV = torch.autograd.grad(value_function.torch_value(r, Xt).sum(), Xt)[0][:, :n]
+        Xt = torch.as_tensor(np.asarray(X, float))
+        dV = value_function.torch_gradient(r, Xt)[:, :n]
         with torch.no_grad():
-            f, g, L = tp.drift_input_cost(Xt.detach(), r)
+            f, g, L = tp.drift_input_cost(Xt, r)
             u = tp.feedback(g, dV)
-            dx = f + torch.einsum("nim,nm->ni", g, u)
-            cost = L + torch.einsum("nm,mk,nk->n", u, tp.R, u)
+            dx = f + torch.bmm(g, u.unsqueeze(2)).squeeze(2)
+            cost = L + ((u @ tp.R) * u).sum(1)
         dx = dx.numpy()
         return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy())
 

@@ -59,6 +59,66 @@ def test_network_derivatives_are_exact(output, hidden):
     assert torch.count_nonzero(L4) == 0
 
 
+@pytest.mark.parametrize("hidden", [(16,), (8, 12, 16)])
+@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic", "riccati", "ball_bubble"])
+@pytest.mark.parametrize("per_point_rho", [False, True])
+def test_written_out_input_gradient_equals_autograd(output, hidden, per_point_rho):
+    """The reverse pass that closed-loop simulations use, V̂ and ∂ₓV̂ without autograd, against
+    autograd of the forward pass, for every head (the Riccati head with a fixed part and a
+    trained correction; the bubble with its Dirichlet data's own x-dependence added by the
+    value function)."""
+    torch.manual_seed(0)
+    net = ValueNetwork(3, 2, hidden, x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
+                       rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3).double()
+    with torch.no_grad():
+        for p in net.layers[-1].parameters():
+            p.normal_(0, 0.3)
+    if output == "riccati":
+        net.set_riccati(torch.tensor([0.5, 0.2]), torch.randn(3, 3), torch.randn(2, 3, 3))
+    x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
+    r = torch.rand(7, 2, dtype=torch.float64) if per_point_rho else torch.rand(2, dtype=torch.float64)
+    V = net(r, x)
+    (g,) = torch.autograd.grad(V.sum(), x)
+    with torch.no_grad():
+        V2, g2 = net.value_and_input_gradient(r, x.detach())
+    torch.testing.assert_close(V2, V.detach(), rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(g2, g, rtol=1e-12, atol=1e-12)
+
+
+def test_pinn_value_gradient_adds_the_dirichlet_datas_own():
+    """A ball problem whose M depends on x: PINNValue's ∂ₓV̂ (written-out network pass + autograd
+    of M) against autograd of the whole V̂ = M + C."""
+    from codesign import Ball, Problem
+
+    def drift(x, rho, be):
+        return -x
+
+    def input_matrix(x, rho, be):
+        return be.eye(2)
+
+    def diffusion(x, rho, be):
+        return 0.3 * be.eye(2)
+
+    def state_cost(x, rho, be):
+        return be.sum(x * x)
+
+    def terminal_cost(x, rho, be):
+        return rho[0] * (x[0] + 2 * x[1]) + 3.0
+
+    pb = Problem(name="bubble_m", n=2, m=2, domain=Ball(dim=2, radius=1.5), drift=drift,
+                 input_matrix=input_matrix, state_cost=state_cost, control_weight=np.eye(2), rho0=[1.0],
+                 rho_lower=[0.5], rho_upper=[2.0], diffusion=diffusion, terminal_cost=terminal_cost)
+    torch.manual_seed(2)
+    net = ValueNetwork(2, 1, (8, 8), x_center=[0, 0], x_scale=[1.5, 1.5], rho_center=[1.0], rho_scale=[1.0],
+                       value_scale=2.0, output="ball_bubble", n_quad=2).double()
+    vf = PINNValue(net, [1.3], {}, problem=pb)
+    X = np.random.default_rng(0).uniform(-1, 1, (9, 2))
+    xt = torch.as_tensor(X).requires_grad_(True)
+    (want,) = torch.autograd.grad(vf.torch_value(vf.rho, xt).sum(), xt)
+    np.testing.assert_allclose(vf.gradient(X), want.numpy(), rtol=1e-12, atol=1e-12)
+    assert np.abs(want.numpy() - vf.net.value_and_input_gradient(vf.rho, xt.detach())[1].numpy()).max() > 0.5  # M moved it
+
+
 def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     """The Riccati head (the default for deterministic regulators): with any weights, V̂ ≥ 0,
     V̂(0) = 0 and ∂²V̂(0) = 2P(ρ), P the Riccati solution of the linearisation: exactly at the

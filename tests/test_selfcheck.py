@@ -102,3 +102,24 @@ def test_the_check_sees_a_feedback_that_diverges(planar):
     flipped = Flipped(planar, vf.rho, vf.coefficients, vf.exponents, vf.bubble_kind, vf._fns)
     out = check_solution(planar, [2.0], flipped, SelfCheck(samples=8))
     assert not out.passed and (not np.isfinite(out.realised) or out.realised > 100 * out.predicted)
+
+
+def test_state_dependent_noise_is_simulated_point_by_point():
+    """Multiplicative noise dX = u dt + s·X dW on (−1, 1) with the exact V = a x², u = −a x and
+    L = a(a − s²)x² (the HJB: ½s²x²·2a + L − a²x² = 0), M = a on the boundary. The realised cost
+    must be V's (Euler–Maruyama at dt = 2e-3 biases it by about a·dt ≈ 0.4%); σ taken as
+    constant (its value at 0 is 0) would realise 1.875x² instead of 2x², 6% low."""
+    from codesign import Ball, Problem
+    from codesign.hjb.quadratic_value import QuadraticValue
+
+    a, s = 2.0, 0.5
+    pb = Problem(name="geometric_noise", n=1, m=1, domain=Ball(dim=1, radius=1.0),
+                 drift=lambda x, rho, be: be.zeros(1), input_matrix=lambda x, rho, be: be.eye(1),
+                 state_cost=lambda x, rho, be: a * (a - s**2) * x[0] * x[0], control_weight=np.eye(1),
+                 rho0=[1.0], rho_lower=[0.5], rho_upper=[2.0],
+                 diffusion=lambda x, rho, be: s * be.vector([x[0]]).reshape((1, 1)),
+                 terminal_cost=lambda x, rho, be: a + 0 * x[0])
+    vf = QuadraticValue(1, None, {(): (np.array([[a]]), 0.0)})
+    out = check_solution(pb, [1.0], vf, SelfCheck(tolerance=0.01, horizon=3.0))
+    assert out.passed, out.message
+    assert abs(out.relative_difference) <= 0.01

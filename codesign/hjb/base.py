@@ -64,6 +64,14 @@ class TorchValueFunction(ValueFunction):
     def torch_value(self, rho, x):
         """V̂(ρ, x) as a torch expression (float64), x of shape (N, n_aug)."""
 
+    def torch_gradient(self, rho, x):
+        """∂ₓV̂(ρ, x) (N, n_aug) as a tensor without a graph; by default autograd of :meth:`torch_value`."""
+        import torch
+
+        x = x.detach().requires_grad_(True)
+        with torch.enable_grad():
+            return torch.autograd.grad(self.torch_value(rho, x).sum(), x)[0]
+
 
 def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.ndarray:
     """Pointwise residual of the HJB equation with the minimising control substituted.

@@ -301,9 +301,7 @@ def _loop_with_design_gradient(problem, rho, vf):
     n, p = problem.n, problem.p
 
     def dynamics(X, t, rows):
-        Xt = torch.as_tensor(np.asarray(X, float)).requires_grad_(True)
-        with torch.enable_grad():
-            dV = torch.autograd.grad(vf.torch_value(r, Xt).sum(), Xt)[0][:, :n].numpy()
+        dV = vf.torch_gradient(r, torch.as_tensor(np.asarray(X, float)))[:, :n].numpy()
         U = problem.feedback(X, rho, np.hstack([dV, np.zeros((len(X), p))]) if p else dV)
         dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
         cost = problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U)

@@ -126,9 +126,27 @@ class ValueNetwork(nn.Module):
         return torch.cat([(rho - self.rho_center) / self.rho_scale, (x - self.x_center) / self.x_scale], dim=1)
 
     def _trunk(self, z):
-        for layer in self.layers[:-1]:
+        *hidden, last = self.layers  # unpacked: slicing a ModuleList builds a new one on every call
+        for layer in hidden:
             z = torch.tanh(layer(z))
-        return self.layers[-1](z)
+        return last(z)
+
+    def _riccati_origin(self, rho, x, designs):
+        """The trunk's output at x = 0 as (N or 1, q, q): a separate pass with no path to x
+        (n_in = n_quad for the Riccati head), so that ∂ₓV̂ does not differentiate through it."""
+        q = self.n_quad
+        if rho.ndim == 1 or rho.shape[0] == 1:  # one design for every point: one row
+            o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
+        elif designs is not None:  # U designs tiled over the N points: U rows
+            o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))),
+                              x.shape[0])
+        else:
+            o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
+        return o0.reshape(-1, q, q)
+
+    def _riccati_hessian_root(self, rho):
+        """Lᵀ(ρ) = lt + Σ_k (ρ − ρ₀)_k dlt_k, the Riccati head's fixed part (:meth:`set_riccati`)."""
+        return self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
 
     def forward(self, rho, x, designs=None):
         """V̂ at (ρ, x): ρ of shape (l,) or (N, l), x of shape (N, n_in); returns (N,).
@@ -142,17 +160,7 @@ class ValueNetwork(nn.Module):
             xi = x[:, :q] / self.x_scale[:q]
             A = o.reshape(-1, q, q)
             if self.output == "riccati":
-                # the network at x = 0, a separate pass with no path to x (n_in = n_quad here),
-                # so that ∂ₓV̂ does not differentiate through it
-                if rho.ndim == 1 or rho.shape[0] == 1:  # one design for every point: one row
-                    o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
-                elif designs is not None:  # U designs tiled over the N points: U rows
-                    o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))),
-                                      x.shape[0])
-                else:
-                    o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
-                lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
-                A = lt + (A - o0.reshape(-1, q, q))
+                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
             y = torch.einsum("nkj,nj->nk", A, xi)
             return self.value_scale * (y * y).sum(1)
         o = o.squeeze(-1)
@@ -179,14 +187,7 @@ class ValueNetwork(nn.Module):
             xi = x[:, :q] / self.x_scale[:q]
             A = o.view(N, q, q)
             if self.output == "riccati":
-                if rho.ndim == 1 or rho.shape[0] == 1:
-                    o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
-                elif designs is not None:
-                    o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))), N)
-                else:
-                    o0 = self._trunk(self._inputs(rho, x.new_zeros(N, self.n_in)))
-                lt = self.riccati_lt + torch.tensordot(rho - self.riccati_rho, self.riccati_dlt, dims=1)
-                A = lt + (A - o0.reshape(-1, q, q))
+                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
             y = torch.einsum("nkj,nj->nk", A, xi)
             dy = torch.einsum("nakj,nj->nak", Do.view(N, n, q, q), xi)  # ∂_a of A, times ξ
             dy = dy + torch.cat([(A / self.x_scale[:q]).transpose(1, 2), A.new_zeros(N, n - q, q)], 1)  # A ∂_a ξ
@@ -196,6 +197,51 @@ class ValueNetwork(nn.Module):
         if self.output == "ball_bubble":
             raise NotImplementedError("value_and_gradient: the ball_bubble head goes through derivatives()")
         return vs * o, vs * Do
+
+    def value_and_input_gradient(self, rho, x, designs=None):
+        """V̂ (N,) and ∂ₓV̂ (N, n_in) by one reverse pass written out (no autograd graph), for
+        every head: a vector-Jacobian product through the trunk, from the head's ∂V̂/∂o. The
+        closed-loop simulations call it once per step; it costs about 0.7 of autograd's
+        forward and backward. ``designs`` as in :meth:`forward`."""
+        z = self._inputs(rho, x)
+        hs = []
+        *hidden, last = self.layers
+        for layer in hidden:
+            z = torch.tanh(nn.functional.linear(z, layer.weight, layer.bias))
+            hs.append(z)
+        o = nn.functional.linear(z, last.weight, last.bias)
+        vs, N = self.value_scale, x.shape[0]
+        direct = None  # ∂V̂/∂x through the head's own use of x (N, n_quad)
+        if self.output in QUADRATIC_HEADS:
+            q = self.n_quad
+            xi = x[:, :q] / self.x_scale[:q]
+            A = o.view(N, q, q)
+            if self.output == "riccati":
+                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
+            y = torch.einsum("nkj,nj->nk", A, xi)
+            V = vs * (y * y).sum(1)
+            dVdo = (2 * vs) * (y.unsqueeze(2) * xi.unsqueeze(1)).reshape(N, q * q)
+            direct = (2 * vs) * torch.einsum("nkj,nk->nj", A, y) / self.x_scale[:q]
+        else:
+            o = o.squeeze(-1)
+            if self.output == "softplus":
+                V, dVdo = vs * nn.functional.softplus(o), vs * torch.sigmoid(o)
+            elif self.output == "ball_bubble":
+                q = self.n_quad
+                xi = (x[:, :q] - self.x_center[:q]) / self.x_scale[:q]
+                B = 1 - (xi * xi).sum(1)
+                V, dVdo = vs * B * o, vs * B
+                direct = -(2 * vs) * o.unsqueeze(1) * xi / self.x_scale[:q]
+            else:
+                V, dVdo = vs * o, vs.expand(N)
+            dVdo = dVdo.unsqueeze(1)
+        d = dVdo @ last.weight
+        for layer, h in zip(reversed(hidden), reversed(hs)):
+            d = (d * (1 - h * h)) @ layer.weight
+        grad = d[:, self.l:] / self.x_scale
+        if direct is not None:
+            grad = torch.cat([grad[:, :q] + direct, grad[:, q:]], dim=1)
+        return V, grad
 
     def derivatives(self, rho, x, directions, weights=None):
         """V̂, its derivatives along ``directions`` and a weighted sum of second derivatives.
@@ -242,7 +288,7 @@ class ValueNetwork(nn.Module):
         if self.fused and shared and fused.applies(self, z0, dx, weights):
             o, Do, Lo = fused.trunk(self, z0, dx, weights if second else None)
         else:
-            hidden, last = self.layers[:-1], self.layers[-1]
+            *hidden, last = self.layers
             first = hidden[0]
             h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
             s = 1 - h * h

@@ -30,10 +30,12 @@ class PINNValue(TorchValueFunction):
         self.config = dict(config)
         self.n_in = self.net.n_in
         self._M = None
+        self._M_moves = False  # whether M depends on x (else ∂ₓV̂ is the network's alone)
         if self.net.output == "ball_bubble":
             if problem is None:
                 raise ValueError("a ball_bubble network needs its problem (for the Dirichlet data M)")
             self._M = problem.torch(dtype=torch.float64).terminal_cost
+            self._M_moves = bool(__import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.xa))
 
     def _x(self, X):
         import torch
@@ -46,16 +48,27 @@ class PINNValue(TorchValueFunction):
             V = V + self._M(x, rho.expand(x.shape[0], -1) if rho.ndim == 1 else rho)
         return V
 
+    def torch_gradient(self, rho, x):
+        """∂ₓV̂ by the network's written-out reverse pass (:meth:`ValueNetwork.value_and_input_gradient`),
+        plus autograd of the Dirichlet data M where M depends on x."""
+        import torch
+
+        with torch.no_grad():
+            grad = self.net.value_and_input_gradient(rho, x)[1]
+        if self._M_moves:
+            xm = x.detach().requires_grad_(True)
+            with torch.enable_grad():
+                M = self._M(xm, rho.expand(x.shape[0], -1) if rho.ndim == 1 else rho)
+                grad = grad + torch.autograd.grad(M.sum(), xm)[0]
+        return grad
+
     def value(self, X):
         import torch
         with torch.no_grad():
             return self.torch_value(self.rho, self._x(X)).numpy()
 
     def gradient(self, X):
-        import torch
-        x = self._x(X).requires_grad_(True)
-        with torch.enable_grad():
-            return torch.autograd.grad(self.torch_value(self.rho, x).sum(), x)[0].numpy()
+        return self.torch_gradient(self.rho, self._x(X)).numpy()
 
     def hessian(self, X):
         import torch
