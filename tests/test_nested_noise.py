@@ -10,7 +10,7 @@ from codesign.cli import main
 from codesign.hjb.base import HJBSolution, HJBSolver
 from codesign.vocabulary import Status
 from codesign.loading import load_problem
-from codesign.outer.nested import NOISE_MULTIPLE
+from codesign.outer.nested import NOISE_MULTIPLE, SCALING_FLOOR, design_scaling
 
 TINY = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "--option", "hidden=16,16",
         "--option", "n_interior=200", "--option", "policy_update_every=100", "--option", "threads=1",
@@ -28,6 +28,7 @@ def test_a_nested_pinn_run_measures_its_noise_and_records_it(tmp_path):
     assert floor["ipopt"]["acceptable_obj_change_tol"] == pytest.approx(
         NOISE_MULTIPLE * pb.w_c * abs(I1 - I0) / max(1.0, abs(J0)))
     assert floor["inner_solves"] == rec["nfev"] >= 3  # the repeated solve at ρ0 included
+    assert len(floor["design_scaling"]) == 1 and np.log2(floor["design_scaling"][0]).is_integer()
     # the inner solves' gradient is the closed loop's; the network's is kept beside it
     assert floor["gradient"] == "closed loop"
     info = rec["inner"]["info"]
@@ -135,3 +136,18 @@ def test_a_nested_pinn_run_at_ipopts_iteration_limit_is_handed_to_the_polish(tmp
         assert rc == (0 if rec["status"] == "success" else 1)
     else:
         assert rc == 1 and rec["status"] == status and "no polish took it on" in rec["message"]
+
+
+def test_the_design_scaling_is_jacobi_in_powers_of_two():
+    """D_i = 2^k ≈ 1/√H_ii: D H D has a diagonal within [1/2, 2], ρ = D·(ρ / D) holds bit for bit,
+    a flat or concave parameter is scaled as if its curvature were SCALING_FLOOR of the largest,
+    and a Hessian without positive curvature leaves the design unscaled."""
+    H = np.array([[2389.0, 3.0, 0.0], [3.0, 21.7, 0.0], [0.0, 0.0, -4.0]])
+    D = design_scaling(H)
+    assert np.all(np.log2(D) == np.round(np.log2(D)))
+    assert np.all((np.diag(D[:, None] * H * D[None, :])[:2] >= 0.5) & (np.diag(D[:, None] * H * D[None, :])[:2] <= 2))
+    assert D[2] ** 2 * SCALING_FLOOR * 2389.0 == pytest.approx(1.0, rel=1.0)  # within a factor 2
+    rho = np.array([1.2345678901234567, 19.99999999, 0.27688])
+    assert np.array_equal((rho / D) * D, rho)
+    assert np.array_equal(design_scaling(-np.eye(2)), np.ones(2))
+    assert np.array_equal(design_scaling(np.full((2, 2), np.nan)), np.ones(2))

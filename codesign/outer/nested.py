@@ -92,14 +92,19 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
             if polishes:
                 cb.stall_trials = STALL_TRIALS
         if not cb.interrupted:
-            rho = ca.MX.sym("rho", problem.l)
+            # IPOPT's variables are z = ρ / D (D = 1 unless the noise floor set a design scaling)
+            D = np.asarray(floor.get("design_scaling", np.ones(problem.l)), float)
+            z = ca.MX.sym("z", problem.l)
+            rho = z * ca.DM(D)
             Jp = problem.symbolic.design_cost_function(rho)
             objective = problem.w_p * Jp + problem.w_c * cb(rho)
             opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                                   solver.nested_ipopt_options(), floor.get("ipopt"), ipopt_options)
             opts["iteration_callback"] = stop
-            nlp = ca.nlpsol("nested", "ipopt", {"x": rho, "f": objective}, opts)
-            sol = nlp(x0=rho0, lbx=problem.rho_lower, ubx=problem.rho_upper)
+            nlp = ca.nlpsol("nested", "ipopt", {"x": z, "f": objective}, opts)
+            sol = nlp(x0=rho0 / D, lbx=np.asarray(problem.rho_lower, float) / D,
+                      ubx=np.asarray(problem.rho_upper, float) / D)
+            sol = {"x": np.asarray(sol["x"]).ravel() * D}
             stats = nlp.stats()
     stalled, cb.stalled, cb.stall_trials = cb.stalled, False, 0
     if cb.interrupted:
@@ -210,15 +215,40 @@ def _noise_floor(problem: Problem, cb: InnerSolveCallback, rho0) -> dict:
     change = max(NOISE_MULTIPLE * problem.w_c * noise / max(1.0, abs(J)), 1e-9)
     gradient = "closed loop" if applies(problem, first) is None else "network"
     ipopt = {"acceptable_obj_change_tol": float(change), "acceptable_iter": 2, "acceptable_tol": 1e-2}
+    scaling = {}
     if isinstance(first.value_function, TorchValueFunction):
         # L-BFGS's first step is −g/σ with σ = limited_memory_init_val (1 by default): planar's
         # went from ρ = 1 to 6.2 and back to 0.15, a fresh inner solve each. σ = the largest
-        # eigenvalue of the network's Hessian of J in ρ makes it a (conservative) Newton step.
-        top = float(np.max(np.linalg.eigvalsh(network_hessian(problem, first))))
+        # eigenvalue of the network's Hessian of J makes it a (conservative) Newton step, and
+        # the Jacobi scaling of the design makes that step Newton-sized in every parameter.
+        H = network_hessian(problem, first)
+        D = design_scaling(H)
+        top = float(np.max(np.linalg.eigvalsh(D[:, None] * H * D[None, :])))
         if np.isfinite(top) and top > 0:
             ipopt["limited_memory_init_val"] = top
+            scaling = {"design_scaling": D.tolist()}
     return {"noise_integral_V": float(noise), "integral_V_solves": [first.integral_V, again.integral_V],
-            "gradient": gradient, "ipopt": ipopt}
+            "gradient": gradient, "ipopt": ipopt, **scaling}
+
+
+#: The design scaling's curvatures are floored at this fraction of the largest (a parameter on
+#: which J is flat, or concave, is scaled at most 100× the most curved one's).
+SCALING_FLOOR = 1e-4
+
+
+def design_scaling(H) -> np.ndarray:
+    """D with IPOPT's variables z = ρ / D: Jacobi scaling by the network's curvature of J,
+    D_i ≈ 1/√H_ii (H_ii floored at ``SCALING_FLOOR`` · max_j H_jj), rounded to a power of two so
+    that ρ = D z and z = ρ / D are exact in floating point (the inner solves' cache and journal
+    are keyed on ρ's bits). L-BFGS starts from one scalar curvature for every variable: at the
+    plant's α = 10 it was d_B's, 2389, and k_B, a hundred times less curved, moved by 1e-3 an
+    iteration for 25 iterations. All ones where H has no positive diagonal."""
+    h = np.diag(np.asarray(H, float)).copy()
+    top = np.max(h) if h.size and np.all(np.isfinite(h)) else 0.0
+    if not top > 0:
+        return np.ones(len(h))
+    h = np.maximum(h, SCALING_FLOOR * top)
+    return np.exp2(np.round(-0.5 * np.log2(h)))
 
 
 def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
