@@ -21,6 +21,9 @@ from .errors import CodesignError
 __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
            "Budget", "SimulationBudgetError", "Flow"]
 
+#: Euler–Maruyama steps between two terms of the paths' design-gradient sums (its CasADi
+#: evaluation cost 0.35–0.55 ms a step at d = 10, 128 paths, as much as the rest of the step).
+GRADIENT_EVERY = 4
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
@@ -33,6 +36,7 @@ class Flow(NamedTuple):
     drift: np.ndarray  #: f + g u (N, n_aug)
     cost: np.ndarray  #: L̂ + uᵀRu (N,)
     value_gradient: Optional[np.ndarray] = None  #: ∂ₓV̂ (N, n) of a feedback law (None: open loop)
+    control: Optional[np.ndarray] = None  #: the feedback's u (N, m), where the law is a feedback
 
 
 class SimulationBudgetError(CodesignError):
@@ -86,7 +90,7 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
                 budget.check(f" at t = {t:.4g}")
             Y = y.reshape(M, width)
             X = Y[:, :na]
-            dx, L, _ = closed_loop(X, t, rows)
+            dx, L = closed_loop(X, t, rows)[:2]
             return np.hstack([dx, (math.exp(-gamma * t) * L).reshape(M, c)]).ravel()
 
         def escape(t, y):  # crosses zero when some trajectory leaves the bound
@@ -176,7 +180,7 @@ def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Bud
         def rhs(t, y, i=i):
             if budget is not None:
                 budget.check(f" at trajectory {i + 1} of {len(X0)}")
-            dx, L, _ = closed_loop(y[None, :na], t, np.array([i]))
+            dx, L = closed_loop(y[None, :na], t, np.array([i]))[:2]
             return np.concatenate([dx[0], [math.exp(-gamma * t) * L[0]]])
 
         def event(t, y):
@@ -200,7 +204,7 @@ def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Bud
 
 
 def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_value, n_plot=20,
-                   budget: Budget | None = None):
+                   budget: Budget | None = None, design_gradient: bool = False):
     """Euler–Maruyama paths from X0 to ``horizon`` (or their exit); returns (cost, exited,
     reached, diverged, times, sample paths, info, martingale).
 
@@ -208,7 +212,16 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     the law is a feedback (:attr:`Flow.value_gradient`; zeros for open loop): every term has
     mean zero (X_k is known before ΔW_k is drawn), and by Itô's formula cost − V̂(x₀) −
     martingale is, for a V̂ that solves its own HJB, e^{−γτ}(M − V̂)(X_τ) plus the step's
-    error, so it serves as a control variate of the cost's Monte Carlo noise."""
+    error, so it serves as a control variate of the cost's Monte Carlo noise.
+
+    With ``design_gradient`` (a feedback law whose σ does not depend on ρ) ``info`` also holds
+    ``design_gradient`` (N, l): each path's Σ_k e^{−γt_k} ∂_ρH(X_k) Δt + e^{−γτ} ∂_ρM(X_τ) with
+    ∂_ρH = ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at u and ∂ₓV̂ held fixed: by the envelope theorem and
+    Feynman–Kac its mean is ∂_ρV(x₀) where V̂ solves its HJB (the HJB differentiated in ρ is
+    linear in ∂_ρV with the closed loop's generator). Paths still inside at the horizon add
+    nothing for the time after it. ∂_ρH is summed every ``GRADIENT_EVERY`` steps (a left Riemann
+    sum of its continuous path integral; the last term of a path that exits between two such
+    steps covers the whole stride, an error of at most GRADIENT_EVERY·dt of its integrand)."""
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
@@ -219,6 +232,7 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     alive = np.ones(N, bool)
     cost = np.zeros(N)
     mart = np.zeros(N)
+    grad = np.zeros((N, problem.l)) if design_gradient else None
     exited = np.zeros(N, bool)
     steps = int(math.ceil(horizon / dt))
     keep = min(n_plot, N)
@@ -232,7 +246,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
         if not len(idx):
             break
         x = X[idx]
-        drift, L, dV = closed_loop(x, t, idx)
+        flow = closed_loop(x, t, idx)
+        drift, L, dV = flow.drift, flow.cost, flow.value_gradient
         if sigma_const is not None:  # additive noise: one product for the batch
             dW = rng.standard_normal((len(idx), sigma_const.shape[1])) * math.sqrt(dt)
             noise = dW @ sigma_const.T
@@ -270,15 +285,23 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
                     s[ii] = 0.5
                     mid = 0.5 * (x[ii, :n] + xn[ii, :n])
                     xe[ii, :n] = problem.domain.project_to_boundary(mid)
-            cost[idx] += disc * L * dt * np.where(out, s, 1.0)
+            frac = np.where(out, s, 1.0)
+            cost[idx] += disc * L * dt * frac
+            if grad is not None and k % GRADIENT_EVERY == 0:
+                grad[idx] += (disc * dt * GRADIENT_EVERY * frac)[:, None] * problem.hamiltonian_drho(
+                    x, rho, dV[:, :n], flow.control)
             if out.any():
                 te = t + s[out] * dt
                 cost[idx[out]] += np.exp(-gamma * te) * problem.M(xe[out], rho)
+                if grad is not None:
+                    grad[idx[out]] += np.exp(-gamma * te)[:, None] * problem.dM_drho(xe[out], rho).reshape(-1, problem.l)
                 alive[idx[out]] = False
                 exited[idx[out]] = True
                 xn[out] = xe[out]
         else:
             cost[idx] += disc * L * dt
+            if grad is not None and k % GRADIENT_EVERY == 0:
+                grad[idx] += disc * dt * GRADIENT_EVERY * problem.hamiltonian_drho(x, rho, dV[:, :n], flow.control)
         X[idx] = xn
         t += dt
         bad = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)
@@ -295,6 +318,9 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     cost[diverged] = np.inf
     info = {"dt": dt, "t_final": t, "steps": k + 1, "tail_max": float(np.max(np.abs(tail))) if N else 0.0,
             "still_inside_at_horizon": int(still.sum()) if exit_problem else None}
+    if grad is not None:
+        grad[diverged] = np.nan
+        info["design_gradient"] = grad
     reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
     return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info, mart
 

@@ -18,6 +18,15 @@ standard error falls from about 4% of V to 0.2% on 128 paths of the stochastic L
 change, to show it). The
 open-loop ``trajopt`` baseline replays its controls from its own initial states instead.
 A result that fails is reported with :attr:`~codesign.vocabulary.Status.UNVERIFIED`.
+
+A V̂ can be right at its design and its design wrong: a network's learned ∂V̂/∂ρ steers the
+design (Algorithm 1, and nested IPOPT on a stochastic problem), and the check above looks at
+one ρ. For a network on a stochastic problem the same paths therefore also carry each one's
+∂_ρ of its cost by the envelope theorem (:func:`~codesign.integrators.euler_maruyama`), so
+dJ/dρ = w_p ∂J_p + w_c Σ w_i ∂_ρcost_i is measured without the network's ρ-derivative; where a
+step of ``design_step`` of a parameter's range along it (projected on the bounds, less 2
+standard errors) would lower J by more than ``tolerance``·|J|, the design is not verified.
+(Deterministic regulators have the polish, which follows the same closed-loop gradient.)
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import UsageError
-from .hjb.base import ValueFunction
+from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.trajopt import OpenLoopValue
 from .problem import Problem
 from .integrators import SimulationBudgetError
@@ -82,6 +91,8 @@ class SelfCheck:
         200 for deterministic regulators).
     max_seconds
         Wall-clock budget of the check (120); a check that does not finish in it fails.
+    design_step
+        The design check's step, a fraction of each parameter's range (0.05).
     enabled
         False skips the check (the result is then reported as its strategy found it).
     """
@@ -94,13 +105,14 @@ class SelfCheck:
     rtol: float = 1e-4
     horizon: float = 0.0
     max_seconds: float = 120.0
+    design_step: float = 0.05
     enabled: bool = True
 
     def __post_init__(self):
         for name in ("samples", "paths"):
             if int(getattr(self, name)) < 2:
                 raise UsageError(f"self-check: {name} must be ≥ 2, got {getattr(self, name)!r}")
-        for name in ("tolerance", "dt", "rtol", "max_seconds"):
+        for name in ("tolerance", "dt", "rtol", "max_seconds", "design_step"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UsageError(f"self-check: {name} must be a positive finite number, got {v!r}")
@@ -123,6 +135,11 @@ class CheckOutcome:
     wall_time_s: float
     method: str
     message: str
+    #: The design check (a network on a stochastic problem): the closed loop's dJ/dρ, its
+    #: standard errors, and the relative gain of a projected step (None where it does not apply).
+    design_gradient: Optional[list] = None
+    design_gradient_se: Optional[list] = None
+    design_gain: Optional[float] = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -176,7 +193,8 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
         count = len(X0)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
-                       max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
+                       max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED,
+                       design_gradient=design_check_applies(problem, value_function))
         _, _, cost = sim.trajectories
         controlled = sim.martingale is not None  # stochastic problems only
         if controlled:
@@ -202,7 +220,45 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                    + (f" + 2 × {se / scale:.2%} standard error" if se else "")
                    + (", martingale control variate" if controlled else "")
                    + ")")
+    design = {}
+    if finite and sim.design_gradient is not None:
+        ok, design, note = _design_check(problem, rho, sim.design_gradient, w0, predicted, check)
+        passed = passed and ok
+        message = f"{message}; {note}"
     return CheckOutcome(passed=bool(passed), realised=realised, predicted=predicted, relative_difference=float(rel),
                         standard_error=se, tolerance=float(check.tolerance), samples=int(len(X0)),
                         fraction_diverged=float(sim.fraction_diverged), wall_time_s=time.perf_counter() - t0,
-                        method=sim.method, message=message)
+                        method=sim.method, message=message, **design)
+
+
+def design_check_applies(problem: Problem, value_function: ValueFunction) -> bool:
+    """The design check runs for a network (whose ∂V̂/∂ρ is learned) on a stochastic problem
+    whose σ does not depend on ρ (the envelope gradient would otherwise need ∂_ρ(σσᵀ)∂²V̂)."""
+    import casadi as ca
+
+    s = problem.symbolic
+    return (problem.is_stochastic and isinstance(value_function, TorchValueFunction)
+            and not ca.depends_on(s.sigma, s.rho))
+
+
+def _design_check(problem, rho, G, w0, predicted, check):
+    """(passed, CheckOutcome fields, message) of the design check from each path's ∂_ρ cost G (N, l)."""
+    N = len(G)
+    grad_c = (w0[:, None] * G).sum(0)
+    se_c = np.std(N * w0[:, None] * G, axis=0, ddof=1) / math.sqrt(N)
+    g = problem.objective_gradient(rho, grad_c)
+    se = problem.w_c * se_c
+    lo, hi = (np.asarray(b, float) for b in (problem.rho_lower, problem.rho_upper))
+    span = hi - lo
+    at_lo, at_hi = rho <= lo + 1e-6 * span, rho >= hi - 1e-6 * span
+    down = np.where(at_lo, np.maximum(-g, 0.0), np.where(at_hi, np.maximum(g, 0.0), np.abs(g)))  # descent room
+    gain_abs = float(np.sum(np.maximum(down - 2 * se, 0.0) * check.design_step * span))
+    J = abs(problem.objective(rho, predicted))
+    gain = gain_abs / max(J, 1e-300)
+    ok = gain <= check.tolerance
+    fmt = ", ".join(f"{v:+.4g} ± {e:.2g}" for v, e in zip(g, se))
+    note = (f"design check {'passed' if ok else 'failed'}: the closed loop's dJ/dρ = ({fmt}) at ρ = "
+            f"{np.round(rho, 6).tolist()}" + ("" if ok else
+            f"; a step of {check.design_step:.0%} of the range against it would lower J by {gain:.2%} "
+            f"(tolerance {check.tolerance:.1%}): the design is not optimal"))
+    return ok, {"design_gradient": g.tolist(), "design_gradient_se": se.tolist(), "design_gain": gain}, note

@@ -71,12 +71,15 @@ class SimulationResult:
     #: Stochastic problems under a feedback: each path's Σ e^{−γt}∂ₓV̂ᵀσΔW, a zero-mean control
     #: variate of its cost (:func:`~codesign.integrators.euler_maruyama`; not written to JSON).
     martingale: Optional[np.ndarray] = field(default=None, repr=False)
+    #: With ``design_gradient``: each path's estimate of ∂_ρ of its cost (N, l; not written to JSON).
+    design_gradient: Optional[np.ndarray] = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("sample_paths")
         d.pop("trajectories")
         d.pop("martingale")
+        d.pop("design_gradient")
         d["J_sim_ci95"] = [float(v) for v in self.J_sim_ci95]
         return d
 
@@ -131,7 +134,8 @@ def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
 
     def dynamics(X, t, rows):
         dV = value_function.gradient(X)
-        return _flow(problem, rho, Rm, X, problem.feedback(X, rho, dV))._replace(value_gradient=dV)
+        U = problem.feedback(X, rho, dV)
+        return _flow(problem, rho, Rm, X, U)._replace(value_gradient=dV, control=U)
 
     return dynamics
 
@@ -159,7 +163,8 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
             dx = f + torch.bmm(g, u.unsqueeze(2)).squeeze(2)
             cost = L + ((u @ tp.R) * u).sum(1)
         dx = dx.numpy()
-        return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy())
+        return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy(),
+                    u.numpy())
 
     return dynamics
 
@@ -207,7 +212,8 @@ def initial_state_rule(problem: Problem, max_nodes: int = 400):
 def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicted: Optional[float] = None,
              samples: int = 2000, seed: int = 0, dt: float = 1e-3, horizon: Optional[float] = None,
              rtol: float = 1e-10, initial_states=None, tail_tol: float = 1e-10,
-             max_seconds: Optional[float] = None, method: str = "DOP853", settle_tol: float = 0.0) -> SimulationResult:
+             max_seconds: Optional[float] = None, method: str = "DOP853", settle_tol: float = 0.0,
+             design_gradient: bool = False) -> SimulationResult:
     """Run the solution's control law in closed loop (open loop for ``trajopt``) and measure J.
 
     Parameters
@@ -244,6 +250,10 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         Deterministic regulators: solve_ivp's method (``DOP853`` or the implicit ``BDF`` for
         stiff closed loops) and the settled-cost stop of
         :func:`~codesign.integrators.deterministic_regulator`.
+    design_gradient
+        Stochastic problems under a feedback: also estimate each path's ∂_ρ of its cost by the
+        envelope theorem (:func:`~codesign.integrators.euler_maruyama`), in
+        :attr:`SimulationResult.design_gradient`.
     """
     from .hjb.trajopt import OpenLoopValue
 
@@ -308,7 +318,8 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     reached = exited = martingale = None
     if problem.is_stochastic:
         cost, ex, re, diverged, ts, paths, info, martingale = euler_maruyama(problem, rho, law, X0, w0, dt, horizon,
-                                                                             rng, tail_value, budget=budget)
+                                                                             rng, tail_value, budget=budget,
+                                                                             design_gradient=design_gradient and not open_loop)
         exited, reached = (ex, None) if not problem.is_regulator else (None, re)
         method = (f"{kind}; Euler–Maruyama, dt = {dt:g}, {len(X0)} paths"
                   + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))
@@ -355,5 +366,6 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         worst_case={"x0": X0[worst].tolist(), "cost": float(cost[worst])},
         relative_difference=rel, wall_time_s=time.perf_counter() - t_start, details=info,
         trajectories=(X0, w0, cost), martingale=None if open_loop else martingale,
+        design_gradient=info.pop("design_gradient", None),
         sample_paths=(ts, paths[:, np.unique(np.linspace(0, paths.shape[1] - 1, 24).round().astype(int))]),
     )

@@ -123,3 +123,65 @@ def test_state_dependent_noise_is_simulated_point_by_point():
     out = check_solution(pb, [1.0], vf, SelfCheck(tolerance=0.01, horizon=3.0))
     assert out.passed, out.message
     assert abs(out.relative_difference) <= 0.01
+
+
+class _TorchQuadratic:
+    """V = k(ρ₀)‖x‖² of the stochastic LQR at a fixed design ρ₀, as a torch value function
+    (the design check runs for networks): exact at ρ₀, whichever ρ₀ it is."""
+
+    def __new__(cls, problem, rho0):
+        import torch
+
+        from codesign.hjb.base import TorchValueFunction
+
+        X1 = np.eye(problem.n)[:1]
+        k = float(problem.V_exact(X1, rho0)[0])
+
+        class V(TorchValueFunction):
+            def torch_value(self, rho, x):
+                return k * (x * x).sum(1)
+
+            def value(self, X):
+                return k * (np.asarray(X) ** 2).sum(1)
+
+            def gradient(self, X):
+                return 2 * k * np.asarray(X)
+
+            def hessian(self, X):
+                return np.broadcast_to(2 * k * np.eye(problem.n), (len(X), problem.n, problem.n))
+
+            def to_dict(self):
+                return {"kind": "test"}
+
+        del torch
+        return V()
+
+
+def test_the_paths_design_gradient_is_dV_drho_by_the_envelope_theorem(slqr5):
+    """Each path's Σ e^{−γt}∂_ρH Δt + e^{−γτ}∂_ρM has mean ∂_ρV(x₀) for the exact V: against the
+    closed form's ρ-derivative (central difference of V_exact), within 3 standard errors plus
+    the Euler–Maruyama and stride error (1% of it)."""
+    from codesign.simulate import simulate
+
+    rho = np.array([0.8])
+    sim = simulate(slqr5, rho, _TorchQuadratic(slqr5, rho), samples=512, seed=5, dt=2e-3, design_gradient=True)
+    X0, w0, _ = sim.trajectories
+    G = sim.design_gradient[:, 0]
+    h = 1e-6
+    want = (slqr5.V_exact(X0, rho + h) - slqr5.V_exact(X0, rho - h)) / (2 * h)
+    N = len(G)
+    se = np.std(N * w0 * (G - want), ddof=1) / np.sqrt(N)
+    assert abs(np.sum(w0 * G) - np.sum(w0 * want)) <= 3 * se + 0.01 * abs(np.sum(w0 * want))
+    assert abs(np.sum(w0 * want)) > 10 * se  # the test can tell a wrong gradient
+
+
+def test_a_network_exact_at_a_design_that_is_not_optimal_fails_the_design_check(slqr5):
+    """V exact at ρ = 0.6 passes the cost comparison but not the design check (ρ* = 0.97325);
+    at ρ* the design check passes."""
+    off = check_solution(slqr5, [0.6], _TorchQuadratic(slqr5, [0.6]), SelfCheck())
+    assert abs(off.relative_difference) <= 0.02 + 2 * off.standard_error / off.predicted
+    assert not off.passed and off.design_gain > 0.02 and off.design_gradient[0] < 0
+    assert "design check failed" in off.message
+    at = check_solution(slqr5, [0.97324755131957], _TorchQuadratic(slqr5, [0.97324755131957]), SelfCheck())
+    assert at.passed and at.design_gain <= 0.02, at.message
+    assert abs(at.design_gradient[0]) <= 3 * at.design_gradient_se[0] + 0.01
