@@ -23,7 +23,7 @@ __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "R
 
 #: Euler–Maruyama steps between two terms of the paths' design-gradient sums (its CasADi
 #: evaluation cost 0.35–0.55 ms a step at d = 10, 128 paths, as much as the rest of the step).
-GRADIENT_EVERY = 4
+GRADIENT_EVERY = 8
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.

@@ -38,7 +38,8 @@ def _killed_and_resumed_equals_whole(tmp_path, args, epochs):
     """Run ``args`` whole; run it again, SIGTERM it after its first checkpoint, resume it,
     and check that the resumed result is the whole run's, bit for bit."""
     whole, parts = tmp_path / "whole", tmp_path / "parts"
-    assert main(args(whole)) == 0
+    code = main(args(whole))  # 1 (unverified) for a short run whose design the self-check rejects
+    assert code in (0, 1)
     reference = json.loads((whole / "result.json").read_text())
 
     proc = subprocess.Popen([sys.executable, "-m", "codesign", *args(parts)],
@@ -57,7 +58,7 @@ def _killed_and_resumed_equals_whole(tmp_path, args, epochs):
     stopped = partial["nit"]
     assert 200 <= stopped < epochs
 
-    assert main(args(parts, "--resume")) == 0
+    assert main(args(parts, "--resume")) == code
     resumed = json.loads((parts / "result.json").read_text())
     assert resumed["resumed_at_epoch"] == stopped
     assert _strip(resumed) == _strip(reference)  # bit for bit: ρ, J, ∫V and the whole history
@@ -86,7 +87,8 @@ def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path
 
 def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
     """The same with the torch.compile'd exact Laplacian pass (stochastic LQR, compile=on):
-    the resumed process compiles again and continues bit for bit."""
+    the resumed process compiles again and continues bit for bit. 1200 epochs leave ρ at 0.356
+    (ρ* = 0.05 on its bound, J 12% lower): both runs are unverified by the design check."""
     opts = ["epochs=1200", "rho_warmup=100", "hidden=16,16", "n_interior=200", "checkpoint_every=200",
             "history_stride=10", "threads=1", "compile=on", "stop=off"]
 
@@ -99,6 +101,7 @@ def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
 
     resumed = _killed_and_resumed_equals_whole(tmp_path, args, 1200)
     assert resumed["compiled"] is True and resumed["laplacian"] == "exact"
+    assert resumed["status"] == "unverified" and resumed["self_check"]["design_gradient"][0] > 0
 
 
 def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):
