@@ -10,7 +10,9 @@ from codesign.cli import main
 from codesign.errors import UsageError
 from codesign.hjb import GalerkinSolver, PINNSolver, RiccatiSolver
 from codesign.outer import solve_nested, solve_simultaneous
+from codesign.loading import load_problem
 from codesign.selfcheck import SelfCheck, check_solution
+from codesign.vocabulary import Status
 
 #: An accurate V̂ (Galerkin degree 10 on planar: V within 0.02% of trajopt's converged
 #: optimum) realises its prediction to the integrator's and the truncation's accuracy.
@@ -185,3 +187,17 @@ def test_a_network_exact_at_a_design_that_is_not_optimal_fails_the_design_check(
     at = check_solution(slqr5, [0.97324755131957], _TorchQuadratic(slqr5, [0.97324755131957]), SelfCheck())
     assert at.passed and at.design_gain <= 0.02, at.message
     assert abs(at.design_gradient[0]) <= 3 * at.design_gradient_se[0] + 0.01
+
+
+@pytest.mark.slow
+def test_algorithm_1_on_the_noisy_oscillator_is_right_or_not_a_success():
+    """Never a confident wrong answer (session 16): on problems/noisy_oscillator.py the network's
+    ∂V̂/∂ρ has the wrong sign and Algorithm 1 ends on the lower bound, 7% above Galerkin-8's
+    optimum (ρ* = 0.69406, J* = 2.25732). Whatever it ends at, a success must be within 2% of
+    the range and of J*; a design the closed loop's gradient rejects must not be a success."""
+    pb = load_problem("noisy_oscillator")[0]
+    res = solve_simultaneous(pb, PINNSolver(seed=0))
+    if res.success:
+        assert abs(res.rho[0] - 0.69406) <= 0.02 * 3.9 and abs(res.fun / 2.25732 - 1) <= 0.02
+    else:
+        assert res.status == Status.UNVERIFIED and "design check failed" in res.message

@@ -1,0 +1,49 @@
+"""A damped oscillator with state-dependent noise and an exit cost: co-design of the damping.
+
+    dX₁ = X₂ dt + 0.5(1 + q X₁²) dW₁,    dX₂ = (−X₁ − ρ X₂ + u) dt + 0.5 dW₂,
+
+on the disc 𝕏 = {|x| < 2} with running cost |x|² + u², discount γ, exit cost M = 3 on the
+circle, ω uniform on 𝕏, design cost J_p = 0.3 ρ², ρ ∈ [0.1, 4] (q = 0.5, γ = 0.5).
+
+Written in session 16 as a plant nobody had tuned the defaults on. References, measured then:
+Galerkin degree 8, nested: ρ* = 0.69406, J* = 2.25732 (self-check +0.76%); at degree 6 and, at
+degree 8, beyond ρ ≈ 1.2 its successive approximation does not converge (an exit problem with
+a bubble basis). Galerkin-8's J at ρ = 0.1, 0.3, 0.5: 2.4272, 2.3329, 2.2742. Algorithm 1 with
+the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the lower bound
+(ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the self-check's
+design check measures the closed loop's dJ/dρ = −0.50 ± 0.05 there and reports it unverified.
+"""
+
+from codesign import Ball, Problem
+
+SOLVER_DEFAULTS = {"galerkin": {"degree": 8}}
+
+
+def problem(q: float = 0.5, gamma: float = 0.5) -> Problem:
+    """Build the noisy oscillator; ``q`` scales the state dependence of the first noise channel."""
+
+    def drift(x, rho, be):
+        return be.vector([x[1], -x[0] - rho[0] * x[1]])
+
+    def input_matrix(x, rho, be):
+        return be.matrix([[0.0], [1.0]])
+
+    def diffusion(x, rho, be):
+        return be.matrix([[0.5 * (1 + q * x[0] * x[0]), 0.0], [0.0, 0.5]])
+
+    def state_cost(x, rho, be):
+        return x[0] * x[0] + x[1] * x[1]
+
+    def terminal_cost(x, rho, be):
+        return 3.0 + 0 * x[0]
+
+    def design_cost(rho, be):
+        return 0.3 * rho[0] ** 2
+
+    return Problem(
+        name="noisy_oscillator", n=2, m=1, domain=Ball(dim=2, radius=2.0), drift=drift,
+        input_matrix=input_matrix, state_cost=state_cost, control_weight=[[1.0]], rho0=[1.0],
+        rho_lower=[0.1], rho_upper=[4.0], diffusion=diffusion, terminal_cost=terminal_cost,
+        design_cost=design_cost, discount=gamma, rho_names=("damping",), params=dict(q=q, gamma=gamma),
+        description="damped oscillator, state-dependent noise, exit cost on a disc (session 16)",
+    )
