@@ -287,9 +287,6 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
                     xe[ii, :n] = problem.domain.project_to_boundary(mid)
             frac = np.where(out, s, 1.0)
             cost[idx] += disc * L * dt * frac
-            if grad is not None and k % GRADIENT_EVERY == 0:
-                grad[idx] += (disc * dt * GRADIENT_EVERY * frac)[:, None] * problem.hamiltonian_drho(
-                    x, rho, dV[:, :n], flow.control)
             if out.any():
                 te = t + s[out] * dt
                 cost[idx[out]] += np.exp(-gamma * te) * problem.M(xe[out], rho)
@@ -300,8 +297,10 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
                 xn[out] = xe[out]
         else:
             cost[idx] += disc * L * dt
-            if grad is not None and k % GRADIENT_EVERY == 0:
-                grad[idx] += disc * dt * GRADIENT_EVERY * problem.hamiltonian_drho(x, rho, dV[:, :n], flow.control)
+            frac = np.ones(len(idx))
+        if grad is not None and k % GRADIENT_EVERY == 0:
+            grad[idx] += (disc * dt * GRADIENT_EVERY * frac)[:, None] * problem.hamiltonian_drho(
+                x, rho, dV[:, :n], flow.control)
         X[idx] = xn
         t += dt
         bad = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)

@@ -104,7 +104,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
             nlp = ca.nlpsol("nested", "ipopt", {"x": z, "f": objective}, opts)
             sol = nlp(x0=rho0 / D, lbx=np.asarray(problem.rho_lower, float) / D,
                       ubx=np.asarray(problem.rho_upper, float) / D)
-            sol = {"x": np.asarray(sol["x"]).ravel() * D}
+            rho_found = np.asarray(sol["x"]).ravel() * D
             stats = nlp.stats()
     stalled, cb.stalled, cb.stall_trials = cb.stalled, False, 0
     if cb.interrupted:
@@ -123,7 +123,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         message = f"IPOPT reached its limit of {int(stats.get('iter_count', 0))} iterations"
     # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
     # solve at the clipped point is the cached one unless a bound was active)
-    rho_star = problem.clip_rho(np.asarray(sol["x"]).ravel())
+    rho_star = problem.clip_rho(rho_found)
     inner = cb.solution_at(rho_star)
     if not inner.success:
         success, status = False, Status.INNER_FAILED

@@ -131,6 +131,16 @@ class ValueNetwork(nn.Module):
             z = torch.tanh(layer(z))
         return last(z)
 
+    def _quadratic_factor(self, o, rho, x, designs):
+        """The quadratic heads' A (N, q, q) from the trunk's output o, ξ = x/s and y = Aξ, with
+        V̂ = value_scale·‖y‖² (the Riccati head adds its fixed part and subtracts the pass at 0)."""
+        q = self.n_quad
+        xi = x[:, :q] / self.x_scale[:q]
+        A = o.reshape(-1, q, q)
+        if self.output == "riccati":
+            A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
+        return A, xi, torch.einsum("nkj,nj->nk", A, xi)
+
     def _riccati_origin(self, rho, x, designs):
         """The trunk's output at x = 0 as (N or 1, q, q): a separate pass with no path to x
         (n_in = n_quad for the Riccati head), so that ∂ₓV̂ does not differentiate through it."""
@@ -156,12 +166,7 @@ class ValueNetwork(nn.Module):
         on these U rows instead of N."""
         o = self._trunk(self._inputs(rho, x))
         if self.output in QUADRATIC_HEADS:
-            q = self.n_quad
-            xi = x[:, :q] / self.x_scale[:q]
-            A = o.reshape(-1, q, q)
-            if self.output == "riccati":
-                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
-            y = torch.einsum("nkj,nj->nk", A, xi)
+            _, _, y = self._quadratic_factor(o, rho, x, designs)
             return self.value_scale * (y * y).sum(1)
         o = o.squeeze(-1)
         if self.output == "softplus":
@@ -184,11 +189,7 @@ class ValueNetwork(nn.Module):
         vs = self.value_scale
         if self.output in QUADRATIC_HEADS:
             q = self.n_quad
-            xi = x[:, :q] / self.x_scale[:q]
-            A = o.view(N, q, q)
-            if self.output == "riccati":
-                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
-            y = torch.einsum("nkj,nj->nk", A, xi)
+            A, xi, y = self._quadratic_factor(o, rho, x, designs)
             dy = torch.einsum("nakj,nj->nak", Do.view(N, n, q, q), xi)  # ∂_a of A, times ξ
             dy = dy + torch.cat([(A / self.x_scale[:q]).transpose(1, 2), A.new_zeros(N, n - q, q)], 1)  # A ∂_a ξ
             return vs * (y * y).sum(1), 2 * vs * torch.einsum("nk,nak->na", y, dy)
@@ -214,11 +215,7 @@ class ValueNetwork(nn.Module):
         direct = None  # ∂V̂/∂x through the head's own use of x (N, n_quad)
         if self.output in QUADRATIC_HEADS:
             q = self.n_quad
-            xi = x[:, :q] / self.x_scale[:q]
-            A = o.view(N, q, q)
-            if self.output == "riccati":
-                A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
-            y = torch.einsum("nkj,nj->nk", A, xi)
+            A, xi, y = self._quadratic_factor(o, rho, x, designs)
             V = vs * (y * y).sum(1)
             dVdo = (2 * vs) * (y.unsqueeze(2) * xi.unsqueeze(1)).reshape(N, q * q)
             direct = (2 * vs) * torch.einsum("nkj,nk->nj", A, y) / self.x_scale[:q]
