@@ -140,6 +140,16 @@ class CheckOutcome:
     design_gradient: Optional[list] = None
     design_gradient_se: Optional[list] = None
     design_gain: Optional[float] = None
+    #: Bounded inputs: how much each input is at its limit on the check's paths (simulate's ``saturation``).
+    saturation: Optional[dict] = None
+    #: Regulators: the fraction of the check's trajectories that did not reach the origin.
+    fraction_not_reached: Optional[float] = None
+
+    @property
+    def not_null_controllable(self) -> bool:
+        """A bounded regulator's check in which some trajectories diverged or never reached the origin."""
+        return self.saturation is not None and (
+            not math.isfinite(self.realised) or self.fraction_diverged > 0 or (self.fraction_not_reached or 0) > 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -225,10 +235,21 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
         ok, design, note = _design_check(problem, rho, sim.design_gradient, w0, predicted, check)
         passed = passed and ok
         message = f"{message}; {note}"
+    saturation = sim.details.get("saturation")
+    not_reached = None if sim.fraction_reached_origin is None else 1.0 - float(sim.fraction_reached_origin)
+    if saturation is not None:
+        message += (f"; inputs at their bounds {', '.join(f'{v:.1%}' for v in saturation['fraction_of_time'])} of the "
+                    "time" if saturation else "")
+        if problem.is_regulator and not_reached:
+            passed = False
+            message += (f"; {not_reached:.1%} of the trajectories never reach the origin within the bounds, so those "
+                        "states lie outside what this actuator can bring back")
     return CheckOutcome(passed=bool(passed), realised=realised, predicted=predicted, relative_difference=float(rel),
                         standard_error=se, tolerance=float(check.tolerance), samples=int(len(X0)),
                         fraction_diverged=float(sim.fraction_diverged), wall_time_s=time.perf_counter() - t0,
-                        method=sim.method, message=message, **design)
+                        method=sim.method, message=message, saturation=saturation,
+                        fraction_not_reached=not_reached if problem.is_bounded and problem.is_regulator else None,
+                        **design)
 
 
 def design_check_applies(problem: Problem, value_function: ValueFunction) -> bool:
@@ -262,3 +283,31 @@ def _design_check(problem, rho, G, w0, predicted, check):
             f"; a step of {check.design_step:.0%} of the range against it would lower J by {gain:.2%} "
             f"(tolerance {check.tolerance:.1%}): the design is not optimal"))
     return ok, {"design_gradient": g.tolist(), "design_gradient_se": se.tolist(), "design_gain": gain}, note
+
+
+def null_controllability_probe(problem: Problem, rho, samples: int = 64, max_seconds: float = 60.0) -> Optional[str]:
+    """For a bounded regulator whose solve found no admissible feedback: run the LQR of the
+    linearisation, saturated at the bounds, from ``samples`` states of ω. Returns what it saw where
+    some of them are not brought to the origin (the design's actuator is then too small for ω,
+    as far as that feedback and the solver can tell), else None."""
+    from .hjb.riccati import RiccatiSolver
+
+    if not (problem.is_bounded and problem.is_regulator):
+        return None
+    try:
+        lqr = RiccatiSolver(linearize=True).solve(problem, rho)
+    except Exception:  # noqa: BLE001 - no LQR to probe with: nothing to say
+        return None
+    if not lqr.success:
+        return None
+    X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, 0]), samples)
+    try:
+        sim = simulate(problem, rho, lqr.value_function, initial_states=(X0, np.full(samples, 1.0 / samples)),
+                       rtol=1e-6, max_seconds=max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
+    except SimulationBudgetError:
+        return None
+    lost = 1.0 - float(sim.fraction_reached_origin or 0.0)
+    if lost <= 0:
+        return None
+    return (f"the LQR feedback saturated at the bounds {problem.control_limit_at(rho).tolist()} does not bring "
+            f"{lost:.0%} of {samples} states of ω to the origin")

@@ -142,7 +142,8 @@ def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
 
 def _flow(problem, rho, Rm, X, U) -> Flow:
     dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
-    return Flow(dx, problem.L(X, rho) + np.einsum("nm,mk,nk->n", U, Rm, U))
+    W = problem.control_cost(U, rho) if problem.is_bounded else np.einsum("nm,mk,nk->n", U, Rm, U)
+    return Flow(dx, problem.L(X, rho) + W, control=U)
 
 
 def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction):
@@ -153,15 +154,16 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
     tp = problem.torch(dtype=torch.float64)
     r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
     n, p = problem.n, problem.p
+    a = tp.control_limit(r)
 
     def dynamics(X, t, rows):
         Xt = torch.as_tensor(np.asarray(X, float))
         dV = value_function.torch_gradient(r, Xt)[:, :n]
         with torch.no_grad():
             f, g, L = tp.drift_input_cost(Xt, r)
-            u = tp.feedback(g, dV)
+            u = tp.feedback(g, dV, a)
             dx = f + torch.bmm(g, u.unsqueeze(2)).squeeze(2)
-            cost = L + ((u @ tp.R) * u).sum(1)
+            cost = L + (tp.control_cost(u, a) if problem.is_bounded else ((u @ tp.R) * u).sum(1))
         dx = dx.numpy()
         return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy(),
                     u.numpy())
@@ -194,9 +196,45 @@ def _open_loop(problem: Problem, rho, ol):
             if key not in gains:
                 gains[key] = _lqr_gain(problem, rho, key)
             out[i] = -gains[key] @ x[: problem.n]
+        if problem.is_bounded:  # the LQR tail within the actuator's bounds
+            a = problem.control_limit_at(rho)
+            out = np.clip(out, -a, a)
         return out
 
     return u
+
+
+def saturation_fractions(problem: Problem, rho, law, ts, paths) -> dict:
+    """How much each bounded input is at its limit along the recorded frames of the paths
+    (all trajectories of a deterministic run, the first 20 paths of a stochastic one):
+    ``fraction_of_time`` per input, of the time each path is still moving (away from the
+    origin by 1e-3 of the domain's extent for regulators, before its exit otherwise), and
+    ``fraction_of_trajectories`` that reach the limit at some frame. Also the largest |u_i|/a_i."""
+    ts, paths = np.asarray(ts, float), np.asarray(paths, float)
+    T, N = paths.shape[:2]
+    if T < 2 or N == 0:
+        return {}
+    dt = np.diff(ts)
+    moving = np.any(paths[1:] != paths[:-1], axis=2)
+    if problem.is_regulator:
+        moving &= np.linalg.norm(paths[:-1, :, : problem.n], axis=2) > 1e-3 * problem.domain.extent()
+    k_idx, j_idx = np.nonzero(moving)
+    a = problem.control_limit_at(rho)
+    m = problem.m
+    if not len(k_idx):
+        return {"fraction_of_time": [0.0] * m, "fraction_of_trajectories": [0.0] * m, "max_ratio": [0.0] * m}
+    U = np.empty((len(k_idx), m))
+    for k in np.unique(k_idx):  # one call of the law per frame, on the paths still moving
+        sel = k_idx == k
+        U[sel] = law(paths[k, j_idx[sel]], float(ts[k]), j_idx[sel]).control
+    sat = problem.actuator.saturated(U, a)
+    w = dt[k_idx]
+    ever = np.zeros((N, m), bool)
+    np.logical_or.at(ever, j_idx, sat)
+    return {"fraction_of_time": [float(v) for v in (w @ sat) / max(w.sum(), 1e-300)],
+            "fraction_of_trajectories": [float(v) for v in ever.mean(0)],
+            "max_ratio": [float(v) for v in np.max(np.abs(U) / a, axis=0)],
+            "measured_on": f"{T} recorded frames of {N} paths, where they still move"}
 
 
 # ---------------------------------------------------------------------- initial states
@@ -353,6 +391,8 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         bound = problem.w_c * (info.get("tail_max", 0.0) + 10 * rtol * max(abs(integral), 1.0))
         ci = (J_sim - bound, J_sim + bound)
         info["error_bound"] = bound
+    if problem.is_bounded:
+        info["saturation"] = saturation_fractions(problem, rho, law, ts, paths)
     worst = int(np.argmax(np.where(finite, cost, np.inf)))
     rel = None
     if J_predicted is not None and np.isfinite(J_predicted) and J_predicted != 0:

@@ -34,6 +34,8 @@ class Status(str, enum.Enum):
     SOLVED = "solved"  #: an inner NLP solved (trajopt)
     NOT_STABILISING = "not_stabilising"  #: the solution found does not stabilise the plant
     NOT_CONVERGED = "not_converged"  #: an iteration ran out of iterations (or a polish stopped at its reach)
+    #: with the inputs' bounds, some states of ω are not brought to the origin (V = ∞ there): the actuator is too small
+    NOT_NULL_CONTROLLABLE = "not_null_controllable"
     FAILED = "failed"
     # rows of ``codesign compare``
     NOT_APPLICABLE = "not applicable"

@@ -76,16 +76,20 @@ class TorchValueFunction(ValueFunction):
 def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.ndarray:
     """Pointwise residual of the HJB equation with the minimising control substituted.
 
-    F(x) = ½ tr(σσᵀ ∂²V) + fᵀ∂V − ¼ ∂Vᵀ g R⁻¹ gᵀ ∂V + L̂ − γV, shape (N,).
+    F(x) = ½ tr(σσᵀ ∂²V) + fᵀ∂V − ¼ ∂Vᵀ g R⁻¹ gᵀ ∂V + L̂ − γV, shape (N,); with bounded inputs
+    the control term is the actuator's min_u W(u) + uᵀgᵀ∂V.
     """
     rho = np.asarray(rho, float)
     dV = V.gradient(X)
     f = problem.f(X, rho)
     g = problem.g(X, rho)
     gTdV = np.einsum("nim,ni->nm", g, dV)
-    Rinv = np.linalg.inv(problem.control_weight)
-    F = (np.einsum("ni,ni->n", f, dV) - 0.25 * np.einsum("nm,mk,nk->n", gTdV, Rinv, gTdV)
-         + problem.L(X, rho))
+    if problem.is_bounded:  # min_u over the admissible inputs (codesign.problem.actuator)
+        F = np.einsum("ni,ni->n", f, dV) + problem.hamiltonian_min(gTdV, rho) + problem.L(X, rho)
+    else:
+        Rinv = np.linalg.inv(problem.control_weight)
+        F = (np.einsum("ni,ni->n", f, dV) - 0.25 * np.einsum("nm,mk,nk->n", gTdV, Rinv, gTdV)
+             + problem.L(X, rho))
     if problem.discount:
         F = F - problem.discount * V.value(X)
     if problem.is_stochastic:

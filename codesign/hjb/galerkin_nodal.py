@@ -55,6 +55,8 @@ class NumericNodalSystem(LastPoint):
         M = s.M if s.M is not None else ca.SX(0)
         outs = [s.f_phys, ca.vec(G), s.L, M, ca.vec(s.g_phys)]
         jac = [ca.jacobian(ca.vec(o), s.rho) for o in outs[:4]]
+        if pb.is_bounded:  # ∂g/∂ρ, a(ρ) and ∂a/∂ρ for the saturated Hamiltonian
+            jac += [ca.jacobian(ca.vec(s.g_phys), s.rho), s.u_max, ca.jacobian(s.u_max, s.rho)]
         self._data_fn = ca.Function("nodal_data", [s.xa, s.rho], outs + jac).map(self.n_nodes)
         gradM = ca.gradient(M, s.x) if s.M is not None else ca.SX.zeros(n, 1)
         self._M_fn = ca.Function("nodal_M", [s.xa, s.rho], [gradM, ca.jacobian(gradM, s.rho)]).map(self.n_nodes)
@@ -80,11 +82,16 @@ class NumericNodalSystem(LastPoint):
         out = [np.asarray(v) for v in self._data_fn(self.nodes, np.asarray(rho, float))]
         f, G, L, M, g = out[:5]
         d = {"f": f.T, "G": G.T.reshape(N, n, n), "L": L.ravel(), "M": M.ravel(), "g": g.T.reshape(N, pb.m, n)}
-        jf, jG, jL, jM = out[5:]
+        jf, jG, jL, jM = out[5:9]
         d["df"] = jf.reshape(n, N, l).transpose(2, 1, 0)                    # (l, N, n)
         d["dG"] = jG.reshape(n * n, N, l).transpose(2, 1, 0).reshape(l, N, n, n)
         d["dL"] = jL.reshape(N, l).T
         d["dM"] = jM.reshape(N, l).T
+        if pb.is_bounded:
+            jg, a, ja = out[9:]
+            d["dg"] = jg.reshape(n, pb.m, N, l).transpose(3, 2, 1, 0)         # (l, N, m, n)
+            d["a"] = a.T.reshape(N, pb.m)
+            d["da"] = ja.reshape(pb.m, N, l).transpose(2, 1, 0)                # (l, N, m)
         gM, jgM = (np.asarray(v) for v in self._M_fn(self.nodes, np.asarray(rho, float)))
         d["gradM"] = gM.T                                                   # (N, n)
         d["dgradM"] = jgM.reshape(n, N, l).transpose(2, 1, 0)               # (l, N, n)
@@ -99,22 +106,39 @@ class NumericNodalSystem(LastPoint):
 
     # ------------------------------------------------------------------ the equations
     def _at_nodes(self, c, d):
-        """V, ∂ₓV, G∂ₓV and the HJB residual F at the nodes."""
+        """V, ∂ₓV, −½G∂ₓV (the closed loop's g u) and the HJB residual F at the nodes."""
         V = self.Phi @ c + d["M"]
         dV = np.einsum("inj,j->ni", self.dPhi, c) + d["gradM"]               # (N, n)
+        if self.problem.is_bounded:  # the actuator's min_u W(u) + uᵀgᵀ∂V and its control
+            act = self.problem.actuator
+            sg = np.einsum("nmi,ni->nm", d["g"], dV)
+            gu = np.einsum("nmi,nm->ni", d["g"], act.law(sg, d["a"]))
+            F = np.sum(d["f"] * dV, 1) + act.hamiltonian_min(sg, d["a"]) + d["L"] - self.problem.discount * V
+            return V, dV, gu, F
         w = np.einsum("nik,nk->ni", d["G"], dV)
         F = np.sum(d["f"] * dV, 1) - 0.25 * np.sum(dV * w, 1) + d["L"] - self.problem.discount * V
-        return V, dV, w, F
+        return V, dV, -0.5 * w, F
+
+    def _control_drho(self, d, dV):
+        """∂_ρ of the control terms at fixed ∂ₓV, (l, N): −¼∂Vᵀ∂G∂V, or for bounded inputs
+        uᵀ∂gᵀ∂V + Σ_i ∂_{a_i}min · ∂a_i/∂ρ."""
+        if not self.problem.is_bounded:
+            return -0.25 * np.einsum("ni,lnik,nk->ln", dV, d["dG"], dV)
+        act = self.problem.actuator
+        sg = np.einsum("nmi,ni->nm", d["g"], dV)
+        u = act.law(sg, d["a"])
+        return (np.einsum("nm,lnmi,ni->ln", u, d["dg"], dV)
+                + np.einsum("nm,lnm->ln", act.hamiltonian_min_da(sg, d["a"]), d["da"]))
 
     def _evaluate(self, c, rho):
         """r, ∂r/∂c, ∂r/∂ρ, I, ∂I/∂c, ∂I/∂ρ in float64 (:class:`LastPoint` keeps the last)."""
         d = self._data(rho)
         gam = self.problem.discount
-        V, dV, w, F = self._at_nodes(c, d)
-        fcl = d["f"] - 0.5 * w
+        V, dV, gu, F = self._at_nodes(c, d)
+        fcl = d["f"] + gu
         r = self.Psi_w @ F
         Jc = self._jacobian(fcl)
-        Fr = (np.einsum("lni,ni->ln", d["df"], dV) - 0.25 * np.einsum("ni,lnik,nk->ln", dV, d["dG"], dV)
+        Fr = (np.einsum("lni,ni->ln", d["df"], dV) + self._control_drho(d, dV)
               + d["dL"] + np.einsum("ni,lni->ln", fcl, d["dgradM"]) - gam * d["dM"])
         dr = self.Psi_w @ Fr.T
         wI = self.omega_weights
@@ -125,9 +149,14 @@ class NumericNodalSystem(LastPoint):
         pb, d = self.problem, self._data(rho)
         x = self.nodes.T[:, : pb.n]
         u = -x @ np.asarray(K).T                                            # (N, m)
+        if pb.is_bounded:  # the linear law within the bounds
+            u = pb.actuator.saturate(u, d["a"])
+            W = pb.actuator.cost(u, d["a"]) if pb.actuator.kind == "tanh" else \
+                np.einsum("na,ab,nb->n", u, pb.control_weight, u)
+        else:
+            W = np.einsum("na,ab,nb->n", u, pb.control_weight, u)
         drift = d["f"] + np.einsum("nmi,nm->ni", d["g"], u)
-        b = (d["L"] + np.einsum("na,ab,nb->n", u, pb.control_weight, u) + np.sum(drift * d["gradM"], 1)
-             - pb.discount * d["M"])
+        b = d["L"] + W + np.sum(drift * d["gradM"], 1) - pb.discount * d["M"]
         return self.Psi_w @ b, self._jacobian(drift)
 
     def check_values(self, c, rho) -> np.ndarray:

@@ -88,6 +88,9 @@ class Plan:
 def _polynomial(problem: Problem):
     """The problem's polynomial expansion, or the reason there is none."""
     dom = problem.aug_domain
+    if problem.is_bounded:
+        return None, (f"the inputs are bounded ({problem.saturation} saturation), so the projected "
+                      "integrands are not polynomial")
     if isinstance(dom, Ball) and np.any(np.asarray(dom.center) != 0):
         return None, "the ball is not centred at the origin"
     try:

@@ -125,12 +125,18 @@ def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSys
     if s.sigma_phys is not None:
         H = ca.hessian(V, x)[0]
         second = 0.5 * ca.sum1(ca.sum2((s.sigma_phys @ s.sigma_phys.T) * H))
-    F = second + ca.dot(s.f_phys, dV) - 0.25 * ca.bilin(G, dV, dV) + s.L - gamma * V
+    if problem.is_bounded:  # the actuator's min_u W(u) + uᵀgᵀ∂V (codesign.problem.actuator)
+        F = second + ca.dot(s.f_phys, dV) + s.control_hamiltonian(s.g_phys.T @ dV) + s.L - gamma * V
+    else:
+        F = second + ca.dot(s.f_phys, dV) - 0.25 * ca.bilin(G, dV, dV) + s.L - gamma * V
     # policy evaluation of u = −K x (linear in c), for the initial stabilising control
     K = ca.SX.sym("K", problem.m, n)
     u0 = -K @ x
-    F0 = (second + ca.dot(s.f_phys + s.g_phys @ u0, dV) + ca.bilin(ca.DM(problem.control_weight), u0, u0)
-          + s.L - gamma * V)
+    if problem.is_bounded:  # within the bounds
+        from ..problem.actuator import CASADI
+
+        u0 = problem.actuator.saturate(u0, s.u_max, CASADI)
+    F0 = second + ca.dot(s.f_phys + s.g_phys @ u0, dV) + s.control_cost(u0) + s.L - gamma * V
 
     # quadrature on 𝕏 × Φ; ∫ω V uses ω = h·uniform, the projection ⟨·,·⟩ keeps the uniform weights
     Xq, wq, wI = rule

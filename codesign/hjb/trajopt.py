@@ -53,7 +53,7 @@ from ..interrupts import SignalStop
 from ..problem import Problem
 from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, ValueFunction
-from .trajopt_nlp import build, guess
+from .trajopt_nlp import build, controls, guess
 
 __all__ = ["TrajoptSolver", "OpenLoopValue"]
 
@@ -294,6 +294,7 @@ class TrajoptSolver(AlgebraicSolver):
             U = np.stack([w[nL + i * per_node: nL + i * per_node + m * (K + 1)].reshape(K + 1, m)
                           for i in range(N)])
             scheme = "Hermite–Simpson intervals"
+        U = controls(problem, rho, U)  # the inputs themselves, where the NLP's variables are normalised
         nodes = b["X0"] if not problem.p else np.hstack([b["X0"], np.zeros((N, problem.p))])
         vf = OpenLoopValue(rho, nodes, b["w0"], np.asarray(node_costs).ravel(), b["t"], U,
                            piecewise_constant=b["kind"] == "shooting")

@@ -15,7 +15,7 @@ from ..domains import Ball
 from ..problem import Problem
 from .riccati import discounted_care, lqr_of_linearisation, riccati_constraints
 
-__all__ = ["build", "guess", "lqr_closure"]
+__all__ = ["build", "guess", "lqr_closure", "controls", "control_bound"]
 
 
 def dynamics(solver, problem: Problem):
@@ -26,8 +26,15 @@ def dynamics(solver, problem: Problem):
     args = [xs[:n], xs[n:], s.rho] if p else [xs, s.rho]
     f = s.drift_function(*args)
     g = s.input_matrix_function(*args)
-    F = ca.Function("F", [xs, us, s.rho], [f + g @ us])
-    ell = ca.Function("ell", [xs, us, s.rho], [s.state_cost_function(*args) + ca.bilin(R, us, us)])
+    if problem.is_bounded:  # the NLP's control variable w: u = a(ρ) ⊙ w or a(ρ) ⊙ tanh(w)
+        from ..problem.actuator import CASADI
+
+        act, a = problem.actuator, s.u_max
+        F = ca.Function("F", [xs, us, s.rho], [f + g @ act.from_variable(us, a, CASADI)])
+        ell = ca.Function("ell", [xs, us, s.rho], [s.state_cost_function(*args) + act.cost_of_variable(us, a, CASADI)])
+    else:
+        F = ca.Function("F", [xs, us, s.rho], [f + g @ us])
+        ell = ca.Function("ell", [xs, us, s.rho], [s.state_cost_function(*args) + ca.bilin(R, us, us)])
     sig = ca.Function("sigma", [xs, s.rho], [s.diffusion_function(*args)]) if problem.is_stochastic else None
     M = ca.Function("M", [xs, s.rho], [s.terminal_cost_function(*args)]) if not problem.is_regulator else None
     return F, ell, sig, M
@@ -74,8 +81,8 @@ def build_collocation(solver, problem: Problem, rho):
         U = ca.SX.sym(f"U{i}", m, K + 1)
         Um = ca.SX.sym(f"Um{i}", m, K)  # Hermite–Simpson midpoint controls
         w_all += [ca.vec(U), ca.vec(Um)]
-        lbw += [-np.inf] * (m * (2 * K + 1))
-        ubw += [np.inf] * (m * (2 * K + 1))
+        lbw += [-control_bound(problem)] * (m * (2 * K + 1))
+        ubw += [control_bound(problem)] * (m * (2 * K + 1))
         cost_i = 0
         for sc, (ph, ws) in enumerate(zip(phis, pw)):
             Xv = ca.SX.sym(f"X{i}_{sc}", na, K)
@@ -194,8 +201,8 @@ def build_shooting(solver, problem: Problem, rho):
     mapped = path.map(N * S)
     Umx = ca.MX.sym("U", m * K, N)
     w_all.append(ca.vec(Umx))
-    lbw += [-np.inf] * (m * K * N)
-    ubw += [np.inf] * (m * K * N)
+    lbw += [-control_bound(problem)] * (m * K * N)
+    ubw += [control_bound(problem)] * (m * K * N)
     X0rep = np.concatenate([np.hstack([X0, np.repeat(ph[None, :], N, 0)]) for ph in phis]).T  # (na, S·N)
     Wrep = np.zeros((max(wdim, 1) * K, S * N))
     if dW is not None:
@@ -209,6 +216,20 @@ def build_shooting(solver, problem: Problem, rho):
             "costs": costs, "integral": ca.dot(ca.DM(w0), costs), "lbw": np.array(lbw), "ubw": np.array(ubw),
             "X0": X0, "w0": w0, "t": t, "F": F, "distinct": distinct, "phis": phis, "closure": closure,
             "ipopt": {"hessian_approximation": "limited-memory"}}
+
+
+def control_bound(problem: Problem) -> float:
+    """The simple bound of the NLP's control variables (unbounded unless the inputs are bounded)."""
+    return problem.actuator.variable_bound() if problem.is_bounded else np.inf
+
+
+def controls(problem: Problem, rho, W) -> np.ndarray:
+    """The controls u (…, m) of the NLP's control variables W (…, m)."""
+    if not problem.is_bounded:
+        return W
+    act = problem.actuator
+    W = np.clip(W, -act.variable_bound(), act.variable_bound())  # IPOPT relaxes bounds by ~1e-8
+    return act.from_variable(W, problem.control_limit_at(rho))
 
 
 def lqr_closure(problem: Problem) -> bool:
@@ -247,21 +268,28 @@ def guess(solver, problem: Problem, rho, b) -> np.ndarray:
     Fn = b["F"]
     with_L = b["kind"] == "collocation" or b.get("closure")
     guess = [Ls[ph] for ph in b["distinct"]] if with_L else []
+    var = None
+    if problem.is_bounded:
+        a = problem.control_limit_at(np.asarray(rho, float))
+        var = lambda u: problem.actuator.to_variable(u, a)  # noqa: E731
     for x0 in b["X0"]:
-        traj, mids, us, ums = rollout(Fn, rho, np.concatenate([x0, ph0]), gains[ph0], t, n)
+        traj, mids, us, ums = rollout(Fn, rho, np.concatenate([x0, ph0]), gains[ph0], t, n, var)
         if b["kind"] == "shooting":
             guess.append(us[:-1].T.ravel(order="F"))
             continue
         guess += [us.T.ravel(order="F"), ums.T.ravel(order="F")]
         for ph in b["phis"]:
-            traj, mids, _, _ = rollout(Fn, rho, np.concatenate([x0, ph]), gains[ph0], t, n)
+            traj, mids, _, _ = rollout(Fn, rho, np.concatenate([x0, ph]), gains[ph0], t, n, var)
             guess += [traj[1:].T.ravel(order="F"), mids.T.ravel(order="F")]
     return np.concatenate([np.asarray(v, float).ravel() for v in guess])
 
 
-def rollout(F, rho, xa0, Kgain, t, n):
+def rollout(F, rho, xa0, Kgain, t, n, to_variable=None):
+    """RK4 along the LQR feedback (within the bounds, as the NLP's variables, with ``to_variable``)."""
+    var = to_variable or (lambda u: u)  # noqa: E731
+
     def fu(x):
-        u = -Kgain @ x[:n]
+        u = var(-Kgain @ x[:n])
         return np.asarray(F(x, u, rho)).ravel(), u
 
     X = [xa0]
@@ -279,9 +307,9 @@ def rollout(F, rho, xa0, Kgain, t, n):
         xm = x + 0.5 * h * k1
         M.append(xm)
         U.append(u1)
-        UM.append(-Kgain @ xm[:n])
+        UM.append(var(-Kgain @ xm[:n]))
         X.append(xn)
-    U.append(-Kgain @ X[-1][:n])
+    U.append(var(-Kgain @ X[-1][:n]))
     return np.array(X), np.array(M), np.array(U), np.array(UM)
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..hjb.base import HJBSolution, HJBSolver
 from ..problem import Problem
-from ..selfcheck import SelfCheck, check_solution
+from ..selfcheck import SelfCheck, check_solution, null_controllability_probe
 from ..vocabulary import HistoryRecord, Status
 
 __all__ = ["CoDesignResult", "evaluate_design", "ipopt_status", "ipopt_settings", "self_checked"]
@@ -181,6 +181,10 @@ def ipopt_status(stats: dict) -> tuple[bool, Status, str]:
     return False, status, f"IPOPT stopped with status {rs}"
 
 
+#: Inner statuses that say no admissible (stabilising, finite-cost) feedback was found.
+_INADMISSIBLE = (Status.NOT_STABILISING, Status.DIVERGED, Status.NOT_CONVERGED, Status.FAILED)
+
+
 def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
     """Solve the HJB at a fixed design and report J there, with no optimisation."""
     t0 = time.perf_counter()
@@ -195,6 +199,12 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
         message = (f"the {solver.name} solve at rho = {rho.tolist()} returned a non-finite "
                    f"{'J' if not np.isfinite(J) else 'dJ/drho'} (J = {J}); {message}")
         J, jac = float("nan"), np.full(problem.l, np.nan)
+    if not ok and sol.status in _INADMISSIBLE and problem.is_bounded:
+        probe = null_controllability_probe(problem, rho)
+        if probe:
+            status = Status.NOT_NULL_CONTROLLABLE
+            message = (f"design rho = {rho.tolist()} appears not null-controllable on ω with the inputs' bounds: {probe}, "
+                       f"and the {solver.name} solve found no admissible feedback ({message})")
     outside = (rho < problem.rho_lower) | (rho > problem.rho_upper)
     if outside.any():
         message += (f"; note: {', '.join(np.asarray(problem.rho_names)[outside])} outside the design bounds "
@@ -227,5 +237,11 @@ def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfC
     extra = {**result.extra, "self_check": out.to_dict()}
     if out.passed or result.status == Status.MAXIMUM_ITERATIONS_EXCEEDED:  # a run stopped at its maximum keeps it
         return dataclasses.replace(result, extra=extra, message=f"{result.message}; {out.message}")
+    if out.not_null_controllable:  # bounded inputs: states of ω the feedback does not bring back
+        return dataclasses.replace(
+            result, success=False, status=Status.NOT_NULL_CONTROLLABLE, extra=extra,
+            message=(f"design rho = {np.round(result.rho, 6).tolist()} is not null-controllable on ω with the inputs' "
+                     f"bounds {problem.control_limit_at(result.rho).tolist()}: {out.message}; J = {result.fun:.6g} "
+                     f"is not a finite cost; {result.message}"))
     return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, extra=extra,
                                message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

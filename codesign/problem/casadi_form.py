@@ -44,6 +44,8 @@ class SymbolicProblem:
             self.sigma_phys = self.sigma = None
         self.M = self._call("terminal_cost", xa, rho, be, expect=(1, 1)) if pb.terminal_cost is not None else None
         self.V_exact = self._call("exact_value", xa, rho, be, expect=(1, 1)) if pb.exact_value else None
+        #: The input bounds a(ρ), (m, 1), of a bounded problem (None when unbounded).
+        self.u_max = self._call_limit(rho, be) if pb.control_limit is not None else None
         if pb.design_cost is not None:
             self.Jp = self._call_design_cost(rho, be)
         else:
@@ -61,6 +63,8 @@ class SymbolicProblem:
         if self.V_exact is not None:
             fns["exact_value"] = ca.Function("exact_value", args, [self.V_exact])
         fns["design_cost"] = ca.Function("design_cost", [rho], [self.Jp])
+        if self.u_max is not None:
+            fns["control_limit"] = ca.Function("control_limit", [rho], [self.u_max])
         if pb.weighting is not None:
             try:
                 h = ca.SX(pb.weighting(xa, be))
@@ -92,6 +96,8 @@ class SymbolicProblem:
         #: (A, B, Q, q0, σσᵀ) at x = 0 and their ρ-Jacobians, a function of (φ, ρ).
         self.lq_function = fns["lq"]
         self.weighting_function = fns.get("weighting")
+        #: a(ρ) as a CasADi function of ρ (bounded problems only).
+        self.control_limit_function = fns.get("control_limit")
         #: f, g, L̂, σ and M as CasADi functions of (x, [φ,] ρ), for composing NLPs.
         self.drift_function, self.input_matrix_function = fns["drift"], fns["input_matrix"]
         self.state_cost_function = fns["state_cost"]
@@ -120,6 +126,61 @@ class SymbolicProblem:
         H = self.L + ca.dot(p, self.f_phys + self.g_phys @ u)
         args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
         return ca.Function("hamiltonian_drho", args + [p, u], [ca.gradient(H, self.rho)])
+
+    @functools.cached_property
+    def bounded_hamiltonian_drho_function(self) -> ca.Function:
+        """∂_ρ[L̂ + pᵀf + min_u (W(u) + uᵀgᵀp)] at fixed (x, p), a function of ([x, φ,] ρ, p (n)) → (l, 1):
+        the design gradient's integrand where the inputs are bounded (the limit a(ρ) included)."""
+        pb = self.problem
+        p = ca.SX.sym("p", pb.n)
+        H = self.L + ca.dot(p, self.f_phys) + self.control_hamiltonian(self.g_phys.T @ p)
+        args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
+        return ca.Function("bounded_hamiltonian_drho", args + [p], [ca.gradient(H, self.rho)])
+
+    def control_hamiltonian(self, gTp):
+        """min_u W(u) + uᵀ(gᵀp) as an expression of gᵀp (m, 1): −¼ (gᵀp)ᵀR⁻¹(gᵀp) when unbounded,
+        else the actuator's minimum (:mod:`codesign.problem.actuator`)."""
+        from .actuator import CASADI
+
+        pb = self.problem
+        if pb.actuator is None:
+            return -0.25 * ca.bilin(ca.DM(np.linalg.inv(pb.control_weight)), gTp, gTp)
+        return pb.actuator.hamiltonian_min(gTp, self.u_max, CASADI)
+
+    def control_law(self, gTp):
+        """The minimising control as an expression of gᵀp (m, 1) (:meth:`Problem.feedback`)."""
+        from .actuator import CASADI
+
+        pb = self.problem
+        if pb.actuator is None:
+            return -0.5 * ca.DM(np.linalg.inv(pb.control_weight)) @ gTp
+        return pb.actuator.law(gTp, self.u_max, CASADI)
+
+    def control_cost(self, u):
+        """W(u) as an expression of u (m, 1): uᵀRu unless the saturation is ``tanh``."""
+        from .actuator import CASADI
+
+        pb = self.problem
+        if pb.actuator is None or pb.actuator.kind == "clip":
+            return ca.bilin(ca.DM(pb.control_weight), u, u)
+        return pb.actuator.cost(u, self.u_max, CASADI)
+
+    def _call_limit(self, rho, be):
+        pb = self.problem
+        lim = pb.control_limit
+        try:
+            out = lim(rho, be) if callable(lim) else np.asarray(lim, float)
+            out = ca.SX(out) if callable(lim) else ca.SX(ca.DM(out.reshape(-1, 1)))
+        except Exception as e:
+            raise ProblemDefinitionError(
+                f"problem {pb.name!r}: control_limit must be m = {pb.m} positive numbers or a function "
+                f"u_max(rho, be) -> ({pb.m},); it raised {type(e).__name__}: {e}") from None
+        if out.shape == (1, pb.m):
+            out = out.T
+        if out.shape != (pb.m, 1):
+            raise ProblemDefinitionError(
+                f"problem {pb.name!r}: control_limit must give one bound per input, m = {pb.m}, got shape {out.shape}")
+        return out
 
     def _call(self, fname, xa, rho, be, expect):
         pb = self.problem

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..domains import Ball, Box
 from ..errors import ProblemDefinitionError
+from .actuator import Actuator
 from .casadi_form import SymbolicProblem
 from .validation import validate
 from .lq import LinearQuadraticData, linear_quadratic_data, linear_quadratic_defects
@@ -99,6 +100,15 @@ class Problem:
     weighting
         ``h(x, be) -> scalar ≥ 0``: the density of ω relative to the uniform law on
         𝕏 × Φ, up to a constant (ω = h / E_uniform[h]). None means ω uniform.
+    control_limit
+        Bounds |u_i| ≤ a_i on the inputs: m positive finite numbers, or a point function
+        ``u_max(rho, be) -> (m,)`` so that a design parameter can size the actuator. None
+        (the default) leaves the input unbounded.
+    saturation
+        How a bounded input saturates (:mod:`codesign.problem.actuator`): ``"clip"`` (the
+        default with a limit: the cost stays uᵀRu and u* is the clipped unconstrained
+        minimiser) or ``"tanh"`` (the non-quadratic cost of Lyshevski and Abu-Khalaf & Lewis,
+        u* = −a ⊙ tanh(R⁻¹gᵀ∂ₓV / (2a))). Both need a diagonal R.
     params
         The parameters the problem was built with (recorded in results).
     description
@@ -126,6 +136,8 @@ class Problem:
     uncertain: tuple[UncertainParameter, ...] = ()
     exact_value: Optional[PointFunction] = None
     weighting: Optional[PointFunction] = None
+    control_limit: Any = None
+    saturation: Optional[str] = None
     params: dict = field(default_factory=dict)
     description: str = ""
 
@@ -161,6 +173,24 @@ class Problem:
     @property
     def is_stochastic(self) -> bool:
         return self.diffusion is not None
+
+    @property
+    def is_bounded(self) -> bool:
+        """True where the inputs have a ``control_limit``."""
+        return self.control_limit is not None
+
+    @functools.cached_property
+    def actuator(self) -> Optional[Actuator]:
+        """The saturation model of a bounded problem (None when the input is unbounded)."""
+        if self.control_limit is None:
+            return None
+        return Actuator(self.saturation, np.diag(self.control_weight))
+
+    def control_limit_at(self, rho) -> np.ndarray:
+        """The input bounds a(ρ): (m,) for one design (l,), (N, m) for one per row (N, l)."""
+        R = np.asarray(rho, float)
+        out = np.asarray(self.symbolic.control_limit_function(R.reshape(-1, 1) if R.ndim == 1 else R.T))
+        return out.ravel() if R.ndim == 1 else out.T.reshape(len(R), self.m)
 
     @property
     def uncertain_midpoint(self) -> list[float]:
@@ -291,12 +321,19 @@ class Problem:
         return self.symbolic.evaluate("terminal_cost_drho", X, rho)
 
     def hamiltonian_drho(self, X, rho, dV, U) -> np.ndarray:
-        """∂_ρ[L̂ + ∂ₓVᵀ(f + g u)] with ∂ₓV = ``dV`` (N, n) and u = ``U`` (N, m) held fixed, (N, l)."""
+        """∂_ρ[L̂ + ∂ₓVᵀ(f + g u)] with ∂ₓV = ``dV`` (N, n) and u = ``U`` (N, m) held fixed, (N, l).
+
+        With bounded inputs, ∂_ρ[L̂ + ∂ₓVᵀf + min_u (W(u) + uᵀgᵀ∂ₓV)] at ∂ₓV held fixed, which
+        also carries the limit's ρ-dependence (the envelope theorem with a ρ-dependent bound); ``U``
+        is then not used."""
         s = self.symbolic
         X = np.atleast_2d(np.asarray(X, float))
         R = np.asarray(rho, float).reshape(-1, 1)
         args = [X[:, : self.n].T, X[:, self.n:].T, R] if self.p else [X.T, R]
-        out = s.hamiltonian_drho_function(*args, np.asarray(dV, float).T, np.asarray(U, float).T)
+        if self.actuator is not None:  # ∂_ρ of min_u H at ∂ₓV held fixed: the bound's own ρ-dependence too
+            out = s.bounded_hamiltonian_drho_function(*args, np.asarray(dV, float).T)
+        else:
+            out = s.hamiltonian_drho_function(*args, np.asarray(dV, float).T, np.asarray(U, float).T)
         return np.asarray(out).T.reshape(len(X), self.l)
 
     def V_exact(self, X, rho) -> np.ndarray:
@@ -320,7 +357,27 @@ class Problem:
         ``dV`` is ∂ₓV at X, (N, n_aug). The one place the feedback law is written.
         """
         gTdV = np.einsum("nim,ni->nm", self.g(X, rho), dV)
+        if self.actuator is not None:  # saturated: clip or tanh (codesign.problem.actuator)
+            return self.actuator.law(gTdV, self._limit_rows(rho, len(gTdV)))
         return -0.5 * gTdV @ np.linalg.inv(self.control_weight).T
+
+    def _limit_rows(self, rho, N) -> np.ndarray:
+        a = self.control_limit_at(rho)
+        return a if a.ndim == 2 else np.broadcast_to(a, (N, self.m))
+
+    def control_cost(self, U, rho) -> np.ndarray:
+        """The running cost of the control, (N,): uᵀRu, or W(u) of a ``tanh`` saturation."""
+        U = np.atleast_2d(np.asarray(U, float))
+        if self.actuator is None or self.actuator.kind == "clip":
+            return np.einsum("nm,mk,nk->n", U, self.control_weight, U)
+        return self.actuator.cost(U, self._limit_rows(rho, len(U)))
+
+    def hamiltonian_min(self, gTdV, rho) -> np.ndarray:
+        """min_u W(u) + uᵀ(gᵀ∂ₓV) over the admissible inputs, from gᵀ∂ₓV (N, m): (N,)."""
+        gTdV = np.atleast_2d(np.asarray(gTdV, float))
+        if self.actuator is None:
+            return -0.25 * np.einsum("nm,mk,nk->n", gTdV, np.linalg.inv(self.control_weight), gTdV)
+        return self.actuator.hamiltonian_min(gTdV, self._limit_rows(rho, len(gTdV)))
 
     def evaluate_design_cost(self, rho) -> float:
         """J_p(ρ)."""

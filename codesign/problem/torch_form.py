@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..backend import TorchOps
 
 __all__ = ["TorchProblem"]
@@ -89,10 +91,48 @@ class TorchProblem:
     def exact_value(self, X, rho):
         return self._map("exact_value", X, rho, False).reshape(X.shape[0])
 
-    def feedback(self, g, dV):
-        """u = −½ R⁻¹ gᵀ ∂ₓV from g (N, n, m) and ∂ₓV (N, n): :meth:`Problem.feedback` in torch."""
+    def feedback(self, g, dV, u_max=None):
+        """u = −½ R⁻¹ gᵀ ∂ₓV from g (N, n, m) and ∂ₓV (N, n), saturated by ``u_max`` (the
+        :meth:`control_limit`) where the inputs are bounded: :meth:`Problem.feedback` in torch."""
         gTdV = self.torch.einsum("nim,ni->nm", g, dV)
+        if self.problem.actuator is not None:
+            from .actuator import TORCH
+
+            return self.problem.actuator.law(gTdV, u_max, TORCH)
         return -0.5 * gTdV @ self.R_inv.T
+
+    def control_limit(self, rho):
+        """a(ρ): (m,) for one design (l,), (N, m) for one per row (N, l); None when unbounded."""
+        pb = self.problem
+        if pb.control_limit is None:
+            return None
+        if not callable(pb.control_limit):
+            a = self.torch.as_tensor(np.asarray(pb.control_limit, float).ravel(), dtype=self.dtype, device=self.device)
+            return a if rho.ndim == 1 else a.expand(rho.shape[0], pb.m)
+        key = ("_limit", rho.ndim == 2)
+        if key not in self._vmapped:
+            ops = self.ops
+            point = lambda r: ops._t(pb.control_limit(r, ops)).reshape(pb.m)  # noqa: E731
+            self._vmapped[key] = self.torch.func.vmap(point) if rho.ndim == 2 else point
+        return self._vmapped[key](rho)
+
+    def control_cost(self, u, u_max=None):
+        """W(u) (N,): uᵀRu, or the ``tanh`` saturation's cost."""
+        pb = self.problem
+        if pb.actuator is None or pb.actuator.kind == "clip":
+            return ((u @ self.R) * u).sum(1)
+        from .actuator import TORCH
+
+        return pb.actuator.cost(u, u_max, TORCH)
+
+    def hamiltonian_min(self, gTdV, u_max=None):
+        """min_u W(u) + uᵀgᵀ∂ₓV (N,) from gᵀ∂ₓV (N, m)."""
+        pb = self.problem
+        if pb.actuator is None:
+            return -0.25 * self.torch.einsum("nm,mk,nk->n", gTdV, self.R_inv, gTdV)
+        from .actuator import TORCH
+
+        return pb.actuator.hamiltonian_min(gTdV, u_max, TORCH)
 
     def design_cost(self, rho):
         pb = self.problem

@@ -56,6 +56,7 @@ def validate(problem) -> None:
     if eig.min() <= 0:
         raise err(f"control_weight R must be positive definite; its eigenvalues are {np.round(eig, 6).tolist()}")
     object.__setattr__(problem, "control_weight", R)
+    _validate_limit(problem, R, err)
 
     rho0 = _tuple(problem.rho0, "rho0", name)
     lo = _tuple(problem.rho_lower, "rho_lower", name)
@@ -85,8 +86,52 @@ def validate(problem) -> None:
     object.__setattr__(problem, "uncertain", tuple(problem.uncertain))
 
     problem.symbolic  # builds the CasADi expressions: checks shapes and callability
+    check_limit_values(problem)
     check_finite_on_domain(problem)
     check_boundary_condition(problem)
+
+
+def _validate_limit(problem, R, err) -> None:
+    """``control_limit`` and ``saturation``: a known saturation, a diagonal R, m positive bounds."""
+    from .actuator import SATURATIONS
+
+    if problem.control_limit is None:
+        if problem.saturation is not None:
+            raise err(f"saturation={problem.saturation!r} needs a control_limit (the inputs' bounds); "
+                      "give control_limit, or leave saturation out for an unbounded input")
+        return
+    sat = "clip" if problem.saturation is None else problem.saturation
+    if sat not in SATURATIONS:
+        raise err(f"saturation must be one of {', '.join(SATURATIONS)}, got {problem.saturation!r}")
+    object.__setattr__(problem, "saturation", sat)
+    if np.max(np.abs(R - np.diag(np.diag(R)))) > 0:
+        raise err(f"bounded inputs need a diagonal control_weight R (each input saturates on its own), got "
+                  f"{R.tolist()}; write the inputs so that R is diagonal")
+    if callable(problem.control_limit):
+        return
+    try:
+        a = np.atleast_1d(np.asarray(problem.control_limit, dtype=float))
+    except (TypeError, ValueError):
+        raise err(f"control_limit must be m = {problem.m} positive numbers or a function u_max(rho, be), "
+                  f"got {problem.control_limit!r}") from None
+    if a.shape != (problem.m,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise err(f"control_limit must be m = {problem.m} positive finite numbers, got {a.tolist()}")
+    object.__setattr__(problem, "control_limit", tuple(float(v) for v in a))
+
+
+def check_limit_values(problem) -> None:
+    """A ρ-dependent limit a(ρ) must be positive and finite at ρ0, the bounds and between them."""
+    if problem.control_limit is None or not callable(problem.control_limit):
+        return
+    lo, hi = problem.rho_lower, problem.rho_upper
+    mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), problem.rho0)
+    for rho in (problem.rho0, lo, hi, mid):
+        if not np.all(np.isfinite(rho)):
+            continue
+        a = problem.control_limit_at(rho)
+        if not np.all(np.isfinite(a)) or np.any(a <= 0):
+            raise _err(problem, f"control_limit(rho) must be positive and finite for every design in the bounds; "
+                                f"at rho = {rho.tolist()} it is {a.tolist()}")
 
 
 def check_boundary_condition(problem) -> None:

@@ -35,9 +35,12 @@ def fingerprint(solver, problem, rho0) -> dict:
     names = ["drift", "input_matrix", "state_cost"] + (["diffusion"] if problem.is_stochastic else []) + \
         ([] if problem.is_regulator else ["terminal_cost"])
     probe = [problem.evaluate(k, X, rho0).ravel().tolist() for k in names]
-    return {"options": opts, "problem": problem.name, "n": problem.n, "l": problem.l, "n_aug": problem.n_aug,
-            "rho0": [float(v) for v in rho0], "R": np.asarray(problem.control_weight, float).tolist(),
-            "discount": float(problem.discount), "probe": probe}
+    out = {"options": opts, "problem": problem.name, "n": problem.n, "l": problem.l, "n_aug": problem.n_aug,
+           "rho0": [float(v) for v in rho0], "R": np.asarray(problem.control_weight, float).tolist(),
+           "discount": float(problem.discount), "probe": probe}
+    if problem.is_bounded:  # (absent for an unbounded problem, whose checkpoints predate the field)
+        out["control_limit"] = [problem.saturation, problem.control_limit_at(np.asarray(rho0, float)).tolist()]
+    return out
 
 
 def _state_dict(tr, next_epoch: int) -> dict:

@@ -3,7 +3,8 @@
 * policy iteration (``u`` given): the generalised HJB of a fixed policy,
   F = ½ tr(σσᵀ ∂²V̂) + (f + g u)ᵀ ∂V̂ + L̂ + uᵀRu − γ V̂ (Beard's successive approximation);
 * the HJB itself (``u`` None), with the minimising control substituted (paper eq. (14)),
-  F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂.
+  F = ½ tr(σσᵀ ∂²V̂) + fᵀ∂V̂ − ¼ ∂V̂ᵀ g R⁻¹ gᵀ ∂V̂ + L̂ − γ V̂;
+  with bounded inputs the control terms are the actuator's W(u) and min_u W(u) + uᵀgᵀ∂V̂.
 
 The diffusion term comes from the exact forward pass (along the coordinate axes for an
 isotropic σ, else along the axes and σ's columns) or from Hutchinson probes σv in two
@@ -41,6 +42,7 @@ class Batch:
     u: Any = None
     M: Optional[tuple] = None
     designs: Any = None  # (U, l) the distinct ρ_i, tiled over the points (the Riccati head)
+    u_max: Any = None  # (N, m) the input bounds a(ρ_i) of a bounded problem
 
     def __getitem__(self, name: str):
         return getattr(self, name)
@@ -140,7 +142,10 @@ def residual_from(tr, b: Batch, V, D, lap):
         V, dV, lap = V + M, dV + dM, lap + lapM
     f, g, L, u = b.f, b.g, b.L, b.u
     if u is not None:
-        F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + torch.einsum("nm,mk,nk->n", u, tr.R, u)
+        W = tr.tp.control_cost(u, b.u_max) if pb.is_bounded else torch.einsum("nm,mk,nk->n", u, tr.R, u)
+        F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + W
+    elif pb.is_bounded:  # the actuator's min_u W(u) + uᵀgᵀ∂V̂ (codesign.problem.actuator)
+        F = (f * dV).sum(1) + tr.tp.hamiltonian_min(torch.einsum("nim,ni->nm", g, dV), b.u_max) + L
     else:
         gTdV = torch.einsum("nim,ni->nm", g, dV)
         F = (f * dV).sum(1) - 0.25 * torch.einsum("nm,mk,nk->n", gTdV, tr.R_inv, gTdV) + L

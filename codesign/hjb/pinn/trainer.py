@@ -279,10 +279,10 @@ class Trainer:
         f, g, L = tp.drift_input_cost(X, rho_i)
         sigma = tp.diffusion(X, rho_i) if pb.is_stochastic and self.iso is None else None
         M = terminal_derivatives(self, X, rho_i, sigma) if self.net.output == "ball_bubble" else None
-        u = None
+        u, u_max = None, tp.control_limit(rho_i)
         if uses_policy:
-            u = tp.feedback(g, self._policy_gradient(rho_i, X, designs))
-        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M, designs)
+            u = tp.feedback(g, self._policy_gradient(rho_i, X, designs), u_max)
+        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M, designs, u_max)
         return self._cache
 
     def _hjb_residual(self, b: Batch):

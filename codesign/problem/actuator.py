@@ -1,0 +1,243 @@
+"""Bounded inputs: the control law, its running cost and the Hamiltonian's minimum, written once.
+
+A problem with ``control_limit`` confines each input to |u_i| ≤ a_i(ρ). With a diagonal
+R = diag(r), the Hamiltonian's control part splits by input, and with s = gᵀ∂ₓV:
+
+* ``clip`` (the cost stays uᵀRu, u confined to the box):
+  u_i = clip(−s_i / (2r_i), −a_i, a_i),   min_u = Σ_i r_i u_i² + s_i u_i;
+* ``tanh`` (Lyshevski 1998; Abu-Khalaf & Lewis 2005): the non-quadratic cost
+  W(u) = 2 Σ_i r_i a_i ∫₀^{u_i} atanh(v / a_i) dv = Σ_i r_i a_i² [(1 + y)ln(1 + y) + (1 − y)ln(1 − y)],
+  y = u_i / a_i, whose minimiser is u_i = −a_i tanh(z_i), z_i = s_i / (2 r_i a_i), and
+  min_u = −2 Σ_i r_i a_i² ln cosh z_i.
+
+Both minima are C¹ in s (their s-gradient is the control u), so a Newton step on the HJB with
+either substituted is a policy-iteration step, as for the quadratic cost. As a → ∞ both tend
+to u = −½R⁻¹s, −¼ sᵀR⁻¹s.
+
+The formulas are written once against a small namespace (:data:`NUMPY`, :data:`TORCH`,
+:data:`CASADI`): batches of shape (N, m) in NumPy and torch, (m, 1) columns in CasADi.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["Actuator", "SATURATIONS", "NUMPY", "TORCH", "CASADI"]
+
+#: The saturation models a bounded problem may name.
+SATURATIONS = ("clip", "tanh")
+
+_LN2 = math.log(2.0)
+
+
+class _Numpy:
+    """NumPy batches: (N, m) arrays, the last axis the inputs."""
+
+    @staticmethod
+    def clip(v, lo, hi):
+        return np.minimum(np.maximum(v, lo), hi)
+
+    tanh = staticmethod(np.tanh)
+
+    @staticmethod
+    def logcosh(z):
+        return np.logaddexp(z, -z) - _LN2
+
+    @staticmethod
+    def xlogx(x):
+        return np.where(x > 0, x * np.log(np.where(x > 0, x, 1.0)), 0.0)
+
+    @staticmethod
+    def softplus(x):
+        return np.logaddexp(x, 0.0)
+
+    @staticmethod
+    def total(v):
+        return np.sum(v, axis=-1)
+
+    @staticmethod
+    def const(r, like):
+        return np.asarray(r, float)
+
+
+class _Torch:
+    """torch batches: (N, m) tensors, autograd-ready."""
+
+    @staticmethod
+    def clip(v, lo, hi):
+        import torch
+
+        return torch.minimum(torch.maximum(v, lo), hi)
+
+    @staticmethod
+    def tanh(z):
+        return z.tanh()
+
+    @staticmethod
+    def logcosh(z):
+        import torch
+
+        return z.abs() + torch.nn.functional.softplus(-2.0 * z.abs()) - _LN2
+
+    @staticmethod
+    def xlogx(x):
+        import torch
+
+        return torch.xlogy(x, x)
+
+    @staticmethod
+    def softplus(x):
+        import torch
+
+        return torch.nn.functional.softplus(x)
+
+    @staticmethod
+    def total(v):
+        return v.sum(-1)
+
+    def __init__(self):
+        self._consts = {}
+
+    def const(self, r, like):
+        import torch
+
+        key = (id(r), like.dtype, like.device)
+        hit = self._consts.get(key)
+        if hit is None or hit[0] is not r:
+            hit = (r, torch.tensor(np.asarray(r, float), dtype=like.dtype, device=like.device))
+            self._consts[key] = hit
+        return hit[1]
+
+
+class _Casadi:
+    """CasADi columns: (m, 1) SX/MX expressions."""
+
+    @staticmethod
+    def clip(v, lo, hi):
+        import casadi as ca
+
+        return ca.fmin(ca.fmax(v, lo), hi)
+
+    @staticmethod
+    def tanh(z):
+        import casadi as ca
+
+        return ca.tanh(z)
+
+    @staticmethod
+    def logcosh(z):
+        import casadi as ca
+
+        a = ca.fabs(z)
+        return a + ca.log1p(ca.exp(-2.0 * a)) - _LN2
+
+    @staticmethod
+    def xlogx(x):
+        import casadi as ca
+
+        return ca.if_else(x > 0, x * ca.log(ca.fmax(x, 1e-300)), 0.0)
+
+    @staticmethod
+    def softplus(x):
+        import casadi as ca
+
+        return ca.fmax(x, 0.0) + ca.log1p(ca.exp(-ca.fabs(x)))
+
+    @staticmethod
+    def total(v):
+        import casadi as ca
+
+        return ca.sum1(v)
+
+    @staticmethod
+    def const(r, like):
+        import casadi as ca
+
+        return ca.DM(np.asarray(r, float).reshape(-1, 1))
+
+
+NUMPY, TORCH, CASADI = _Numpy(), _Torch(), _Casadi()
+
+
+class Actuator:
+    """The saturation model of a bounded problem: ``kind`` (``clip`` or ``tanh``) and r = diag(R).
+
+    Every method takes the limit ``a`` (the inputs' bounds at the design, broadcast against
+    ``s`` or ``u``) and a namespace ``ns`` (:data:`NUMPY`, :data:`TORCH` or :data:`CASADI`).
+    """
+
+    def __init__(self, kind: str, r):
+        self.kind = kind
+        self.r = np.asarray(r, float).ravel()
+
+    def law(self, s, a, ns=NUMPY):
+        """The minimising control of W(u) + sᵀu over |u| ≤ a, s = gᵀ∂ₓV."""
+        r = ns.const(self.r, s)
+        if self.kind == "clip":
+            return ns.clip(-s / (2.0 * r), -a, a)
+        return -a * ns.tanh(s / (2.0 * r * a))
+
+    def hamiltonian_min(self, s, a, ns=NUMPY):
+        """min_{|u| ≤ a} W(u) + sᵀu, summed over the inputs."""
+        r = ns.const(self.r, s)
+        if self.kind == "clip":
+            u = ns.clip(-s / (2.0 * r), -a, a)
+            return ns.total(r * u * u + s * u)
+        return ns.total(-2.0 * r * a * a * ns.logcosh(s / (2.0 * r * a)))
+
+    def cost(self, u, a, ns=NUMPY):
+        """The running cost W(u) of the control, summed over the inputs (uᵀRu for ``clip``)."""
+        r = ns.const(self.r, u)
+        if self.kind == "clip":
+            return ns.total(r * u * u)
+        y = u / a
+        return ns.total(r * a * a * (ns.xlogx(1.0 + y) + ns.xlogx(1.0 - y)))
+
+    def hamiltonian_min_da(self, s, a):
+        """∂/∂a of :meth:`hamiltonian_min` at fixed s, per input (NumPy): where the limit binds,
+        2ra − |s| (clip; zero where it does not), −4ra ln cosh z + s tanh z (tanh)."""
+        r = self.r
+        if self.kind == "clip":
+            return np.where(np.abs(s) > 2.0 * r * a, 2.0 * r * a - np.abs(s), 0.0)
+        z = s / (2.0 * r * a)
+        return -4.0 * r * a * NUMPY.logcosh(z) + s * np.tanh(z)
+
+    def saturate(self, v, a, ns=NUMPY):
+        """A control v confined to the bounds the way the model saturates: clip(v, −a, a), or
+        a tanh(v / a) (the tanh model's image of a linear law; both equal v for small v)."""
+        return ns.clip(v, -a, a) if self.kind == "clip" else a * ns.tanh(v / a)
+
+    # ------------------------------------------------ a bounded variable for an optimiser
+    # An NLP (the trajopt baseline) works on a variable w with simple bounds instead of u:
+    # u = a ⊙ w, w ∈ [−1, 1] (clip), or u = a ⊙ tanh(w), w free (tanh: the cost is then smooth in w).
+    def from_variable(self, w, a, ns=NUMPY):
+        """The control u of the optimiser's variable w."""
+        return a * w if self.kind == "clip" else a * ns.tanh(w)
+
+    def to_variable(self, v, a):
+        """The variable w of :meth:`saturate` (v, a) (NumPy): clip(v / a, −1, 1), or v / a for tanh
+        (an unbounded law's image, never deep in tanh's flat tails, where an optimiser would stall)."""
+        y = np.asarray(v, float) / a
+        return np.clip(y, -1.0, 1.0) if self.kind == "clip" else y
+
+    def variable_bound(self) -> float:
+        """|w| ≤ this (1 for clip, unbounded for tanh)."""
+        return 1.0 if self.kind == "clip" else np.inf
+
+    def cost_of_variable(self, w, a, ns=NUMPY):
+        """W(u(w)) summed over the inputs; for tanh written in w, smooth for every w:
+        r a² [2 ln 2 − (1 + t) softplus(−2w) − (1 − t) softplus(2w)], t = tanh w."""
+        r = ns.const(self.r, w)
+        if self.kind == "clip":
+            u = a * w
+            return ns.total(r * u * u)
+        t = ns.tanh(w)
+        return ns.total(r * a * a * (2 * _LN2 - (1 + t) * ns.softplus(-2 * w) - (1 - t) * ns.softplus(2 * w)))
+
+    def saturated(self, u, a, tol: float = 1e-9):
+        """Where each input is at its limit (NumPy): |u_i| ≥ (1 − tol) a_i (``clip``), or
+        within 1% of it for ``tanh``, whose control reaches its bound only asymptotically."""
+        t = tol if self.kind == "clip" else 1e-2
+        return np.abs(u) >= (1.0 - t) * np.asarray(a, float)
