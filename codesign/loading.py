@@ -156,7 +156,9 @@ def load_problem_and_defaults(spec: str, params: dict[str, str] | None = None) -
         raise UsageError(f"problem {name!r} has no parameter {', '.join(unknown)}; valid parameters: {valid}")
     typed = {}
     for k, p in accepted.items():
-        if k in params:
+        if k in params and params[k] == "None" and p.default is None:  # a recorded default of None
+            typed[k] = None
+        elif k in params:
             kind = p.annotation if p.annotation is not inspect.Parameter.empty else type(p.default)
             kind = _resolve(kind)
             typed[k] = parse_value(params[k], kind, f"--param {k}")

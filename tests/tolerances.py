@@ -19,3 +19,16 @@ EXACT_RESIDUAL = 1e-10
 
 #: Monte Carlo moments with 200k samples: about 4 standard errors.
 MONTE_CARLO_MOMENT = 1e-2
+
+#: A bounded problem whose value function lies in the Galerkin span (saturated_quartic): the
+#: projected equations hold exactly at its coefficients, so ρ* and J* agree to IPOPT's
+#: tolerance and round-off (measured 1.6e-11); the acceptance asked for 1e-4.
+BOUNDED_GALERKIN_EXACT_RTOL = 1e-8
+
+#: planar_saturated (clip): Galerkin against the open-loop optimum with the box constraint. The
+#: clipped law's V has a Hessian that jumps where the bound starts to bind, so its polynomial
+#: converges slowly (J within 0.2% at degrees 10–18); 0.3% is the acceptance's tolerance.
+BOUNDED_PLANAR_J_RTOL = 3e-3
+
+#: Float64 round-off of one solve (relative).
+ROUNDOFF = 1e-12

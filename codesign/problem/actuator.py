@@ -69,7 +69,7 @@ class _Torch:
     def clip(v, lo, hi):
         import torch
 
-        return torch.minimum(torch.maximum(v, lo), hi)
+        return torch.clamp(v, min=lo, max=hi)
 
     @staticmethod
     def tanh(z):
@@ -192,7 +192,7 @@ class Actuator:
         r = ns.const(self.r, u)
         if self.kind == "clip":
             return ns.total(r * u * u)
-        y = u / a
+        y = ns.clip(u / a, -1.0, 1.0)  # |u| ≤ a; rounding may put u a hair beyond
         return ns.total(r * a * a * (ns.xlogx(1.0 + y) + ns.xlogx(1.0 - y)))
 
     def hamiltonian_min_da(self, s, a):

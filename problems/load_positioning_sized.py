@@ -1,0 +1,58 @@
+"""Actuator sizing on the load-positioning plant: the motor's force limit F_max as a sixth design
+parameter, paid for by a hardware cost.
+
+The plant, its running cost and its five structural parameters are those of
+``problems/load_positioning.py`` (Jiang, Jiang & Yin 2015; Hoshino's ``codesign_NOR``), used
+unchanged; the force that drives the load is now bounded, |u| ≤ F_max, with F_max = ρ₆ ∈ [5, 60]:
+
+    J = α·100 d_B² + β·F_max + ∫ωV,   R = 1,   saturation "tanh" (default) or "clip".
+
+Where the numbers come from:
+
+* The bound's range. Without a limit the optimal feedback at the anchor's design (1, 15, 10, 10, 1)
+  commands up to 52 (median 24) over ω (Galerkin degree 4, 20 000 states of ω), so F_max = 60
+  is a motor that never saturates there, and F_max = 5 one that saturates over nearly all of ω.
+  The plant is marginally stable with u = 0 (the load is a free mass on the base), so every
+  F_max > 0 can bring every state back: each admissible design is feasible.
+* β, the price of force. A motor's price grows roughly in proportion to its peak force; β is
+  the cost of one unit of force in units of the running cost. β = 1 (default) puts the optimum
+  where the bound binds over much of ω (F_max ≈ 30, the measured optimum in the problem's
+  notes); β → 0 recovers the unbounded design, a large β the smallest motor.
+* ``tanh`` by default: the smooth cost of Lyshevski and Abu-Khalaf & Lewis, whose value function
+  a polynomial Galerkin basis represents well; with ``clip`` V's Hessian jumps where the bound
+  starts to bind.
+* α as in load_positioning (0: the anchor's main script).
+"""
+
+import dataclasses
+
+from problems import load_positioning
+
+SOLVER_DEFAULTS = {"galerkin": {"degree": 6}}
+
+
+def problem(alpha: float = 0.0, beta: float = 1.0, saturation: str = "tanh"):
+    """The load-positioning plant with its motor's force limit F_max (ρ₆) sized against β·F_max."""
+    base = load_positioning.problem(alpha)
+    alpha, beta = float(alpha), float(beta)
+
+    def design_cost(rho, be):
+        return alpha * 100 * rho[4] ** 2 + beta * rho[5]
+
+    def control_limit(rho, be):
+        return be.vector([rho[5]])
+
+    return dataclasses.replace(
+        base,
+        name="load_positioning_sized",
+        control_limit=control_limit,
+        saturation=saturation,
+        rho0=list(base.rho0) + [30.0],
+        rho_lower=list(base.rho_lower) + [20.0],
+        rho_upper=list(base.rho_upper) + [60.0],
+        rho_names=tuple(base.rho_names) + ("F_max",),
+        design_cost=design_cost,
+        w_p=1.0,
+        params=dict(alpha=alpha, beta=beta, saturation=saturation),
+        description="load positioning with its motor's force limit F_max as a sixth design parameter",
+    )
