@@ -37,7 +37,7 @@ from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care, lqr_gain
-from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama
+from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama, saturation_fractions
 from .problem import Problem
 
 __all__ = ["SimulationResult", "simulate", "feedback", "initial_state_rule", "closed_loop", "feedback_closed_loop",
@@ -202,39 +202,6 @@ def _open_loop(problem: Problem, rho, ol):
         return out
 
     return u
-
-
-def saturation_fractions(problem: Problem, rho, law, ts, paths) -> dict:
-    """How much each bounded input is at its limit along the recorded frames of the paths
-    (all trajectories of a deterministic run, the first 20 paths of a stochastic one):
-    ``fraction_of_time`` per input, of the time each path is still moving (away from the
-    origin by 1e-3 of the domain's extent for regulators, before its exit otherwise), and
-    ``fraction_of_trajectories`` that reach the limit at some frame. Also the largest |u_i|/a_i."""
-    ts, paths = np.asarray(ts, float), np.asarray(paths, float)
-    T, N = paths.shape[:2]
-    if T < 2 or N == 0:
-        return {}
-    dt = np.diff(ts)
-    moving = np.any(paths[1:] != paths[:-1], axis=2)
-    if problem.is_regulator:
-        moving &= np.linalg.norm(paths[:-1, :, : problem.n], axis=2) > 1e-3 * problem.domain.extent()
-    k_idx, j_idx = np.nonzero(moving)
-    a = problem.control_limit_at(rho)
-    m = problem.m
-    if not len(k_idx):
-        return {"fraction_of_time": [0.0] * m, "fraction_of_trajectories": [0.0] * m, "max_ratio": [0.0] * m}
-    U = np.empty((len(k_idx), m))
-    for k in np.unique(k_idx):  # one call of the law per frame, on the paths still moving
-        sel = k_idx == k
-        U[sel] = law(paths[k, j_idx[sel]], float(ts[k]), j_idx[sel]).control
-    sat = problem.actuator.saturated(U, a)
-    w = dt[k_idx]
-    ever = np.zeros((N, m), bool)
-    np.logical_or.at(ever, j_idx, sat)
-    return {"fraction_of_time": [float(v) for v in (w @ sat) / max(w.sum(), 1e-300)],
-            "fraction_of_trajectories": [float(v) for v in ever.mean(0)],
-            "max_ratio": [float(v) for v in np.max(np.abs(U) / a, axis=0)],
-            "measured_on": f"{T} recorded frames of {N} paths, where they still move"}
 
 
 # ---------------------------------------------------------------------- initial states

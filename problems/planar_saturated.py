@@ -10,11 +10,12 @@ Why these numbers (measured 2026-12-18 with Galerkin, trajopt and the closed loo
   1.78; a limit of 1 binds at 37% of ω's states at the start of their trajectories, so the
   bound shapes the design and its cost, not only a corner of the domain.
 * ρ ≥ 1.5 / u_max. The linearisation at 0 is unstable (eigenvalues ½ ± i√3/2), so a small
-  actuator cannot bring every state of 𝕏 = [−1, 1]² back to the origin: at ρ·u_max = 1.25
-  the saturated LQR control already fails to stabilise the domain and no Galerkin solution
-  is admissible, while at ρ·u_max = 1.5 every state of ω is steered to the origin (the
-  closed loop from 400 Gauss nodes of ω, realised cost within 1% of V). The lower bound
-  keeps every admissible design null-controllable on ω with a margin.
+  actuator cannot bring every state of 𝕏 = [−1, 1]² back to the origin: at ρ·u_max = 0.7 and
+  0.4 the saturated LQR leaves 2% and 11% of 64 states of ω unstabilised, and at 1.0 and 1.25
+  (where it still brings them back) Galerkin finds no admissible feedback; at ρ·u_max = 1.5
+  Galerkin converges and its feedback steers every one of 400 Gauss nodes of ω to the
+  origin (realised cost within 1% of V). The lower bound keeps every admissible design
+  null-controllable on ω, with a margin, and solvable.
 * ρ ≤ 10 as for planar.
 
 ``saturation="tanh"`` gives the smooth non-quadratic cost of Lyshevski and Abu-Khalaf &

@@ -30,10 +30,11 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ..domains import Box, gauss_legendre_box
+from ..domains import gauss_legendre_box
 from ..errors import SolverNotApplicableError
 from ..problem import LinearQuadraticData, Problem
 from ..vocabulary import Status
+from .lqr_bound import limit_binds, refuse_bounded_simultaneous
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .quadratic_value import QuadraticValue
 
@@ -247,7 +248,7 @@ class RiccatiSolver(AlgebraicSolver):
                 )
             exact = False
 
-        binds = _limit_binds(problem, rho, sols) if problem.is_bounded else None
+        binds = limit_binds(problem, rho, sols) if problem.is_bounded else None
         if binds is not None:
             if not self.linearize:
                 raise SolverNotApplicableError(
@@ -292,11 +293,7 @@ class RiccatiSolver(AlgebraicSolver):
         """
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
-        if problem.is_bounded:
-            raise SolverNotApplicableError(
-                "lqr simultaneous: with bounded inputs the LQR is exact only at designs where the bound never "
-                "binds, which the Riccati-constrained NLP cannot see; use the nested strategy, which checks it "
-                "at every design")
+        refuse_bounded_simultaneous(problem)
         if problem.n > SIMULTANEOUS_WARN_ABOVE:
             estimate = 3.9 * (problem.n / 20) ** 5
             why = (f"lqr simultaneous: the NLP has n(n+1)/2 = {problem.n * (problem.n + 1) // 2} Cholesky unknowns per "
@@ -369,33 +366,3 @@ class RiccatiSolver(AlgebraicSolver):
 class _NodeFailure(Exception):
     """Internal: the Riccati solve failed at one φ node."""
 
-
-def _limit_binds(problem: Problem, rho, sols) -> Optional[str]:
-    """Where the LQR feedback u = −Kx would exceed the bound a(ρ) on the states its paths visit,
-    in words (None where it never does; then the bound never binds and the LQR stays optimal).
-
-    A deterministic regulator's optimal paths from ω stay in the sublevel set xᵀPx ≤ c of the
-    largest V on ω (c at a box's vertex, λ_max(P)·(‖centre‖ + r)² on a ball), on which
-    max |k_iᵀx| = √(c k_iᵀP⁻¹k_i); a stochastic path may visit all of 𝕏 before it exits, on whose
-    bounding box max |k_iᵀx| = |k_iᵀm| + Σ_j |k_ij| h_j (centre m, half-widths h)."""
-    a = problem.control_limit_at(rho)
-    dom = problem.domain
-    lo, hi = (np.asarray(v, float) for v in dom.bounding_box())
-    worst = np.zeros(problem.m)
-    for s in sols:
-        K, P = s.K, s.P
-        if problem.is_stochastic or not problem.is_regulator:
-            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-            peak = np.abs(K @ mid) + np.abs(K) @ half
-        else:
-            if isinstance(dom, Box) and problem.n <= 12:
-                V = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(problem.n, -1).T
-                c = float(np.max(np.einsum("ki,ij,kj->k", V, P, V)))
-            else:
-                c = float(np.max(np.linalg.eigvalsh(P))) * float(np.max(np.abs(np.vstack([lo, hi]))) ** 2 * problem.n)
-            peak = np.sqrt(c * np.einsum("mi,ij,mj->m", K, np.linalg.inv(P), K))
-        worst = np.maximum(worst, peak)
-    if np.all(worst <= a):
-        return None
-    i = int(np.argmax(worst / a))
-    return f"|u_{i + 1}| up to {worst[i]:.4g} beyond its bound {a[i]:.4g}"

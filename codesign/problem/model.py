@@ -31,7 +31,7 @@ import numpy as np
 
 from ..domains import Ball, Box
 from ..errors import ProblemDefinitionError
-from .actuator import Actuator
+from .bounded import BoundedInputs
 from .casadi_form import SymbolicProblem
 from .validation import validate
 from .lq import LinearQuadraticData, linear_quadratic_data, linear_quadratic_defects
@@ -61,7 +61,7 @@ class UncertainParameter:
 
 
 @dataclass(frozen=True, eq=False)
-class Problem:
+class Problem(BoundedInputs):
     """A control co-design problem, defined once for every backend.
 
     Parameters
@@ -173,24 +173,6 @@ class Problem:
     @property
     def is_stochastic(self) -> bool:
         return self.diffusion is not None
-
-    @property
-    def is_bounded(self) -> bool:
-        """True where the inputs have a ``control_limit``."""
-        return self.control_limit is not None
-
-    @functools.cached_property
-    def actuator(self) -> Optional[Actuator]:
-        """The saturation model of a bounded problem (None when the input is unbounded)."""
-        if self.control_limit is None:
-            return None
-        return Actuator(self.saturation, np.diag(self.control_weight))
-
-    def control_limit_at(self, rho) -> np.ndarray:
-        """The input bounds a(ρ): (m,) for one design (l,), (N, m) for one per row (N, l)."""
-        R = np.asarray(rho, float)
-        out = np.asarray(self.symbolic.control_limit_function(R.reshape(-1, 1) if R.ndim == 1 else R.T))
-        return out.ravel() if R.ndim == 1 else out.T.reshape(len(R), self.m)
 
     @property
     def uncertain_midpoint(self) -> list[float]:
@@ -360,24 +342,6 @@ class Problem:
         if self.actuator is not None:  # saturated: clip or tanh (codesign.problem.actuator)
             return self.actuator.law(gTdV, self._limit_rows(rho, len(gTdV)))
         return -0.5 * gTdV @ np.linalg.inv(self.control_weight).T
-
-    def _limit_rows(self, rho, N) -> np.ndarray:
-        a = self.control_limit_at(rho)
-        return a if a.ndim == 2 else np.broadcast_to(a, (N, self.m))
-
-    def control_cost(self, U, rho) -> np.ndarray:
-        """The running cost of the control, (N,): uᵀRu, or W(u) of a ``tanh`` saturation."""
-        U = np.atleast_2d(np.asarray(U, float))
-        if self.actuator is None or self.actuator.kind == "clip":
-            return np.einsum("nm,mk,nk->n", U, self.control_weight, U)
-        return self.actuator.cost(U, self._limit_rows(rho, len(U)))
-
-    def hamiltonian_min(self, gTdV, rho) -> np.ndarray:
-        """min_u W(u) + uᵀ(gᵀ∂ₓV) over the admissible inputs, from gᵀ∂ₓV (N, m): (N,)."""
-        gTdV = np.atleast_2d(np.asarray(gTdV, float))
-        if self.actuator is None:
-            return -0.25 * np.einsum("nm,mk,nk->n", gTdV, np.linalg.inv(self.control_weight), gTdV)
-        return self.actuator.hamiltonian_min(gTdV, self._limit_rows(rho, len(gTdV)))
 
     def evaluate_design_cost(self, rho) -> float:
         """J_p(ρ)."""
