@@ -28,6 +28,10 @@ GRADIENT_EVERY = 8
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
 REACHED_TAIL = 1e-6
+#: A trajectory still this fraction of the domain's extent from the origin when the run ends
+#: (at its horizon, or once every cost has settled) does not come back: with a bounded input,
+#: its state lies outside what the actuator can bring to the origin.
+FAR_AT_END = 0.05
 
 
 class Flow(NamedTuple):
@@ -159,7 +163,9 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
     cost = cost + tail
     cost[diverged] = np.inf
     reached &= ~diverged
+    far = (r >= FAR_AT_END * problem.domain.extent()) & ~diverged
     info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
+            "fraction_far_at_end": float(np.mean(far | diverged)) if N else 0.0,
             "integrator": f"{method} rtol {rtol:g}", "divergence_bound": bound,
             "reached_means": f"|x| < {REACHED_RADIUS:g} × the domain's extent, or remaining cost < "
                              f"{REACHED_TAIL:g} × the cost so far"}

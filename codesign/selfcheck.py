@@ -43,6 +43,7 @@ from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.trajopt import OpenLoopValue
 from .problem import Problem
 from .integrators import SimulationBudgetError
+from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, open_loop_parts, replay_amplification
 from .simulate import simulate
 
 __all__ = ["SelfCheck", "CheckOutcome", "check_solution", "check_horizon", "initial_states"]
@@ -140,9 +141,12 @@ class CheckOutcome:
     design_gradient: Optional[list] = None
     design_gradient_se: Optional[list] = None
     design_gain: Optional[float] = None
+    #: An open-loop (trajopt) result: each part it rests on, re-solved (:mod:`codesign.openloop_check`).
+    open_loop: Optional[dict] = None
     #: Bounded inputs: how much each input is at its limit on the check's paths (simulate's ``saturation``).
     saturation: Optional[dict] = None
-    #: Regulators: the fraction of the check's trajectories that did not reach the origin.
+    #: Bounded regulators: the fraction of the check's trajectories that diverged or were still far
+    #: from the origin when the run ended (:data:`~codesign.integrators.FAR_AT_END`).
     fraction_not_reached: Optional[float] = None
 
     @property
@@ -192,6 +196,10 @@ def initial_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.n
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     horizon = check_horizon(problem, check)
     controlled = False  # whether the paths' martingale control variate was subtracted
+    if isinstance(value_function, OpenLoopValue) and not problem.is_stochastic:
+        parts = open_loop_parts(problem, rho, value_function, check.tolerance)
+        if parts is not None:
+            return _open_loop_outcome(problem, rho, value_function, check, parts, t0)
     if isinstance(value_function, OpenLoopValue):
         count = int(check.paths if problem.is_stochastic else check.samples)
         sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
@@ -236,20 +244,64 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
         passed = passed and ok
         message = f"{message}; {note}"
     saturation = sim.details.get("saturation")
-    not_reached = None if sim.fraction_reached_origin is None else 1.0 - float(sim.fraction_reached_origin)
+    not_reached = sim.details.get("fraction_far_at_end")  # deterministic regulators: diverged or far at the end
     if saturation is not None:
-        message += (f"; inputs at their bounds {', '.join(f'{v:.1%}' for v in saturation['fraction_of_time'])} of the "
-                    "time" if saturation else "")
+        if saturation:
+            message += (f"; inputs at their bounds {', '.join(f'{v:.1%}' for v in saturation['fraction_of_time'])} of "
+                        f"the time (largest |u|/bound {', '.join(f'{v:.3f}' for v in saturation['max_ratio'])})")
         if problem.is_regulator and not_reached:
             passed = False
-            message += (f"; {not_reached:.1%} of the trajectories never reach the origin within the bounds, so those "
-                        "states lie outside what this actuator can bring back")
+            message += (f"; {not_reached:.1%} of the trajectories do not come back to the origin within the bounds, "
+                        "so those states lie outside what this actuator can bring back")
     return CheckOutcome(passed=bool(passed), realised=realised, predicted=predicted, relative_difference=float(rel),
                         standard_error=se, tolerance=float(check.tolerance), samples=int(len(X0)),
                         fraction_diverged=float(sim.fraction_diverged), wall_time_s=time.perf_counter() - t0,
                         method=sim.method, message=message, saturation=saturation,
                         fraction_not_reached=not_reached if problem.is_bounded and problem.is_regulator else None,
                         **design)
+
+
+def _open_loop_outcome(problem, rho, vf, check, parts, t0) -> CheckOutcome:
+    """A deterministic open-loop result's check: its quadrature and time grid re-solved
+    (``parts``), and its controls replayed where the plant's growth lets that mean something."""
+    I = parts["integral"]
+    T = float(vf.times[-1])
+    amp = replay_amplification(problem, rho, T)
+    replay = {"amplification": amp, "horizon": T}
+    if amp <= REPLAY_AMPLIFICATION_LIMIT:
+        sim = simulate(problem, rho, vf, samples=int(check.samples), seed=check.seed, horizon=check_horizon(problem, check),
+                       rtol=check.rtol, max_seconds=check.max_seconds)
+        realised = float(np.sum(sim.trajectories[1] * sim.trajectories[2]))
+        rel = (realised - I) / max(abs(I), 1e-300) if math.isfinite(realised) else math.inf
+        replay.update(realised=realised, relative_difference=rel, passed=bool(abs(rel) <= check.tolerance))
+        if not replay["passed"]:
+            parts["failed"].append("replay")
+    else:
+        replay.update(passed=None, skipped=(
+            f"replay skipped: the linearisation grows by e^(λT) = {amp:.3g} over the horizon, which would multiply "
+            "the discretisation error of the controls"))
+    parts["parts"]["replay"] = replay
+    failed = parts["failed"]
+    worst = max((p for p in parts["parts"].values() if "relative_difference" in p),
+                key=lambda p: abs(p["relative_difference"]), default={"relative_difference": 0.0})
+    rel = float(worst["relative_difference"])
+    said = "; ".join(f"{name}: {p['what'] if 'what' in p else 'replay'} "
+                     + (f"gives {p['relative_difference']:+.3%}" if "relative_difference" in p else "")
+                     + (f" ({p['message']})" if p.get("message") else "")
+                     for name, p in parts["parts"].items() if name in failed)
+    if failed:
+        message = (f"self-check failed: the open-loop ∫ωV = {I:.6g} is not confirmed by its {', '.join(failed)} "
+                   f"(tolerance ±{check.tolerance:.1%}): {said}")
+    else:
+        message = (f"self-check passed: the open-loop ∫ωV = {I:.6g} is confirmed by an independent quadrature "
+                   f"({parts['parts']['quadrature']['relative_difference']:+.3%}) and time grid "
+                   f"({parts['parts']['discretisation']['relative_difference']:+.3%}); "
+                   + (replay["skipped"] if "skipped" in replay else f"replay {replay['relative_difference']:+.2%}"))
+    return CheckOutcome(passed=not failed, realised=I * (1 + rel), predicted=I, relative_difference=rel,
+                        standard_error=float(parts["parts"]["quadrature"].get("standard_error", 0.0)),
+                        tolerance=float(check.tolerance), samples=int(len(vf.values)), fraction_diverged=0.0,
+                        wall_time_s=time.perf_counter() - t0, method="open-loop parts re-solved", message=message,
+                        open_loop=parts)
 
 
 def design_check_applies(problem: Problem, value_function: ValueFunction) -> bool:
@@ -306,7 +358,7 @@ def null_controllability_probe(problem: Problem, rho, samples: int = 64, max_sec
                        rtol=1e-6, max_seconds=max_seconds, method="BDF", settle_tol=CHECK_SETTLED)
     except SimulationBudgetError:
         return None
-    lost = 1.0 - float(sim.fraction_reached_origin or 0.0)
+    lost = float(sim.details.get("fraction_far_at_end", 0.0))
     if lost <= 0:
         return None
     return (f"the LQR feedback saturated at the bounds {problem.control_limit_at(rho).tolist()} does not bring "

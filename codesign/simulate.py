@@ -37,6 +37,7 @@ from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care, lqr_gain
+from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
 from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama, saturation_fractions
 from .problem import Problem
 
@@ -95,6 +96,12 @@ class SimulationResult:
             lines.append(f"exited 𝕏: {self.fraction_exited:.1%}")
         if self.fraction_diverged:
             lines.append(f"diverged: {self.fraction_diverged:.1%}")
+        sat = self.details.get("saturation")
+        if sat:
+            lines.append("inputs at their bounds: " + ", ".join(
+                f"u{i + 1} {t:.1%} of the time, on {k:.0%} of the trajectories (largest |u|/bound {r:.3f})"
+                for i, (t, k, r) in enumerate(zip(sat["fraction_of_time"], sat["fraction_of_trajectories"],
+                                                  sat["max_ratio"]))))
         w = self.worst_case
         lines.append(f"worst case: cost {w['cost']:.6g} from x0 = {np.round(w['x0'], 4).tolist()}")
         tail = self.details.get("tail_max", 0.0)
@@ -299,6 +306,11 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         law = closed_loop(problem, rho, base)
         tail_value = None
         kind = "open-loop replay of the trajopt controls (then the LQR of the linearisation after T)"
+        amp = replay_amplification(problem, rho, float(value_function.times[-1]))
+        if amp > REPLAY_AMPLIFICATION_LIMIT:
+            kind += (f"; ill-conditioned: the plant's linearisation grows by e^(λT) = {amp:.3g} over the replay, "
+                     "which multiplies the controls' discretisation error, so J_sim measures the replay, not the "
+                     "open-loop optimum (the self-check re-solves its quadrature and time grid instead)")
         start = "trajopt nodes"
     else:
         if isinstance(value_function, TorchValueFunction):
@@ -306,7 +318,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         else:
             law = feedback_closed_loop(problem, rho, value_function)
         tail_value = value_function.value
-        kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂"
+        kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂" + (f" within the bounds ({problem.saturation})" if problem.is_bounded else "")
         rule = None if problem.is_stochastic or initial_states is not None else initial_state_rule(problem)
         start = "Gauss nodes of ω"
         if initial_states is not None:

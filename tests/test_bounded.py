@@ -236,3 +236,59 @@ def test_an_infeasible_design_exits_1_with_its_status(tmp_path):
     assert res["status"] == "not_null_controllable"
     assert "does not bring" in res["message"] and not res["success"]
     assert res["J"] is None or not math.isfinite(res["J"])
+
+
+# ---------------------------------------------------------------------- slow acceptance runs
+@pytest.fixture(scope="module")
+def planar_saturated_reference():
+    """trajopt nested on planar_saturated with the bound as a box constraint: (ρ*, J*)."""
+    from codesign.hjb.trajopt import TrajoptSolver
+
+    pb, _ = load_problem("planar_saturated")
+    res = solve_nested(pb, TrajoptSolver())
+    assert res.solution is not None and res.solution.success
+    return float(res.rho[0]), float(res.fun)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_algorithm_1_on_planar_saturated(seed, planar_saturated_reference):
+    """Algorithm 1 with the defaults: ρ within 0.005 of trajopt's, J within 0.3%, success, and
+    no simulated input beyond its bound."""
+    from codesign.hjb import PINNSolver
+    from codesign.outer import solve_simultaneous
+
+    rho_ref, J_ref = planar_saturated_reference
+    pb, _ = load_problem("planar_saturated")
+    res = solve_simultaneous(pb, PINNSolver(seed=seed))
+    assert res.success, res.message
+    assert abs(res.rho[0] - rho_ref) < 0.005
+    assert abs(res.fun / J_ref - 1) < BOUNDED_PLANAR_J_RTOL
+    assert res.extra["self_check"]["saturation"]["max_ratio"][0] <= 1 + 1e-12
+
+
+@pytest.mark.slow
+def test_galerkin_on_planar_saturated_against_trajopt(planar_saturated_reference):
+    """The problem's own Galerkin settings (degree 16 on 36 nodes) against trajopt's optimum."""
+    rho_ref, J_ref = planar_saturated_reference
+    pb, _ = load_problem("planar_saturated")
+    res = solve_nested(pb, GalerkinSolver(degree=16, quadrature_order=36))
+    assert abs(res.rho[0] - rho_ref) < 0.005
+    assert abs(res.fun / J_ref - 1) < BOUNDED_PLANAR_J_RTOL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", [
+    "clip",
+    pytest.param("tanh", marks=pytest.mark.xfail(
+        reason="measured 2026-12-18: ρ +1.08% (V̂ 1.55% low where the control switches sign), unverified", strict=False)),
+])
+def test_algorithm_1_on_the_bounded_closed_form(kind):
+    """saturated_quartic, Algorithm 1 with the defaults: ρ within 1% of the closed form, success."""
+    from codesign.hjb import PINNSolver
+    from codesign.outer import solve_simultaneous
+
+    pb, _ = load_problem("saturated_quartic", {"saturation": kind})
+    res = solve_simultaneous(pb, PINNSolver(seed=0))
+    assert res.success, res.message
+    assert abs(res.rho[0] / optimum(2)[0] - 1) < 0.01

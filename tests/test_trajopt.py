@@ -109,3 +109,46 @@ def test_an_nlp_too_large_to_build_is_refused(slqr5, tmp_path, capsys):
                  "n_states=5000", "--option", "n_scenarios=64", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and "NLP variables" in err and "lower" in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------- what an open-loop result rests on
+def test_a_coarse_quadrature_is_named_unverified(planar):
+    """4 initial states put J 4% high; the independent rule of 4 nodes per dimension shows it."""
+    from codesign.outer import solve_nested
+
+    res = solve_nested(planar, TrajoptSolver(nodes_per_dim=2))
+    assert res.status == "unverified"
+    assert "not confirmed by its quadrature" in res.message
+    assert res.extra["self_check"]["open_loop"]["failed"] == ["quadrature"]
+
+
+def test_a_coarse_time_grid_is_checked_not_replayed(planar):
+    """8 intervals: J +0.02%, within the time-grid check's tolerance; the replay, which would drift
+    by e^(λT) on this unstable plant, is skipped and says why."""
+    from codesign.outer import solve_nested
+
+    res = solve_nested(planar, TrajoptSolver(intervals=8))
+    check = res.extra["self_check"]
+    grid = check["open_loop"]["parts"]["discretisation"]
+    if res.success:
+        assert abs(grid["relative_difference"]) <= check["tolerance"]
+    else:
+        assert "discretisation" in check["open_loop"]["failed"]
+    assert "replay skipped" in check["open_loop"]["parts"]["replay"]["skipped"]
+    assert check["open_loop"]["parts"]["replay"]["amplification"] > 100
+
+
+def test_inverted_pendulum_trajopt_agrees_with_galerkin():
+    """problems/inverted_pendulum.py (unstable, sin θ, a vector design): trajopt with the defaults is
+    a success, and its J agrees with Galerkin-12's within 1e-6 (measured 1.1e-7)."""
+    from codesign.hjb import GalerkinSolver
+    from codesign.loading import load_problem
+    from codesign.outer import solve_nested
+
+    pb, _ = load_problem("inverted_pendulum")
+    traj = solve_nested(pb, TrajoptSolver())
+    gal = solve_nested(pb, GalerkinSolver(degree=12))
+    assert traj.success, traj.message
+    assert gal.success
+    assert abs(traj.fun / gal.fun - 1) < 1e-6
+    assert np.allclose(traj.rho, gal.rho, rtol=1e-5)

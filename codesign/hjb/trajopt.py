@@ -134,6 +134,9 @@ class TrajoptSolver(AlgebraicSolver):
         domain's half-width (radius of a ball).
     seed
         Seeds the initial-state samples and the Brownian increments.
+    states
+        Initial states (N, n) to solve from, with equal weights times ω's density, in place of
+        ω's rule or samples (empty, the default: those).
     tol, max_iter
         IPOPT settings of the inner NLP.
     """
@@ -149,6 +152,9 @@ class TrajoptSolver(AlgebraicSolver):
     seed: int = 0
     tol: float = 1e-10
     max_iter: int = 3000
+    #: Initial states (N, n) to solve from with equal weights (× ω's density) instead of ω's
+    #: rule or samples (empty: those); the check of a result's time grid uses it.
+    states: tuple = ()
     #: The nested strategy's compiled NLP of the last problem solved (one entry).
     _nlp_cache: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
@@ -174,9 +180,11 @@ class TrajoptSolver(AlgebraicSolver):
                       "lower nodes_per_dim, n_states, n_scenarios or intervals")
 
     def _uses_rule(self, problem):
-        return not problem.is_stochastic and problem.n <= 3
+        return not problem.is_stochastic and problem.n <= 3 and not len(self.states)
 
     def _N(self, problem) -> int:
+        if len(self.states):
+            return len(self.states)
         return int(self.n_states) or (16 if problem.is_stochastic else 64)
 
     def _T(self, problem) -> float:
@@ -191,7 +199,10 @@ class TrajoptSolver(AlgebraicSolver):
     # ------------------------------------------------------------------ data
     def initial_states(self, problem: Problem):
         """Initial states (N, n) and their probability weights (N,)."""
-        if self._uses_rule(problem):
+        if len(self.states):
+            X = np.asarray(self.states, float).reshape(-1, problem.n)
+            w = np.full(len(X), 1.0 / len(X))
+        elif self._uses_rule(problem):
             X, w = problem.domain.quadrature(self.nodes_per_dim)
         else:
             X = problem.domain.sample(np.random.default_rng(self.seed), self._N(problem))
@@ -299,6 +310,7 @@ class TrajoptSolver(AlgebraicSolver):
         vf = OpenLoopValue(rho, nodes, b["w0"], np.asarray(node_costs).ravel(), b["t"], U,
                            piecewise_constant=b["kind"] == "shooting")
         vf.primal = w  # the NLP solution, to warm-start the next solve
+        vf.solver = self  # the settings it rests on, for the check of its quadrature and time grid
         T = float(b["t"][-1])
         msg = (f"{N} open-loop trajectories × {len(b['phis'])} scenario(s), {K} {scheme} on [0, {T:g}]; "
                f"IPOPT: {stats.get('return_status')}")
