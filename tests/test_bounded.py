@@ -204,11 +204,13 @@ def test_simulated_control_never_exceeds_its_limit():
     bound binds on part of ω, and the realised cost is V̂'s."""
     pb, _ = load_problem("planar_saturated")
     sol = GalerkinSolver(degree=10).solve(pb, [2.16])
-    sim = simulate(pb, [2.16], sol.value_function, J_predicted=sol.J)
+    X0 = pb.sample(np.random.default_rng(1), 48)
+    sim = simulate(pb, [2.16], sol.value_function, initial_states=(X0, np.full(48, 1 / 48)), rtol=1e-7)
     sat = sim.details["saturation"]
     assert sat["max_ratio"][0] <= 1 + 1e-12
     assert sat["fraction_of_trajectories"][0] > 0.2
-    assert abs(sim.relative_difference) < 0.01
+    predicted = float(np.mean(sol.value_function.value(X0)))
+    assert abs(sim.integral_sim / predicted - 1) < 0.01
 
 
 def test_trajopt_against_galerkin_on_planar_saturated():
