@@ -81,9 +81,13 @@ def problem(d: int = 2, saturation: str = "tanh", r: float = 0.1, w_p: float | N
 
     def control_min(s, a, be):
         """The actuator's min_u r u² + s u (clip) or −2ra² ln cosh(s/(2ra)) (tanh), in the namespace be."""
-        if saturation == "tanh":  # ln cosh z = |z| + ln(1 + e^{−2|z|}) − ln 2, finite for every z
-            z = be.abs(s / (2 * r * a))
-            return -2 * r * a**2 * (z + be.log(1 + be.exp(-2 * z)) - math.log(2.0))
+        if saturation == "tanh":
+            # ln cosh z, finite for every z and smooth at 0 to every order (a form through |z| there
+            # has CasADi's Hessian at z = 0 wrong, and with it the linearisation's LQR): ln cosh of z
+            # clamped to ±30, plus the linear growth beyond
+            z = s / (2 * r * a)
+            zc = 0.5 * (be.abs(z + 30) - be.abs(z - 30))
+            return -2 * r * a**2 * (be.log(be.cosh(zc)) + be.abs(z) - be.abs(zc))
         v = -s / (2 * r)
         u = 0.5 * (be.abs(v + a) - be.abs(v - a))  # clip(v, −a, a)
         return r * u * u + s * u

@@ -280,11 +280,7 @@ def test_galerkin_on_planar_saturated_against_trajopt(planar_saturated_reference
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", [
-    "clip",
-    pytest.param("tanh", marks=pytest.mark.xfail(
-        reason="measured 2026-12-18: ρ +1.08% (V̂ 1.55% low where the control switches sign), unverified", strict=False)),
-])
+@pytest.mark.parametrize("kind", KINDS)
 def test_algorithm_1_on_the_bounded_closed_form(kind):
     """saturated_quartic, Algorithm 1 with the defaults: ρ within 1% of the closed form, success."""
     from codesign.hjb import PINNSolver
@@ -294,3 +290,16 @@ def test_algorithm_1_on_the_bounded_closed_form(kind):
     res = solve_simultaneous(pb, PINNSolver(seed=0))
     assert res.success, res.message
     assert abs(res.rho[0] / optimum(2)[0] - 1) < 0.01
+
+
+def test_the_tanh_closed_form_linearises_like_the_clip_one():
+    """Both saturations of saturated_quartic have the same V*, hence the same quadratic part at 0:
+    their L̂ must have the same Hessian at the origin (a ln cosh written through |z| had CasADi's
+    Hessian there wrong, the LQR head and initial policy with it, and the PINN 1.6% off)."""
+    t, _ = load_problem("saturated_quartic", {"saturation": "tanh"})
+    c, _ = load_problem("saturated_quartic", {"saturation": "clip"})
+    for rho in ([0.7], [1.3], [4.0]):
+        assert np.allclose(t.linear_quadratic_data(rho, []).Q, c.linear_quadratic_data(rho, []).Q, rtol=1e-12)
+    z = ca.SX.sym("z")
+    hess = ca.Function("h", [z], [ca.hessian(CASADI.logcosh(z), z)[0]])
+    assert abs(float(hess(0.0)) - 1.0) < 1e-14

@@ -128,10 +128,12 @@ class _Casadi:
 
     @staticmethod
     def logcosh(z):
+        # ln cosh of z clamped to ±30 plus the linear growth beyond: smooth at 0 to every order (a form
+        # through |z| there has CasADi's second derivative at 0 wrong), finite for every z
         import casadi as ca
 
-        a = ca.fabs(z)
-        return a + ca.log1p(ca.exp(-2.0 * a)) - _LN2
+        zc = ca.fmin(ca.fmax(z, -30.0), 30.0)
+        return ca.log(ca.cosh(zc)) + ca.fabs(z) - ca.fabs(zc)
 
     @staticmethod
     def xlogx(x):
@@ -141,9 +143,11 @@ class _Casadi:
 
     @staticmethod
     def softplus(x):
+        # ln(1 + eˣ) with x clamped above at 30 plus the linear growth beyond: smooth at 0
         import casadi as ca
 
-        return ca.fmax(x, 0.0) + ca.log1p(ca.exp(-ca.fabs(x)))
+        xc = ca.fmin(x, 30.0)
+        return ca.log1p(ca.exp(xc)) + x - xc
 
     @staticmethod
     def total(v):
