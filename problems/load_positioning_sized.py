@@ -3,24 +3,25 @@ parameter, paid for by a hardware cost.
 
 The plant, its running cost and its five structural parameters are those of
 ``problems/load_positioning.py`` (Jiang, Jiang & Yin 2015; Hoshino's ``codesign_NOR``), used
-unchanged; the force that drives the load is now bounded, |u| ≤ F_max, with F_max = ρ₆ ∈ [5, 60]:
+unchanged; the force that drives the load is now bounded, |u| ≤ F_max, with F_max = ρ₆ ∈ [20, 60]:
 
     J = α·100 d_B² + β·F_max + ∫ωV,   R = 1,   saturation "tanh" (default) or "clip".
 
-Where the numbers come from:
+Where the numbers come from (measured 2026-12-18):
 
 * The bound's range. Without a limit the optimal feedback at the anchor's design (1, 15, 10, 10, 1)
   commands up to 52 (median 24) over ω (Galerkin degree 4, 20 000 states of ω), so F_max = 60
-  is a motor that never saturates there, and F_max = 5 one that saturates over nearly all of ω.
-  The plant is marginally stable with u = 0 (the load is a free mass on the base), so every
-  F_max > 0 can bring every state back: each admissible design is feasible.
+  is a motor that barely saturates there. The plant is marginally stable with u = 0 (the load is
+  a free mass on the base), so every F_max > 0 can bring every state back; but below F_max = 20
+  Galerkin finds no admissible feedback (at 5 and 10 its projection of the saturated LQR's value
+  dips negative), so the range starts at 20, where the bound binds over much of ω.
 * β, the price of force. A motor's price grows roughly in proportion to its peak force; β is
-  the cost of one unit of force in units of the running cost. β = 1 (default) puts the optimum
-  where the bound binds over much of ω (F_max ≈ 30, the measured optimum in the problem's
-  notes); β → 0 recovers the unbounded design, a large β the smallest motor.
+  the cost of one unit of force in units of the running cost. With β = 1 (default) the optimum
+  lies inside the range: Galerkin degree 6 puts it at F_max = 33.98 (dJ/dF_max = −0.60 at 30,
+  +0.45 at 40), Algorithm 1 at 30.91, J being flat there. β → 0 recovers the unbounded design.
 * ``tanh`` by default: the smooth cost of Lyshevski and Abu-Khalaf & Lewis, whose value function
-  a polynomial Galerkin basis represents well; with ``clip`` V's Hessian jumps where the bound
-  starts to bind.
+  a polynomial Galerkin basis represents better; with ``clip`` V's Hessian jumps where the bound
+  starts to bind. Galerkin needs degree 6 here (degree 4's ∫ωV is not even monotone in F_max).
 * α as in load_positioning (0: the anchor's main script).
 """
 

@@ -22,12 +22,12 @@ MONTE_CARLO_MOMENT = 1e-2
 
 #: A bounded problem whose value function lies in the Galerkin span (saturated_quartic): the
 #: projected equations hold exactly at its coefficients, so ρ* and J* agree to IPOPT's
-#: tolerance and round-off (measured 1.6e-11); the acceptance asked for 1e-4.
+#: tolerance and round-off (measured 1.6e-11); the requirement is 1e-4.
 BOUNDED_GALERKIN_EXACT_RTOL = 1e-8
 
 #: planar_saturated (clip): Galerkin against the open-loop optimum with the box constraint. The
 #: clipped law's V has a Hessian that jumps where the bound starts to bind, so its polynomial
-#: converges slowly (J within 0.2% at degrees 10–18); 0.3% is the acceptance's tolerance.
+#: converges slowly (J within 0.2% at degrees 10–18); 0.3% is the required agreement.
 BOUNDED_PLANAR_J_RTOL = 3e-3
 
 #: Float64 round-off of one solve (relative).
