@@ -3,7 +3,8 @@
 The plant's design parameters ρ and its optimal feedback are chosen together:
 an outer CasADi/IPOPT loop on ρ, and a pluggable inner HJB solver (closed-form
 Riccati, polynomial Galerkin, PINN, and the open-loop trajopt baseline). See the paper
-in ``shared/paper`` (Nishimura, Hoshino & Furutani) and ``README.md``.
+(Nishimura, Hoshino & Furutani, *Combined plant and control co-design via solutions of the HJB
+equation based on physics-informed learning*) and ``README.md``.
 
 The layers, bottom up (each imports only from those below; ``tests/test_layers.py``):
 

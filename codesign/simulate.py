@@ -126,10 +126,8 @@ def feedback(problem: Problem, rho, value_function: ValueFunction):
 def closed_loop(problem: Problem, rho, u_of):
     """The :class:`~codesign.integrators.Flow` (f + g u, L̂ + uᵀRu) at a batch under the control
     law ``u_of(X, t, rows) -> (N, m)``, in NumPy."""
-    Rm = np.asarray(problem.control_weight, float)
-
     def dynamics(X, t, rows):
-        return _flow(problem, rho, Rm, X, u_of(X, t, rows))
+        return _flow(problem, rho, X, u_of(X, t, rows))
 
     return dynamics
 
@@ -137,20 +135,17 @@ def closed_loop(problem: Problem, rho, u_of):
 def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
     """:func:`closed_loop` of the feedback u = −½R⁻¹gᵀ∂ₓV̂ of any value function, ∂ₓV̂ in its Flow."""
     rho = np.asarray(rho, float)
-    Rm = np.asarray(problem.control_weight, float)
-
     def dynamics(X, t, rows):
         dV = value_function.gradient(X)
         U = problem.feedback(X, rho, dV)
-        return _flow(problem, rho, Rm, X, U)._replace(value_gradient=dV, control=U)
+        return _flow(problem, rho, X, U)._replace(value_gradient=dV, control=U)
 
     return dynamics
 
 
-def _flow(problem, rho, Rm, X, U) -> Flow:
+def _flow(problem, rho, X, U) -> Flow:
     dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
-    W = problem.control_cost(U, rho) if problem.is_bounded else np.einsum("nm,mk,nk->n", U, Rm, U)
-    return Flow(dx, problem.L(X, rho) + W, control=U)
+    return Flow(dx, problem.L(X, rho) + problem.control_cost(U, rho), control=U)
 
 
 def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction):
@@ -170,7 +165,7 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
             f, g, L = tp.drift_input_cost(Xt, r)
             u = tp.feedback(g, dV, a)
             dx = f + torch.bmm(g, u.unsqueeze(2)).squeeze(2)
-            cost = L + (tp.control_cost(u, a) if problem.is_bounded else ((u @ tp.R) * u).sum(1))
+            cost = L + tp.control_cost(u, a)
         dx = dx.numpy()
         return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy(),
                     u.numpy())

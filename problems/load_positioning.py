@@ -16,7 +16,7 @@ Running cost 1000 x1² + x2² + x3² + x4² + u², no discount, V(0) = 0 (a regu
 (1, 15, 10, 10, 0.1) … (3, 25, 20, 20, 1), starting at (2, 20, 15, 15, 0.5). The objective
 is J = α·100 d_B² + ∫ωV (α = 0 in the anchor's main script).
 
-Reference numbers (shared/REFERENCES.md §7 and issue #20): the anchor's saved result is
+Reference numbers (the anchor's public script and codesign's runs): the anchor's saved result is
 Jc = 347.261445 at ρ = (1, 15, 10, 10, 1); Galerkin degree 4, nested, reaches that design
 with J = 347.2607 (α = 0); with α = 10 degree 4 puts d_B inside its bounds at 0.2769,
 J = 537.30. The anchor's own gradient of the structural term adds α·J_s rather than its

@@ -5,7 +5,7 @@
 on the disc 𝕏 = {|x| < 2} with running cost |x|² + u², discount γ, exit cost M = 3 on the
 circle, ω uniform on 𝕏, design cost J_p = 0.3 ρ², ρ ∈ [0.1, 4] (q = 0.5, γ = 0.5).
 
-Written in session 16 as a plant nobody had tuned the defaults on. References, measured then:
+Written as a plant nobody had tuned the defaults on. References, measured when it was written:
 Galerkin degree 8, nested: ρ* = 0.69406, J* = 2.25732 (self-check +0.76%); at degree 6 and, at
 degree 8, beyond ρ ≈ 1.2 its successive approximation does not converge (an exit problem with
 a bubble basis). Galerkin-8's J at ρ = 0.1, 0.3, 0.5: 2.4272, 2.3329, 2.2742. Algorithm 1 with
@@ -45,5 +45,5 @@ def problem(q: float = 0.5, gamma: float = 0.5) -> Problem:
         input_matrix=input_matrix, state_cost=state_cost, control_weight=[[1.0]], rho0=[1.0],
         rho_lower=[0.1], rho_upper=[4.0], diffusion=diffusion, terminal_cost=terminal_cost,
         design_cost=design_cost, discount=gamma, rho_names=("damping",), params=dict(q=q, gamma=gamma),
-        description="damped oscillator, state-dependent noise, exit cost on a disc (session 16)",
+        description="damped oscillator, state-dependent noise, exit cost on a disc",
     )

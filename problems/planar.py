@@ -8,7 +8,7 @@ running cost p‖x‖² + q u², boundary condition V(ρ, 0) = 0, domain 𝕏 = 
 Objective J = w_p |ρ| + w_c ∫ ω V dx with ω ≡ 1/4, w_p = 1, w_c = 4, i.e.
 J(ρ) = ρ + ∫_{[−1,1]²} V dx.
 
-No closed form is known. Published and reproduced values (``shared/REFERENCES.md`` §1–2):
+No closed form is known. Published and reproduced values:
 
 * the LQR of the linearisation, A = [[0, −1], [1, 1]], B = [0, ρ]ᵀ, gives
   ρ* = 2.4234330425 and J = 5.4926202356 (an approximation, not the answer);

@@ -22,7 +22,10 @@ Why these numbers (measured 2026-12-18 with Galerkin, trajopt and the closed loo
 Lewis instead of the clipped quadratic one (:mod:`codesign.problem.actuator`).
 """
 
-from codesign import Box, Problem
+import dataclasses
+
+from codesign import Problem
+from problems import planar
 
 #: The clipped law's value function has a Hessian that jumps where the limit starts to bind,
 #: so the polynomial converges more slowly than on planar (nested ρ* by degree 8, 10, 12, 14, 16, 18:
@@ -31,7 +34,7 @@ SOLVER_DEFAULTS = {"galerkin": {"degree": 16, "quadrature_order": 36}}
 
 
 def problem(u_max: float = 1.0, saturation: str = "clip", p: float = 1.0, q: float = 1.0, a: float = 1.0) -> Problem:
-    """Build the saturated planar problem.
+    """Build the saturated planar problem: ``problems/planar.py``'s functions, with the bound.
 
     Parameters
     ----------
@@ -42,38 +45,15 @@ def problem(u_max: float = 1.0, saturation: str = "clip", p: float = 1.0, q: flo
     p, q, a
         As in ``problems/planar.py``.
     """
-
-    def drift(x, rho, be):
-        return be.vector([-a * x[0] ** 3 - x[1], x[0] + x[1]])
-
-    def input_matrix(x, rho, be):
-        return be.matrix([[0.0], [rho[0]]])
-
-    def state_cost(x, rho, be):
-        return p * (x[0] ** 2 + x[1] ** 2)
-
-    def design_cost(rho, be):
-        return be.abs(rho[0])
-
     lower = max(0.1, 1.5 / float(u_max))
-    return Problem(
+    return dataclasses.replace(
+        planar.problem(p=p, q=q, a=a),
         name="planar_saturated",
-        n=2,
-        m=1,
-        domain=Box((-1.0, -1.0), (1.0, 1.0)),
-        drift=drift,
-        input_matrix=input_matrix,
-        state_cost=state_cost,
-        control_weight=[[q]],
         control_limit=[float(u_max)],
         saturation=saturation,
         rho0=[max(2.0, lower)],
         rho_lower=[lower],
         rho_upper=[max(10.0, 2 * lower)],
-        rho_names=("rho",),
-        design_cost=design_cost,
-        w_p=1.0,
-        w_c=4.0,
         params=dict(u_max=u_max, saturation=saturation, p=p, q=q, a=a),
         description="Planar nonlinear regulator with |u| ≤ u_max (the actuator's size is the design)",
     )

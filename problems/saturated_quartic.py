@@ -29,7 +29,10 @@ round-off while L̂, not polynomial, sends it down the rule path.
 
 import math
 
-from codesign import Box, Problem
+import dataclasses
+
+from codesign import Problem
+from problems import mixed_quartic
 from problems.mixed_quartic import constant, mixing_matrix
 
 
@@ -62,7 +65,7 @@ def problem(d: int = 2, saturation: str = "tanh", r: float = 0.1, w_p: float | N
     w_p = d / 8 if w_p is None else float(w_p)
     r = float(r)
     Q = mixing_matrix(d).tolist()
-    kappa = 0.5
+    kappa = 0.5  # mixed_quartic's
     b = [2 / math.sqrt(d)] * d
 
     def z_of(x):
@@ -70,11 +73,6 @@ def problem(d: int = 2, saturation: str = "tanh", r: float = 0.1, w_p: float | N
 
     def grad_W(x):
         return [zi + zi**3 for zi in z_of(x)]
-
-    def drift(x, rho, be):
-        w = grad_W(x)
-        y = [(w[i + 1] if i + 1 < d else 0) - (w[i - 1] if i > 0 else 0) - kappa * w[i] for i in range(d)]
-        return be.vector([sum(Q[i][k] * y[i] for i in range(d)) for k in range(d)])
 
     def input_matrix(x, rho, be):
         return be.matrix([[sum(Q[i][k] * b[i] for i in range(d))] for k in range(d)])
@@ -97,21 +95,15 @@ def problem(d: int = 2, saturation: str = "tanh", r: float = 0.1, w_p: float | N
         s = sum(b[i] * w[i] for i in range(d)) / rho[0]
         return kappa / rho[0] * sum(wi**2 for wi in w) - control_min(s, rho[0], be)
 
-    def exact_value(x, rho, be):
-        return sum(zi**2 / 2 + zi**4 / 4 for zi in z_of(x)) / rho[0]
-
     def control_limit(rho, be):
         return be.vector([rho[0]])
 
     def design_cost(rho, be):
         return rho[0]
 
-    return Problem(
+    return dataclasses.replace(  # mixed_quartic's drift and V*; its input, cost and bound here
+        mixed_quartic.problem(d, w_p),
         name="saturated_quartic",
-        n=d,
-        m=1,
-        domain=Box((-1.0,) * d, (1.0,) * d),
-        drift=drift,
         input_matrix=input_matrix,
         state_cost=state_cost,
         control_weight=[[r]],
@@ -122,9 +114,6 @@ def problem(d: int = 2, saturation: str = "tanh", r: float = 0.1, w_p: float | N
         rho_upper=[10.0],
         rho_names=("u_max",),
         design_cost=design_cost,
-        exact_value=exact_value,
-        w_p=w_p,
-        w_c=1.0,
         params=dict(d=d, saturation=saturation, r=r, w_p=w_p),
         description=f"Actuator sizing in {d} states with a known quartic V* = W(Qx)/ρ and |u| ≤ ρ ({saturation})",
     )

@@ -9,7 +9,7 @@ where k(ρ) = (√(q²γ² + 4pqρ²) − γq) / (2ρ²) and τ is the exit time
 Exact solution: V(ρ, x) = k(ρ)‖x‖², u* = −(kρ/q) x. With ω uniform on the ball,
 ∫ωV = k dR²/(d+2), so J(ρ) = |ρ| + k(ρ) dR²/(d+2) (w_p = w_c = 1).
 
-Published optima with p = q = γ = 1 (``shared/REFERENCES.md`` §1):
+Published optima with p = q = γ = 1:
 d = 5, R = 2: ρ* = 0.97324755131957, J* = 2.76549088673297;
 d = 10, R = 4: ρ* = 3.08770998709517, J* = 6.76289922497045.
 J has a local maximum at small ρ (about 0.2 for d = 5), hence ρ0 = 1.

@@ -147,7 +147,7 @@ class HJBSolution:
     info: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        # Never a NaN success (issue #19): a solve that claims success with a non-finite ∫ωV or
+        # Never a NaN success: a solve that claims success with a non-finite ∫ωV or
         # gradient is turned into a failure here, whichever solver built it. (The residual may be
         # NaN by design: an open-loop solve has no V(x) to take it of; solvers that have one check it.)
         if not self.success:

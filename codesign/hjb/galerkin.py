@@ -338,7 +338,7 @@ class GalerkinSolver(AlgebraicSolver):
         V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
         Xr = residual_samples(problem)
         res = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
-        if not np.isfinite(res):  # f, g, σ or L̂ not finite somewhere on 𝕏 (issue #19)
+        if not np.isfinite(res):  # f, g, σ or L̂ not finite somewhere on 𝕏
             return HJBSolution(problem, rho, I, grad, V, res, False, Status.FAILED,
                                f"converged in {nit} iterations, but the HJB residual is non-finite on samples of ω: "
                                "the problem's functions are not finite somewhere on the domain", False, self.name,

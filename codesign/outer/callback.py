@@ -5,7 +5,7 @@ solver (closed form, implicit differentiation or torch autograd) through a secon
 Callback. Solutions are cached by ρ, so IPOPT's value and gradient requests at the
 same point cost one inner solve, and each solve is warm-started from the last good one.
 
-CasADi pitfalls handled here (see shared/REFERENCES.md §5): ``Callback.__init__`` is
+CasADi pitfalls handled here: ``Callback.__init__`` is
 called first and ``construct`` last; the Jacobian Callback is kept referenced by its
 parent for as long as the parent lives (casadi issue #3217); a failed inner solve
 returns NaN, which IPOPT treats as an invalid point and backtracks from, instead of an

@@ -297,15 +297,13 @@ def _loop_with_design_gradient(problem, rho, vf):
     import torch
 
     r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
-    Rm = np.asarray(problem.control_weight, float)
     n, p = problem.n, problem.p
 
     def dynamics(X, t, rows):
         dV = vf.torch_gradient(r, torch.as_tensor(np.asarray(X, float)))[:, :n].numpy()
         U = problem.feedback(X, rho, np.hstack([dV, np.zeros((len(X), p))]) if p else dV)
         dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
-        W = problem.control_cost(U, rho) if problem.is_bounded else np.einsum("nm,mk,nk->n", U, Rm, U)
-        cost = problem.L(X, rho) + W
+        cost = problem.L(X, rho) + problem.control_cost(U, rho)
         return Flow(dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)]), dV, U)
 
     return dynamics
