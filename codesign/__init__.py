@@ -21,13 +21,30 @@ The layers, bottom up (each imports only from those below; ``tests/test_layers.p
 * ``compare``, ``sweep``, ``cli``: the front ends.
 """
 
-from .domains import Ball, Box
-from .errors import (CodesignError, ProblemDefinitionError, SolverFailedError,
-                     SolverNotApplicableError, UsageError)
-from .problem import LinearQuadraticData, Problem, UncertainParameter, linear_quadratic
+import importlib
 
-__all__ = [
-    "Ball", "Box", "Problem", "UncertainParameter", "LinearQuadraticData", "linear_quadratic",
-    "CodesignError", "ProblemDefinitionError", "SolverFailedError", "SolverNotApplicableError", "UsageError",
-]
+#: The public names and the module each comes from: imported on first use (PEP 562), so that
+#: ``import codesign`` (and the command line's first instant, where a Ctrl-C must already be
+#: handled) does not load NumPy, CasADi and torch.
+_PUBLIC = {
+    "Ball": "domains", "Box": "domains",
+    "Problem": "problem", "UncertainParameter": "problem", "LinearQuadraticData": "problem",
+    "linear_quadratic": "problem",
+    "CodesignError": "errors", "ProblemDefinitionError": "errors", "SolverFailedError": "errors",
+    "SolverNotApplicableError": "errors", "UsageError": "errors",
+}
+__all__ = list(_PUBLIC)
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module 'codesign' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -25,20 +25,67 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import check_reference_name
+from . import signals
+from .heartbeat import Heartbeat
 from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
-from .loading import load_problem_and_defaults, parse_assignments, parse_value
+from .loading import load_problem_and_defaults
+from .parsing import parse_assignments, parse_list, parse_number, parse_value
 from .registry import PLANNED, SOLVERS, make_solver
-from .runs import STRATEGIES, evaluate, load_run, prepare_folder, run, save_run
+from .runs import (STRATEGIES, check_resumable, check_writable, evaluate, load_run, prepare_folder, run, save_run,
+                   simulation_record)
 from .outer import Polish
 from .selfcheck import SelfCheck
 
 __all__ = ["main"]
 
 
+class _Once(argparse._StoreAction):
+    """``store`` that refuses a flag given twice (``--solver lqr --solver galerkin``): argparse
+    would silently keep the last."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        seen = namespace.__dict__.setdefault("_given", set())
+        if self.dest in seen:
+            parser.error(f"{option_string or self.dest} is given twice; give it once")
+        seen.add(self.dest)
+        super().__call__(parser, namespace, values, option_string)
+
+
+def _new_parser(**kwargs) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(**kwargs)
+    p.register("action", None, _Once)
+    p.register("action", "store", _Once)
+    return p
+
+
+def _typed(kind, what: str, low=None, *, above: bool = False):
+    """An argparse ``type=`` for a finite number ≥ ``low`` (> ``low`` with ``above``)."""
+
+    def convert(text):
+        try:
+            value = parse_number(text, what, kind)
+        except UsageError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix(f"{what} ")) from None
+        if low is not None and (value <= low if above else value < low):
+            bound = "positive" if (above and low == 0) else f"{'>' if above else '≥'} {low}"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        return value
+
+    convert.__name__ = kind.__name__  # argparse names the type in its message
+    return convert
+
+
+def _folder(text: str) -> Path:
+    """An ``--out`` folder: never empty (Path('') is the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty; give a folder name (it is created if missing)")
+    return Path(text)
+
+
 def _parser() -> argparse.ArgumentParser:
     solvers = sorted(SOLVERS) + sorted(PLANNED)
-    common = argparse.ArgumentParser(add_help=False)
+    common = _new_parser(add_help=False)
     common.add_argument("problem", help="path to a problem file, or a name in problems/ (planar, stochastic_lqr, ...)")
     common.add_argument("--solver", required=True, choices=solvers, help="inner HJB solver")
     common.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -46,12 +93,12 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                         help="solver setting, e.g. linearize=true (repeatable)")
     common.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    common.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY)")
+    common.add_argument("--out", type=_folder, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY)")
     common.add_argument("--verbose", action="store_true", help="print the optimiser's log")
     common.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
 
-    p = argparse.ArgumentParser(prog="codesign", description="Control co-design through HJB solutions.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _new_parser(prog="codesign", description="Control co-design through HJB solutions.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_new_parser)
     s = sub.add_parser("solve", parents=[common], help="optimise the design ρ")
     s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])
     s.add_argument("--ipopt", action="append", default=[], metavar="NAME=VALUE",
@@ -66,11 +113,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="continue an interrupted run from the checkpoint in --out (same options and seed)")
     m = sub.add_parser("simulate", help="run a result's control law in closed loop and compare J with the prediction")
     m.add_argument("result_dir", type=Path, help="the --out folder of a codesign solve run")
-    m.add_argument("--samples", type=int, default=2000, help="Monte Carlo paths for stochastic problems (default 2000)")
+    m.add_argument("--samples", type=_typed(int, "--samples", 2), default=2000, help="Monte Carlo paths for stochastic problems (default 2000)")
     m.add_argument("--seed", type=_seed, default=0, help="seed of the initial states and the noise (default 0)")
-    m.add_argument("--dt", type=float, default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
-    m.add_argument("--horizon", type=float, default=None, help="final time (default: see codesign.simulate)")
-    m.add_argument("--max-seconds", type=float, default=900.0,
+    m.add_argument("--dt", type=_typed(float, "--dt", 0, above=True), default=1e-3, help="Euler–Maruyama step for stochastic problems (default 1e-3)")
+    m.add_argument("--horizon", type=_typed(float, "--horizon", 0, above=True), default=None, help="final time (default: see codesign.simulate)")
+    m.add_argument("--max-seconds", type=_typed(float, "--max-seconds", 0, above=True), default=900.0,
                    help="wall-clock budget; the simulation stops with an error past it (default 900)")
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
@@ -80,13 +127,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--strategies", default="nested,simultaneous", help="comma-separated (default both)")
     c.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="problem parameter")
     c.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    c.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-compare)")
+    c.add_argument("--out", type=_folder, default=None, help="output folder (default runs/PROBLEM-compare)")
     c.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     w = sub.add_parser("sweep", help="repeat a run over seeds in parallel; summary table and ±1 std figures")
     w.add_argument("problem", help="path to a problem file, or a name in problems/")
-    w.add_argument("--seeds", type=int, required=True, help="number of seeds (runs seeds 0 … N−1)")
+    w.add_argument("--seeds", type=_typed(int, "--seeds", 1), required=True, help="number of seeds (runs seeds 0 … N−1)")
     w.add_argument("--first-seed", type=_seed, default=0, help="first seed (default 0)")
-    w.add_argument("--workers", type=int, default=2, help="parallel runs (default 2); each gets cores/workers threads")
+    w.add_argument("--workers", type=_typed(int, "--workers", 1), default=2, help="parallel runs (default 2); each gets cores/workers threads")
     w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask")
     w.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (default: a LocalCluster)")
     w.add_argument("--solver", default="pinn", choices=sorted(SOLVERS), help="inner solver (default pinn)")
@@ -98,20 +145,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="self-check setting of every seed (as for solve)")
     w.add_argument("--polish", action="append", default=[], metavar="NAME=VALUE",
                    help="polish setting of every seed (as for solve)")
-    w.add_argument("--samples", type=int, default=2000, help="simulation paths for stochastic problems")
-    w.add_argument("--out", type=Path, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY-sweep)")
+    w.add_argument("--samples", type=_typed(int, "--samples", 2), default=2000, help="simulation paths for stochastic problems")
+    w.add_argument("--out", type=_folder, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY-sweep)")
     w.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     e = sub.add_parser("evaluate", parents=[common], help="solve the HJB at fixed designs and report J")
     e.add_argument("--rho", action="append", required=True, metavar="V1[,V2...]",
                    help="a design: its components separated by commas (repeatable for several designs)")
+    e.add_argument("--allow-outside-bounds", action="store_true",
+                   help="evaluate designs outside the problem's bounds (the result says so)")
     return p
 
 
 def _parse_rho(text: str, problem) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UsageError(f"--rho expects comma-separated numbers, got {text!r}") from None
+    values = parse_list(text, "--rho")
     if len(values) != problem.l:
         raise UsageError(f"--rho {text!r} has {len(values)} value(s) but problem {problem.name!r} has "
                          f"{problem.l} design parameter(s): {', '.join(problem.rho_names)}")
@@ -173,16 +219,19 @@ def _simulate(args) -> int:
     from .simulate import simulate
 
     problem, record, vf = load_run(args.result_dir)  # simulate() checks --samples and --dt
+    check_writable(args.result_dir, "simulate writes simulation.json and trajectories.png there: make the "
+                   "folder writable, or copy it")
     rho = np.asarray(record["rho"], float)
     res = simulate(problem, rho, vf, J_predicted=record.get("J"), samples=args.samples, seed=args.seed, dt=args.dt,
                    horizon=args.horizon, max_seconds=args.max_seconds)
     out = dict(res.to_dict(), problem=record["problem"], solver=record["solver"], strategy=record["strategy"],
                rho=rho.tolist(), seed=args.seed, samples=args.samples)
-    write_json_atomic(args.result_dir / "simulation.json", out)
+    write_json_atomic(args.result_dir / "simulation.json", simulation_record(args.result_dir, out))
     plot_simulation(problem, rho, vf, res, args.result_dir / "trajectories.png")
     print(res.summary())
     print(f"wrote {args.result_dir / 'simulation.json'} and trajectories.png")
-    return 0 if res.fraction_diverged == 0 else 1
+    biased = (res.details.get("time_step") or {}).get("significant", False)
+    return 0 if res.fraction_diverged == 0 and not biased else 1
 
 
 def _sweep(args) -> int:
@@ -247,17 +296,25 @@ def _run(args) -> int:
     solver, options = make_solver(args.solver, option_strings, seed=args.seed, defaults=defaults)
     solver.check_applicable(problem)
     strategy = args.strategy if args.command == "solve" else "evaluate"
-    out = prepare_folder(args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}",
-                         resume=args.command == "solve" and args.resume)
-
-    if args.command == "solve":
+    out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
+    if args.command == "solve":  # every setting parsed and checked before the folder is touched
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
+        check, polish = _self_check(args.check), _settings(Polish, args.polish, "--polish")
+        if args.resume:
+            check_resumable(out, solver, strategy, {"problem": problem.name, "params": params, "solver": args.solver,
+                                                    "strategy": strategy, "seed": args.seed})
+        out = prepare_folder(out, resume=args.resume)
         result = run(problem, solver, strategy, out, resume=args.resume, ipopt_options=ipopt, verbose=args.verbose,
-                     reference=reference, check=_self_check(args.check), polish=_settings(Polish, args.polish, "--polish"))
+                     reference=reference, check=check, polish=polish)
         results = [result]
     else:
         designs = [_parse_rho(t, problem) for t in args.rho]
+        outside = [_outside_bounds(problem, rho, args.allow_outside_bounds) for rho in designs]
+        out = prepare_folder(out)
         results = [evaluate(problem, solver, rho, reference=reference) for rho in designs]
+        for r, note in zip(results, outside):
+            if note:
+                r.extra["outside_bounds"] = note
         ok = [r for r in results if r.success]
         result = min(ok, key=lambda r: r.fun) if ok else results[0]
 
@@ -265,14 +322,26 @@ def _run(args) -> int:
              evaluations=results if len(results) > 1 else None)
     for r in results:
         print(r.summary())
+        if r.extra.get("outside_bounds"):
+            print(f"note: {r.extra['outside_bounds']}")
     print(f"wrote {out / 'result.json'}")
     if any(r.status == "interrupted" for r in results):
         return 130
     return 0 if all(r.success for r in results) else 1
 
 
-def _sigterm_as_interrupt(signum, frame):
-    raise KeyboardInterrupt
+def _outside_bounds(problem, rho, allowed: bool) -> str:
+    """'' for a design within the problem's bounds; else the reason, or a UsageError unless ``allowed``."""
+    rho = np.asarray(rho, float)
+    out = [f"{name} = {v:g} not in [{lo:g}, {hi:g}]" for name, v, lo, hi
+           in zip(problem.rho_names, rho, problem.rho_lower, problem.rho_upper) if not lo <= v <= hi]
+    if not out:
+        return ""
+    if not allowed:
+        raise UsageError(f"--rho {','.join(f'{v:g}' for v in rho)} is outside the bounds of problem "
+                         f"{problem.name!r}: {'; '.join(out)}. Give a design within them, or add "
+                         "--allow-outside-bounds to evaluate it anyway")
+    return f"the design is outside the problem's bounds ({'; '.join(out)})"
 
 
 def _joined_rho(argv):
@@ -288,27 +357,31 @@ def _joined_rho(argv):
 
 
 def main(argv=None) -> int:
+    """Run one command; the exit status (0 success, 1 finished without success, 2 a user's
+    mistake, 3 an internal error, 130 interrupted)."""
+    signals.install()  # (again, for callers that come here directly): SIGINT and SIGTERM interrupt
+    signals.signalled.clear()
     parser = _parser()
-    args = parser.parse_args(_joined_rho(sys.argv[1:] if argv is None else argv))
-    import signal
-    import threading
-
-    if threading.current_thread() is threading.main_thread():
-        # SIGTERM ends a long run the way Ctrl-C does: the solver stops at the next safe
-        # point and the partial result is written (atomically) with status "interrupted".
-        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
-        return _run(args)
+        args = parser.parse_args(_joined_rho(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:  # argparse's usage errors (2, message printed) and --help (0)
+        return e.code if isinstance(e.code, int) else 2
+    try:
+        with Heartbeat(f"{args.command} {getattr(args, 'problem', None) or getattr(args, 'result_dir', '')}"):
+            return _run(args)
     except CodesignError as e:
+        if signals.signalled.is_set():  # an error raised while a signal unwound the work
+            return signals.interrupted()
         print(f"codesign: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("codesign: interrupted", file=sys.stderr)
-        return 130
+        return signals.interrupted()
     except BrokenPipeError:  # output piped into a command that stopped reading (head)
         sys.stderr = open(os.devnull, "w")  # noqa: SIM115
         return 0
     except Exception as e:  # an internal error: say so, without the traceback unless asked
+        if signals.signalled.is_set():  # e.g. CasADi's SystemError around an interrupted callback
+            return signals.interrupted()
         if args.debug:
             traceback.print_exc()
         print(f"codesign: internal error: {type(e).__name__}: {e}\n"

@@ -26,12 +26,13 @@ import numpy as np
 
 from .diagnostics import agreement, comparison_reference
 from .errors import CodesignError
+from .heartbeat import stage
 from .io import write_json_atomic, write_text_atomic
 from .loading import solver_defaults
 from .plots import save_figure
 from .problem import Problem
 from .registry import SOLVERS, solver_from_options, solver_options
-from .runs import STRATEGIES, prepare_folder, run, save_run
+from .runs import STRATEGIES, prepare_folder, run, save_run, simulation_record
 from .simulate import initial_state_rule, simulate
 from .vocabulary import Status
 
@@ -92,12 +93,16 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
                 log(f"{label:>22} {strategy:<12} not applicable: {e}")
                 continue
             t0 = time.perf_counter()
+            stage(f"compare: {label} {strategy}")
             try:
                 res = run(problem, solver, strategy)
             except CodesignError as e:
                 row.status, row.note = Status.FAILED, str(e)
                 log(f"{label:>22} {strategy:<12} failed: {e}")
                 continue
+            if res.status == Status.INTERRUPTED:  # the run stopped at its safe point: so does compare
+                log(f"{label:>22} {strategy:<12} interrupted")
+                raise KeyboardInterrupt
             row.wall_time_s = time.perf_counter() - t0
             row.status, row.rho, row.J = res.status, [float(v) for v in res.rho], _f(res.fun)
             row.success = bool(res.success)
@@ -110,7 +115,7 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
                     sim = simulate(problem, res.rho, sol.value_function, J_predicted=res.fun,
                                    samples=simulate_samples, seed=seed)
                     row.J_sim, row.J_sim_ci95 = _f(sim.J_sim), [_f(v) for v in sim.J_sim_ci95]
-                    write_json_atomic(folder / "simulation.json", sim.to_dict())
+                    write_json_atomic(folder / "simulation.json", simulation_record(folder, sim.to_dict()))
                 except (CodesignError, ValueError, np.linalg.LinAlgError) as e:
                     row.note = f"simulation failed: {e}"
                 row.V_rel_diff = agreement(ref, sol.value_function, res.rho, Xg)

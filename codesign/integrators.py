@@ -17,6 +17,7 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from .errors import CodesignError
+from .heartbeat import stage
 
 __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
            "Budget", "SimulationBudgetError", "Flow", "saturation_fractions"]
@@ -92,6 +93,7 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
         def rhs(t, y):
             if budget is not None:
                 budget.check(f" at t = {t:.4g}")
+            stage(f"simulate: {M} trajectories at t = {t:.4g} of {horizon:g}")
             Y = y.reshape(M, width)
             X = Y[:, :na]
             dx, L = closed_loop(X, t, rows)[:2]
@@ -249,6 +251,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
         if budget is not None:
             budget.check(f" at step {k} of {steps} (t = {t:.4g})")
         idx = np.flatnonzero(alive)
+        if k % 64 == 0:
+            stage(f"simulate: Euler–Maruyama step {k} of {steps}, {len(idx)} of {N} paths still running")
         if not len(idx):
             break
         x = X[idx]

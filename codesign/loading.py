@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from .errors import CodesignError, ProblemDefinitionError, UsageError
+from .parsing import parse_assignments, parse_value
 from .problem import Problem
 
 __all__ = ["load_problem", "load_problem_and_defaults", "problem_factory", "available_problems", "parse_value", "parse_assignments",
@@ -93,44 +94,6 @@ def _defaults(module, spec: str) -> dict[str, dict]:
         raise ProblemDefinitionError(f"problem file {spec!r}: SOLVER_DEFAULTS must be a dict of dicts, "
                                      "{solver name: {option: value}}")
     return {str(k): dict(v) for k, v in defaults.items()}
-
-
-def parse_value(text: str, kind, what: str):
-    """Parse a command-line string as ``kind`` (bool, int, float, str, tuple of ints/floats)."""
-    try:
-        if kind is bool:
-            low = text.strip().lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError
-        if kind is int:
-            return int(text)
-        if kind is float:
-            return float(text)
-        if kind in (tuple, "tuple[int, ...]"):
-            return tuple(int(v) for v in text.split(",") if v.strip())
-        if kind == "tuple[float, ...]":
-            return tuple(float(v) for v in text.split(",") if v.strip())
-        return str(text)
-    except ValueError:
-        name = getattr(kind, "__name__", str(kind))
-        raise UsageError(f"{what} expects a value of type {name}, got {text!r}") from None
-
-
-def parse_assignments(items, flag: str) -> dict[str, str]:
-    """``["a=1", "b=x"]`` → ``{"a": "1", "b": "x"}``, refusing malformed items and repeats."""
-    out: dict[str, str] = {}
-    for item in items or ():
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise UsageError(f"{flag} expects NAME=VALUE, got {item!r}")
-        if name in out:
-            raise UsageError(f"{flag} {name} is given twice")
-        out[name] = value.strip()
-    return out
 
 
 def load_problem(spec: str, params: dict[str, str] | None = None) -> tuple[Problem, dict]:

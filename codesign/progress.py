@@ -9,6 +9,8 @@ from __future__ import annotations
 import sys
 import time
 
+from .heartbeat import wrote_progress
+
 __all__ = ["ProgressBar"]
 
 
@@ -75,6 +77,7 @@ class ProgressBar:
             self._last_tenth = tenth
             self.stream.write(self.line(done, text) + "\n")
         self.stream.flush()
+        wrote_progress()
 
     def close(self) -> None:
         if self.enabled and self.tty and self._drawn:

@@ -16,7 +16,7 @@ from .hjb.galerkin import GalerkinSolver
 from .hjb.pinn import PINNSolver
 from .hjb.riccati import RiccatiSolver
 from .hjb.trajopt import TrajoptSolver
-from .loading import parse_value
+from .parsing import parse_value
 
 __all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class", "solver_from_options", "solver_options"]
 

@@ -12,7 +12,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import shutil
+import uuid
 from pathlib import Path
 from typing import Optional
 
@@ -25,7 +28,7 @@ from .hjb.galerkin import GalerkinValue
 from .hjb.pinn import PINNValue
 from .hjb.riccati import QuadraticValue, RiccatiSolver
 from .hjb.trajopt import OpenLoopValue
-from .io import read_json, write_json_atomic
+from .io import read_json, to_jsonable, write_json_atomic
 from .loading import load_problem
 from .outer import CoDesignResult, Polish, evaluate_design, solve_nested, solve_simultaneous
 from .plots import plot_training_history
@@ -33,8 +36,8 @@ from .problem import Problem
 from .registry import solver_from_options
 from .selfcheck import SelfCheck
 
-__all__ = ["CHECKPOINT", "STRATEGIES", "RESULT_FILES", "resumable", "run", "evaluate", "prepare_folder", "save_run",
-           "load_run", "result_record", "value_function_from_dict"]
+__all__ = ["CHECKPOINT", "STRATEGIES", "RESULT_FILES", "resumable", "check_resumable", "run", "evaluate", "prepare_folder", "check_writable", "save_run",
+           "load_run", "check_run_files", "simulation_record", "result_record", "value_function_from_dict"]
 
 #: The files a run writes into its folder (and a fresh run in the same folder removes first).
 RESULT_FILES = ("result.json", "solution.json", "model.pt", "simulation.json", "rho.png", "loss.png",
@@ -50,6 +53,27 @@ def resumable(solver: HJBSolver, strategy: str) -> bool:
     if strategy == "simultaneous":
         return isinstance(solver, JointTrainingSolver)
     return isinstance(solver, JournalledSolver)
+
+
+def check_resumable(out, solver: HJBSolver, strategy: str, run: Optional[dict] = None) -> None:
+    """Refuse a resume that has nothing to continue or continues another run: a solver and
+    strategy that do not checkpoint, a folder without the checkpoint (or journal) of an
+    interrupted run, or one whose result.json records a different ``run`` (problem, params,
+    solver, strategy, seed). The checkpoint itself is matched to the options when it is read."""
+    if not resumable(solver, strategy):
+        raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
+                         "(they are short); run without --resume")
+    path = Path(out) / CHECKPOINT[strategy]
+    if not path.exists():
+        raise UsageError(f"--resume: {path} does not exist, so there is nothing to resume in {out}; give the "
+                         "--out folder of an interrupted run, or run without --resume to start afresh")
+    if run and (Path(out) / "result.json").is_file():
+        record = _read(Path(out) / "result.json")
+        for key, value in run.items():
+            if to_jsonable(record.get(key)) != to_jsonable(value):
+                raise UsageError(f"--resume: {out}/result.json is of another run ({key} {record.get(key)!r}, this "
+                                 f"run's {value!r}): the folder mixes runs; resume with that run's settings, or "
+                                 "start afresh without --resume")
 
 
 def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume: bool = False,
@@ -92,16 +116,15 @@ def prepare_folder(out, resume: bool = False) -> Path:
     folder (a clear error otherwise), and, unless resuming, remove a previous run's files so
     that a failure can never leave one run's result beside another's solution."""
     out = Path(out)
+    if not str(out).strip():
+        raise UsageError("the result folder is empty; give a folder name (it is created if missing)")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a folder: give a folder (it is created if missing)")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".codesign-write-test"
-        probe.write_text("")
-        probe.unlink()
     except OSError as e:
-        raise UsageError(f"cannot write into the result folder {out} ({e.strerror or e}); "
-                         "choose another --out") from None
+        raise UsageError(f"cannot create the result folder {out} ({e.strerror or e}); choose another --out") from None
+    check_writable(out, "choose another --out")
     if not resume:
         for name in RESULT_FILES + (CHECKPOINT["simultaneous"],):
             (out / name).unlink(missing_ok=True)
@@ -109,6 +132,16 @@ def prepare_folder(out, resume: bool = False) -> Path:
         if journal.is_dir():
             shutil.rmtree(journal)
     return out
+
+
+def check_writable(folder, fix: str) -> None:
+    """Refuse, before any work, a folder that files cannot be written into."""
+    try:
+        probe = Path(folder) / ".codesign-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UsageError(f"cannot write into the result folder {folder} ({e.strerror or e}); {fix}") from None
 
 
 def result_record(result: CoDesignResult, *, problem_name: str, params: dict, options: dict, seed) -> dict:
@@ -170,18 +203,68 @@ def save_run(out, result: CoDesignResult, problem: Problem, params: dict, option
         record["evaluations"] = [
             {"rho": r.rho.tolist(), "J": r.fun, "integral_V": r.integral_V, "status": r.status} for r in evaluations
         ]
-    write_json_atomic(out / "result.json", record)
+    record["run_id"] = run_id = _run_id(record)
+    files = []
     if result.solution is not None and result.solution.value_function is not None:
         vf = result.solution.value_function
         write_json_atomic(out / "solution.json", {
             "problem": problem.name, "params": params, "solver": solver_name, "rho": result.rho.tolist(),
-            "value_function": vf.to_dict(),
+            "run_id": run_id, "value_function": vf.to_dict(),
         })
         vf.save(out)
+        files = ["solution.json", *vf.files]
+    # result.json last, with the digest of every file it belongs with: a folder whose files come
+    # from two runs (or a run cut off between them) is refused by every reader
+    record["files"] = {name: _digest(out / name) for name in files}
+    write_json_atomic(out / "result.json", record)
     if any(h.epoch is not None for h in result.history):
         plot_training_history([h.to_dict() for h in result.history], out, problem.rho_names,
                               bounds=(problem.rho_lower, problem.rho_upper))
     return out
+
+
+def _run_id(record: dict) -> str:
+    """The run's identity: a hash of what defines it (problem, parameters, solver, options, seed,
+    strategy, design) and a random nonce, so that two runs never share one."""
+    keys = ("problem", "problem_spec", "params", "solver", "strategy", "options", "seed", "rho", "J")
+    text = json.dumps({k: record.get(k) for k in keys}, sort_keys=True, default=str) + uuid.uuid4().hex
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_run_files(folder: Path, record: dict) -> None:
+    """Refuse a folder whose files are not the ones its result.json was written with."""
+    files = record.get("files")
+    if not isinstance(files, dict):
+        if (folder / "solution.json").is_file() and "run_id" in _read(folder / "solution.json"):
+            raise UsageError(f"{folder}: result.json does not list its files, but solution.json carries a run "
+                             "identity: the files are from different runs; solve again into an empty folder")
+        return  # a folder written before result.json listed its files
+    for name, digest in files.items():
+        path = folder / name
+        if not path.is_file():
+            raise UsageError(f"{folder}: {name} is missing, though result.json lists it: the folder is "
+                             "incomplete; solve again")
+        if _digest(path) != digest:
+            raise UsageError(f"{folder}: {name} is not the file this run wrote (its content differs from the "
+                             f"digest in result.json, run {record.get('run_id')}): the folder mixes files of "
+                             "different runs; solve again into an empty folder")
+
+
+def simulation_record(folder, data: dict) -> dict:
+    """``simulation.json``'s content, tied to the run in ``folder`` (its run identity)."""
+    try:
+        run_id = read_json(Path(folder) / "result.json").get("run_id")
+    except (OSError, ValueError):
+        run_id = None
+    return dict(data, run_id=run_id)
 
 
 def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
@@ -193,8 +276,9 @@ def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
     if not (folder / "solution.json").is_file():
         raise UsageError(f"{folder} has no solution.json (the run did not produce a solution: status "
                          f"{record.get('status')!r}); nothing to simulate")
+    check_run_files(folder, record)
     solution = _read(folder / "solution.json")
-    for key in ("problem", "params", "solver", "rho"):
+    for key in ("problem", "params", "solver", "rho", "run_id"):
         if solution.get(key) != record.get(key):
             raise UsageError(f"{folder}: result.json and solution.json are from different runs ({key} "
                              f"{record.get(key)!r} against {solution.get(key)!r}); solve again into an empty folder")

@@ -39,6 +39,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import UsageError
+from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.trajopt import OpenLoopValue
 from .problem import Problem
@@ -117,6 +118,8 @@ class SelfCheck:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UsageError(f"self-check: {name} must be a positive finite number, got {v!r}")
+        for name in ("samples", "paths"):
+            check_paths(int(getattr(self, name)), f"self-check {name}")
         if not (math.isfinite(self.horizon) and self.horizon >= 0):
             raise UsageError(f"self-check: horizon must be ≥ 0 (0: the default), got {self.horizon!r}")
 
@@ -202,14 +205,14 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
             return _open_loop_outcome(problem, rho, value_function, check, parts, t0)
     if isinstance(value_function, OpenLoopValue):
         count = int(check.paths if problem.is_stochastic else check.samples)
-        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
+        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt, step_check=False,
                        horizon=horizon, rtol=check.rtol, max_seconds=check.max_seconds)
         X0, w0, cost = sim.trajectories
         predicted_i = np.repeat(value_function.values, max(1, len(X0) // len(value_function.values)))
     else:
         X0, w0 = initial_states(problem, check)
         count = len(X0)
-        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
+        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt, step_check=False,
                        horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
                        max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED,
                        design_gradient=design_check_applies(problem, value_function))

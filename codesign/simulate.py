@@ -35,6 +35,7 @@ import numpy as np
 
 from .cpus import torch_on_one_thread
 from .errors import UsageError
+from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.riccati import discounted_care, lqr_gain
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
@@ -102,6 +103,16 @@ class SimulationResult:
                 f"u{i + 1} {t:.1%} of the time, on {k:.0%} of the trajectories (largest |u|/bound {r:.3f})"
                 for i, (t, k, r) in enumerate(zip(sat["fraction_of_time"], sat["fraction_of_trajectories"],
                                                   sat["max_ratio"]))))
+        step = self.details.get("time_step")
+        if step is not None:
+            lo, hi = self.J_sim_ci95
+            if step.get("significant"):
+                lines.append(f"warning: the time step biases J_sim: at 2·dt = {2 * step['dt']:g} it moves by "
+                             f"{step['J_at_2dt_minus_J']:+.4g} (± {step['standard_error']:.2g}), so J_sim is off by "
+                             f"about {step['bias_estimate']:+.3g}, which the interval does not cover; lower --dt")
+            else:
+                lines.append(f"the interval covers the Monte Carlo error only; the time step's bias, estimated "
+                             f"at 2·dt, is within the noise (± {step.get('standard_error') or 0:.2g})")
         w = self.worst_case
         lines.append(f"worst case: cost {w['cost']:.6g} from x0 = {np.round(w['x0'], 4).tolist()}")
         tail = self.details.get("tail_max", 0.0)
@@ -206,6 +217,21 @@ def _open_loop(problem: Problem, rho, ol):
     return u
 
 
+def _time_step_bias(problem, rho, law, X0, w0, dt, horizon, rng, tail_value, budget, cost) -> dict:
+    """The same initial states at step 2·dt: the difference of the weighted means and its
+    standard error (the two runs' noise is independent), and whether it is significant. With a
+    weak error J(h) ≈ J + c·h, J(2dt) − J(dt) ≈ c·dt is the bias of J(dt)."""
+    coarse = euler_maruyama(problem, rho, law, X0, w0, 2 * dt, horizon, rng, tail_value, budget=budget)[0]
+    if not (np.isfinite(cost).all() and np.isfinite(coarse).all()):
+        return {"dt": dt, "bias_estimate": None, "significant": False}
+    N = len(cost)
+    z_fine, z_coarse = N * w0 * cost, N * w0 * coarse
+    diff = problem.w_c * float(np.mean(z_coarse - z_fine))
+    se = problem.w_c * math.sqrt((np.var(z_fine, ddof=1) + np.var(z_coarse, ddof=1)) / N)
+    return {"dt": dt, "J_at_2dt_minus_J": diff, "bias_estimate": diff, "standard_error": se,
+            "significant": bool(abs(diff) > 3 * se)}
+
+
 # ---------------------------------------------------------------------- initial states
 def initial_state_rule(problem: Problem, max_nodes: int = 400):
     """Tensor Gauss nodes of ω on 𝕏 × Φ with probability weights (at most ``max_nodes``), or None beyond n_aug = 4."""
@@ -220,7 +246,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
              samples: int = 2000, seed: int = 0, dt: float = 1e-3, horizon: Optional[float] = None,
              rtol: float = 1e-10, initial_states=None, tail_tol: float = 1e-10,
              max_seconds: Optional[float] = None, method: str = "DOP853", settle_tol: float = 0.0,
-             design_gradient: bool = False) -> SimulationResult:
+             design_gradient: bool = False, step_check: bool = True) -> SimulationResult:
     """Run the solution's control law in closed loop (open loop for ``trajopt``) and measure J.
 
     Parameters
@@ -257,6 +283,12 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         Deterministic regulators: solve_ivp's method (``DOP853`` or the implicit ``BDF`` for
         stiff closed loops) and the settled-cost stop of
         :func:`~codesign.integrators.deterministic_regulator`.
+    step_check
+        Stochastic problems: also run the paths at 2·``dt`` (fresh noise, half the work) and
+        report the difference in ``details["time_step"]``: Euler–Maruyama's bias is first
+        order in dt, so J(2dt) − J(dt) estimates the bias of J(dt), which the Monte Carlo
+        interval does not cover. A difference beyond both runs' noise is a warning in
+        :meth:`SimulationResult.summary`.
     design_gradient
         Stochastic problems under a feedback: also estimate each path's ∂_ρ of its cost by the
         envelope theorem (:func:`~codesign.integrators.euler_maruyama`), in
@@ -268,6 +300,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     rho = problem.check_rho(rho)
     if samples < 2:
         raise UsageError(f"--samples must be at least 2, got {samples}")
+    check_paths(samples, "samples", problem.n_aug)
     if not (math.isfinite(dt) and dt > 0):
         raise UsageError(f"--dt must be positive and finite, got {dt}")
     if horizon is not None and not (math.isfinite(horizon) and horizon > 0):
@@ -329,9 +362,13 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
 
     reached = exited = martingale = None
     if problem.is_stochastic:
+        bias_rng = np.random.default_rng([seed, 1])  # the coarse step's noise, apart from the main run's
         cost, ex, re, diverged, ts, paths, info, martingale = euler_maruyama(problem, rho, law, X0, w0, dt, horizon,
                                                                              rng, tail_value, budget=budget,
                                                                              design_gradient=design_gradient and not open_loop)
+        if step_check:
+            info["time_step"] = _time_step_bias(problem, rho, law, X0, w0, dt, horizon, bias_rng, tail_value,
+                                                budget, cost)
         exited, reached = (ex, None) if not problem.is_regulator else (None, re)
         method = (f"{kind}; Euler–Maruyama, dt = {dt:g}, {len(X0)} paths"
                   + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))

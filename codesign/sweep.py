@@ -34,11 +34,12 @@ import numpy as np
 
 from .cpus import usable_cpus
 from .errors import UsageError
+from .heartbeat import stage
 from .io import read_json, write_json_atomic, write_text_atomic
 from .loading import load_problem
 from .outer import Polish
 from .registry import solver_from_options, solver_options
-from .runs import prepare_folder, resumable, run, save_run
+from .runs import check_run_files, prepare_folder, resumable, run, save_run, simulation_record
 from .selfcheck import SelfCheck
 from .simulate import simulate
 from .vocabulary import SUCCESSFUL, Status
@@ -68,9 +69,14 @@ class SweepJob:
 
 
 _running = False  #: a seed is running here (an idle worker lets an interrupt pass, not to break the pool)
+_stopping = False  #: this worker was asked to stop (later requests are the parent's repeats)
 
 
 def _interrupt(signum, frame):
+    global _stopping
+    if _stopping:
+        return
+    _stopping = True
     if _running:
         raise KeyboardInterrupt
 
@@ -105,11 +111,17 @@ def _done(folder: Path, want_sim: bool) -> dict | None:
         return None
     if rec.get("status") not in FINISHED + (Status.UNVERIFIED,):  # a finished run, checked or not
         return None
+    try:
+        check_run_files(folder, rec)
+    except UsageError:  # its files are not all this run's: run it again
+        return None
     sim = None
     if want_sim:
         try:
             sim = read_json(folder / "simulation.json")
         except (OSError, ValueError):
+            return None
+        if sim.get("run_id") != rec.get("run_id"):  # another run's simulation: simulate again
             return None
     return _row(rec, sim, skipped=True)
 
@@ -132,7 +144,14 @@ def run_seed(job: SweepJob) -> dict:
         _running = False
 
 
+def _interrupted_row(job: SweepJob) -> dict:
+    return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
+            "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
+
+
 def _run_seed(job: SweepJob) -> dict:
+    if _stopping:  # asked to stop before this seed began
+        return _interrupted_row(job)
     folder = Path(job.out)
     done = _done(folder, job.simulate)
     if done is not None:
@@ -151,8 +170,7 @@ def _run_seed(job: SweepJob) -> dict:
         result = run(problem, solver, job.strategy, folder, resume=resumable(solver, job.strategy),
                      check=SelfCheck(**job.check), polish=Polish(**job.polish))
     except KeyboardInterrupt:
-        return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
-                "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
+        return _interrupted_row(job)
     save_run(folder, result, problem, params, solver_options(solver), job.seed, job.spec, job.solver)
     rec = read_json(folder / "result.json")
     sim = None
@@ -160,7 +178,7 @@ def _run_seed(job: SweepJob) -> dict:
             and result.solution.value_function is not None:
         res = simulate(problem, result.rho, result.solution.value_function, J_predicted=result.fun,
                        samples=job.samples, seed=job.seed)
-        sim = res.to_dict()
+        sim = simulation_record(folder, res.to_dict())
         write_json_atomic(folder / "simulation.json", sim)
     return _row(rec, sim)
 
@@ -214,19 +232,16 @@ def _run_processes(jobs, workers, log):
     with _children_ignore_signals():  # the workers are started here, in submit
         futures = {ex.submit(run_seed, j): j for j in jobs}
     try:
+        stage(f"sweep: 0 of {len(jobs)} seeds finished, {workers} running")
         for fut in cf.as_completed(futures):
             rows.append(_collect(fut, futures[fut], log))
+            stage(f"sweep: {len(rows)} of {len(jobs)} seeds finished")
     except KeyboardInterrupt:
         interrupted = True
         log("sweep: interrupted; asking the running seeds to checkpoint and stop", flush=True)
         for f in futures:
             f.cancel()
-        for p in list(getattr(ex, "_processes", {}).values()):
-            try:
-                os.kill(p.pid, signal.SIGTERM)
-            except (ProcessLookupError, OSError):
-                pass
-        done, _ = cf.wait([f for f in futures if not f.cancelled()], timeout=600)
+        done = _stop_workers(ex, [f for f in futures if not f.cancelled()])
         seen = {r["seed"] for r in rows}
         for f in done:
             if futures[f].seed not in seen:
@@ -234,6 +249,23 @@ def _run_processes(jobs, workers, log):
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
     return rows, interrupted
+
+
+def _stop_workers(ex, pending, timeout: float = 600.0, every: float = 1.0):
+    """SIGTERM each worker, repeated every ``every`` seconds until its seed returns: a worker still
+    importing (signals ignored until :func:`_worker_init`) gets the request once it can hear it."""
+    import concurrent.futures as cf
+
+    futures, pending = list(pending), set(pending)
+    t_end = time.monotonic() + timeout
+    while pending and time.monotonic() < t_end:
+        for p in list(getattr(ex, "_processes", {}).values()):
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
+                pass
+        _, pending = cf.wait(pending, timeout=every)
+    return [f for f in futures if f.done()]
 
 
 def _run_dask(jobs, workers, scheduler, log):

@@ -232,7 +232,8 @@ def test_an_infeasible_design_exits_1_with_its_status(tmp_path):
     status not_null_controllable with the reason, and no finite J."""
     out = tmp_path / "ev"
     p = subprocess.run([sys.executable, "-m", "codesign", "evaluate", "planar_saturated", "--solver", "galerkin",
-                        "--rho", "0.4", "--out", str(out)], capture_output=True, text=True, timeout=300)
+                        "--rho", "0.4", "--allow-outside-bounds", "--out", str(out)], capture_output=True, text=True,
+                       timeout=300)
     assert p.returncode == 1, p.stdout + p.stderr
     res = json.loads((out / "result.json").read_text())
     assert res["status"] == "not_null_controllable"

@@ -20,6 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "codesign"
 LAYERS = [
     ("codesign.errors", 0), ("codesign.vocabulary", 0), ("codesign.interrupts", 0), ("codesign.progress", 0),
     ("codesign.io", 0), ("codesign.backend", 0), ("codesign.blas", 0), ("codesign.cpus", 0),
+    ("codesign.parsing", 0), ("codesign.sizes", 0), ("codesign.signals", 0), ("codesign.heartbeat", 0),
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),
@@ -31,7 +32,7 @@ LAYERS = [
     ("codesign.plots", 8),
     ("codesign.runs", 9),
     ("codesign.compare", 10), ("codesign.sweep", 10),
-    ("codesign.cli", 11), ("codesign.__main__", 11),
+    ("codesign.cli", 11), ("codesign.entry", 11), ("codesign.__main__", 11),
     ("codesign", 12),  # the package's own __init__: the public names
 ]
 

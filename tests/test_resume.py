@@ -25,7 +25,7 @@ def _args(out, *extra, epochs=1500):
 
 def _strip(record):
     """The result without wall times and the resume bookkeeping."""
-    drop = {"wall_time_s", "message", "resumed_at_epoch", "inner"}
+    drop = {"wall_time_s", "message", "resumed_at_epoch", "inner", "run_id", "files"}
     rec = {k: v for k, v in record.items() if k not in drop}
     rec["history"] = [{k: v for k, v in h.items() if k != "wall_time_s"} for h in record["history"]]
     for key in ("self_check", "polish"):

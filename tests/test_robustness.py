@@ -11,7 +11,8 @@ from codesign.loading import load_problem
 
 def test_a_nan_evaluation_is_a_failure_not_a_success(tmp_path):
     """ρ = 0 leaves the stochastic LQR without actuation: J is not finite, so the run failed."""
-    assert main(["evaluate", "stochastic_lqr", "--solver", "lqr", "--rho", "0", "--out", str(tmp_path)]) == 1
+    assert main(["evaluate", "stochastic_lqr", "--solver", "lqr", "--rho", "0", "--allow-outside-bounds",
+                 "--out", str(tmp_path)]) == 1
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rec["success"] is False and rec["status"] == "failed" and rec["J"] is None
     assert "non-finite" in rec["message"] and "outside the design bounds" in rec["message"]
@@ -19,9 +20,9 @@ def test_a_nan_evaluation_is_a_failure_not_a_success(tmp_path):
 
 def test_a_negative_design_in_scientific_notation_is_a_value_not_an_option(tmp_path):
     rc = main(["evaluate", "planar", "--solver", "lqr", "--option", "linearize=true", "--rho", "-1e-3",
-               "--out", str(tmp_path)])
+               "--allow-outside-bounds", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
-    assert rc in (0, 1) and rec["rho"] == [-1e-3]
+    assert rc in (0, 1) and rec["rho"] == [-1e-3] and "outside the problem's bounds" in rec["outside_bounds"]
 
 
 def test_a_reused_folder_never_pairs_one_runs_result_with_anothers_solution(tmp_path):
@@ -56,10 +57,9 @@ def test_an_output_folder_that_is_a_file_is_refused_before_any_work(tmp_path):
 
 @pytest.mark.parametrize("args", [["--seed", "-1"], ["--seed", str(2 ** 32)], ["--seed", "1.5"]])
 def test_a_bad_seed_is_a_usage_error(args, tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["evaluate", "planar", "--solver", "lqr", "--option", "linearize=true", "--rho", "2",
-              "--out", str(tmp_path), *args])
-    assert e.value.code == 2 and "a seed is a whole number" in capsys.readouterr().err
+    rc = main(["evaluate", "planar", "--solver", "lqr", "--option", "linearize=true", "--rho", "2",
+               "--out", str(tmp_path), *args])
+    assert rc == 2 and "a seed is a whole number" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("setting,reason", [
@@ -103,12 +103,11 @@ def test_a_corrupt_checkpoint_is_named_without_torchs_unsafe_advice(tmp_path, ca
     assert rc == 2 and "truncated, corrupt or not a codesign checkpoint" in err and "weights_only" not in err
 
 
-def test_resume_without_a_checkpoint_says_that_it_started_afresh(tmp_path):
+def test_resume_with_nothing_to_resume_is_refused_before_any_work(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=5",
                "--option", "rho_warmup=1", "--check", "enabled=false", "--resume", "--out", str(out)])
-    rec = json.loads((out / "result.json").read_text())
-    assert rc in (0, 1) and "found no checkpoint" in rec["message"] and "started afresh" in rec["message"]
+    assert rc == 2 and "nothing to resume" in capsys.readouterr().err and not (out / "result.json").exists()
 
 
 def test_a_wrong_input_matrix_shape_names_the_shape_it_must_have():
@@ -154,10 +153,10 @@ def test_a_solution_with_a_non_finite_residual_is_never_a_success():
         assert not sol.success and sol.status == Status.FAILED and "non-finite" in sol.message
 
 
-@pytest.mark.parametrize(("args", "reason"), [(["--horizon", "0"], "horizon must be positive"),
-                                              (["--horizon", "-1"], "horizon must be positive"),
-                                              (["--horizon", "inf"], "horizon must be positive and finite"),
-                                              (["--dt", "inf"], "dt must be positive and finite"),
+@pytest.mark.parametrize(("args", "reason"), [(["--horizon", "0"], "--horizon: must be positive"),
+                                              (["--horizon", "-1"], "--horizon: must be positive"),
+                                              (["--horizon", "inf"], "--horizon: must be a finite number"),
+                                              (["--dt", "inf"], "--dt: must be a finite number"),
                                               (["--dt", "0.5", "--horizon", "1"], "less than 10 steps")])
 def test_simulate_settings_that_would_check_nothing_are_refused_before_any_work(args, reason, tmp_path, capsys):
     """Issue #19: a zero horizon gave J_sim = the prediction by construction and overwrote simulation.json."""

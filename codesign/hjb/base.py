@@ -52,6 +52,9 @@ class ValueFunction(abc.ABC):
     def to_dict(self) -> dict:
         """A JSON-serialisable description, enough to rebuild the function."""
 
+    #: The files :meth:`save` writes into a result folder (their digests go into result.json).
+    files: tuple = ()
+
     def save(self, out_dir) -> None:
         """Write what :meth:`to_dict` does not hold (a network's weights) into ``out_dir``; most write nothing."""
 

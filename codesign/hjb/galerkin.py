@@ -46,13 +46,14 @@ import numpy as np
 
 from ..domains import Ball, Box
 from ..errors import SolverNotApplicableError
+from ..heartbeat import stage
 from ..problem import Problem
 from ..vocabulary import Status
 from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
 from .galerkin_nodal import NumericNodalSystem
-from .galerkin_plan import Plan, plan
+from .galerkin_plan import Plan, basis_size, plan, refuse_basis_size
 from .galerkin_simultaneous import galerkin_simultaneous
 from .galerkin_system import build_system, sobol_rule
 from .riccati import discounted_care, lqr_gain
@@ -155,11 +156,11 @@ class GalerkinSolver(AlgebraicSolver):
         return [d for d in range(lo, hi + 1) if not even or d % 2 == 0]
 
     def _exponents(self, problem: Problem) -> list:
-        exps = monomial_exponents(problem.n, self._degrees(problem, self._use_even(problem)), problem.p,
-                                  self.phi_degree if problem.p else 0)
-        if self.index_set == "hyperbolic":
-            exps = [e for e in exps if math.prod(1 + k for k in e[: problem.n]) <= self.degree + 1]
-        return exps
+        degrees = self._degrees(problem, self._use_even(problem))
+        phi_degree = self.phi_degree if problem.p else 0
+        limit = self.degree + 1 if self.index_set == "hyperbolic" else None
+        refuse_basis_size(problem, basis_size(problem.n, degrees, problem.p, phi_degree, limit), self.degree)
+        return monomial_exponents(problem.n, degrees, problem.p, phi_degree, hyperbolic=limit)
 
     def _tensor_nodes(self, problem: Problem) -> int:
         q = self._order()
@@ -239,6 +240,7 @@ class GalerkinSolver(AlgebraicSolver):
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
+        stage(f"galerkin: building the degree-{self.degree} system")
         sysm = self._system(problem)
         try:
             c, nit, rnorm = self._iterate(problem, sysm, rho, warm_start)
@@ -291,6 +293,8 @@ class GalerkinSolver(AlgebraicSolver):
         for it in range(1, self.max_iter + 1):
             r, Jc = sysm.evaluate(c, rho)[:2]
             rnorm = float(np.max(np.abs(r)))
+            stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: iteration {it} of at most {self.max_iter}, "
+                  f"projected residual {rnorm:.3e}")
             if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jc)):
                 raise _Failure(Status.DIVERGED, f"the successive approximation diverged at iteration {it} (non-finite residual)")
             try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Optional
 
 import casadi as ca
 import numpy as np
@@ -16,14 +17,17 @@ __all__ = ["GalerkinValue", "monomial_exponents", "value_expression", "value_fun
            "is_symmetric"]
 
 
-def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0) -> list[tuple[int, ...]]:
-    """Exponents of monomials in (x, φ): x-part of total degree in ``degrees``, φ-part ≤ ``phi_degree``.
+def monomial_exponents(n: int, degrees, n_phi: int = 0, phi_degree: int = 0,
+                       hyperbolic: Optional[int] = None) -> list[tuple[int, ...]]:
+    """Exponents of monomials in (x, φ): x-part of total degree in ``degrees``, φ-part ≤ ``phi_degree``;
+    with ``hyperbolic`` = k, only x-parts with Π(1 + eᵢ) ≤ k (enumerated directly, never filtered
+    from the total-degree set).
 
     Sorted by degree, then lexicographically (descending), e.g. x1², x1x2, x2² for n = 2, degree 2.
     """
     out = []
     for d in sorted(set(degrees)):
-        xs = _of_degree(n, d)
+        xs = _of_degree(n, d) if hyperbolic is None else sorted(_hyperbolic(n, d, hyperbolic), reverse=True)
         for dp in range(phi_degree + 1):
             ps = _of_degree(n_phi, dp) if n_phi else [()]
             out.extend(ex + ep for ex in xs for ep in ps)
@@ -39,6 +43,19 @@ def _of_degree(n: int, d: int) -> list[tuple[int, ...]]:
             e[i] += 1
         out.append(tuple(e))
     return sorted(out, reverse=True)
+
+
+def _hyperbolic(n: int, d: int, limit: int):
+    """Exponent tuples in n variables of total degree d with Π(1 + eᵢ) ≤ limit."""
+    if n == 0:
+        if d == 0:
+            yield ()
+        return
+    for k in range(min(d, limit - 1) + 1):
+        if n == 1 and k != d:
+            continue
+        for rest in _hyperbolic(n - 1, d - k, limit // (1 + k)):
+            yield (k,) + rest
 
 
 def value_expression(problem: Problem, exps, c):

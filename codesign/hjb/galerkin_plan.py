@@ -19,8 +19,8 @@ exceeds what the machine has or the solver's work limit.
 
 from __future__ import annotations
 
+import functools
 import math
-import os
 from dataclasses import dataclass
 from typing import Optional
 
@@ -28,12 +28,13 @@ import numpy as np
 
 from ..domains import Ball
 from ..errors import SolverNotApplicableError
+from ..sizes import available_memory
 from ..problem import Problem
 from .galerkin_exact import bubble_exponents, exact_degree
 from .galerkin_moments import Monomials, moment_matrix_nnz
 from .polynomial import NotPolynomial, PolynomialData, problem_polynomials
 
-__all__ = ["Plan", "plan", "MAX_WORK", "BYTES_PER_WORK_ENTRY", "MAX_MOMENT_ENTRIES"]
+__all__ = ["Plan", "plan", "basis_size", "refuse_basis_size", "MAX_WORK", "BYTES_PER_WORK_ENTRY", "MAX_MOMENT_ENTRIES"]
 
 #: Refuse a nodal system whose nodes × basis × (n_aug + 1) work exceeds this many entries.
 MAX_WORK = 2e8
@@ -49,20 +50,35 @@ BYTES_PER_MOMENT_ENTRY = 64
 MAX_MONOMIALS = 3_000_000
 
 
-def available_memory() -> float:
-    """Bytes of memory available to a new allocation (MemAvailable; physical memory where
-    /proc/meminfo cannot be read; infinity where neither can)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, ValueError, OSError):
-        return math.inf
+#: Bytes per squared basis function of any plan's dense arrays (the Galerkin matrix, its
+#: factorisation and the CasADi Jacobian's blocks): the least a basis of nb functions needs.
+BYTES_PER_BASIS_PAIR = 48
+
+
+def basis_size(n: int, degrees, n_phi: int = 0, phi_degree: int = 0, hyperbolic: Optional[int] = None) -> int:
+    """How many functions :func:`~.galerkin_basis.monomial_exponents` would give, counted, not enumerated."""
+    x_count = sum(_count(n, d, hyperbolic) for d in set(degrees))
+    phi_count = sum(math.comb(dp + n_phi - 1, n_phi - 1) for dp in range(phi_degree + 1)) if n_phi else 1
+    return x_count * phi_count
+
+
+@functools.lru_cache(maxsize=None)
+def _count(n: int, d: int, limit: Optional[int]) -> int:
+    if limit is None:
+        return math.comb(d + n - 1, n - 1) if n else int(d == 0)
+    if n <= 1:
+        return int(n == 0 and d == 0 or n == 1 and d < limit)
+    return sum(_count(n - 1, d - k, limit // (1 + k)) for k in range(min(d, limit - 1) + 1))
+
+
+def refuse_basis_size(problem: Problem, nb: int, degree: int) -> None:
+    """Refuse, before the basis is enumerated, a basis whose dense arrays alone exceed the memory."""
+    need, have = BYTES_PER_BASIS_PAIR * float(nb) ** 2, available_memory()
+    if need > 0.8 * have:
+        raise SolverNotApplicableError(
+            f"galerkin: degree {degree} in dimension {problem.n_aug} gives {nb:.4g} basis functions, whose dense "
+            f"system alone needs about {need / 1e9:.3g} GB (this machine has {have / 1e9:.3g} GB available). "
+            "Lower the degree, use index_set=hyperbolic, or use the pinn solver")
 
 
 @dataclass

@@ -49,6 +49,7 @@ import numpy as np
 
 from ..domains import gauss_legendre_box
 from ..errors import SolverNotApplicableError
+from ..heartbeat import stage
 from ..interrupts import SignalStop
 from ..problem import Problem
 from ..vocabulary import Status
@@ -278,6 +279,8 @@ class TrajoptSolver(AlgebraicSolver):
             x0 = guess(self, problem, rho, b)
         ng = b["g"].shape[0]
         stop.interrupted = False
+        stage(f"trajopt at ρ = {np.round(rho, 6).tolist()}: IPOPT on {len(b['X0'])} open-loop problems "
+              f"of {len(b['t']) - 1} intervals")
         with stop.handling():
             sol = nlp(x0=x0, p=rho, lbx=b["lbw"], ubx=b["ubw"], lbg=np.zeros(ng), ubg=np.zeros(ng))
         if stop.interrupted:  # the caller's interrupt handling takes it from here

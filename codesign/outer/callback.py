@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import UsageError
+from ..heartbeat import stage
 from ..hjb.base import HJBSolution, HJBSolver
 from ..interrupts import SignalStop, interrupts_handled_by
 from ..io import read_json, write_json_atomic
@@ -204,6 +205,7 @@ class InnerSolveCallback(ca.Callback):
         """The solve under ``key``: replayed from the journal, or solved warm-started; None
         (not solved) where it would be one trial too many of a stalled line search."""
         t0 = time.perf_counter()
+        stage(f"nested: inner solve {self._trials + 1} at ρ = {np.round(rho, 6).tolist()}")
         if self.stall_trials and self._trials >= self.stall_trials:
             self.stalled = True
             return None

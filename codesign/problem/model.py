@@ -30,7 +30,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from ..domains import Ball, Box
-from ..errors import ProblemDefinitionError
+from ..errors import ProblemDefinitionError, UsageError
 from .bounded import BoundedInputs
 from .casadi_form import SymbolicProblem
 from .validation import validate
@@ -245,11 +245,11 @@ class Problem(BoundedInputs):
         try:
             r = np.atleast_1d(np.asarray(rho, dtype=float)).ravel()
         except (TypeError, ValueError):
-            raise self._err(f"rho must be numbers, got {rho!r}")
+            raise UsageError(f"problem {self.name!r}: rho must be numbers, got {rho!r}")
         if r.size != self.l:
-            raise self._err(f"rho needs {self.l} value(s) ({', '.join(self.rho_names)}), got {r.size}")
+            raise UsageError(f"problem {self.name!r}: rho needs {self.l} value(s) ({', '.join(self.rho_names)}), got {r.size}")
         if not np.all(np.isfinite(r)):
-            raise self._err(f"rho must be finite, got {r.tolist()}")
+            raise UsageError(f"problem {self.name!r}: rho must be finite, got {r.tolist()}")
         return r
 
     # ------------------------------------------------------------------ CasADi

@@ -20,6 +20,8 @@ __all__ = ["PINNValue", "evaluated_solution"]
 class PINNValue(TorchValueFunction):
     """A trained network at a fixed design, evaluated in float64 on the CPU."""
 
+    files = ("model.pt",)
+
     def __init__(self, net, rho, config: dict, problem: Optional[Problem] = None):
         import torch
 

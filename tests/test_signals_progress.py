@@ -1,0 +1,103 @@
+"""Every long command on a terminal says what it is doing at least every 10 s, and a SIGINT at
+any moment (an import, the work, the end) gives exit 130 with every file complete or absent.
+
+The commands run under a pseudo-terminal, as a user at a shell runs them."""
+
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+#: The longest silence allowed on a terminal, as the issue asks (the heartbeat speaks after 5 s).
+MAX_SILENCE = 10.0
+
+LONG = {
+    "nested trajopt": ["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested"],
+    "galerkin": ["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=14"],
+    "simulate": ["simulate", "{slqr}", "--samples", "100000", "--dt", "1e-4"],
+    "sweep": ["sweep", "planar", "--seeds", "2", "--option", "epochs=3000"],
+    "compare": ["compare", "planar", "--solvers", "galerkin,pinn"],
+}
+
+
+@pytest.fixture(scope="module")
+def slqr(tmp_path_factory):
+    from codesign.cli import main
+
+    out = tmp_path_factory.mktemp("slqr")
+    assert main(["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--out", str(out)]) == 0
+    return out
+
+
+def _start(args, out):
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "codesign", *args] + (["--out", str(out)] if args[0] != "simulate" else [])
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=slave, stderr=slave, cwd=Path(__file__).parents[1])
+    os.close(slave)
+    return proc, master
+
+
+def _read_for(master, proc, seconds):
+    """The (time, text) chunks the command writes in ``seconds`` (or until it ends)."""
+    chunks, t0 = [], time.monotonic()
+    while time.monotonic() - t0 < seconds and proc.poll() is None:
+        ready, _, _ = select.select([master], [], [], 0.2)
+        if ready:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                break
+            chunks.append((time.monotonic() - t0, data.decode(errors="replace")))
+    return chunks
+
+
+def _stop(proc, master):
+    proc.send_signal(signal.SIGINT)
+    try:
+        rc = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        rc = "still running 60 s after SIGINT"
+    tail = "".join(t for _, t in _read_for(master, proc, 0.5))
+    os.close(master)
+    return rc, tail
+
+
+def _partial_files(folder: Path):
+    return [p.name for p in folder.rglob(".*") if p.is_file() and ".tmp" in p.name] if folder.exists() else []
+
+
+@pytest.mark.parametrize("name", list(LONG))
+def test_a_long_command_speaks_every_10_s_and_stops_on_sigint(name, slqr, tmp_path):
+    args = [a.format(slqr=slqr) for a in LONG[name]]
+    proc, master = _start(args, tmp_path / "out")
+    chunks = _read_for(master, proc, 22.0)
+    assert proc.poll() is None, f"{name} ended within 22 s; the test needs a longer command"
+    times = [0.0] + [t for t, _ in chunks]
+    gaps = [b - a for a, b in zip(times, times[1:])] + [22.0 - times[-1]]
+    assert max(gaps) <= MAX_SILENCE, (name, [round(g, 1) for g in gaps], "".join(c for _, c in chunks)[-600:])
+    rc, tail = _stop(proc, master)
+    assert rc == 130, (name, rc, tail[-600:])
+    assert "Traceback" not in tail and "internal error" not in tail
+    assert not _partial_files(tmp_path / "out") and not _partial_files(slqr)
+
+
+@pytest.mark.parametrize("at", [1.0, 5.0])
+@pytest.mark.parametrize("name", list(LONG))
+def test_a_sigint_early_in_any_command_exits_130(name, at, slqr, tmp_path):
+    """At 1 s the command is importing NumPy, CasADi and torch; at 5 s it is loading the problem
+    or starting its work."""
+    args = [a.format(slqr=slqr) for a in LONG[name]]
+    proc, master = _start(args, tmp_path / "out")
+    _read_for(master, proc, at)
+    assert proc.poll() is None
+    rc, tail = _stop(proc, master)
+    assert rc == 130, (name, at, rc, tail[-600:])
+    assert "Traceback" not in tail and "internal error" not in tail
+    assert not _partial_files(tmp_path / "out")
