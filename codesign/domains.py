@@ -83,7 +83,7 @@ class Box:
         if self.dim == 1:
             return np.where(rng.random((count, 1)) < 0.5, lo, hi)
         widths = hi - lo
-        face_area = np.prod(widths) / widths  # area of each pair of faces, per axis
+        face_area = 1.0 / widths  # each pair of faces' area Π w / wᵢ, over Π w (which overflows in high dimension)
         axis = rng.choice(self.dim, size=count, p=face_area / face_area.sum())
         side = rng.random(count) < 0.5
         x[np.arange(count), axis] = np.where(side, lo[axis], hi[axis])

@@ -7,16 +7,22 @@ exits 130 like one at any later point.
 
 from __future__ import annotations
 
+import sys
+
 from . import signals
+from .heartbeat import Heartbeat, stage
 
 __all__ = ["main"]
 
 
 def main(argv=None) -> int:
     signals.install()
+    args = sys.argv[1:] if argv is None else list(argv)
     try:
-        from .cli import main as cli_main
+        with Heartbeat(" ".join(a for a in args[:2] if not a.startswith("-")) or "codesign"):
+            stage("starting (importing NumPy, CasADi and torch)")
+            from .cli import main as cli_main
 
-        return cli_main(argv)
+            return cli_main(args)
     except KeyboardInterrupt:
         return signals.interrupted()

@@ -58,14 +58,21 @@ class Heartbeat:
         self.t0 = time.monotonic()
 
     def __enter__(self):
+        self._nested = _state.get("running", False)
+        if self._nested:  # one heartbeat per process: the outer one goes on
+            return self
+        _state["running"] = True
         stage("")
         wrote_progress()
         self._thread.start()
         return self
 
     def __exit__(self, *exc):
+        if self._nested:
+            return False
         self._stop.set()
         self._thread.join(timeout=1.0)
+        _state["running"] = False
         return False
 
     def _run(self):

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from .errors import CodesignError, ProblemDefinitionError, UsageError
+from .heartbeat import stage
 from .parsing import parse_assignments, parse_value
 from .problem import Problem
 
@@ -127,6 +128,7 @@ def load_problem_and_defaults(spec: str, params: dict[str, str] | None = None) -
             typed[k] = parse_value(params[k], kind, f"--param {k}")
         elif p.default is not inspect.Parameter.empty:
             typed[k] = p.default
+    stage(f"building problem {name!r} and checking its functions on the domain")
     try:
         pb = factory(**{k: v for k, v in typed.items() if k in params})
     except CodesignError:

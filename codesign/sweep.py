@@ -81,10 +81,17 @@ def _interrupt(signum, frame):
         raise KeyboardInterrupt
 
 
-def _worker_init():
+_stop_event = None  #: set by the parent when the sweep is interrupted (a worker's copy)
+
+
+def _worker_init(stop_event=None):
     # Own process group: a terminal's Ctrl-C reaches only the parent, which forwards one
     # SIGTERM to each worker. A worker turns SIGTERM into KeyboardInterrupt, which a PINN
-    # run answers by finishing its epoch, checkpointing and returning a partial result.
+    # run answers by finishing its epoch, checkpointing and returning a partial result. A
+    # worker that was still starting (signals ignored) when the SIGTERM came learns of the
+    # stop from ``stop_event`` before its next seed.
+    global _stop_event
+    _stop_event = stop_event
     os.setpgrp()
     signal.signal(signal.SIGTERM, _interrupt)
 
@@ -150,7 +157,7 @@ def _interrupted_row(job: SweepJob) -> dict:
 
 
 def _run_seed(job: SweepJob) -> dict:
-    if _stopping:  # asked to stop before this seed began
+    if _stopping or (_stop_event is not None and _stop_event.is_set()):  # asked to stop before this seed began
         return _interrupted_row(job)
     folder = Path(job.out)
     done = _done(folder, job.simulate)
@@ -228,7 +235,8 @@ def _run_processes(jobs, workers, log):
 
     rows, interrupted = [], False
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked torch or CasADi state
-    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    stop = ctx.Event()
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(stop,))
     with _children_ignore_signals():  # the workers are started here, in submit
         futures = {ex.submit(run_seed, j): j for j in jobs}
     try:
@@ -239,9 +247,15 @@ def _run_processes(jobs, workers, log):
     except KeyboardInterrupt:
         interrupted = True
         log("sweep: interrupted; asking the running seeds to checkpoint and stop", flush=True)
+        stop.set()
         for f in futures:
             f.cancel()
-        done = _stop_workers(ex, [f for f in futures if not f.cancelled()])
+        for p in list(getattr(ex, "_processes", {}).values()):
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
+                pass
+        done, _ = cf.wait([f for f in futures if not f.cancelled()], timeout=600)
         seen = {r["seed"] for r in rows}
         for f in done:
             if futures[f].seed not in seen:
@@ -249,23 +263,6 @@ def _run_processes(jobs, workers, log):
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
     return rows, interrupted
-
-
-def _stop_workers(ex, pending, timeout: float = 600.0, every: float = 1.0):
-    """SIGTERM each worker, repeated every ``every`` seconds until its seed returns: a worker still
-    importing (signals ignored until :func:`_worker_init`) gets the request once it can hear it."""
-    import concurrent.futures as cf
-
-    futures, pending = list(pending), set(pending)
-    t_end = time.monotonic() + timeout
-    while pending and time.monotonic() < t_end:
-        for p in list(getattr(ex, "_processes", {}).values()):
-            try:
-                os.kill(p.pid, signal.SIGTERM)
-            except (ProcessLookupError, OSError):
-                pass
-        _, pending = cf.wait(pending, timeout=every)
-    return [f for f in futures if f.done()]
 
 
 def _run_dask(jobs, workers, scheduler, log):

@@ -125,9 +125,17 @@ def test_solution_exposes_value_gradient_and_feedback(planar):
     assert sol.info["even_basis"] and sol.info["basis_size"] == 15
 
 
-def test_basis_too_large_is_refused():
-    """Degree 8 at d = 20: 186166 basis functions and 1.39e9 monomials, refused before any build."""
+def test_basis_too_large_is_refused(monkeypatch):
+    """Degree 8 at d = 20: 186166 basis functions, refused before they are enumerated (their dense
+    system alone: 48 · 186166² bytes = 1.66 TB); with the memory for that, the exact path's
+    1.39e9 monomials are refused before any build."""
+    import codesign.hjb.galerkin_plan as gal
+
     pb = load_problem("stochastic_lqr", {"d": "20", "R": "4"})[0]
+    with pytest.raises(SolverNotApplicableError, match=r"gives 1\.862e\+05 basis functions, whose dense system alone "
+                                                       r"needs about 1\.66e\+03 GB"):
+        GalerkinSolver(degree=8).solve(pb, [1.0])
+    monkeypatch.setattr(gal, "available_memory", lambda: 1e13)
     with pytest.raises(SolverNotApplicableError, match=r"186166 basis functions; exact integration: 1\.39e\+09 monomials"):
         GalerkinSolver(degree=8).solve(pb, [1.0])
 

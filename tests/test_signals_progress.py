@@ -88,7 +88,7 @@ def test_a_long_command_speaks_every_10_s_and_stops_on_sigint(name, slqr, tmp_pa
     assert not _partial_files(tmp_path / "out") and not _partial_files(slqr)
 
 
-@pytest.mark.parametrize("at", [1.0, 5.0])
+@pytest.mark.parametrize("at", [1.0, pytest.param(5.0, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("name", list(LONG))
 def test_a_sigint_early_in_any_command_exits_130(name, at, slqr, tmp_path):
     """At 1 s the command is importing NumPy, CasADi and torch; at 5 s it is loading the problem

@@ -82,25 +82,41 @@ def hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> np.n
     F(x) = ½ tr(σσᵀ ∂²V) + fᵀ∂V − ¼ ∂Vᵀ g R⁻¹ gᵀ ∂V + L̂ − γV, shape (N,); with bounded inputs
     the control term is the actuator's min_u W(u) + uᵀgᵀ∂V.
     """
+    return sum(hjb_terms(problem, rho, V, X))
+
+
+def hjb_terms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> list:
+    """The HJB's terms at X, each shape (N,): fᵀ∂V, the control term, L̂, and (where present)
+    −γV and ½ tr(σσᵀ ∂²V). Their sum is :func:`hjb_residual`; the sum of their magnitudes is
+    the scale against which a residual is small (:func:`relative_hjb_residual`)."""
     rho = np.asarray(rho, float)
     dV = V.gradient(X)
     f = problem.f(X, rho)
     g = problem.g(X, rho)
     gTdV = np.einsum("nim,ni->nm", g, dV)
     if problem.is_bounded:  # min_u over the admissible inputs (codesign.problem.actuator)
-        F = np.einsum("ni,ni->n", f, dV) + problem.hamiltonian_min(gTdV, rho) + problem.L(X, rho)
+        control = problem.hamiltonian_min(gTdV, rho)
     else:
         Rinv = np.linalg.inv(problem.control_weight)
-        F = (np.einsum("ni,ni->n", f, dV) - 0.25 * np.einsum("nm,mk,nk->n", gTdV, Rinv, gTdV)
-             + problem.L(X, rho))
+        control = -0.25 * np.einsum("nm,mk,nk->n", gTdV, Rinv, gTdV)
+    terms = [np.einsum("ni,ni->n", f, dV), control, problem.L(X, rho)]
     if problem.discount:
-        F = F - problem.discount * V.value(X)
+        terms.append(-problem.discount * V.value(X))
     if problem.is_stochastic:
         s = problem.sigma(X, rho)
         # tr(σσᵀ∂²V) = Σ σ ⊙ (∂²V σ), the product batched through BLAS (einsum's own loop over
         # n²w terms per point took 20 s at n = 200)
-        F = F + 0.5 * np.sum(s * np.matmul(V.hessian(X), s), axis=(1, 2))
-    return F
+        terms.append(0.5 * np.sum(s * np.matmul(V.hessian(X), s), axis=(1, 2)))
+    return terms
+
+
+def relative_hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> float:
+    """RMS of the HJB residual over the RMS of the sum of its terms' magnitudes at X: 0 for an
+    exact V, about 1 for a V that solves nothing (a spurious root of projected equations)."""
+    terms = hjb_terms(problem, rho, V, X)
+    scale = float(np.sqrt(np.mean(sum(np.abs(t) for t in terms) ** 2)))
+    res = float(np.sqrt(np.mean(sum(terms) ** 2)))
+    return res / scale if scale > 0 else (0.0 if res == 0 else float("inf"))
 
 
 @dataclass(frozen=True, eq=False)

@@ -49,9 +49,10 @@ from ..errors import SolverNotApplicableError
 from ..heartbeat import stage
 from ..problem import Problem
 from ..vocabulary import Status
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
+from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, relative_hjb_residual, residual_samples
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
+from .galerkin_lsq import LeastSquaresSystem, lsq_points
 from .galerkin_nodal import NumericNodalSystem
 from .galerkin_plan import Plan, basis_size, plan, refuse_basis_size
 from .galerkin_simultaneous import galerkin_simultaneous
@@ -62,6 +63,12 @@ __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
 #: Compiled projected systems kept per solver (one per problem).
 _CACHED_SYSTEMS = 4
+#: The largest HJB residual of a converged solution, relative to the sum of the equation's terms'
+#: magnitudes on samples of ω (:func:`~codesign.hjb.base.relative_hjb_residual`). Measured
+#: 2026-12-18: exact solutions 1e-16; planar degree 6 and 10 0.0038 and 0.0002, planar_saturated
+#: 12 0.001, load positioning 4 0.0002, noisy_oscillator 6 and 8 at ρ = 0.7 0.089 and 0.084
+#: (its self-check +0.8%); spurious roots 0.35 (noisy_oscillator 8 at ρ = 1, noisy_quartic d = 6).
+RELATIVE_RESIDUAL = 0.2
 
 
 @final
@@ -112,6 +119,7 @@ class GalerkinSolver(AlgebraicSolver):
     name = "galerkin"
     #: The compiled systems of the most recent problems (at most ``_CACHED_SYSTEMS``).
     _cache: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
+    _lsq: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
     #: The integration plans of the most recent problems.
     _plans: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
 
@@ -335,12 +343,49 @@ class GalerkinSolver(AlgebraicSolver):
                            f"{what} is not stabilising: its linearisation at 0 has eigenvalues "
                            f"{np.round(np.linalg.eigvals(A_cl), 4).tolist()}")
 
+    def _checked_root(self, problem, sysm, rho, c, Xr):
+        """The root ``c`` of the projected equations, or where its HJB residual is more than
+        :data:`RELATIVE_RESIDUAL` of the equation's terms (a spurious root), the least-squares
+        coefficients (:mod:`.galerkin_lsq`). Returns (c, its value function, the relative
+        residual, the least-squares record or None, the stationarity equations or None)."""
+        V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
+        rel = relative_hjb_residual(problem, rho, V, Xr)
+        if not rel > RELATIVE_RESIDUAL:  # (NaN is left to the finiteness check)
+            return c, V, rel, None, None
+        stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: the projected root leaves {rel:.0%} of the HJB; "
+              "least squares on the residual")
+        lsq = self._least_squares(problem, sysm)
+        c2, phi, it = lsq.refine(c, rho)
+        V2 = GalerkinValue(problem, rho, c2, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
+        rel2 = relative_hjb_residual(problem, rho, V2, Xr)
+        record = {"root_relative_residual": rel, "relative_residual": rel2, "iterations": it,
+                  "points": lsq.n_points, "objective": phi}
+        if not rel2 < rel:
+            return c, V, rel, dict(record, used=False), None
+        try:
+            self._check_admissible(problem, sysm, rho, c2, "the least-squares value function")
+        except _Failure as e:
+            return c, V, rel, dict(record, used=False, reason=e.message), None
+        return c2, V2, rel2, dict(record, used=True), lsq.stationarity(c2, rho)
+
+    def _least_squares(self, problem, sysm):
+        hit = self._lsq.get(id(problem))
+        if hit is not None and hit[0] is problem:
+            return hit[1]
+        lsq = LeastSquaresSystem(problem, sysm.exponents, lsq_points(len(sysm.exponents)))
+        self._lsq[id(problem)] = (problem, lsq)
+        while len(self._lsq) > _CACHED_SYSTEMS:
+            self._lsq.popitem(last=False)
+        return lsq
+
     def _finish(self, problem, sysm, rho, c, nit, rnorm) -> HJBSolution:
+        Xr = residual_samples(problem)
+        c, V, rel, lsq, stationarity = self._checked_root(problem, sysm, rho, c, Xr)
         _, dr_dc, dr_drho, I, dI_dc, dI_drho = sysm.evaluate(c, rho)
+        if stationarity is not None:  # c solves ∇_cΦ = 0, not the projected equations
+            _, dr_dc, dr_drho = stationarity
         lam = np.linalg.solve(dr_dc.T, dI_dc)
         grad = dI_drho - lam @ dr_drho
-        V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
-        Xr = residual_samples(problem)
         res = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
         if not np.isfinite(res):  # f, g, σ or L̂ not finite somewhere on 𝕏
             return HJBSolution(problem, rho, I, grad, V, res, False, Status.FAILED,
@@ -349,7 +394,16 @@ class GalerkinSolver(AlgebraicSolver):
                                nit=nit)
         info = {"basis_size": len(c), "quadrature_nodes": sysm.n_nodes, "projected_residual": rnorm,
                 "even_basis": self._use_even(problem), "degree": self.degree, "index_set": self.index_set,
-                **sysm.info}
+                "relative_residual": rel, **sysm.info}
+        if lsq is not None:
+            info["least_squares"] = lsq
+        if rel > RELATIVE_RESIDUAL:
+            how = ("; least squares on the residual did no better" if lsq is not None and not lsq["used"] else "")
+            return HJBSolution(problem, rho, I, grad, V, res, False, Status.NOT_CONVERGED,
+                               f"the projected equations are solved (projected residual {rnorm:.3g}), but the HJB "
+                               f"residual on samples of ω is {rel:.1%} of the equation's terms (RMS {res:.3g}), more "
+                               f"than {RELATIVE_RESIDUAL:.0%}: a spurious root or a basis too coarse{how}; "
+                               "raise the degree or use the pinn solver", False, self.name, nit=nit, info=info)
         if sysm.integration == "sobol":
             # two estimates, the larger reported: the first-order effect of the rule on c and ∫ωV
             # (its two half-nets), and ∫ωV of the same V on an independently scrambled set
@@ -361,7 +415,10 @@ class GalerkinSolver(AlgebraicSolver):
         how = (f"exact integrals ({sysm.info['monomials']} monomials)" if sysm.integration == "exact"
                else f"{sysm.n_nodes} {sysm.integration} nodes")
         msg = (f"converged in {nit} iterations; {len(c)} basis functions, {how}; "
-               f"RMS HJB residual {res:.3g} on samples of ω")
+               f"RMS HJB residual {res:.3g} on samples of ω ({rel:.2%} of the equation's terms)")
+        if lsq is not None:
+            msg += (f"; the projected equations' root left {lsq['root_relative_residual']:.1%}, so c minimises the "
+                    f"squared residual on {lsq['points']} Sobol' points")
         return HJBSolution(problem, rho, I, grad, V, res, True, Status.CONVERGED, msg,
                            False, self.name, nit=nit, info=info)
 

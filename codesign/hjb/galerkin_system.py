@@ -16,7 +16,7 @@ import numpy as np
 from ..problem import Problem
 from .galerkin_basis import value_expression, value_functions
 
-__all__ = ["ProjectedSystem", "build_system", "sobol_rule", "LastPoint", "half_net_estimate"]
+__all__ = ["ProjectedSystem", "build_system", "hjb_expression", "sobol_rule", "LastPoint", "half_net_estimate"]
 
 
 class LastPoint:
@@ -109,12 +109,12 @@ def sobol_rule(problem: Problem, count: int, seed: int = 0):
     return X, np.full(count, 1.0 / count), h / h.sum()
 
 
-def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSystem:
-    """The projected equations of ``problem`` on the basis of exponents ``exps`` with
-    ``rule`` = (nodes (N, n_aug), weights of the uniform law for ⟨·,·⟩, weights of ω for ∫ωV)."""
+def hjb_expression(problem: Problem, exps: list):
+    """The HJB residual F of V_c = M + Σ c_j χ_j at one point, as SX in (xa, ρ, c).
+
+    Returns (c, V, χ, bubble kind, F, dV, ½ tr(σσᵀ∂²V) or 0)."""
     s = problem.symbolic
-    n = problem.n
-    xa, x, rho = s.xa, s.x, s.rho
+    x = s.x
     c = ca.SX.sym("c", len(exps))
     V, chi, kind = value_expression(problem, exps, c)
     dV = ca.gradient(V, x)
@@ -129,6 +129,17 @@ def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSys
         F = second + ca.dot(s.f_phys, dV) + s.control_hamiltonian(s.g_phys.T @ dV) + s.L - gamma * V
     else:
         F = second + ca.dot(s.f_phys, dV) - 0.25 * ca.bilin(G, dV, dV) + s.L - gamma * V
+    return c, V, chi, kind, F, dV, second
+
+
+def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSystem:
+    """The projected equations of ``problem`` on the basis of exponents ``exps`` with
+    ``rule`` = (nodes (N, n_aug), weights of the uniform law for ⟨·,·⟩, weights of ω for ∫ωV)."""
+    s = problem.symbolic
+    n = problem.n
+    xa, x, rho = s.xa, s.x, s.rho
+    gamma = problem.discount
+    c, V, chi, kind, F, dV, second = hjb_expression(problem, exps)
     # policy evaluation of u = −K x (linear in c), for the initial stabilising control
     K = ca.SX.sym("K", problem.m, n)
     u0 = -K @ x

@@ -41,6 +41,22 @@ from .quadratic_value import QuadraticValue
 __all__ = ["RiccatiSolver", "QuadraticValue", "discounted_care", "lqr_gain", "lqr_of_linearisation", "riccati_constraints"]
 
 
+#: The largest Riccati equation solved: SciPy's Schur method on the 2n × 2n Hamiltonian pencil
+#: grows like n³ (measured 2026-12-18 on a shared 2-core machine: 250 states 1.2 s, 500 7.6 s,
+#: 1000 86 s), so 2000 states take about 12 minutes and 5000 about 4 hours.
+MAX_RICCATI_STATES = 2000
+
+
+def refuse_riccati_size(n: int) -> None:
+    """Refuse, before any work, a Riccati equation too large to solve in reasonable time."""
+    if n > MAX_RICCATI_STATES:
+        hours = 86.0 * (n / 1000.0) ** 3 / 3600.0
+        raise SolverNotApplicableError(
+            f"the Riccati equation of the linearisation has {n} states, more than the {MAX_RICCATI_STATES} this "
+            f"library solves (SciPy's Schur method grows like n³: about {hours:.2g} hours here, and "
+            f"{8 * 10 * (2 * n) ** 2 / 1e9:.3g} GB); reduce the state dimension")
+
+
 def discounted_care(d: LinearQuadraticData, R, gamma: float, regularisation: float = 0.0) -> np.ndarray:
     """The stabilising P of the discounted CARE (the one place it is solved numerically)
 
@@ -51,6 +67,7 @@ def discounted_care(d: LinearQuadraticData, R, gamma: float, regularisation: flo
     no stabilising solution exists. Not symmetrised.
     """
     n = d.A.shape[0]
+    refuse_riccati_size(n)
     Q = d.Q + regularisation * np.eye(n) if regularisation else d.Q
     return sla.solve_continuous_are(d.A - 0.5 * gamma * np.eye(n), d.B, Q, R)
 
