@@ -6,9 +6,12 @@ on the disc 𝕏 = {|x| < 2} with running cost |x|² + u², discount γ, exit co
 circle, ω uniform on 𝕏, design cost J_p = 0.3 ρ², ρ ∈ [0.1, 4] (q = 0.5, γ = 0.5).
 
 Written as a plant nobody had tuned the defaults on. References, measured when it was written:
-Galerkin degree 8, nested: ρ* = 0.69406, J* = 2.25732 (self-check +0.76%); at degree 6 and, at
-degree 8, beyond ρ ≈ 1.2 its successive approximation does not converge (an exit problem with
-a bubble basis). Galerkin-8's J at ρ = 0.1, 0.3, 0.5: 2.4272, 2.3329, 2.2742. Algorithm 1 with
+Galerkin degree 8, nested: ρ* = 0.69406, J* = 2.25732 (self-check +0.76%). Galerkin-8's J at
+ρ = 0.1, 0.3, 0.5: 2.4272, 2.3329, 2.2742. Beyond ρ ≈ 1 (degree 6) and 1.2 (degree 8) the
+successive approximation does not converge and says so (not_converged); at ρ = 1, degree 8, it
+converged to a spurious root of the projected equations (36% of the HJB left on samples of ω),
+which the solver now refines by least squares (6.4% left) or reports (2026-12-18; see
+codesign/hjb/galerkin_lsq.py). Algorithm 1 with
 the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the lower bound
 (ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the self-check's
 design check measures the closed loop's dJ/dρ = −0.50 ± 0.05 there and reports it unverified.

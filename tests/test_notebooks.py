@@ -1,6 +1,5 @@
 """Issue #6: the three notebooks execute top to bottom (FAST mode, as CI runs them)."""
 
-import os
 from pathlib import Path
 
 import nbclient
@@ -15,7 +14,12 @@ def test_there_are_three_notebooks():
                                            "03_stochastic_lqr_high_dim.ipynb"]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+#: The planar notebook (the ρ* ≈ 2.1 check) runs by default; the other two, minutes each, with -m slow.
+DEFAULT_NOTEBOOKS = ("01_planar_rho_star",)
+
+
+@pytest.mark.parametrize("path", [p if p.stem in DEFAULT_NOTEBOOKS else pytest.param(p, marks=pytest.mark.slow)
+                                  for p in NOTEBOOKS], ids=lambda p: p.stem)
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
@@ -26,4 +30,3 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     for cell in book.cells:
         for out in cell.get("outputs", []):
             assert out.get("output_type") != "error"
-    assert os.environ["FAST"] == "1"

@@ -69,6 +69,7 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
     _killed_and_resumed_equals_whole(tmp_path, _args, 1500)
 
 
+@pytest.mark.slow  # (the plain and nested resumes run by default)
 def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path):
     """With the convergence stop on (windows of 300 epochs, loose tests: the cool-down starts
     at 600 and the run stops converged at 900), killed after its first checkpoint."""
@@ -85,6 +86,7 @@ def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path
     assert resumed["stop"]["reason"] == "converged" and resumed["nit"] == 900
 
 
+@pytest.mark.slow  # (the plain and nested resumes run by default)
 def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
     """The same with the torch.compile'd exact Laplacian pass (stochastic LQR, compile=on):
     the resumed process compiles again and continues bit for bit. 1200 epochs leave ρ at 0.356

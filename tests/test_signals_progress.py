@@ -16,6 +16,8 @@ import pytest
 
 #: The longest silence allowed on a terminal, as the issue asks (the heartbeat speaks after 5 s).
 MAX_SILENCE = 10.0
+#: How long each command is watched before the SIGINT (past the imports and into the work).
+WATCH = 16.0
 
 LONG = {
     "nested trajopt": ["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested"],
@@ -77,10 +79,10 @@ def _partial_files(folder: Path):
 def test_a_long_command_speaks_every_10_s_and_stops_on_sigint(name, slqr, tmp_path):
     args = [a.format(slqr=slqr) for a in LONG[name]]
     proc, master = _start(args, tmp_path / "out")
-    chunks = _read_for(master, proc, 22.0)
-    assert proc.poll() is None, f"{name} ended within 22 s; the test needs a longer command"
+    chunks = _read_for(master, proc, WATCH)
+    assert proc.poll() is None, f"{name} ended within {WATCH} s; the test needs a longer command"
     times = [0.0] + [t for t, _ in chunks]
-    gaps = [b - a for a, b in zip(times, times[1:])] + [22.0 - times[-1]]
+    gaps = [b - a for a, b in zip(times, times[1:])] + [WATCH - times[-1]]
     assert max(gaps) <= MAX_SILENCE, (name, [round(g, 1) for g in gaps], "".join(c for _, c in chunks)[-600:])
     rc, tail = _stop(proc, master)
     assert rc == 130, (name, rc, tail[-600:])

@@ -25,7 +25,7 @@ def galerkin10(planar):
     return solve_nested(planar, GalerkinSolver(degree=10))
 
 
-@pytest.mark.parametrize("strategy", ["nested", "simultaneous"])
+@pytest.mark.parametrize("strategy", ["nested", pytest.param("simultaneous", marks=pytest.mark.slow)])
 def test_planar_trajopt_reaches_the_galerkin_optimum(planar, galerkin10, strategy):
     run = solve_nested if strategy == "nested" else solve_simultaneous
     # the nested run is self-checked (its quadrature and time grid re-solved); the simultaneous one,
@@ -141,6 +141,7 @@ def test_a_coarse_time_grid_is_checked_not_replayed(planar):
     assert check["open_loop"]["parts"]["replay"]["amplification"] > 100
 
 
+@pytest.mark.slow  # about 2 minutes
 def test_inverted_pendulum_trajopt_agrees_with_galerkin():
     """problems/inverted_pendulum.py (unstable, sin θ, a vector design): trajopt with the defaults is
     a success, and its J agrees with Galerkin-12's within 1e-6 (measured 1.1e-7)."""

@@ -1,4 +1,5 @@
-"""Galerkin on stochastic exit-time problems: the right root or an honest not_converged.
+"""Stochastic exit-time problems: Galerkin's right root or an honest not_converged, and the PINN
+against a stochastic closed form.
 
 References: ``problems/noisy_quartic.py``'s closed form (V* = (W + c₀)/ρ, in the degree-4 basis),
 and, on ``problems/noisy_oscillator.py``, the HJB residual itself measured on samples of ω."""
@@ -60,3 +61,20 @@ def test_galerkin_on_the_noisy_oscillator_never_claims_a_root_that_solves_nothin
         else:
             assert sol.status in (Status.NOT_CONVERGED, Status.DIVERGED), (degree, rho, sol.status)
             assert "residual" in sol.message
+
+
+#: Algorithm 1's design on the stochastic closed form, as the issue asks (0.5% in ρ).
+PINN_RHO_RTOL = 0.005
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("d", [2, 6])
+def test_algorithm_1_with_the_defaults_finds_the_stochastic_closed_forms_design(d):
+    from codesign.hjb import PINNSolver
+    from codesign.outer import solve_simultaneous
+
+    pb = load_problem("noisy_quartic", {"d": str(d)})[0]
+    res = solve_simultaneous(pb, PINNSolver(seed=0))
+    rho_star, J_star = noisy_quartic.optimum(d)
+    assert res.success, res.message
+    assert abs(res.rho[0] / rho_star - 1) < PINN_RHO_RTOL and abs(res.fun / J_star - 1) < PINN_RHO_RTOL
