@@ -9,9 +9,12 @@ Written as a plant nobody had tuned the defaults on. References, measured when i
 Galerkin degree 8, nested: ρ* = 0.69406, J* = 2.25732 (self-check +0.76%). Galerkin-8's J at
 ρ = 0.1, 0.3, 0.5: 2.4272, 2.3329, 2.2742. Beyond ρ ≈ 1 (degree 6) and 1.2 (degree 8) the
 successive approximation does not converge and says so (not_converged); at ρ = 1, degree 8, it
-converged to a spurious root of the projected equations (36% of the HJB left on samples of ω),
-which the solver now refines by least squares (6.4% left) or reports (2026-12-18; see
-codesign/hjb/galerkin_lsq.py). Algorithm 1 with
+converged to a spurious root of the projected equations (36% of the HJB left on samples of ω);
+least squares on the residual leaves 6.4% there, with an ∫ωV 16% off the simulated cost, so
+the solver now reports it not_converged (2026-12-18; see codesign/hjb/galerkin_lsq.py). A nested
+Galerkin-8 run from ρ0 = 1 therefore stops at its start; its optimum is reproduced by evaluating
+designs where it converges (``codesign evaluate noisy_oscillator --solver galerkin --rho 0.65
+--rho 0.69 --rho 0.73``). Algorithm 1 with
 the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the lower bound
 (ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the self-check's
 design check measures the closed loop's dJ/dρ = −0.50 ± 0.05 there and reports it unverified.

@@ -143,3 +143,19 @@ def test_a_time_step_longer_than_the_exit_times_is_reported_not_trusted(tmp_path
     step = sim["details"]["time_step"]
     assert rc == 1 and step["significant"] and "the time step biases J_sim" in text  # ... and it is said
     assert step["bias_estimate"] < 0 and abs(sim["J_sim"] - step["bias_estimate"] - exact) < abs(sim["J_sim"] - exact)
+
+
+def test_a_state_dimension_past_what_riccati_solves_is_built_then_refused_with_its_size(tmp_path, capsys):
+    """n = 2100 (a box, one input): the problem is built (in seconds) and the LQR's Riccati
+    equation, whose Schur method grows like n³ (hours at n = 5000), is refused with its size."""
+    f = tmp_path / "wide.py"
+    f.write_text(
+        "from codesign import Box, Problem\nN = 2100\n\n"
+        "def problem():\n"
+        "    return Problem(name='wide', n=N, m=1, domain=Box([-1.0] * N, [1.0] * N),\n"
+        "                   drift=lambda x, rho, be: -rho[0] * x,\n"
+        "                   input_matrix=lambda x, rho, be: be.matrix([[1.0]] + [[0.0]] * (N - 1)),\n"
+        "                   state_cost=lambda x, rho, be: be.dot(x, x), control_weight=[[1.0]],\n"
+        "                   rho_names=('k',), rho_lower=(0.1,), rho_upper=(1.0,), rho0=(0.5,))\n")
+    rc, err = _rc_err(["evaluate", str(f), "--solver", "lqr", "--rho", "0.5", "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "2100 states, more than the 2000" in err, err

@@ -103,3 +103,27 @@ def test_a_sigint_early_in_any_command_exits_130(name, at, slqr, tmp_path):
     assert rc == 130, (name, at, rc, tail[-600:])
     assert "Traceback" not in tail and "internal error" not in tail
     assert not _partial_files(tmp_path / "out")
+
+
+def test_a_sigint_while_the_problem_file_is_imported_exits_130(tmp_path):
+    slow = tmp_path / "slow_import.py"
+    slow.write_text("import time\ntime.sleep(30)\n\ndef problem():\n    raise RuntimeError\n")
+    proc, master = _start(["evaluate", str(slow), "--solver", "lqr", "--rho", "1"], tmp_path / "out")
+    _read_for(master, proc, 8.0)  # past NumPy, CasADi and torch, into the problem file's sleep
+    assert proc.poll() is None
+    rc, tail = _stop(proc, master)
+    assert rc == 130 and "Traceback" not in tail, tail[-600:]
+
+
+def test_a_sigterm_while_casadi_evaluates_the_closed_loop_exits_130(slqr, tmp_path):
+    """SIGTERM inside a CasADi call once surfaced as SystemError ('DM.__array__ returned a
+    result with an exception set'), an internal error."""
+    proc, master = _start(["simulate", str(slqr), "--samples", "100000", "--dt", "1e-4"], tmp_path / "out")
+    _read_for(master, proc, 10.0)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    rc = proc.wait(timeout=60)
+    tail = "".join(t for _, t in _read_for(master, proc, 0.5))
+    os.close(master)
+    assert rc == 130 and "internal error" not in tail and "Traceback" not in tail, tail[-600:]
+    assert not _partial_files(slqr)

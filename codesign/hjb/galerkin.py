@@ -69,6 +69,11 @@ _CACHED_SYSTEMS = 4
 #: 12 0.001, load positioning 4 0.0002, noisy_oscillator 6 and 8 at ρ = 0.7 0.089 and 0.084
 #: (its self-check +0.8%); spurious roots 0.35 (noisy_oscillator 8 at ρ = 1, noisy_quartic d = 6).
 RELATIVE_RESIDUAL = 0.2
+#: The largest relative residual of a least-squares solution that is used: least squares weighs
+#: the residual uniformly on 𝕏, not as the closed loop's paths do, so an inexact fit can be far
+#: off in ∫ωV. Measured 2026-12-18 on noisy_oscillator degree 8 at ρ = 1: a fit leaving 6.4%
+#: predicted J = 2.729 where its feedback realises 2.34 ± 0.06 (−14%); exact fits leave 1e-16.
+LSQ_RELATIVE_RESIDUAL = 0.01
 
 
 @final
@@ -360,7 +365,7 @@ class GalerkinSolver(AlgebraicSolver):
         rel2 = relative_hjb_residual(problem, rho, V2, Xr)
         record = {"root_relative_residual": rel, "relative_residual": rel2, "iterations": it,
                   "points": lsq.n_points, "objective": phi}
-        if not rel2 < rel:
+        if not rel2 <= LSQ_RELATIVE_RESIDUAL:
             return c, V, rel, dict(record, used=False), None
         try:
             self._check_admissible(problem, sysm, rho, c2, "the least-squares value function")
@@ -398,7 +403,8 @@ class GalerkinSolver(AlgebraicSolver):
         if lsq is not None:
             info["least_squares"] = lsq
         if rel > RELATIVE_RESIDUAL:
-            how = ("; least squares on the residual did no better" if lsq is not None and not lsq["used"] else "")
+            how = (f"; least squares on the residual left {lsq['relative_residual']:.1%}, more than the "
+                   f"{LSQ_RELATIVE_RESIDUAL:.0%} it must reach to be used" if lsq is not None and not lsq["used"] else "")
             return HJBSolution(problem, rho, I, grad, V, res, False, Status.NOT_CONVERGED,
                                f"the projected equations are solved (projected residual {rnorm:.3g}), but the HJB "
                                f"residual on samples of ω is {rel:.1%} of the equation's terms (RMS {res:.3g}), more "

@@ -13,8 +13,9 @@ exact coefficients with an HJB residual of 35% of the equation's terms, and on
 :class:`LeastSquaresSystem` minimises instead Φ(c) = ½ Σ_k w_k F(x_k; V_c)² over a scrambled
 Sobol' set of the uniform law on 𝕏 × Φ (Levenberg–Marquardt on the Gauss–Newton model, the
 gradient and Hessian of Φ exact from CasADi). Its minimum is zero wherever the exact V is in
-the span, so no spurious zero exists; elsewhere it is the least-squares approximation (on the
-oscillator at ρ = 1: a residual of 6.4% of the terms). Its stationarity conditions ∇_cΦ = 0
+the span, so no spurious zero exists. Elsewhere it is the least-squares approximation, which
+the solver uses only where it leaves at most 1% of the HJB: on the oscillator at ρ = 1 it left
+6.4%, and its ∫ωV was 16% off what its feedback realises. Its stationarity conditions ∇_cΦ = 0
 play the role of the projected equations for the design gradient (the adjoint of
 :meth:`~codesign.hjb.galerkin.GalerkinSolver._finish`): ``evaluate`` returns them, with the
 ∫ωV parts left to the exact or quadrature system.
