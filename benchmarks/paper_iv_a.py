@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, machine  # noqa: E402
 
 from codesign.io import write_json_atomic  # noqa: E402
-from codesign.sweep import _aligned, sweep  # noqa: E402
+from codesign.sweep import sweep  # noqa: E402
+from codesign.sweep_summary import _aligned  # noqa: E402
 
 #: The paper's network knows nothing of the LQR, so the quadratic head: the default Riccati
 #: head for regulators would hand ρ the exact ∂/∂ρ of the linearisation's value even

@@ -24,14 +24,14 @@ LAYERS = [
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),
-    ("codesign.integrators", 4), ("codesign.simulate", 4), ("codesign.selfcheck", 4),
+    ("codesign.integrators", 4), ("codesign.simulate", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
     ("codesign.openloop_check", 4),
     ("codesign.outer", 5),
     ("codesign.registry", 6),
     ("codesign.diagnostics", 7),
     ("codesign.plots", 8),
     ("codesign.runs", 9),
-    ("codesign.compare", 10), ("codesign.sweep", 10),
+    ("codesign.compare", 10), ("codesign.sweep", 10), ("codesign.sweep_summary", 10),
     ("codesign.cli", 11), ("codesign.entry", 11), ("codesign.__main__", 11),
     ("codesign", 12),  # the package's own __init__: the public names
 ]

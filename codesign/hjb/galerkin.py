@@ -49,10 +49,11 @@ from ..errors import SolverNotApplicableError
 from ..heartbeat import stage
 from ..problem import Problem
 from ..vocabulary import Status
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, relative_hjb_residual, residual_samples
+from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
-from .galerkin_lsq import LeastSquaresSystem, lsq_points
+from .galerkin_lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,
+                           spurious_root_message)
 from .galerkin_nodal import NumericNodalSystem
 from .galerkin_plan import Plan, basis_size, plan, refuse_basis_size
 from .galerkin_simultaneous import galerkin_simultaneous
@@ -63,17 +64,6 @@ __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
 #: Compiled projected systems kept per solver (one per problem).
 _CACHED_SYSTEMS = 4
-#: The largest HJB residual of a converged solution, relative to the sum of the equation's terms'
-#: magnitudes on samples of ω (:func:`~codesign.hjb.base.relative_hjb_residual`). Measured
-#: 2026-12-18: exact solutions 1e-16; planar degree 6 and 10 0.0038 and 0.0002, planar_saturated
-#: 12 0.001, load positioning 4 0.0002, noisy_oscillator 6 and 8 at ρ = 0.7 0.089 and 0.084
-#: (its self-check +0.8%); spurious roots 0.35 (noisy_oscillator 8 at ρ = 1, noisy_quartic d = 6).
-RELATIVE_RESIDUAL = 0.2
-#: The largest relative residual of a least-squares solution that is used: least squares weighs
-#: the residual uniformly on 𝕏, not as the closed loop's paths do, so an inexact fit can be far
-#: off in ∫ωV. Measured 2026-12-18 on noisy_oscillator degree 8 at ρ = 1: a fit leaving 6.4%
-#: predicted J = 2.729 where its feedback realises 2.34 ± 0.06 (−14%); exact fits leave 1e-16.
-LSQ_RELATIVE_RESIDUAL = 0.01
 
 
 @final
@@ -181,14 +171,7 @@ class GalerkinSolver(AlgebraicSolver):
         return nodes * q ** problem.p
 
     def _plan(self, problem: Problem) -> Plan:
-        hit = self._plans.get(id(problem))
-        if hit is not None and hit[0] is problem:
-            return hit[1]
-        p = self._make_plan(problem)
-        self._plans[id(problem)] = (problem, p)
-        while len(self._plans) > _CACHED_SYSTEMS:
-            self._plans.popitem(last=False)
-        return p
+        return _cached(self._plans, problem, lambda: self._make_plan(problem))
 
     def _make_plan(self, problem: Problem) -> Plan:
         exps = self._exponents(problem)
@@ -208,16 +191,7 @@ class GalerkinSolver(AlgebraicSolver):
         return is_symmetric(problem)
 
     def _system(self, problem: Problem) -> object:
-        key = id(problem)
-        hit = self._cache.get(key)
-        if hit is not None and hit[0] is problem:
-            self._cache.move_to_end(key)
-            return hit[1]
-        system = self._build(problem)
-        self._cache[key] = (problem, system)
-        while len(self._cache) > _CACHED_SYSTEMS:
-            self._cache.popitem(last=False)
-        return system
+        return _cached(self._cache, problem, lambda: self._build(problem))
 
     def _build(self, problem: Problem):
         p = self._plan(problem)
@@ -349,39 +323,19 @@ class GalerkinSolver(AlgebraicSolver):
                            f"{np.round(np.linalg.eigvals(A_cl), 4).tolist()}")
 
     def _checked_root(self, problem, sysm, rho, c, Xr):
-        """The root ``c`` of the projected equations, or where its HJB residual is more than
-        :data:`RELATIVE_RESIDUAL` of the equation's terms (a spurious root), the least-squares
-        coefficients (:mod:`.galerkin_lsq`). Returns (c, its value function, the relative
-        residual, the least-squares record or None, the stationarity equations or None)."""
-        V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
-        rel = relative_hjb_residual(problem, rho, V, Xr)
-        if not rel > RELATIVE_RESIDUAL:  # (NaN is left to the finiteness check)
-            return c, V, rel, None, None
-        stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: the projected root leaves {rel:.0%} of the HJB; "
-              "least squares on the residual")
-        lsq = self._least_squares(problem, sysm)
-        c2, phi, it = lsq.refine(c, rho)
-        V2 = GalerkinValue(problem, rho, c2, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
-        rel2 = relative_hjb_residual(problem, rho, V2, Xr)
-        record = {"root_relative_residual": rel, "relative_residual": rel2, "iterations": it,
-                  "points": lsq.n_points, "objective": phi}
-        if not rel2 <= LSQ_RELATIVE_RESIDUAL:
-            return c, V, rel, dict(record, used=False), None
-        try:
-            self._check_admissible(problem, sysm, rho, c2, "the least-squares value function")
-        except _Failure as e:
-            return c, V, rel, dict(record, used=False, reason=e.message), None
-        return c2, V2, rel2, dict(record, used=True), lsq.stationarity(c2, rho)
+        """:func:`~.galerkin_lsq.checked_root` with this solver's cached least-squares systems."""
+        def admissible(coefficients):
+            try:
+                self._check_admissible(problem, sysm, rho, coefficients, "the least-squares value function")
+            except _Failure as e:
+                return e.message
+            return None
+
+        return checked_root(problem, sysm, rho, c, Xr, lambda: self._least_squares(problem, sysm), admissible)
 
     def _least_squares(self, problem, sysm):
-        hit = self._lsq.get(id(problem))
-        if hit is not None and hit[0] is problem:
-            return hit[1]
-        lsq = LeastSquaresSystem(problem, sysm.exponents, lsq_points(len(sysm.exponents)))
-        self._lsq[id(problem)] = (problem, lsq)
-        while len(self._lsq) > _CACHED_SYSTEMS:
-            self._lsq.popitem(last=False)
-        return lsq
+        return _cached(self._lsq, problem,
+                       lambda: LeastSquaresSystem(problem, sysm.exponents, lsq_points(len(sysm.exponents))))
 
     def _finish(self, problem, sysm, rho, c, nit, rnorm) -> HJBSolution:
         Xr = residual_samples(problem)
@@ -403,13 +357,8 @@ class GalerkinSolver(AlgebraicSolver):
         if lsq is not None:
             info["least_squares"] = lsq
         if rel > RELATIVE_RESIDUAL:
-            how = (f"; least squares on the residual left {lsq['relative_residual']:.1%}, more than the "
-                   f"{LSQ_RELATIVE_RESIDUAL:.0%} it must reach to be used" if lsq is not None and not lsq["used"] else "")
             return HJBSolution(problem, rho, I, grad, V, res, False, Status.NOT_CONVERGED,
-                               f"the projected equations are solved (projected residual {rnorm:.3g}), but the HJB "
-                               f"residual on samples of ω is {rel:.1%} of the equation's terms (RMS {res:.3g}), more "
-                               f"than {RELATIVE_RESIDUAL:.0%}: a spurious root or a basis too coarse{how}; "
-                               "raise the degree or use the pinn solver", False, self.name, nit=nit, info=info)
+                               spurious_root_message(rnorm, rel, res, lsq), False, self.name, nit=nit, info=info)
         if sysm.integration == "sobol":
             # two estimates, the larger reported: the first-order effect of the rule on c and ∫ωV
             # (its two half-nets), and ∫ωV of the same V on an independently scrambled set
@@ -439,6 +388,19 @@ class GalerkinSolver(AlgebraicSolver):
             raise SolverNotApplicableError(f"galerkin: no solution at rho0 to start from: {start.message}")
         return galerkin_simultaneous(problem, self._system(problem), start, rho0,
                                      lambda rho: self.solve(problem, rho))
+
+
+def _cached(store: OrderedDict, problem: Problem, build):
+    """``build()`` for ``problem``, kept in ``store`` (the last :data:`_CACHED_SYSTEMS` problems)."""
+    hit = store.get(id(problem))
+    if hit is not None and hit[0] is problem:
+        store.move_to_end(id(problem))
+        return hit[1]
+    value = build()
+    store[id(problem)] = (problem, value)
+    while len(store) > _CACHED_SYSTEMS:
+        store.popitem(last=False)
+    return value
 
 
 class _Failure(Exception):

@@ -26,10 +26,26 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..heartbeat import stage
 from ..problem import Problem
+from .base import relative_hjb_residual
+from .galerkin_basis import GalerkinValue
 from .galerkin_system import hjb_expression, sobol_rule
 
-__all__ = ["LeastSquaresSystem", "lsq_points"]
+__all__ = ["LeastSquaresSystem", "lsq_points", "checked_root", "RELATIVE_RESIDUAL", "LSQ_RELATIVE_RESIDUAL",
+           "spurious_root_message"]
+
+#: The largest HJB residual of a converged solution, relative to the sum of the equation's terms'
+#: magnitudes on samples of ω (:func:`~codesign.hjb.base.relative_hjb_residual`). Measured
+#: 2026-12-18: exact solutions 1e-16; planar degree 6 and 10 0.0038 and 0.0002, planar_saturated
+#: 12 0.001, load positioning 4 0.0002, noisy_oscillator 6 and 8 at ρ = 0.7 0.089 and 0.084
+#: (its self-check +0.8%); spurious roots 0.35 (noisy_oscillator 8 at ρ = 1, noisy_quartic d = 6).
+RELATIVE_RESIDUAL = 0.2
+#: The largest relative residual of a least-squares solution that is used: least squares weighs
+#: the residual uniformly on 𝕏, not as the closed loop's paths do, so an inexact fit can be far
+#: off in ∫ωV. Measured 2026-12-18 on noisy_oscillator degree 8 at ρ = 1: a fit leaving 6.4%
+#: predicted J = 2.729 where its feedback realises 2.34 ± 0.06 (−14%); exact fits leave 1e-16.
+LSQ_RELATIVE_RESIDUAL = 0.01
 
 #: Levenberg–Marquardt's iteration limit and the relative decrease of Φ below which it stops.
 MAX_ITER = 200
@@ -92,3 +108,39 @@ class LeastSquaresSystem:
         g = self.cost(c, rho)[1]
         H, Hr = (np.asarray(v) for v in self._second(c, rho))
         return g, H, Hr
+
+
+def checked_root(problem: Problem, sysm, rho, c, Xr, least_squares, admissible):
+    """The root ``c`` of the projected equations, or, where its HJB residual on ``Xr`` is more than
+    :data:`RELATIVE_RESIDUAL` of the equation's terms (a spurious root), the least-squares
+    coefficients from ``least_squares()`` where they leave at most :data:`LSQ_RELATIVE_RESIDUAL`
+    and ``admissible(c)`` finds nothing wrong (it returns a reason or None). Returns (c, its value
+    function, its relative residual, the least-squares record or None, the stationarity
+    equations the returned c solves or None: the projected ones)."""
+    V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
+    rel = relative_hjb_residual(problem, rho, V, Xr)
+    if not rel > RELATIVE_RESIDUAL:  # (NaN is left to the finiteness check)
+        return c, V, rel, None, None
+    stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: the projected root leaves {rel:.0%} of the HJB; "
+          "least squares on the residual")
+    lsq = least_squares()
+    c2, phi, it = lsq.refine(c, rho)
+    V2 = GalerkinValue(problem, rho, c2, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
+    rel2 = relative_hjb_residual(problem, rho, V2, Xr)
+    record = {"root_relative_residual": rel, "relative_residual": rel2, "iterations": it,
+              "points": lsq.n_points, "objective": phi}
+    if not rel2 <= LSQ_RELATIVE_RESIDUAL:
+        return c, V, rel, dict(record, used=False), None
+    reason = admissible(c2)
+    if reason is not None:
+        return c, V, rel, dict(record, used=False, reason=reason), None
+    return c2, V2, rel2, dict(record, used=True), lsq.stationarity(c2, rho)
+
+
+def spurious_root_message(projected: float, rel: float, rms: float, lsq) -> str:
+    """Why a solve whose projected equations are solved is still not converged."""
+    how = (f"; least squares on the residual left {lsq['relative_residual']:.1%}, more than the "
+           f"{LSQ_RELATIVE_RESIDUAL:.0%} it must reach to be used" if lsq is not None and not lsq["used"] else "")
+    return (f"the projected equations are solved (projected residual {projected:.3g}), but the HJB residual on "
+            f"samples of ω is {rel:.1%} of the equation's terms (RMS {rms:.3g}), more than {RELATIVE_RESIDUAL:.0%}: "
+            f"a spurious root or a basis too coarse{how}; raise the degree or use the pinn solver")
