@@ -58,6 +58,7 @@ def test_galerkin_codesign_reaches_the_exact_optimum(strategy, w_p):
     assert abs(res.fun - J_star) < 1e-9
 
 
+@pytest.mark.slow  # about 45 s; the PINN against a closed form runs by default in test_high_dimension_agreement.py
 def test_pinn_inner_solve_matches_the_closed_form(pb):
     rho = 2.0
     sol = PINNSolver(seed=0).solve(pb, [rho])

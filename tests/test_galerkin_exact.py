@@ -100,11 +100,13 @@ def test_hyperbolic_cross_basis():
     """Π(1 + e_i) ≤ degree + 1: for an even degree-4 regulator basis {x_i², x_i⁴, x_i x_j}."""
     pb = load_problem("problems/mixed_quartic.py", {"d": "6"})[0]
     sol = GalerkinSolver(degree=4, index_set="hyperbolic").solve(pb, [1.3])
-    assert sol.success and sol.info["basis_size"] == 6 + 6 + 15
-    # it lacks x_i² x_j², which V* = W(Qx)/ρ has: an approximation (∫ωV measured 1.2% low), not V*
+    assert sol.info["basis_size"] == 6 + 6 + 15
+    # it lacks x_i² x_j², which V* = W(Qx)/ρ has: an approximation (∫ωV measured 1.2% low), not V*,
+    # whose HJB residual (22% of the equation's terms) is too large to call it converged
+    assert not sol.success and sol.status == "not_converged" and "basis too coarse" in sol.message
     X = pb.sample(np.random.default_rng(0), 2000)
     Ve = pb.V_exact(X, [1.3])
-    assert np.linalg.norm(sol.value(X) - Ve) / np.linalg.norm(Ve) > 1e-2
+    assert np.linalg.norm(sol.value_function.value(X) - Ve) / np.linalg.norm(Ve) > 1e-2
     assert abs(sol.integral_V / (mq.constant(6) / 1.3) - 1) < 0.05
     lqr = load_problem("stochastic_lqr", {"d": "6", "R": "2"})[0]  # V − M is the bubble: in any basis
     s2 = GalerkinSolver(degree=4, index_set="hyperbolic").solve(lqr, [1.0])

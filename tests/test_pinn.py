@@ -303,6 +303,7 @@ def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatc
     assert not PINNSolver(nested_epochs=30, seed=0).solve(planar, [2.0]).success
 
 
+@pytest.mark.slow  # about a minute
 def test_uncertain_parameter_enters_the_network_and_matches_galerkin():
     """Paper Remark 1: the cubic coefficient a ~ U[0.5, 1.5] is a network input; checked
     against the augmented Galerkin solution, itself checked against averaged fixed-a solves."""

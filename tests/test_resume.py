@@ -127,6 +127,7 @@ NESTED = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100",
           "--ipopt", "max_iter=4"]
 
 
+@pytest.mark.slow  # about a minute; the journal is also tested in test_outer.py
 def test_killed_and_resumed_nested_run_equals_the_uninterrupted_run(tmp_path):
     """The journal of inner solves is replayed, IPOPT retraces its steps and the run goes on."""
     whole, parts = tmp_path / "whole", tmp_path / "parts"

@@ -75,7 +75,8 @@ def _partial_files(folder: Path):
     return [p.name for p in folder.rglob(".*") if p.is_file() and ".tmp" in p.name] if folder.exists() else []
 
 
-@pytest.mark.parametrize("name", list(LONG))
+@pytest.mark.parametrize("name", [n if n in ("nested trajopt", "galerkin", "simulate") else
+                                  pytest.param(n, marks=pytest.mark.slow) for n in LONG])
 def test_a_long_command_speaks_every_10_s_and_stops_on_sigint(name, slqr, tmp_path):
     args = [a.format(slqr=slqr) for a in LONG[name]]
     proc, master = _start(args, tmp_path / "out")

@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from codesign.cli import main
 
 #: Tiny runs of a fixed budget, whose V̂ the self-check would (rightly) not confirm: it is off
@@ -23,6 +25,7 @@ def _rows(out):
     return {r["seed"]: r for r in json.loads((out / "summary.json").read_text())["rows"]}
 
 
+@pytest.mark.slow  # about a minute; the default run keeps the two-seed Dask sweep and the SIGINT test
 def test_sweep_writes_the_summary_and_figures_and_resumes_after_an_interrupt(tmp_path):
     whole, parts = tmp_path / "whole", tmp_path / "parts"
     assert main(_sweep(whole)) == 0
