@@ -1,5 +1,9 @@
 import sys
 
-from .entry import main
+try:
+    from .entry import main
+except KeyboardInterrupt:  # the few milliseconds before the signal scope is installed
+    print("codesign: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -17,6 +17,7 @@ TINY = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "
         "--ipopt", "max_iter=3", "--check", "enabled=false"]
 
 
+@pytest.mark.slow  # about 30 s; two nested PINN runs stay in the default run
 def test_a_nested_pinn_run_measures_its_noise_and_records_it(tmp_path):
     main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY, "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())

@@ -173,6 +173,7 @@ def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig)
     assert uninterrupted.success and uninterrupted.nit > 3
 
 
+@pytest.mark.slow  # about 25 s; the algebraic and journalled interrupt tests stay
 def test_a_trajopt_run_stops_at_an_interrupt_in_its_start_solve(monkeypatch):
     """The trajopt simultaneous NLP starts from an inner solve at ρ0, an IPOPT run of its own
     (issue #19: a signal there waited for it to finish): a SIGINT at that solve's second

@@ -401,6 +401,7 @@ def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
     assert 100 <= early.nit < 600 and early.success
 
 
+@pytest.mark.slow  # about 30 s; every default-run PINN result is self-checked the same way
 def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
     """Issue #5: the closed loop of u = −½R⁻¹gᵀ∂V̂ costs what the PINN predicts (within 1%), and
     what the converged optimal cost at ρ = 2 is (the open-loop optimum, trajopt, within 1%)."""

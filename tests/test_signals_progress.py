@@ -71,6 +71,20 @@ def _stop(proc, master):
     return rc, tail
 
 
+def _past_interpreter_startup(proc, timeout: float = 30.0):
+    """Wait until codesign's entry point runs (its heartbeat thread exists): before it, in the
+    interpreter's own start-up, a SIGINT is Python's, not codesign's (on a loaded machine the
+    start-up alone took over a second)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and proc.poll() is None:
+        try:
+            if len(os.listdir(f"/proc/{proc.pid}/task")) >= 2:
+                return
+        except OSError:
+            return
+        time.sleep(0.05)
+
+
 def _partial_files(folder: Path):
     return [p.name for p in folder.rglob(".*") if p.is_file() and ".tmp" in p.name] if folder.exists() else []
 
@@ -99,6 +113,7 @@ def test_a_sigint_early_in_any_command_exits_130(name, at, slqr, tmp_path):
     args = [a.format(slqr=slqr) for a in LONG[name]]
     proc, master = _start(args, tmp_path / "out")
     _read_for(master, proc, at)
+    _past_interpreter_startup(proc)
     assert proc.poll() is None
     rc, tail = _stop(proc, master)
     assert rc == 130, (name, at, rc, tail[-600:])
