@@ -64,7 +64,7 @@ class SweepJob:
 
 
 _running = False  #: a seed is running here (an idle worker lets an interrupt pass, not to break the pool)
-_stopping = False  #: this worker was asked to stop (later requests are the parent's repeats)
+_stopping = False  #: this worker was asked to stop (a second request changes nothing)
 
 
 def _interrupt(signum, frame):

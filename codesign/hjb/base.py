@@ -113,10 +113,15 @@ def hjb_terms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> list:
 def relative_hjb_residual(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> float:
     """RMS of the HJB residual over the RMS of the sum of its terms' magnitudes at X: 0 for an
     exact V, about 1 for a V that solves nothing (a spurious root of projected equations)."""
+    return hjb_residual_norms(problem, rho, V, X)[1]
+
+
+def hjb_residual_norms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> tuple[float, float]:
+    """(RMS of :func:`hjb_residual`, :func:`relative_hjb_residual`) at X, from one evaluation of the terms."""
     terms = hjb_terms(problem, rho, V, X)
     scale = float(np.sqrt(np.mean(sum(np.abs(t) for t in terms) ** 2)))
     res = float(np.sqrt(np.mean(sum(terms) ** 2)))
-    return res / scale if scale > 0 else (0.0 if res == 0 else float("inf"))
+    return res, (res / scale if scale > 0 else (0.0 if res == 0 else float("inf")))
 
 
 @dataclass(frozen=True, eq=False)

@@ -49,7 +49,7 @@ from ..errors import SolverNotApplicableError
 from ..heartbeat import stage
 from ..problem import Problem
 from ..vocabulary import Status
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
+from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, residual_samples
 from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
 from .galerkin_exact import MomentSystem
 from .galerkin_lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,
@@ -339,13 +339,12 @@ class GalerkinSolver(AlgebraicSolver):
 
     def _finish(self, problem, sysm, rho, c, nit, rnorm) -> HJBSolution:
         Xr = residual_samples(problem)
-        c, V, rel, lsq, stationarity = self._checked_root(problem, sysm, rho, c, Xr)
+        c, V, res, rel, lsq, stationarity = self._checked_root(problem, sysm, rho, c, Xr)
         _, dr_dc, dr_drho, I, dI_dc, dI_drho = sysm.evaluate(c, rho)
         if stationarity is not None:  # c solves ∇_cΦ = 0, not the projected equations
             _, dr_dc, dr_drho = stationarity
         lam = np.linalg.solve(dr_dc.T, dI_dc)
         grad = dI_drho - lam @ dr_drho
-        res = float(np.sqrt(np.mean(hjb_residual(problem, rho, V, Xr) ** 2)))
         if not np.isfinite(res):  # f, g, σ or L̂ not finite somewhere on 𝕏
             return HJBSolution(problem, rho, I, grad, V, res, False, Status.FAILED,
                                f"converged in {nit} iterations, but the HJB residual is non-finite on samples of ω: "

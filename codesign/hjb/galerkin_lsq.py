@@ -28,7 +28,7 @@ import numpy as np
 
 from ..heartbeat import stage
 from ..problem import Problem
-from .base import relative_hjb_residual
+from .base import hjb_residual_norms
 from .galerkin_basis import GalerkinValue
 from .galerkin_system import hjb_expression, sobol_rule
 
@@ -115,26 +115,26 @@ def checked_root(problem: Problem, sysm, rho, c, Xr, least_squares, admissible):
     :data:`RELATIVE_RESIDUAL` of the equation's terms (a spurious root), the least-squares
     coefficients from ``least_squares()`` where they leave at most :data:`LSQ_RELATIVE_RESIDUAL`
     and ``admissible(c)`` finds nothing wrong (it returns a reason or None). Returns (c, its value
-    function, its relative residual, the least-squares record or None, the stationarity
-    equations the returned c solves or None: the projected ones)."""
+    function, the RMS and the relative HJB residual on ``Xr``, the least-squares record or None,
+    the stationarity equations the returned c solves or None: the projected ones)."""
     V = GalerkinValue(problem, rho, c, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
-    rel = relative_hjb_residual(problem, rho, V, Xr)
+    rms, rel = hjb_residual_norms(problem, rho, V, Xr)
     if not rel > RELATIVE_RESIDUAL:  # (NaN is left to the finiteness check)
-        return c, V, rel, None, None
+        return c, V, rms, rel, None, None
     stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: the projected root leaves {rel:.0%} of the HJB; "
           "least squares on the residual")
     lsq = least_squares()
     c2, phi, it = lsq.refine(c, rho)
     V2 = GalerkinValue(problem, rho, c2, sysm.exponents, sysm.bubble_kind, sysm.value_fns)
-    rel2 = relative_hjb_residual(problem, rho, V2, Xr)
+    rms2, rel2 = hjb_residual_norms(problem, rho, V2, Xr)
     record = {"root_relative_residual": rel, "relative_residual": rel2, "iterations": it,
               "points": lsq.n_points, "objective": phi}
     if not rel2 <= LSQ_RELATIVE_RESIDUAL:
-        return c, V, rel, dict(record, used=False), None
+        return c, V, rms, rel, dict(record, used=False), None
     reason = admissible(c2)
     if reason is not None:
-        return c, V, rel, dict(record, used=False, reason=reason), None
-    return c2, V2, rel2, dict(record, used=True), lsq.stationarity(c2, rho)
+        return c, V, rms, rel, dict(record, used=False, reason=reason), None
+    return c2, V2, rms2, rel2, dict(record, used=True), lsq.stationarity(c2, rho)
 
 
 def spurious_root_message(projected: float, rel: float, rms: float, lsq) -> str:
