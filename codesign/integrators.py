@@ -16,15 +16,13 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
+from .control_variates import MonomialFeatures
 from .errors import CodesignError
 from .heartbeat import stage
 
 __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
            "Budget", "SimulationBudgetError", "Flow", "saturation_fractions"]
 
-#: Euler–Maruyama steps between two terms of the paths' design-gradient sums (its CasADi
-#: evaluation cost 0.35–0.55 ms a step at d = 10, 128 paths, as much as the rest of the step).
-GRADIENT_EVERY = 8
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
@@ -227,9 +225,13 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     ∂_ρH = ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at u and ∂ₓV̂ held fixed: by the envelope theorem and
     Feynman–Kac its mean is ∂_ρV(x₀) where V̂ solves its HJB (the HJB differentiated in ρ is
     linear in ∂_ρV with the closed loop's generator). Paths still inside at the horizon add
-    nothing for the time after it. ∂_ρH is summed every ``GRADIENT_EVERY`` steps (a left Riemann
-    sum of its continuous path integral; the last term of a path that exits between two such
-    steps covers the whole stride, an error of at most GRADIENT_EVERY·dt of its integrand)."""
+    nothing for the time after it. ∂_ρH is summed at every step (every 8th step, each term standing
+    for its stride, biased the gradient by as much as its whole size at the optimum: a path that
+    exits inside a stride had its last term counted for steps it never took; on ``noisy_quartic``
+    at ρ* the bias was −0.0097 against a standard error of 0.0003, at every step +0.0003 ± 0.0002).
+    ``info["design_gradient_features"]`` (N, 2p) then holds the control variates of
+    :mod:`codesign.control_variates`: each path's φ_j(x₀) − E_ωφ_j and its martingale
+    Σ_k e^{−γt_k}∇φ_j(X_k)ᵀσΔW_k, all of mean zero."""
     N, na = X0.shape
     n = problem.n
     gamma = problem.discount
@@ -241,6 +243,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     cost = np.zeros(N)
     mart = np.zeros(N)
     grad = np.zeros((N, problem.l)) if design_gradient else None
+    feats = MonomialFeatures.for_problem(problem, N) if design_gradient else None
+    Zf = np.zeros((N, feats.count)) if feats is not None else None
     exited = np.zeros(N, bool)
     steps = int(math.ceil(horizon / dt))
     keep = min(n_plot, N)
@@ -269,6 +273,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
         disc = math.exp(-gamma * t)
         if dV is not None:
             mart[idx] += disc * np.einsum("ni,ni->n", dV[:, :n], noise[:, :n])
+        if Zf is not None:
+            Zf[idx] += disc * np.einsum("npi,ni->np", feats.gradients(x), noise)
         if exit_problem:
             d0 = dist[idx]
             d1 = problem.domain.distance_inside(xn[:, :n])
@@ -308,8 +314,8 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
         else:
             cost[idx] += disc * L * dt
             frac = np.ones(len(idx))
-        if grad is not None and k % GRADIENT_EVERY == 0:
-            grad[idx] += (disc * dt * GRADIENT_EVERY * frac)[:, None] * problem.hamiltonian_drho(
+        if grad is not None:
+            grad[idx] += (disc * dt * frac)[:, None] * problem.hamiltonian_drho(
                 x, rho, dV[:, :n], flow.control)
         X[idx] = xn
         t += dt
@@ -330,6 +336,9 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     if grad is not None:
         grad[diverged] = np.nan
         info["design_gradient"] = grad
+        if feats is not None:  # the control variates of the design gradient (codesign.control_variates)
+            info["design_gradient_features"] = np.hstack([feats.values(X0) - feats.mean, Zf])
+            info["design_gradient_feature_variance"] = np.concatenate([feats.mean_variance, np.zeros(feats.count)])
     reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
     return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info, mart
 

@@ -38,6 +38,8 @@ from typing import Optional
 
 import numpy as np
 
+from .control_variates import controlled_mean
+from .design_gradient import INITIAL_STATES_STREAM
 from .errors import UsageError
 from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
@@ -49,8 +51,6 @@ from .simulate import simulate
 
 __all__ = ["SelfCheck", "CheckOutcome", "check_solution", "check_horizon", "initial_states"]
 
-#: Entropy that keeps the initial states' random stream apart from the noise's.
-INITIAL_STATES_STREAM = 20
 #: A regulator's trajectory stops once its remaining cost is below this fraction of its
 #: cost so far; the remainder is then V̂'s, whose error there is far below the tolerance.
 CHECK_TAIL = 1e-4
@@ -243,7 +243,7 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                    + ")")
     design = {}
     if finite and sim.design_gradient is not None:
-        ok, design, note = _design_check(problem, rho, sim.design_gradient, w0, predicted, check)
+        ok, design, note = _design_check(problem, rho, sim, w0, predicted, check)
         passed = passed and ok
         message = f"{message}; {note}"
     saturation = sim.details.get("saturation")
@@ -317,11 +317,11 @@ def design_check_applies(problem: Problem, value_function: ValueFunction) -> boo
             and not ca.depends_on(s.sigma, s.rho))
 
 
-def _design_check(problem, rho, G, w0, predicted, check):
-    """(passed, CheckOutcome fields, message) of the design check from each path's ∂_ρ cost G (N, l)."""
-    N = len(G)
-    grad_c = (w0[:, None] * G).sum(0)
-    se_c = np.std(N * w0[:, None] * G, axis=0, ddof=1) / math.sqrt(N)
+def _design_check(problem, rho, sim, w0, predicted, check):
+    """(passed, CheckOutcome fields, message) of the design check from each path's ∂_ρ cost
+    (N, l), averaged with its control variates (:mod:`codesign.control_variates`)."""
+    F, var = sim.design_gradient_features if sim.design_gradient_features is not None else (None, None)
+    grad_c, se_c, _ = controlled_mean(sim.design_gradient, w0, F, var)
     g = problem.objective_gradient(rho, grad_c)
     se = problem.w_c * se_c
     lo, hi = (np.asarray(b, float) for b in (problem.rho_lower, problem.rho_upper))

@@ -342,5 +342,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         relative_difference=rel, wall_time_s=time.perf_counter() - t_start, details=info,
         trajectories=(X0, w0, cost), martingale=None if open_loop else martingale,
         design_gradient=info.pop("design_gradient", None),
+        design_gradient_features=(info.pop("design_gradient_features"), info.pop("design_gradient_feature_variance"))
+        if "design_gradient_features" in info else None,
         sample_paths=(ts, paths[:, np.unique(np.linspace(0, paths.shape[1] - 1, 24).round().astype(int))]),
     )

@@ -40,6 +40,9 @@ class SimulationResult:
     martingale: Optional[np.ndarray] = field(default=None, repr=False)
     #: With ``design_gradient``: each path's estimate of ∂_ρ of its cost (N, l; not written to JSON).
     design_gradient: Optional[np.ndarray] = field(default=None, repr=False)
+    #: ... and its control variates: (features (N, q) of mean zero, the variance of their
+    #: estimated means (q,)) (:mod:`codesign.control_variates`; not written to JSON).
+    design_gradient_features: Optional[tuple] = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -47,6 +50,7 @@ class SimulationResult:
         d.pop("trajectories")
         d.pop("martingale")
         d.pop("design_gradient")
+        d.pop("design_gradient_features")
         d["J_sim_ci95"] = [float(v) for v in self.J_sim_ci95]
         return d
 

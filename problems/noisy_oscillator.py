@@ -14,10 +14,16 @@ least squares on the residual leaves 6.4% there, with an ∫ωV 16% off the simu
 the solver now reports it not_converged (2026-12-18; see codesign/hjb/galerkin_lsq.py). A nested
 Galerkin-8 run from ρ0 = 1 therefore stops at its start; its optimum is reproduced by evaluating
 designs where it converges (``codesign evaluate noisy_oscillator --solver galerkin --rho 0.65
---rho 0.69 --rho 0.73``). Algorithm 1 with
-the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the lower bound
-(ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the self-check's
-design check measures the closed loop's dJ/dρ = −0.50 ± 0.05 there and reports it unverified.
+--rho 0.69 --rho 0.73``). An independent reference, finite differences with policy
+iteration (``benchmarks/noisy_oscillator_reference.py``), puts the optimum at ρ* = 0.6980,
+0.6971, 0.6964 on grids h = 0.04, 0.02, 0.01 (0.695 extrapolated), curvature d²J/dρ² = 0.94.
+
+Algorithm 1 with the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the
+lower bound (ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the
+closed loop measures dJ/dρ = −0.53 ± 0.008 there. The stochastic polish
+(``codesign/outer/stochastic_polish.py``) follows that measured gradient: seed 0 reached
+ρ = 0.677 (2026-12-18). The PINN's inner solve is the limit there: at ρ = 0.69 its V̂ is
+0.3 too high at the centre (J 2.40–2.42, self-check −6.3%), so such a result is unverified.
 """
 
 from codesign import Ball, Problem

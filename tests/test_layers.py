@@ -25,7 +25,7 @@ LAYERS = [
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),
     ("codesign.integrators", 4), ("codesign.simulate", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
-    ("codesign.openloop_check", 4),
+    ("codesign.openloop_check", 4), ("codesign.control_variates", 4), ("codesign.design_gradient", 4),
     ("codesign.outer", 5),
     ("codesign.registry", 6),
     ("codesign.diagnostics", 7),

@@ -5,6 +5,7 @@ A "network" with the exact ∂ₓV at one design but a wrong ρ-dependence stand
 Algorithm 1 run whose ∂V̂/∂ρ is off: the closed-loop gradient must not inherit that error.
 """
 
+import dataclasses
 import numpy as np
 import pytest
 
@@ -179,7 +180,9 @@ def test_polish_brings_a_design_with_a_wrong_rho_derivative_to_the_closed_form_o
 
 
 def test_the_polish_is_skipped_where_it_does_not_apply():
-    pb = load_problem("stochastic_lqr", {"d": "2"})[0]
+    """A deterministic exit-time problem: neither the regulator's polish nor the stochastic one."""
+    pb = dataclasses.replace(load_problem("noisy_quartic")[0], diffusion=None)
+    assert not pb.is_stochastic and not pb.is_regulator
     result = CoDesignResult(rho=pb.rho0, fun=1.0, integral_V=1.0, design_cost=0.0, jac=np.zeros(pb.l), success=True,
                             status=Status.SUCCESS, message="", nit=1, nfev=1, strategy="simultaneous", solver="test",
                             solution=HJBSolution(pb, pb.rho0, 1.0, np.zeros(pb.l), WrongInRho(1.0, 1.0), 0.0, True,

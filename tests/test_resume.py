@@ -90,13 +90,14 @@ def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path
 def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
     """The same with the torch.compile'd exact Laplacian pass (stochastic LQR, compile=on):
     the resumed process compiles again and continues bit for bit. 1200 epochs leave ρ at 0.356
-    (ρ* = 0.05 on its bound, J 12% lower): both runs are unverified by the design check."""
+    (ρ* = 0.05 on its bound, J 12% lower): with the polish off, both runs are unverified by the
+    design check."""
     opts = ["epochs=1200", "rho_warmup=100", "hidden=16,16", "n_interior=200", "checkpoint_every=200",
             "history_stride=10", "threads=1", "compile=on", "stop=off"]
 
     def args(out, *extra):
         a = ["solve", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver", "pinn",
-             "--strategy", "simultaneous", "--seed", "3", "--out", str(out)]
+             "--strategy", "simultaneous", "--seed", "3", "--polish", "steps=0", "--out", str(out)]
         for o in opts:
             a += ["--option", o]
         return a + list(extra)

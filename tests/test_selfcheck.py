@@ -190,14 +190,20 @@ def test_a_network_exact_at_a_design_that_is_not_optimal_fails_the_design_check(
 
 
 @pytest.mark.slow
-def test_algorithm_1_on_the_noisy_oscillator_is_right_or_not_a_success():
-    """Never a confident wrong answer (session 16): on problems/noisy_oscillator.py the network's
-    ∂V̂/∂ρ has the wrong sign and Algorithm 1 ends on the lower bound, 7% above Galerkin-8's
-    optimum (ρ* = 0.69406, J* = 2.25732). Whatever it ends at, a success must be within 2% of
-    the range and of J*; a design the closed loop's gradient rejects must not be a success."""
+def test_algorithm_1_on_the_noisy_oscillator_is_polished_towards_the_reference_and_never_wrong():
+    """problems/noisy_oscillator.py: the network's ∂V̂/∂ρ has the wrong sign and Algorithm 1
+    ends on the lower bound (0.1), 7% above the optimum; the stochastic polish follows the
+    closed loop's measured dJ/dρ from there (codesign.outer.stochastic_polish). The reference
+    is finite differences (benchmarks/noisy_oscillator_reference.py: ρ* = 0.6964 at h = 0.01,
+    0.695 extrapolated; Galerkin-8 0.69406, J* = 2.25732). Measured 2026-12-18, seed 0: the
+    polish reached 0.677 in 555 s, where the PINN's own inner solve is 3–7% off (its HJB
+    residual near the centre), so the tolerance on ρ here is 0.03, and a success must be within
+    0.02 of ρ* and 0.5% of J*; anything else must not be a success."""
     pb = load_problem("noisy_oscillator")[0]
     res = solve_simultaneous(pb, PINNSolver(seed=0))
+    assert res.extra["polish"]["kind"] == "stochastic" and len(res.extra["polish"]["steps"]) >= 3
+    assert abs(res.rho[0] - 0.695) <= 0.03, res.rho
     if res.success:
-        assert abs(res.rho[0] - 0.69406) <= 0.02 * 3.9 and abs(res.fun / 2.25732 - 1) <= 0.02
+        assert abs(res.rho[0] - 0.695) <= 0.02 and abs(res.fun / 2.25732 - 1) <= 0.005, (res.rho, res.fun)
     else:
-        assert res.status == Status.UNVERIFIED and "design check failed" in res.message
+        assert res.status in (Status.UNVERIFIED, Status.NOT_CONVERGED), res.message

@@ -20,8 +20,11 @@ from ..hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, NoisySo
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
-from .polish import Polish, applies, closed_loop_integral_gradient, network_hessian, polished
-from ..selfcheck import SelfCheck
+from .polish import (ClosedLoopGradient, Polish, applies, closed_loop_integral_gradient, network_hessian,
+                     polished)
+from .stochastic_polish import first_paths, stochastic_applies
+from ..design_gradient import measure_design_gradient
+from ..selfcheck import SelfCheck, check_horizon
 from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
 
 __all__ = ["solve_nested"]
@@ -84,7 +87,11 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     with stop.handling():
         if isinstance(solver, NoisySolver):
             def closed_loop(sol):  # None: keep the solver's own gradient
-                return closed_loop_integral_gradient(problem, sol, check) if applies(problem, sol) is None else None
+                if applies(problem, sol) is None:
+                    return closed_loop_integral_gradient(problem, sol, check)
+                if stochastic_applies(problem, sol) is None:
+                    return stochastic_integral_gradient(problem, sol, check, polish or Polish())
+                return None
 
             cb.gradient = closed_loop
             cb.verify_tolerance = (check or SelfCheck()).tolerance
@@ -148,6 +155,17 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
             result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
             message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
     return self_checked(problem, result, check)
+
+
+def stochastic_integral_gradient(problem: Problem, sol, check: Optional[SelfCheck], polish: Polish) -> ClosedLoopGradient:
+    """d∫ωV/dρ of a network's inner solve on a stochastic problem, measured on its closed loop's
+    paths (:mod:`codesign.design_gradient`; the polish's first measurement's paths, the same
+    starts and noise at every design)."""
+    check = check or SelfCheck()
+    m = measure_design_gradient(problem, sol.rho, sol.value_function, paths=first_paths(check), seed=check.seed,
+                                dt=check.dt, horizon=check_horizon(problem, check),
+                                max_seconds=polish.stochastic_max_seconds)
+    return ClosedLoopGradient(m.integral_gradient, m.realised, m.predicted)
 
 
 #: Rounds of polish (and inner solve) after a noisy solver's IPOPT run at most.

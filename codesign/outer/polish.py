@@ -29,8 +29,10 @@ noise's width, on which V̂ was trained) of the trained design; V̂ is parametri
 evaluated at the new design. A bound whose gradient points outward stays active. The steps
 stop once one moves ρ by less than ``xtol``.
 
-This applies to deterministic regulators (the trajectories end at the origin); elsewhere
-the result is left as Algorithm 1 found it, with the reason recorded.
+This applies to deterministic regulators (the trajectories end at the origin). A network on a
+stochastic problem is moved by the gradient its paths measure instead
+(:mod:`.stochastic_polish`); elsewhere the result is left as Algorithm 1 found it, with the
+reason recorded.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from ..problem import Problem
 from ..vocabulary import Status
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
 from .result import CoDesignResult
+from .stochastic_polish import stochastic_applies, stochastic_polished
 
 __all__ = ["Polish", "polished", "polish_states", "applies", "ClosedLoopGradient", "closed_loop_integral_gradient",
            "network_hessian"]
@@ -77,6 +80,17 @@ class Polish:
         Relative tolerance of the BDF integration of the gradient (1e-4).
     max_seconds
         Wall-clock budget of all steps (120); where it runs out the last accepted design stays.
+    stochastic_steps
+        Stochastic problems (:mod:`.stochastic_polish`): measurements of dJ/dρ at most (8).
+    stochastic_trust
+        ... the largest step, a fraction of each parameter's range (0.25).
+    design_tol
+        ... the precision to which the design is pinned, a fraction of its range (0.0025): the
+        paths are raised until two standard errors of dJ/dρ are below the curvature times it.
+    max_paths
+        ... the most paths of one measurement (8192).
+    stochastic_max_seconds
+        ... the wall-clock budget of all measurements and solves (900).
     """
 
     steps: int = 5
@@ -85,11 +99,20 @@ class Polish:
     xtol: float = 1e-4
     rtol: float = 1e-4
     max_seconds: float = 120.0
+    stochastic_steps: int = 8
+    stochastic_trust: float = 0.25
+    design_tol: float = 0.0025
+    max_paths: int = 8192
+    stochastic_max_seconds: float = 900.0
 
     def __post_init__(self):
         if int(self.steps) < 0:
             raise UsageError(f"polish: steps must be ≥ 0 (0: off), got {self.steps!r}")
-        for name in ("trust", "reach", "xtol", "rtol", "max_seconds"):
+        for name in ("stochastic_steps", "max_paths"):
+            if int(getattr(self, name)) < 1:
+                raise UsageError(f"polish: {name} must be ≥ 1, got {getattr(self, name)!r}")
+        for name in ("trust", "reach", "xtol", "rtol", "max_seconds", "stochastic_trust", "design_tol",
+                     "stochastic_max_seconds"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UsageError(f"polish: {name} must be a positive finite number, got {v!r}")
@@ -103,8 +126,11 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     sol = result.solution
     if polish is None or polish.steps == 0 or not result.success or sol is None:
         return result
+    why = stochastic_applies(problem, sol) if problem.is_stochastic else applies(problem, sol)
+    if problem.is_stochastic and why is None:
+        return stochastic_polished(problem, solver, result, polish, check,
+                                   curvature=np.diag(network_hessian(problem, sol)))
     vf = sol.value_function
-    why = applies(problem, sol)
     if why:
         return dataclasses.replace(result, extra={**result.extra, "polish": {"applied": False, "reason": why}})
     t0 = time.perf_counter()

@@ -1,0 +1,203 @@
+"""A network's design on a stochastic problem, moved by the closed loop's measured dJ/dρ.
+
+A network's learned ∂V̂/∂ρ can point the wrong way where V̂ itself is right: on the noisy
+oscillator Algorithm 1 drives the damping to its lower bound, where the closed loop measures
+dJ/dρ = −0.50 ± 0.05 (:mod:`codesign.design_gradient`). This polish follows the measured
+gradient instead:
+
+1. at the design ρ_k, measure g_k = dJ/dρ and its standard error s_k on N_k paths, with the same
+   starts and noise at every design (common random numbers);
+2. stop where every free component is within two standard errors of zero and s_k is within
+   its target c_i·δ_i/2 (c_i the curvature, δ_i = ``design_tol`` of the range: the design is
+   then known to δ_i), or where the paths needed exceed ``max_paths``;
+3. otherwise, where a component is not clearly nonzero, measure again on the paths that reach
+   the target, N = (spread/target)² (:func:`~codesign.design_gradient.paths_for`), and go back to 2;
+4. step: Δ_i = −g_i/c_i with c_i the secant curvature of the last two measurements (the first
+   step, with no curvature yet, is ``design_step`` of the range along −g; a non-positive secant
+   doubles the last step), within the bounds and ``stochastic_trust`` of the range;
+5. solve the HJB at the new design, warm-started from the last network, and go back to 1.
+
+Each step is recorded. The network is solved again at each design because V̂ is only trained
+near the design it was trained at (Algorithm 1's exploration is 15% of |ρ|).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ..design_gradient import DesignGradient, measure_design_gradient, paths_for
+from ..hjb.base import HJBSolver
+from ..integrators import SimulationBudgetError
+from ..problem import Problem
+from ..selfcheck import SelfCheck, check_horizon
+from ..vocabulary import Status
+from .result import CoDesignResult
+
+__all__ = ["stochastic_polished", "stochastic_applies", "first_paths"]
+
+
+def first_paths(check: SelfCheck) -> int:
+    """The paths of a first measurement: four times the self-check's, at least 512, so that the
+    control variates' features (:func:`~codesign.control_variates.feature_degree`) reach
+    degree 4 in two dimensions."""
+    return max(4 * int(check.paths), 512)
+
+
+def stochastic_applies(problem: Problem, solution) -> str | None:
+    """None where the measured design gradient can move ``solution``'s design, else why not."""
+    import casadi as ca
+
+    from ..hjb.base import TorchValueFunction
+
+    if not problem.is_stochastic:
+        return "the stochastic polish is for stochastic problems"
+    if solution is None or not isinstance(solution.value_function, TorchValueFunction):
+        return "the stochastic polish needs a network's value function"
+    s = problem.symbolic
+    if ca.depends_on(s.sigma, s.rho):
+        return "σ depends on ρ: the path gradient would need ∂_ρ(σσᵀ)∂²V̂, which it does not measure"
+    return None
+
+
+def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignResult, polish, check,
+                        curvature=None) -> CoDesignResult:
+    """``result`` with its design moved along the closed loop's measured gradient (module
+    docstring). ``curvature`` (l,) is the network's own ∂²J/∂ρ², used only to size the paths
+    of a first measurement that finds no clear direction (where it is positive); every step
+    takes the curvature the closed loop's own gradients show."""
+    check = check or SelfCheck()
+    t0 = time.perf_counter()
+    walk = _Walk(problem, polish, check)
+    if curvature is not None:
+        c = np.asarray(curvature, float)
+        walk.curvature = np.where(np.isfinite(c) & (c > 0), c, np.nan)
+    sol, rho = result.solution, np.asarray(result.rho, float)
+    steps, note = [], f"the maximum of {polish.stochastic_steps} steps was reached"
+    paths = walk.least
+    for k in range(int(polish.stochastic_steps)):
+        try:
+            m, paths, settled = walk.measure(rho, sol, paths)
+        except SimulationBudgetError as e:
+            note = f"stopped: {e}"
+            break
+        if m is None:
+            note = "stopped: the closed loop's paths did not all stay finite"
+            break
+        record = m.to_dict()
+        steps.append(record)
+        if settled:
+            note = settled
+            break
+        step = walk.step(rho, m)
+        record["step"] = step.tolist()
+        new = problem.clip_rho(rho + step)
+        if np.array_equal(new, rho):
+            note = "stopped: the step is held by the bounds"
+            break
+        t_solve = time.perf_counter()
+        inner = solver.solve(problem, new, warm_start=sol)
+        record["solve"] = {"epochs": int(inner.nit), "wall_time_s": time.perf_counter() - t_solve,
+                           "warm_started": bool(inner.info.get("warm_started", False))}
+        if not inner.success:
+            note = f"stopped: the solve at ρ = {np.round(new, 6).tolist()} failed ({inner.message})"
+            break
+        walk.moved(rho, m)
+        sol, rho = inner, new
+        if time.perf_counter() - t0 > polish.stochastic_max_seconds:
+            note = f"stopped: the budget of {polish.stochastic_max_seconds:g} s was spent"
+            break
+    record = {"applied": True, "kind": "stochastic", "rho_trained": [float(v) for v in result.rho],
+              "steps": steps, "stopped": note, "wall_time_s": time.perf_counter() - t0}
+    extra = {**result.extra, "polish": record}
+    if sol is result.solution:
+        return dataclasses.replace(result, extra=extra, wall_time=result.wall_time + record["wall_time_s"])
+    moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
+    status = {}
+    if not note.startswith("the gradient is"):
+        status = {"success": False, "status": Status.NOT_CONVERGED}
+    message = (f"{'' if not status else 'not converged: '}{result.message}; polished on the closed loop's "
+               f"measured dJ/dρ in {len(steps)} measurement(s): ρ {moved} ({note})")
+    return dataclasses.replace(
+        result, rho=rho, fun=sol.J, integral_V=sol.integral_V, design_cost=problem.evaluate_design_cost(rho),
+        jac=sol.grad_J, solution=sol, wall_time=result.wall_time + record["wall_time_s"], message=message,
+        extra=extra, **status)
+
+
+class _Walk:
+    """The polish's state between measurements: the last design and gradient, the curvature
+    along each coordinate, and the precision each coordinate needs."""
+
+    def __init__(self, problem: Problem, polish, check: SelfCheck):
+        self.problem, self.polish, self.check = problem, polish, check
+        lo, hi = (np.asarray(b, float) for b in (problem.rho_lower, problem.rho_upper))
+        self.lo, self.hi = lo, hi
+        span = hi - lo
+        self.span = np.where(np.isfinite(span), span, np.maximum(np.abs(np.asarray(problem.rho0, float)), 1.0))
+        self.least = first_paths(check)
+        self.curvature = np.full(problem.l, np.nan)
+        self.last = None  # (ρ, g) of the previous design
+        self.horizon = check_horizon(problem, check)
+
+    def measure(self, rho, sol, paths) -> tuple[DesignGradient | None, int, str]:
+        """The gradient at ρ on enough paths to say whether it is zero; (measurement, paths, why
+        the polish stops there or '')."""
+        pol = self.polish
+        while True:
+            m = measure_design_gradient(self.problem, rho, sol.value_function, paths=paths, seed=self.check.seed,
+                                        dt=self.check.dt, horizon=self.horizon, max_seconds=pol.stochastic_max_seconds)
+            if not np.all(np.isfinite(m.gradient)):
+                return None, paths, ""
+            free = self._free(rho, m.gradient)
+            small = np.abs(m.gradient) <= 2 * m.standard_error
+            known = np.isfinite(self.curvature) & (self.curvature > 0)
+            if np.any(free & ~small) or not np.all(known[free]):
+                return m, paths, ""  # a clear direction, or a curvature still to measure: step
+            target = 0.5 * self.curvature * pol.design_tol * self.span
+            if not free.any() or np.all(m.standard_error[free] <= target[free]):
+                return m, paths, ("the gradient is within two standard errors of zero on every free coordinate "
+                                  f"({paths} paths; the design known to {pol.design_tol:.2%} of its range)")
+            need = paths_for(m.spread[free], target[free], self.least, pol.max_paths)
+            if need <= paths:
+                return m, paths, (f"the gradient is within two standard errors of zero on {paths} paths, the most "
+                                  f"the path limit max_paths = {pol.max_paths} allows")
+            paths = need
+
+    def _free(self, rho, g) -> np.ndarray:
+        """Coordinates not held at a bound by a gradient pointing out of the box."""
+        tol = 1e-9 * self.span
+        held = ((rho <= self.lo + tol) & (g > 0)) | ((rho >= self.hi - tol) & (g < 0))
+        return ~held
+
+    def step(self, rho, m: DesignGradient) -> np.ndarray:
+        """The next step (module docstring, 4), within the bounds and the trust region."""
+        g = m.gradient
+        first = self.check.design_step * self.span
+        last_len = first
+        if self.last is not None:
+            s = rho - self.last[0]
+            y = g - self.last[1]
+            last_len = np.maximum(np.abs(s), first / 4)
+            moved = np.abs(s) > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sec = np.where(moved, y / np.where(moved, s, 1.0), np.nan)
+            self.curvature = np.where(moved & (sec > 0), sec, self.curvature)
+            self.concave = moved & ~(sec > 0)
+        else:
+            self.concave = np.zeros(len(g), bool)
+        c = self.curvature
+        known = np.isfinite(c) & (c > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = np.where(known, -g / np.where(known, c, 1.0), 0.0)
+        # no curvature yet: the first step's length; a secant that is not positive: twice the last
+        step = np.where(self.concave, -np.sign(g) * 2 * last_len, np.where(known, newton, -np.sign(g) * first))
+        radius = self.polish.stochastic_trust * self.span
+        step = np.clip(step, -radius, radius)
+        return np.clip(rho + step, self.lo, self.hi) - rho
+
+    def moved(self, rho, m: DesignGradient) -> None:
+        """Remember the design a step left and its gradient (for the next secant)."""
+        self.last = (np.asarray(rho, float).copy(), m.gradient.copy())
