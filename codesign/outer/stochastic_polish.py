@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from ..design_gradient import DesignGradient, measure_design_gradient, paths_for
+from ..heartbeat import stage
 from ..hjb.base import HJBSolver
 from ..integrators import SimulationBudgetError
 from ..problem import Problem
@@ -79,6 +80,8 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
     steps, note = [], f"the maximum of {polish.stochastic_steps} steps was reached"
     paths = walk.least
     for k in range(int(polish.stochastic_steps)):
+        stage(f"stochastic polish: measuring dJ/dρ at ρ = {np.round(rho, 6).tolist()} ({k + 1} of at most "
+              f"{polish.stochastic_steps})")
         try:
             m, paths, settled = walk.measure(rho, sol, paths)
         except SimulationBudgetError as e:
@@ -98,6 +101,7 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
         if np.array_equal(new, rho):
             note = "stopped: the step is held by the bounds"
             break
+        stage(f"stochastic polish: solving the HJB at ρ = {np.round(new, 6).tolist()} (warm-started)")
         t_solve = time.perf_counter()
         inner = solver.solve(problem, new, warm_start=sol)
         record["solve"] = {"epochs": int(inner.nit), "wall_time_s": time.perf_counter() - t_solve,
