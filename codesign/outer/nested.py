@@ -187,7 +187,9 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
         record = done.extra.get("polish", {})
         rounds.append({"rho_from": [float(v) for v in result.rho], "rho_to": [float(v) for v in done.rho],
                        "stopped": record.get("stopped", record.get("reason", ""))})
-        if not record.get("applied") or done.status != Status.NOT_CONVERGED or k == POLISH_ROUNDS - 1:
+        # the stochastic polish solves the HJB again at each design itself: one round is all
+        if (not record.get("applied") or record.get("kind") == "stochastic" or done.status != Status.NOT_CONVERGED
+                or k == POLISH_ROUNDS - 1):
             result = done
             break
         inner = cb._guarded(done.rho)  # a fresh inner solve where this round's reach ended
