@@ -225,10 +225,10 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     ∂_ρH = ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at u and ∂ₓV̂ held fixed: by the envelope theorem and
     Feynman–Kac its mean is ∂_ρV(x₀) where V̂ solves its HJB (the HJB differentiated in ρ is
     linear in ∂_ρV with the closed loop's generator). Paths still inside at the horizon add
-    nothing for the time after it. ∂_ρH is summed at every step (every 8th step, each term standing
-    for its stride, biased the gradient by as much as its whole size at the optimum: a path that
-    exits inside a stride had its last term counted for steps it never took; on ``noisy_quartic``
-    at ρ* the bias was −0.0097 against a standard error of 0.0003, at every step +0.0003 ± 0.0002).
+    nothing for the time after it. ∂_ρH is summed at every step. Summing every 8th step, each term
+    standing for its stride, was biased: a path that exits inside a stride had its last term
+    counted for steps it never took (on ``noisy_quartic`` at ρ*, where dJ/dρ = 0, the sum gave
+    −0.0097 against a standard error of 0.0003; at every step +0.0003 ± 0.0002).
     ``info["design_gradient_features"]`` (N, 2p) then holds the control variates of
     :mod:`codesign.control_variates`: each path's φ_j(x₀) − E_ωφ_j and its martingale
     Σ_k e^{−γt_k}∇φ_j(X_k)ᵀσΔW_k, all of mean zero."""
