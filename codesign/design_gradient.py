@@ -25,7 +25,7 @@ from .control_variates import controlled_mean
 from .problem import Problem
 from .simulate import simulate
 
-__all__ = ["DesignGradient", "measure_design_gradient", "paths_for", "INITIAL_STATES_STREAM"]
+__all__ = ["DesignGradient", "measure_design_gradient", "paths_for", "draw_initial_states", "INITIAL_STATES_STREAM"]
 
 #: Entropy that keeps the initial states' random stream apart from the noise's (the self-check's).
 INITIAL_STATES_STREAM = 20
@@ -65,6 +65,15 @@ class DesignGradient:
                 "wall_time_s": float(self.wall_time_s)}
 
 
+def draw_initial_states(problem: Problem, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` states x_i ~ ω and their probability weights w_i ∝ h(x_i), from a stream of
+    their own (drawn from the noise's stream, simulate's default_rng(seed), a path's first
+    increments would repeat its start)."""
+    X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, seed]), int(count))
+    h = problem.weight_density(X0)
+    return X0, h / h.sum()
+
+
 def measure_design_gradient(problem: Problem, rho, value_function, *, paths: int, seed: int, dt: float,
                             horizon, max_seconds) -> DesignGradient:
     """dJ/dρ at ρ from ``paths`` Euler–Maruyama paths of ``value_function``'s feedback (module
@@ -72,9 +81,7 @@ def measure_design_gradient(problem: Problem, rho, value_function, *, paths: int
     numbers), so that two measurements' difference is far less noisy than either."""
     t0 = time.perf_counter()
     rho = problem.check_rho(rho)
-    X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, seed]), int(paths))
-    h = problem.weight_density(X0)
-    w0 = h / h.sum()
+    X0, w0 = draw_initial_states(problem, int(paths), seed)
     sim = simulate(problem, rho, value_function, samples=int(paths), seed=seed, dt=dt, step_check=False,
                    horizon=horizon, initial_states=(X0, w0), design_gradient=True, max_seconds=max_seconds)
     G = sim.design_gradient

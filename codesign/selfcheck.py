@@ -39,7 +39,7 @@ from typing import Optional
 import numpy as np
 
 from .control_variates import controlled_mean
-from .design_gradient import INITIAL_STATES_STREAM
+from .design_gradient import INITIAL_STATES_STREAM, draw_initial_states
 from .errors import UsageError
 from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
@@ -187,13 +187,9 @@ def check_horizon(problem: Problem, check: SelfCheck) -> Optional[float]:
 
 
 def initial_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.ndarray]:
-    """The check's initial states x_i ~ ω and their probability weights w_i ∝ h(x_i), from a
-    stream of their own (drawn from the noise's stream, simulate's default_rng(seed), a path's
-    first increments would repeat its start)."""
-    count = int(check.paths if problem.is_stochastic else check.samples)
-    X0 = problem.sample(np.random.default_rng([INITIAL_STATES_STREAM, check.seed]), count)
-    h = problem.weight_density(X0)
-    return X0, h / h.sum()
+    """The check's initial states x_i ~ ω and their probability weights w_i ∝ h(x_i)
+    (:func:`~codesign.design_gradient.draw_initial_states`)."""
+    return draw_initial_states(problem, int(check.paths if problem.is_stochastic else check.samples), check.seed)
 
 
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
@@ -309,12 +305,22 @@ def _open_loop_outcome(problem, rho, vf, check, parts, t0) -> CheckOutcome:
 
 def design_check_applies(problem: Problem, value_function: ValueFunction) -> bool:
     """The design check runs for a network (whose ∂V̂/∂ρ is learned) on a stochastic problem
-    whose σ does not depend on ρ (the envelope gradient would otherwise need ∂_ρ(σσᵀ)∂²V̂)."""
+    whose σ does not depend on ρ (:func:`path_gradient_unavailable`)."""
+    return path_gradient_unavailable(problem, value_function) is None
+
+
+def path_gradient_unavailable(problem: Problem, value_function) -> Optional[str]:
+    """None where the paths' design gradient measures a network's design on ``problem``, else why not."""
     import casadi as ca
 
+    if not problem.is_stochastic:
+        return "the paths' design gradient is for stochastic problems"
+    if not isinstance(value_function, TorchValueFunction):
+        return "the paths' design gradient is for a network's value function (its ∂V̂/∂ρ is learned)"
     s = problem.symbolic
-    return (problem.is_stochastic and isinstance(value_function, TorchValueFunction)
-            and not ca.depends_on(s.sigma, s.rho))
+    if ca.depends_on(s.sigma, s.rho):
+        return "σ depends on ρ: the path gradient would need ∂_ρ(σσᵀ)∂²V̂, which it does not measure"
+    return None
 
 
 def _design_check(problem, rho, sim, w0, predicted, check):

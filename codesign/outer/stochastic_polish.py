@@ -34,7 +34,7 @@ from ..heartbeat import stage
 from ..hjb.base import HJBSolver
 from ..integrators import SimulationBudgetError
 from ..problem import Problem
-from ..selfcheck import SelfCheck, check_horizon
+from ..selfcheck import SelfCheck, check_horizon, path_gradient_unavailable
 from ..vocabulary import Status
 from .result import CoDesignResult
 
@@ -50,18 +50,9 @@ def first_paths(check: SelfCheck) -> int:
 
 def stochastic_applies(problem: Problem, solution) -> str | None:
     """None where the measured design gradient can move ``solution``'s design, else why not."""
-    import casadi as ca
-
-    from ..hjb.base import TorchValueFunction
-
-    if not problem.is_stochastic:
-        return "the stochastic polish is for stochastic problems"
-    if solution is None or not isinstance(solution.value_function, TorchValueFunction):
-        return "the stochastic polish needs a network's value function"
-    s = problem.symbolic
-    if ca.depends_on(s.sigma, s.rho):
-        return "σ depends on ρ: the path gradient would need ∂_ρ(σσᵀ)∂²V̂, which it does not measure"
-    return None
+    if solution is None:
+        return "the stochastic polish needs a solution"
+    return path_gradient_unavailable(problem, solution.value_function)
 
 
 def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignResult, polish, check,
@@ -189,15 +180,15 @@ class _Walk:
             with np.errstate(divide="ignore", invalid="ignore"):
                 sec = np.where(moved, y / np.where(moved, s, 1.0), np.nan)
             self.curvature = np.where(moved & (sec > 0), sec, self.curvature)
-            self.concave = moved & ~(sec > 0)
+            concave = moved & ~(sec > 0)
         else:
-            self.concave = np.zeros(len(g), bool)
+            concave = np.zeros(len(g), bool)
         c = self.curvature
         known = np.isfinite(c) & (c > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             newton = np.where(known, -g / np.where(known, c, 1.0), 0.0)
         # no curvature yet: the first step's length; a secant that is not positive: twice the last
-        step = np.where(self.concave, -np.sign(g) * 2 * last_len, np.where(known, newton, -np.sign(g) * first))
+        step = np.where(concave, -np.sign(g) * 2 * last_len, np.where(known, newton, -np.sign(g) * first))
         radius = self.polish.stochastic_trust * self.span
         step = np.clip(step, -radius, radius)
         return np.clip(rho + step, self.lo, self.hi) - rho
