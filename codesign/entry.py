@@ -2,7 +2,9 @@
 
 It installs the signal scope (:mod:`codesign.signals`) first and imports the command line only
 then, so that a Ctrl-C or SIGTERM while NumPy, CasADi, torch or a problem file is being imported
-exits 130 like one at any later point.
+exits 130 like one at any later point. An interrupted command ends the process with
+:func:`codesign.signals.hard_exit`, past the interpreter's finalisation, once its files are
+complete or removed.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ def main(argv=None) -> int:
             stage("starting (importing NumPy, CasADi and torch)")
             from .cli import main as cli_main
 
-            return cli_main(args)
+            status = cli_main(args)
     except KeyboardInterrupt:
-        return signals.interrupted()
+        signals.hard_exit()
+    if status == signals.INTERRUPTED and signals.signalled.is_set():
+        signals.hard_exit(say=False)
+    return status

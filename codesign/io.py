@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import signals
+
 __all__ = ["atomic_file", "write_json_atomic", "write_text_atomic", "read_json", "to_jsonable"]
 
 
@@ -55,6 +57,7 @@ def atomic_file(path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
+    signals.temporary_files.add(tmp)  # an interrupt that ends the process at once removes it
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would make result files private, unlike the rest
     try:
         yield Path(tmp)
@@ -65,6 +68,8 @@ def atomic_file(path):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    finally:
+        signals.temporary_files.discard(tmp)
 
 
 def write_text_atomic(path, text: str) -> Path:

@@ -45,15 +45,18 @@ def _start(args, out):
     return proc, master
 
 
-def _read_for(master, proc, seconds):
-    """The (time, text) chunks the command writes in ``seconds`` (or until it ends)."""
+def _read_for(master, proc, seconds, drain=False):
+    """The (time, text) chunks the command writes in ``seconds`` (or until it ends; with
+    ``drain``, what an ended command left unread)."""
     chunks, t0 = [], time.monotonic()
-    while time.monotonic() - t0 < seconds and proc.poll() is None:
+    while time.monotonic() - t0 < seconds and (drain or proc.poll() is None):
         ready, _, _ = select.select([master], [], [], 0.2)
         if ready:
             try:
                 data = os.read(master, 65536)
             except OSError:
+                break
+            if not data:
                 break
             chunks.append((time.monotonic() - t0, data.decode(errors="replace")))
     return chunks
@@ -66,7 +69,7 @@ def _stop(proc, master):
     except subprocess.TimeoutExpired:
         proc.kill()
         rc = "still running 60 s after SIGINT"
-    tail = "".join(t for _, t in _read_for(master, proc, 0.5))
+    tail = "".join(t for _, t in _read_for(master, proc, 0.5, drain=True))
     os.close(master)
     return rc, tail
 
@@ -139,7 +142,7 @@ def test_a_sigterm_while_casadi_evaluates_the_closed_loop_exits_130(slqr, tmp_pa
     assert proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     rc = proc.wait(timeout=60)
-    tail = "".join(t for _, t in _read_for(master, proc, 0.5))
+    tail = "".join(t for _, t in _read_for(master, proc, 0.5, drain=True))
     os.close(master)
     assert rc == 130 and "internal error" not in tail and "Traceback" not in tail, tail[-600:]
     assert not _partial_files(slqr)
