@@ -21,9 +21,12 @@ iteration (``benchmarks/noisy_oscillator_reference.py``), puts the optimum at ρ
 Algorithm 1 with the defaults follows the network's ∂V̂/∂ρ, whose sign is wrong here, to the
 lower bound (ρ = 0.1, J = 2.4219 predicted, 7% above J*, with V̂ right at that design); the
 closed loop measures dJ/dρ = −0.53 ± 0.008 there. The stochastic polish
-(``codesign/outer/stochastic_polish.py``) follows that measured gradient: seed 0 reached
-ρ = 0.677 (2026-12-18). The PINN's inner solve is the limit there: at ρ = 0.69 its V̂ is
-0.3 too high at the centre (J 2.40–2.42, self-check −6.3%), so such a result is unverified.
+(``codesign/outer/stochastic_polish.py``) follows that measured gradient, solving the HJB
+again at each design. Adam alone leaves that solve 7% high in J near the optimum (at ρ = 0.69
+a smooth residual of one sign, relative 1.8%); the L-BFGS finish of fixed-design solves
+(``codesign/hjb/pinn/finish.py``) takes it to 0.2%, and the polished design of seed 0 is
+ρ = 0.6874, J = 2.26338 (+0.07% against the reference's 2.2617 at 0.69), a success with the
+self-check at +0.09% (2026-12-21).
 """
 
 from codesign import Ball, Problem

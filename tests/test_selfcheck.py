@@ -12,7 +12,7 @@ from codesign.hjb import GalerkinSolver, PINNSolver, RiccatiSolver
 from codesign.outer import solve_nested, solve_simultaneous
 from codesign.loading import load_problem
 from codesign.selfcheck import SelfCheck, check_solution
-from codesign.vocabulary import Status
+from tolerances import NOISY_OSCILLATOR_J_069, NOISY_OSCILLATOR_J_RTOL
 
 #: An accurate V̂ (Galerkin degree 10 on planar: V within 0.02% of trajopt's converged
 #: optimum) realises its prediction to the integrator's and the truncation's accuracy.
@@ -190,22 +190,19 @@ def test_a_network_exact_at_a_design_that_is_not_optimal_fails_the_design_check(
 
 
 @pytest.mark.slow
-def test_algorithm_1_on_the_noisy_oscillator_is_polished_towards_the_reference_and_never_wrong():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_algorithm_1_on_the_noisy_oscillator_is_polished_to_the_reference(seed):
     """problems/noisy_oscillator.py: the network's ∂V̂/∂ρ has the wrong sign and Algorithm 1
     ends on the lower bound (0.1), 7% above the optimum; the stochastic polish follows the
-    closed loop's measured dJ/dρ from there (codesign.outer.stochastic_polish). The reference
-    is finite differences (benchmarks/noisy_oscillator_reference.py: ρ* = 0.6964 at h = 0.01,
-    0.695 extrapolated; Galerkin-8 0.69406, J* = 2.25732). Measured 2026-12-18, seed 0: the
-    polish reached 0.663 (this test, 408 s in all) and 0.677 (from the same trained design
-    saved and reloaded); the PINN's own inner solve there is 3–7% off in J (its HJB residual
-    near the centre), which biases the gradient its feedback realises by about 0.02, so the
-    tolerance on ρ here is 0.04. A success must be within 0.02 of ρ* and 0.5% of J*; anything
-    else must not be a success."""
+    closed loop's measured dJ/dρ from there (codesign.outer.stochastic_polish), each solve
+    finished by L-BFGS (codesign.hjb.pinn.finish). The reference is finite differences
+    (benchmarks/noisy_oscillator_reference.py: ρ* = 0.6964 at h = 0.01, 0.695 extrapolated;
+    J at 0.69 extrapolated 2.2617, tolerances.py; Galerkin-8: 0.69406, 2.25732). The issue's
+    acceptance: success, ρ within 0.02 and J within 0.5%. Measured 2026-12-21, seed 0:
+    ρ = 0.6874, J = 2.26338 (+0.07%), 392 s."""
     pb = load_problem("noisy_oscillator")[0]
-    res = solve_simultaneous(pb, PINNSolver(seed=0))
+    res = solve_simultaneous(pb, PINNSolver(seed=seed))
     assert res.extra["polish"]["kind"] == "stochastic" and len(res.extra["polish"]["steps"]) >= 3
-    assert abs(res.rho[0] - 0.695) <= 0.04, res.rho
-    if res.success:
-        assert abs(res.rho[0] - 0.695) <= 0.02 and abs(res.fun / 2.25732 - 1) <= 0.005, (res.rho, res.fun)
-    else:
-        assert res.status in (Status.UNVERIFIED, Status.NOT_CONVERGED), res.message
+    assert res.success, res.message
+    assert abs(res.rho[0] - 0.695) <= 0.02, res.rho
+    assert abs(res.fun / NOISY_OSCILLATOR_J_069 - 1) <= NOISY_OSCILLATOR_J_RTOL, res.fun

@@ -32,3 +32,15 @@ BOUNDED_PLANAR_J_RTOL = 3e-3
 
 #: Float64 round-off of one solve (relative).
 ROUNDOFF = 1e-12
+
+#: A PINN solve with the L-BFGS finish against the Riccati value (stochastic LQR, d = 3): the
+#: finish stops at a relative HJB residual of 0.2%; measured 0.045% (V̂) and 0.08% (control)
+#: after 300 Adam epochs and 25 L-BFGS iterations, 2026-12-21.
+FINISHED_VALUE_RTOL = 2e-3
+
+#: The noisy oscillator's J at ρ = 0.69 from the finite-difference reference (Kushner's upwind
+#: scheme with policy iteration): grid means 2.29069, 2.27748, 2.26995 at h = 0.04, 0.02, 0.01,
+#: first order; extrapolated 2.2605–2.2630 (ratio of differences 0.57 or the ideal 0.5); the
+#: midpoint. The issue asks J within 0.5%, which also covers the extrapolation's spread (0.06%).
+NOISY_OSCILLATOR_J_069 = 2.2617
+NOISY_OSCILLATOR_J_RTOL = 5e-3

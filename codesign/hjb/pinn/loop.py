@@ -73,7 +73,7 @@ def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:
     tr.stop_requested = False
     done_saved = False
     try:
-        with _deferred_interrupts(tr):
+        with deferred_interrupts(tr):
             done_saved = _epochs(tr, epochs, update_rho, start)
     except KeyboardInterrupt:  # a second signal, or one outside the main thread
         tr.interrupted = True
@@ -85,7 +85,8 @@ def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:
 
 
 @contextlib.contextmanager
-def _deferred_interrupts(tr):
+def deferred_interrupts(tr):
+    """Inside the block a first SIGINT or SIGTERM asks ``tr`` to stop at its next check; a second interrupts."""
     def request_stop(signum, frame):
         if tr.stop_requested:
             raise KeyboardInterrupt

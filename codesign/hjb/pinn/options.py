@@ -32,6 +32,8 @@ def validate_options(solver) -> None:
     for key in _AT_LEAST_ONE:
         if int(getattr(solver, key)) < 1:
             raise bad(f"pinn: {key} must be ≥ 1, got {getattr(solver, key)!r}")
+    if int(solver.finish_iterations) < 0:
+        raise bad(f"pinn: finish_iterations must be ≥ 0 (0: off), got {solver.finish_iterations!r}")
     if int(solver.threads) < 0 or int(solver.torch_threads) < 1:
         raise bad(f"pinn: threads must be ≥ 0 (0: the usable CPUs) and torch_threads ≥ 1, "
                   f"got {solver.threads!r} and {solver.torch_threads!r}")

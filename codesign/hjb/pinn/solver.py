@@ -18,6 +18,7 @@ from .acceleration import Compiled
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, training_threads, train
 from .options import validate_options
+from .finish import finish
 from .stopping import CONVERGED, MAX_EPOCHS, stop_rule
 from .value import PINNValue, evaluated_solution
 
@@ -26,6 +27,10 @@ __all__ = ["PINNSolver", "WARM_RESIDUAL_FACTOR"]
 #: A warm-started inner solve whose RMS HJB residual ends above this multiple of its warm
 #: start's is solved again from a fresh network.
 WARM_RESIDUAL_FACTOR = 3.0
+#: A fixed-design solve's L-BFGS finish may take this multiple of its Adam epochs' time, and
+#: at least FINISH_MIN_SECONDS.
+FINISH_TIME_FACTOR = 3.0
+FINISH_MIN_SECONDS = 10.0
 
 @final
 @dataclass(frozen=True)
@@ -73,6 +78,13 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         records ``warm_started``.
     nested_tol
         An inner solve also stops once the running mean of L_HJB falls below this (0: off).
+    finish_iterations
+        A solve at a fixed design (nested inner solves, ``evaluate``, the stochastic polish's
+        solves) whose network leaves a relative HJB residual above 0.2% on held-out points
+        ends with at most this many L-BFGS iterations on the HJB loss at 4 · ``n_interior``
+        fixed points of ω (1000; 0: off), until it meets 0.2%, for at most 3× as long as its
+        Adam epochs took (at least 10 s), kept only where it lowers the RMS residual on the
+        held-out points; its info records ``finish``. See :mod:`~codesign.hjb.pinn.finish`.
     policy_update_every, policy_warmup
         Epochs between refreshes of the frozen policy (250); with ``formulation=residual``,
         epochs of policy evaluation of the LQR control before the residual takes over (0).
@@ -131,6 +143,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     nested_epochs: int = 4000
     nested_warm_epochs: int = 1000
     nested_tol: float = 0.0
+    finish_iterations: int = 1000
     policy_update_every: int = 250
     policy_warmup: int = 0
     lr: float = 3e-3
@@ -251,15 +264,24 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         # the loss test alone (ρ is fixed): the solve ends once L_HJB has stopped improving
         tr.stop = stop_rule(self, tr, update_rho=False)
         try:
+            t_train = time.perf_counter()
             train(tr, epochs, update_rho=False)
             if tr.interrupted:
                 raise KeyboardInterrupt
         except Diverged as e:
             return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
                                False, Status.DIVERGED, str(e), False, self.name, nit=e.epoch)
+        finished = None
+        if self.finish_iterations > 0:
+            finished = finish(tr, rho, self.finish_iterations, max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * (time.perf_counter() - t_train)))
+            if tr.interrupted:
+                raise KeyboardInterrupt
         sol = _solution(tr, time.perf_counter() - t0, rho=rho)
         stop = tr.stop.summary(tr.epoch + 1, epochs)
-        return dataclasses.replace(sol, info={**sol.info, "stop": {k: stop[k] for k in _INNER_STOP}})
+        extra = {"stop": {k: stop[k] for k in _INNER_STOP}}
+        if finished is not None:
+            extra["finish"] = finished
+        return dataclasses.replace(sol, info={**sol.info, **extra})
 
     # ------------------------------------------------------------------ Algorithm 1
     def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:

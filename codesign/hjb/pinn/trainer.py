@@ -276,14 +276,20 @@ class Trainer:
             rho_i = tile_designs(designs, s.n_interior)
         else:
             rho_i = self._sample_rho(s.n_interior)
+        self._cache = self.batch_at(X, rho_i, designs, uses_policy)
+        return self._cache
+
+    def batch_at(self, X, rho_i, designs=None, uses_policy: bool = False) -> Batch:
+        """The batch at the points X and designs ρ_i (with the frozen policy's control where
+        ``uses_policy``; else the HJB itself)."""
+        pb, tp = self.pb, self.tp
         f, g, L = tp.drift_input_cost(X, rho_i)
         sigma = tp.diffusion(X, rho_i) if pb.is_stochastic and self.iso is None else None
         M = terminal_derivatives(self, X, rho_i, sigma) if self.net.output == "ball_bubble" else None
         u, u_max = None, tp.control_limit(rho_i)
         if uses_policy:
             u = tp.feedback(g, self._policy_gradient(rho_i, X, designs), u_max)
-        self._cache = Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M, designs, u_max)
-        return self._cache
+        return Batch(self.epoch, self.policy_round, X, rho_i, f, g, L, sigma, u, M, designs, u_max)
 
     def _hjb_residual(self, b: Batch):
         """F at the batch (:func:`.residual.batch_residual`)."""
@@ -296,24 +302,12 @@ class Trainer:
         for group in self.opt.param_groups:
             group["lr"] = self.stop.rate(s.lr, s.lr_final, self.epoch, 0, total)
         b = self._batch()
-        F = self._hjb_residual(b)
-        if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
-            loss_h = (F[0] * F[1]).mean()
-        else:
-            if pb.is_regulator and s.origin_weight > 0:
-                # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
-                # (its Hessian at 0, which every characteristic inherits) is barely fitted.
-                xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
-                F = F / ((xi * xi).sum(1) + s.origin_weight)
-            loss_h = (F * F).mean()
+        loss_h = self.hjb_loss(b)
         if self.net.meets_boundary_exactly:  # V(0) = 0, or V = M on the sphere
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
-            Xb = self._t(boundary_points(self.pb, self.rng, s.n_boundary))
-            rho_b = self._sample_rho(s.n_boundary)
-            Vb = self.net(rho_b, Xb)
-            target = self.tp.terminal_cost(Xb, rho_b) if not pb.is_regulator else torch.zeros_like(Vb)
-            loss_b = ((Vb - target) ** 2).mean()
+            loss_b = self.boundary_loss(self._t(boundary_points(self.pb, self.rng, s.n_boundary)),
+                                        self._sample_rho(s.n_boundary))
         loss = s.mu_h * loss_h + s.mu_b * loss_b
         params = list(self.net.parameters())
         grads = torch.autograd.grad(loss, params)
@@ -332,6 +326,25 @@ class Trainer:
             p.grad = g
         self.opt.step()
         return loss_h.item(), loss_b.item()
+
+    def hjb_loss(self, b: Batch):
+        """L_HJB at the batch: the mean of F², F weighted near a regulator's origin."""
+        s, pb = self.s, self.pb
+        F = self._hjb_residual(b)
+        if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
+            return (F[0] * F[1]).mean()
+        if pb.is_regulator and s.origin_weight > 0:
+            # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
+            # (its Hessian at 0, which every characteristic inherits) is barely fitted.
+            xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
+            F = F / ((xi * xi).sum(1) + s.origin_weight)
+        return (F * F).mean()
+
+    def boundary_loss(self, Xb, rho_b):
+        """L_bdry: the mean square of V̂ − M on ∂𝕏 (of V̂ at 0 for a regulator)."""
+        Vb = self.net(rho_b, Xb)
+        target = self.tp.terminal_cost(Xb, rho_b) if not self.pb.is_regulator else self.torch.zeros_like(Vb)
+        return ((Vb - target) ** 2).mean()
 
     def track(self, loss_h: float) -> None:
         """Record this epoch's L_HJB in its exponential mean and that mean's lowest value so far."""
