@@ -120,6 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--max-seconds", type=_typed(float, "--max-seconds", 0, above=True), default=900.0,
                    help="wall-clock budget; the simulation stops with an error past it (default 900)")
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    x = sub.add_parser("export", help="write a result's feedback u(x) and value V(x) as a CasADi function or C "
+                                      "code, checked against the library and in closed loop")
+    x.add_argument("result_dir", type=Path, help="the --out folder of a codesign solve run")
+    x.add_argument("--format", required=True, choices=["casadi", "c"], help="the artefact to write")
+    x.add_argument("--out", type=_folder, default=None, help="output folder (default RESULT_DIR/export-FORMAT)")
+    x.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
     c.add_argument("problem", help="path to a problem file, or a name in problems/")
     everything = ",".join(SOLVERS)
@@ -214,6 +220,29 @@ def _self_check(items) -> SelfCheck:
     return _settings(SelfCheck, items, "--check")
 
 
+def _export(args) -> int:
+    """Exit 0 where the exported controller matches the library's (u and V to 1e-9 relative) and
+    its closed loop realises the same cost; else 1."""
+    from .export import export_run
+
+    r = export_run(args.result_dir, args.format, args.out)
+    folder = args.out or args.result_dir / f"export-{args.format}"
+    check = r["check"]
+    print(f"wrote {', '.join(r['files'])} and export.json to {folder} (design "
+          + ", ".join(f"{k} = {v:.10g}" for k, v in zip(r["rho_names"], r["rho"])) + ")")
+    if "agreement" not in check:
+        print(f"not checked: {check['loaded_by']}")
+        return 1
+    a, c = check["agreement"], check["closed_loop"]
+    tol = 1e-9
+    print(f"against the library at {a['states']} states of ω: u {a['u_max_relative']:.2e}, V {a['V_max_relative']:.2e} "
+          f"(largest relative differences); closed loop J {c['J_exported']:.10g} against {c['J_library']:.10g} "
+          f"({c['relative_difference']:+.2e})")
+    ok = max(a["u_max_relative"], a["V_max_relative"]) <= tol and abs(c["J_exported"] - c["J_library"]) <= max(
+        tol * abs(c["J_library"]), c["standard_error"] or 0.0)
+    return 0 if ok else 1
+
+
 def _simulate(args) -> int:
     from .plots import plot_simulation
     from .simulate import simulate
@@ -290,6 +319,8 @@ def _run(args) -> int:
         return _compare(args)
     if args.command == "sweep":
         return _sweep(args)
+    if args.command == "export":
+        return _export(args)
     problem, params, all_defaults = load_problem_and_defaults(args.problem, parse_assignments(args.param, "--param"))
     option_strings, reference = _solver_options(args.option)
     defaults = all_defaults.get(args.solver)

@@ -68,8 +68,13 @@ def closed_loop(problem: Problem, rho, u_of):
 
 
 def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
-    """:func:`closed_loop` of the feedback u = −½R⁻¹gᵀ∂ₓV̂ of any value function, ∂ₓV̂ in its Flow."""
+    """:func:`closed_loop` of the feedback u = −½R⁻¹gᵀ∂ₓV̂ of any value function, ∂ₓV̂ in its Flow;
+    a value function with its own ``control(X)`` (an exported controller) gives u itself."""
     rho = np.asarray(rho, float)
+    control = getattr(value_function, "control", None)
+    if control is not None:
+        return closed_loop(problem, rho, lambda X, t, rows: control(X))
+
     def dynamics(X, t, rows):
         dV = value_function.gradient(X)
         U = problem.feedback(X, rho, dV)

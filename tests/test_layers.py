@@ -4,7 +4,7 @@ Read from the source (function-level imports included), so an import hidden insi
 function counts as much as one at the top of a file. The layers, bottom up:
 
     vocabulary, errors, io, …  →  domains  →  problem  →  hjb  →  simulate, selfcheck
-    →  outer  →  registry  →  diagnostics  →  plots  →  runs  →  compare, sweep  →  cli
+    →  outer  →  registry  →  diagnostics  →  plots  →  runs  →  compare, sweep, export  →  cli
 """
 
 import ast
@@ -31,7 +31,7 @@ LAYERS = [
     ("codesign.diagnostics", 7),
     ("codesign.plots", 8),
     ("codesign.runs", 9),
-    ("codesign.compare", 10), ("codesign.sweep", 10), ("codesign.sweep_summary", 10),
+    ("codesign.compare", 10), ("codesign.sweep", 10), ("codesign.sweep_summary", 10), ("codesign.export", 10),
     ("codesign.cli", 11), ("codesign.entry", 11), ("codesign.__main__", 11),
     ("codesign", 12),  # the package's own __init__: the public names
 ]

@@ -44,3 +44,11 @@ FINISHED_VALUE_RTOL = 2e-3
 #: midpoint. The issue asks J within 0.5%, which also covers the extrapolation's spread (0.06%).
 NOISY_OSCILLATOR_J_069 = 2.2617
 NOISY_OSCILLATOR_J_RTOL = 5e-3
+
+#: The exported controller (CasADi function or compiled C) against the library's u and V in
+#: float64: the same operations in another order, so round-off (the issue asks 1e-12; measured
+#: 0 for Galerkin, which evaluates the same CasADi expression, and 1e-16 for Riccati).
+EXPORT_FLOAT64_RTOL = 1e-12
+#: Its realised cost in the library's deterministic closed loop: the ODE integrator's
+#: adaptive steps react to round-off in u, so 1e-9 (the issue's tolerance).
+EXPORT_CLOSED_LOOP_RTOL = 1e-9

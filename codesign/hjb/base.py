@@ -55,6 +55,12 @@ class ValueFunction(abc.ABC):
     #: The files :meth:`save` writes into a result folder (their digests go into result.json).
     files: tuple = ()
 
+    def symbolic(self, x):
+        """V at this design as a CasADi expression of the (n_aug,) column ``x`` (an SX), for the
+        export of the controller (:mod:`codesign.export`). A value function without such a form
+        raises NotImplementedError with the reason."""
+        raise NotImplementedError(f"a {type(self).__name__} has no symbolic form")
+
     def save(self, out_dir) -> None:
         """Write what :meth:`to_dict` does not hold (a network's weights) into ``out_dir``; most write nothing."""
 

@@ -124,6 +124,14 @@ class GalerkinValue(ValueFunction):
     def hessian(self, X):
         return self._eval("d2V", X)
 
+    def symbolic(self, x):
+        """V(x) = M + Σ c_j β(x) x^{e_j} at this design, as an SX of the column x."""
+        s = self.problem.symbolic
+        c = ca.SX.sym("c", len(self.exponents))
+        V, _, _ = value_expression(self.problem, self.exponents, c)
+        return ca.substitute(V, ca.vertcat(s.xa, s.rho, c),
+                             ca.vertcat(x, ca.DM(self.rho), ca.DM(self.coefficients)))
+
     def to_dict(self):
         return {"kind": "galerkin", "rho": self.rho.tolist(), "coefficients": self.coefficients.tolist(),
                 "exponents": [list(e) for e in self.exponents], "bubble": self.bubble_kind}

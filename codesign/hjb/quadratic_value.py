@@ -42,6 +42,17 @@ class QuadraticValue(ValueFunction):
             cs.append(c)
         return np.array(Ps), np.array(cs)
 
+    def symbolic(self, x):
+        """xᵀPx + c as an SX of the column x (without uncertain parameters only)."""
+        if () not in self._nodes:
+            raise NotImplementedError("the Riccati solution of a problem with uncertain parameters holds P(φ) "
+                                      "at its nodes only, not as a function of φ")
+        import casadi as ca
+
+        P, c = self._nodes[()]
+        xs = x[: self.n]
+        return ca.bilin(ca.DM(np.asarray(P, float)), xs, xs) + float(c)
+
     def value(self, X):
         X = np.atleast_2d(X)
         P, c = self._pc(X)

@@ -66,6 +66,10 @@ class OpenLoopValue(ValueFunction):
     is no gradient (no feedback law). :mod:`codesign.simulate` replays the controls.
     """
 
+    def symbolic(self, x):
+        raise NotImplementedError("the open-loop baseline (trajopt) has no feedback law: its controls are "
+                                  "open-loop trajectories from its initial states, not a function of x")
+
     def __init__(self, rho, nodes, weights, values, times, controls, piecewise_constant=False):
         self.rho = np.asarray(rho, float)
         self.nodes = np.asarray(nodes, float)

@@ -32,6 +32,7 @@ class PINNValue(TorchValueFunction):
         self.config = dict(config)
         self.n_in = self.net.n_in
         self._M = None
+        self._problem = problem
         self._M_moves = False  # whether M depends on x (else ∂ₓV̂ is the network's alone)
         if self.net.output == "ball_bubble":
             if problem is None:
@@ -63,6 +64,18 @@ class PINNValue(TorchValueFunction):
                 M = self._M(xm, rho.expand(x.shape[0], -1) if rho.ndim == 1 else rho)
                 grad = grad + torch.autograd.grad(M.sum(), xm)[0]
         return grad
+
+    def symbolic(self, x):
+        """V̂(ρ, x) at this design as an SX of the column x (:mod:`.symbolic`), M added for the bubble head."""
+        import casadi as ca
+
+        from .symbolic import network_expression
+
+        V = network_expression(self.net, self.rho.numpy(), x)
+        if self.net.output == "ball_bubble":
+            s = self._problem.symbolic
+            V = V + ca.substitute(s.M, ca.vertcat(s.xa, s.rho), ca.vertcat(x, ca.DM(self.rho.numpy())))
+        return V
 
     def value(self, X):
         import torch

@@ -1,0 +1,61 @@
+"""A trained value network written out as a CasADi expression, in float64.
+
+The same graph as :meth:`ValueNetwork.forward` at one design ρ: the input normalisation,
+the tanh trunk and every head (softplus with torch's threshold, linear, the quadratic and
+Riccati heads, the bubble), so that CasADi's code generator and ``Function.save`` carry the
+network out of the library with nothing re-implemented by hand.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .network import QUADRATIC_HEADS
+
+__all__ = ["network_expression"]
+
+#: torch.nn.functional.softplus returns its input above this (its ``threshold``).
+SOFTPLUS_THRESHOLD = 20.0
+
+
+def _dm(t) -> ca.DM:
+    return ca.DM(np.asarray(t.detach().cpu().double().numpy(), float))
+
+
+def _trunk(net, z):
+    *hidden, last = net.layers
+    for layer in hidden:
+        z = ca.tanh(ca.mtimes(_dm(layer.weight), z) + _dm(layer.bias))
+    return ca.mtimes(_dm(last.weight), z) + _dm(last.bias)
+
+
+def _inputs(net, rho: np.ndarray, x):
+    rt = (rho - net.rho_center.double().numpy()) / net.rho_scale.double().numpy()
+    xt = (x - _dm(net.x_center)) / _dm(net.x_scale)
+    return ca.vertcat(ca.DM(rt), xt)
+
+
+def network_expression(net, rho, x) -> ca.SX:
+    """V̂(ρ, x) of ``net`` (without the Dirichlet data M the bubble head's caller adds) as an
+    expression of the (n_in,) column x, ρ fixed at ``rho``."""
+    rho = np.asarray(rho, float).reshape(-1)
+    o = _trunk(net, _inputs(net, rho, x))
+    vs = float(net.value_scale)
+    if net.output in QUADRATIC_HEADS:
+        q = net.n_quad
+        A = ca.reshape(o, q, q).T  # torch's reshape(-1, q, q) is row-major
+        if net.output == "riccati":
+            lt = net.riccati_lt.double().numpy() + np.tensordot(
+                rho - net.riccati_rho.double().numpy(), net.riccati_dlt.double().numpy(), axes=1)
+            o0 = _trunk(net, _inputs(net, rho, ca.DM.zeros(net.n_in)))
+            A = ca.DM(lt) + (A - ca.reshape(o0, q, q).T)
+        y = ca.mtimes(A, x[:q] / _dm(net.x_scale)[:q])
+        return vs * ca.dot(y, y)
+    if net.output == "softplus":
+        return vs * ca.if_else(o > SOFTPLUS_THRESHOLD, o, ca.log1p(ca.exp(o)))
+    if net.output == "ball_bubble":
+        q = net.n_quad
+        xi = (x[:q] - _dm(net.x_center)[:q]) / _dm(net.x_scale)[:q]
+        return vs * (1 - ca.dot(xi, xi)) * o
+    return vs * o
