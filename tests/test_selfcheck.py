@@ -206,3 +206,15 @@ def test_algorithm_1_on_the_noisy_oscillator_is_polished_to_the_reference(seed):
     assert res.success, res.message
     assert abs(res.rho[0] - 0.695) <= 0.02, res.rho
     assert abs(res.fun / NOISY_OSCILLATOR_J_069 - 1) <= NOISY_OSCILLATOR_J_RTOL, res.fun
+
+
+@pytest.mark.slow
+def test_a_nested_pinn_run_on_the_noisy_oscillator_reaches_the_reference():
+    """The nested strategy with the PINN, its inner d∫ωV/dρ measured on the closed loop and
+    each inner solve finished by L-BFGS, then the stochastic polish. Measured 2026-12-21:
+    ρ = 0.6934, J = 2.26570 (+0.18%), success, 17 min beside other runs."""
+    pb = load_problem("noisy_oscillator")[0]
+    res = solve_nested(pb, PINNSolver(seed=0))
+    assert res.success, res.message
+    assert abs(res.rho[0] - 0.695) <= 0.02, res.rho
+    assert abs(res.fun / NOISY_OSCILLATOR_J_069 - 1) <= NOISY_OSCILLATOR_J_RTOL, res.fun
