@@ -120,10 +120,11 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--max-seconds", type=_typed(float, "--max-seconds", 0, above=True), default=900.0,
                    help="wall-clock budget; the simulation stops with an error past it (default 900)")
     m.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
-    x = sub.add_parser("export", help="write a result's feedback u(x) and value V(x) as a CasADi function or C "
-                                      "code, checked against the library and in closed loop")
+    x = sub.add_parser("export", help="write a result's feedback u(x) and value V(x) as a CasADi function, C "
+                                      "code or ONNX, checked against the library and in closed loop")
     x.add_argument("result_dir", type=Path, help="the --out folder of a codesign solve run")
-    x.add_argument("--format", required=True, choices=["casadi", "c"], help="the artefact to write")
+    x.add_argument("--format", required=True, choices=["casadi", "c", "onnx"],
+                   help="the artefact to write (onnx: a network only, needs the [onnx] extra)")
     x.add_argument("--out", type=_folder, default=None, help="output folder (default RESULT_DIR/export-FORMAT)")
     x.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     c = sub.add_parser("compare", help="run every solver with every strategy on one problem")
@@ -221,8 +222,8 @@ def _self_check(items) -> SelfCheck:
 
 
 def _export(args) -> int:
-    """Exit 0 where the exported controller matches the library's (u and V to 1e-9 relative) and
-    its closed loop realises the same cost; else 1."""
+    """Exit 0 where the exported controller matches the library's (u and V to 1e-9 relative, 1e-5
+    for ONNX's float32) and its closed loop realises the same cost; else 1."""
     from .export import export_run
 
     r = export_run(args.result_dir, args.format, args.out)
@@ -234,7 +235,7 @@ def _export(args) -> int:
         print(f"not checked: {check['loaded_by']}")
         return 1
     a, c = check["agreement"], check["closed_loop"]
-    tol = 1e-9
+    tol = 1e-5 if args.format == "onnx" else 1e-9
     print(f"against the library at {a['states']} states of ω: u {a['u_max_relative']:.2e}, V {a['V_max_relative']:.2e} "
           f"(largest relative differences); closed loop J {c['J_exported']:.10g} against {c['J_library']:.10g} "
           f"({c['relative_difference']:+.2e})")

@@ -13,7 +13,7 @@ from codesign.cli import main
 from codesign.export import export_run
 from codesign.runs import load_run
 
-from tolerances import EXPORT_CLOSED_LOOP_RTOL, EXPORT_FLOAT64_RTOL
+from tolerances import EXPORT_CLOSED_LOOP_RTOL, EXPORT_FLOAT32_RTOL, EXPORT_FLOAT64_RTOL
 
 RUNS = {
     "planar galerkin": ["solve", "planar", "--solver", "galerkin", "--strategy", "nested"],
@@ -109,3 +109,20 @@ def test_the_open_loop_baseline_has_no_controller_to_export(tmp_path, capsys):
 def test_the_export_command(folders, capsys):
     assert main(["export", str(folders["planar galerkin"]), "--format", "c"]) == 0
     assert "closed loop J" in capsys.readouterr().out
+
+
+def test_the_onnx_export_of_a_network(folders):
+    """float32 through onnxruntime: the issue asks 1e-5 (measured 3.5e-7 on the stochastic LQR)."""
+    pytest.importorskip("onnxruntime")
+    r = export_run(folders["stochastic lqr d=3 pinn"], "onnx")
+    a, c = r["check"]["agreement"], r["check"]["closed_loop"]
+    assert a["u_max_relative"] <= EXPORT_FLOAT32_RTOL and a["V_max_relative"] <= EXPORT_FLOAT32_RTOL, a
+    assert abs(c["J_exported"] - c["J_library"]) <= max(EXPORT_FLOAT32_RTOL * abs(c["J_library"]), c["standard_error"]), c
+
+
+def test_onnx_is_for_networks(folders):
+    from codesign.errors import UsageError
+
+    pytest.importorskip("onnxruntime")
+    with pytest.raises(UsageError, match="trained network"):
+        export_run(folders["planar galerkin"], "onnx")

@@ -52,3 +52,5 @@ EXPORT_FLOAT64_RTOL = 1e-12
 #: Its realised cost in the library's deterministic closed loop: the ODE integrator's
 #: adaptive steps react to round-off in u, so 1e-9 (the issue's tolerance).
 EXPORT_CLOSED_LOOP_RTOL = 1e-9
+#: The ONNX export in float32 against the library's float64 (the issue's tolerance).
+EXPORT_FLOAT32_RTOL = 1e-5

@@ -11,12 +11,15 @@ from ..hjb.base import ValueFunction
 from ..problem import Problem
 from ..simulate import simulate
 
-__all__ = ["ExportedController", "agreement", "closed_loop_agreement", "AGREEMENT_STATES", "CHECK_SEED"]
+__all__ = ["ExportedController", "agreement", "closed_loop_agreement", "AGREEMENT_STATES", "CHECK_SEED",
+           "CLOSED_LOOP_STATES"]
 
 #: States of ω at which the exported u and V are compared with the library's.
 AGREEMENT_STATES = 1000
 #: Seed of those states and of the closed loop's initial states and noise.
 CHECK_SEED = 2027
+#: Initial states of ω of the closed-loop comparison on deterministic problems.
+CLOSED_LOOP_STATES = 32
 #: The Euler–Maruyama step of the closed-loop comparison on stochastic problems.
 CHECK_DT = 4e-3
 
@@ -57,12 +60,15 @@ def agreement(problem: Problem, rho, value_function, exported: ExportedControlle
 
 
 def closed_loop_agreement(problem: Problem, rho, value_function, exported: ExportedController,
-                          samples: int = 128, dt: float = CHECK_DT) -> dict:
+                          samples: int = 128, dt: float = CHECK_DT, states: int = CLOSED_LOOP_STATES) -> dict:
     """J realised by the exported controller and by the library's feedback from the same
     initial states (and noise), and their difference against the standard error. The two
     run in the same scheme (for a stochastic problem Euler–Maruyama at ``dt``, coarser than
     simulate's default: the comparison is of the controllers, not of J's time step)."""
     kw = dict(samples=samples, seed=CHECK_SEED, step_check=False, dt=dt)
+    if not problem.is_stochastic:  # a few states of ω: the comparison is of the two controllers
+        X0 = problem.sample(np.random.default_rng(CHECK_SEED), states)
+        kw["initial_states"] = (X0, np.full(len(X0), 1.0 / len(X0)))
     lib = simulate(problem, rho, value_function, **kw)
     out = simulate(problem, rho, exported, **kw)
     diff = out.J_sim - lib.J_sim

@@ -1,7 +1,7 @@
 """``codesign export``: write a result's controller in one format, check it, record the check.
 
-The formats are a CasADi function (``Function.save``) and C code from CasADi's generator; an
-ONNX graph of a network is not written yet.
+The formats are a CasADi function (``Function.save``), C code from CasADi's generator, and,
+for a network, an ONNX graph (:mod:`.onnx_graph`, the optional extra ``[onnx]``).
 
 The folder written holds the artefact, ``export.json`` (the format, the design, the state
 order, and the check: u and V against the library's at 1000 states of ω, and the realised
@@ -19,13 +19,13 @@ from ..errors import UsageError
 from ..heartbeat import stage
 from ..io import write_json_atomic, write_text_atomic
 from ..runs import load_run
-from .check import ExportedController, agreement, closed_loop_agreement
+from .check import CLOSED_LOOP_STATES, ExportedController, agreement, closed_loop_agreement
 from .controller import CONTROLLER_NAME, controller_function
 from .formats import compile_c, load_c, load_c_batched, load_casadi, write_c, write_casadi
 
 __all__ = ["export_run", "FORMATS"]
 
-FORMATS = ("casadi", "c")
+FORMATS = ("casadi", "c", "onnx")
 
 
 def export_run(result_dir, fmt: str, out=None, closed_loop_samples: int = 128) -> dict:
@@ -39,11 +39,16 @@ def export_run(result_dir, fmt: str, out=None, closed_loop_samples: int = 128) -
     folder = Path(out) if out is not None else Path(result_dir) / f"export-{fmt}"
     folder.mkdir(parents=True, exist_ok=True)
     stage(f"export: writing the {fmt} controller")
-    f = controller_function(problem, rho, vf)
+    if fmt == "onnx":
+        from .onnx_graph import load_onnx, write_onnx
+
+        files = [write_onnx(problem, vf, rho, folder, CONTROLLER_NAME)]
+        evaluate, note = load_onnx(files[0]), "onnxruntime (float32)"
+    f = controller_function(problem, rho, vf) if fmt != "onnx" else None
     if fmt == "casadi":
         files = [write_casadi(f, folder)]
         evaluate, note = load_casadi(files[0]), "casadi.Function.load"
-    else:
+    elif fmt == "c":
         files = write_c(f, folder)
         files.append(_c_readme(problem, record, folder))
         lib, note = compile_c(files[0], folder / f"lib{CONTROLLER_NAME}.so")
@@ -59,7 +64,10 @@ def export_run(result_dir, fmt: str, out=None, closed_loop_samples: int = 128) -
         check["agreement"] = agreement(problem, rho, vf, exported)
         stage(f"export: the {fmt} controller in closed loop")
         in_loop = exported if fmt != "c" else ExportedController(loop, problem.n_aug)
-        check["closed_loop"] = closed_loop_agreement(problem, rho, vf, in_loop, closed_loop_samples)
+        # ONNX answers one state per call: fewer paths and states, the same comparison
+        few = 4 if fmt == "onnx" else 1
+        check["closed_loop"] = closed_loop_agreement(problem, rho, vf, in_loop, closed_loop_samples // few,
+                                                     states=CLOSED_LOOP_STATES // few)
     result = {"format": fmt, "files": [p.name for p in files], "problem": record["problem"],
               "params": record.get("params"), "solver": record.get("solver"), "run_id": record.get("run_id"),
               "rho": rho.tolist(), "rho_names": list(problem.rho_names), "input": _state_order(problem),
