@@ -21,7 +21,7 @@ WATCH = 16.0
 
 LONG = {
     "nested trajopt": ["solve", "stochastic_lqr", "--solver", "trajopt", "--strategy", "nested"],
-    "galerkin": ["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=14"],
+    "galerkin": ["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=20"],
     "simulate": ["simulate", "{slqr}", "--samples", "100000", "--dt", "1e-4"],
     "sweep": ["sweep", "planar", "--seeds", "2", "--option", "epochs=3000"],
     "compare": ["compare", "planar", "--solvers", "galerkin,pinn"],
