@@ -32,6 +32,7 @@ BENCHMARKS = [
     ("pinn_planar", "pinn_planar", "planar Algorithm 1 by seed, against Galerkin degree 10"),
     ("trajopt_tradeoff", "trajopt_tradeoff", "the open-loop baseline against its discretisation"),
     ("compare_planar", "compare_planar_time", "`codesign compare planar`: every solver × strategy"),
+    ("export_speed", "export_speed", "one call of the exported controller per format against the library's feedback"),
 ]
 
 

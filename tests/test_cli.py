@@ -98,23 +98,35 @@ def test_argparse_errors_exit_non_zero_without_traceback():
     assert p.returncode == 2 and "invalid choice" in p.stderr and "Traceback" not in p.stderr
 
 
-_token = st.sampled_from(["planar", "stochastic_lqr", "mass_spring_damper", "x.py", "--param", "--option",
-                          "--rho", "--seed", "d=", "d=-3", "R=0", "q=nan", "linearize=2", "=", "a=b=c",
-                          "phi_order=0", "1,2,3", "--strategy", "nested", "--solver", "lqr", "galerkin"])
+#: Flags with values that a run must read (refused with a message, or run), so that each value
+#: reaches the code that parses it instead of being refused by argparse first.
+_PAIRS = [("--param", v) for v in ("d=", "d=-3", "R=0", "q=nan", "q=-1", "q=2", "=", "a=b=c", "q=1e400")] + [
+    ("--option", v) for v in ("linearize=2", "linearize=true", "phi_order=0", "tol=", "x=1")] + [
+    ("--rho", v) for v in ("1,2,3", "2.5", "-1", "nan", "1,,1")] + [
+    ("--seed", v) for v in ("-1", "2.5", "7")] + [("--strategy", "nested"), ("--solver", "galerkin")]
+_STRAY = ["planar", "stochastic_lqr", "x.py", "--param", "--option", "--rho", "1,2,3"]
+_token = st.one_of(st.sampled_from(_PAIRS), st.sampled_from(_STRAY).map(lambda t: (t,)))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(cmd=st.sampled_from(["solve", "evaluate"]), tokens=st.lists(_token, max_size=6))
-def test_random_malformed_arguments_never_give_a_traceback(cmd, tokens, tmp_path_factory, capsys):
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cmd=st.sampled_from(["solve", "evaluate"]), pieces=st.lists(_token, max_size=4))
+def test_random_malformed_arguments_never_give_a_traceback(cmd, pieces, tmp_path_factory, capsys):
     out = tmp_path_factory.mktemp("h")
-    args = [cmd, "planar", "--solver", "lqr"] + tokens + ["--param", "q=-1", "--out", str(out)]
+    tokens = [t for piece in pieces for t in piece]
+    required = ["--strategy", "nested"] if cmd == "solve" else ["--rho", "2.1"]  # so that the tokens are read
+    args = [cmd, "planar", "--solver", "lqr", "--option", "linearize=true", *required, *tokens, "--out", str(out)]
     try:
         rc = main(args)
     except SystemExit as e:  # argparse's own usage errors
         rc = e.code
-    err = capsys.readouterr().err
-    assert rc != 0
-    assert "Traceback" not in err and "internal error" not in err
+    captured = capsys.readouterr()
+    # 0 a run, 1 a run that did not succeed, 2 refused input; 3 would be an internal error
+    assert rc in (0, 1, 2), (args, rc, captured.err[-2000:])
+    assert "Traceback" not in captured.err and "internal error" not in captured.err
+    if rc == 2:
+        assert "error" in captured.err, args  # a refusal says what is wrong
+    else:
+        assert (out / "result.json").exists() and "J = " in captured.out, args
 
 
 def test_evaluate_galerkin_on_planar(tmp_path):

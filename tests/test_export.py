@@ -25,6 +25,10 @@ RUNS = {
                                     "--solver", "lqr", "--strategy", "nested"],
     "stochastic lqr d=3 pinn": ["evaluate", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver",
                                 "pinn", "--rho", "1.2", "--option", "nested_epochs=300"],
+    "load positioning pinn": ["evaluate", "load_positioning", "--solver", "pinn", "--rho", "1,15,10,10,1",
+                              "--option", "nested_epochs=300"],
+    "stochastic lqr d=10 pinn": ["evaluate", "stochastic_lqr", "--param", "d=10", "--param", "R=4", "--solver",
+                                 "pinn", "--rho", "3.0", "--option", "nested_epochs=300"],
     "planar saturated pinn": ["evaluate", "planar_saturated", "--solver", "pinn", "--rho", "2.2",
                               "--option", "nested_epochs=300"],
 }
@@ -111,10 +115,16 @@ def test_the_export_command(folders, capsys):
     assert "closed loop J" in capsys.readouterr().out
 
 
-def test_the_onnx_export_of_a_network(folders):
-    """float32 through onnxruntime: the issue asks 1e-5 (measured 3.5e-7 on the stochastic LQR)."""
-    pytest.importorskip("onnxruntime")
-    r = export_run(folders["stochastic lqr d=3 pinn"], "onnx")
+ONNX_QUICK = ("planar pinn", "stochastic lqr d=3 pinn")
+ONNX_RUNS = [n if n in ONNX_QUICK else pytest.param(n, marks=pytest.mark.slow)
+             for n in (*ONNX_QUICK, "load positioning pinn", "stochastic lqr d=10 pinn", "planar saturated pinn")]
+
+
+@pytest.mark.parametrize("name", ONNX_RUNS)
+def test_the_onnx_export_of_a_network(name, folders):
+    """float32 through onnxruntime (the extra [onnx], part of [test]): within 1e-5 (measured
+    2–5e-7 on planar and the stochastic LQR, 2026-12-22)."""
+    r = export_run(folders[name], "onnx")
     a, c = r["check"]["agreement"], r["check"]["closed_loop"]
     assert a["u_max_relative"] <= EXPORT_FLOAT32_RTOL and a["V_max_relative"] <= EXPORT_FLOAT32_RTOL, a
     assert abs(c["J_exported"] - c["J_library"]) <= max(EXPORT_FLOAT32_RTOL * abs(c["J_library"]), c["standard_error"]), c
@@ -123,6 +133,5 @@ def test_the_onnx_export_of_a_network(folders):
 def test_onnx_is_for_networks(folders):
     from codesign.errors import UsageError
 
-    pytest.importorskip("onnxruntime")
     with pytest.raises(UsageError, match="trained network"):
         export_run(folders["planar galerkin"], "onnx")

@@ -1,5 +1,6 @@
 """The PINN solver: exact derivatives, Galerkin agreement, Algorithm 1 mechanics, determinism."""
 
+import copy
 import json
 
 import numpy as np
@@ -13,6 +14,8 @@ from codesign.hjb.pinn.network import ValueNetwork
 from codesign.hjb.pinn.trainer import Trainer as _Trainer
 from codesign.loading import load_problem
 from codesign.outer import solve_simultaneous
+
+from tolerances import NESTED_PINN_RHO_ATOL, PLANAR_RHO_STAR
 
 #: Issue #4: relative L² difference of V on a grid between the PINN and Galerkin (degree 10).
 AGREEMENT_RTOL = 0.03
@@ -209,9 +212,14 @@ def test_theta_and_rho_gradients_stay_separate(planar):
     tr.rho_step(100)
     for p, g in zip(tr.net.parameters(), before):
         assert torch.equal(p.grad, g)  # the ρ step leaks nothing into θ's gradients
-    grad_rho = tr.rho.grad.clone()
+    # the next ρ step's gradient is that step's alone (cleared, not added to the last one):
+    # recomputed here from the same samples at the same ρ
+    samples, rho_before = copy.deepcopy(tr.rng), tr.rho.detach().clone()
     tr.rho_step(100)
-    assert not torch.equal(tr.rho.grad, grad_rho + grad_rho)  # cleared, not accumulated
+    Xn = tr.pb.sample(samples, tr.s.n_rho)
+    rho = rho_before.requires_grad_(True)
+    (expected,) = torch.autograd.grad(tr.rho_loss(rho, tr._t(Xn), tr._t(tr.pb.weight_density(Xn))), [rho])
+    assert torch.allclose(tr.rho.grad, expected, rtol=1e-10, atol=0), (tr.rho.grad, expected)
 
 
 @pytest.mark.parametrize("noise", ["gaussian", "uniform"])
@@ -339,11 +347,11 @@ def test_stochastic_lqr_d10_algorithm_1(seed):
 
 @pytest.mark.slow
 def test_nested_pinn_reaches_the_planar_optimum(planar):
-    """Issue #4 acceptance: nested IPOPT with the PINN inner solver reaches ρ* within 0.05
-    (measured: ρ = 2.12508 after 104 inner solves, 478 s)."""
+    """Nested IPOPT with the PINN inner solver reaches ρ* (Galerkin-10: 2.1274) within 0.005,
+    the tolerance the results page states (measured 2026-12-22: see docs/results.md)."""
     from codesign.outer import solve_nested
     res = solve_nested(planar, PINNSolver(seed=0))
-    assert res.success and abs(res.rho[0] - 2.1274) <= 0.05
+    assert res.success and abs(res.rho[0] - PLANAR_RHO_STAR) <= NESTED_PINN_RHO_ATOL, res.rho
 
 
 def test_rho_steps_can_be_capped_by_the_exploration_width(planar):

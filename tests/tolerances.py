@@ -54,3 +54,11 @@ EXPORT_FLOAT64_RTOL = 1e-12
 EXPORT_CLOSED_LOOP_RTOL = 1e-9
 #: The ONNX export in float32 against the library's float64 (the issue's tolerance).
 EXPORT_FLOAT32_RTOL = 1e-5
+
+#: Planar's optimal design, Galerkin degree 10 (trajopt, converged: 2.1282).
+PLANAR_RHO_STAR = 2.1274
+
+#: The nested PINN run on planar (IPOPT on ρ, a PINN solve per design, then the polish): its
+#: design within 0.005 of planar's optimum, the tolerance the results page states (about 4×
+#: the spread of Algorithm 1's seeds and the distance between Galerkin-10 and trajopt).
+NESTED_PINN_RHO_ATOL = 5e-3

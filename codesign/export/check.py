@@ -12,7 +12,7 @@ from ..problem import Problem
 from ..simulate import simulate
 
 __all__ = ["ExportedController", "agreement", "closed_loop_agreement", "AGREEMENT_STATES", "CHECK_SEED",
-           "CLOSED_LOOP_STATES"]
+           "CLOSED_LOOP_STATES", "CHECK_RTOL"]
 
 #: States of ω at which the exported u and V are compared with the library's.
 AGREEMENT_STATES = 1000
@@ -22,6 +22,10 @@ CHECK_SEED = 2027
 CLOSED_LOOP_STATES = 32
 #: The Euler–Maruyama step of the closed-loop comparison on stochastic problems.
 CHECK_DT = 4e-3
+#: The ODE integrator's relative tolerance of the deterministic closed-loop comparison, for a
+#: float64 artefact and for a float32 one (ONNX): an adaptive step cannot meet 1e-10 on a
+#: right-hand side that carries float32 round-off, and shrinks without end.
+CHECK_RTOL = {"float64": 1e-10, "float32": 1e-6}
 
 
 class ExportedController(ValueFunction):
@@ -60,12 +64,14 @@ def agreement(problem: Problem, rho, value_function, exported: ExportedControlle
 
 
 def closed_loop_agreement(problem: Problem, rho, value_function, exported: ExportedController,
-                          samples: int = 128, dt: float = CHECK_DT, states: int = CLOSED_LOOP_STATES) -> dict:
+                          samples: int = 128, dt: float = CHECK_DT, states: int = CLOSED_LOOP_STATES,
+                          rtol: float = CHECK_RTOL["float64"]) -> dict:
     """J realised by the exported controller and by the library's feedback from the same
     initial states (and noise), and their difference against the standard error. The two
     run in the same scheme (for a stochastic problem Euler–Maruyama at ``dt``, coarser than
-    simulate's default: the comparison is of the controllers, not of J's time step)."""
-    kw = dict(samples=samples, seed=CHECK_SEED, step_check=False, dt=dt)
+    simulate's default: the comparison is of the controllers, not of J's time step; for a
+    deterministic one the ODE integrator at ``rtol``)."""
+    kw = dict(samples=samples, seed=CHECK_SEED, step_check=False, dt=dt, rtol=rtol)
     if not problem.is_stochastic:  # a few states of ω: the comparison is of the two controllers
         X0 = problem.sample(np.random.default_rng(CHECK_SEED), states)
         kw["initial_states"] = (X0, np.full(len(X0), 1.0 / len(X0)))

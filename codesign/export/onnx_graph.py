@@ -10,6 +10,7 @@ traced by ``torch.onnx.export`` and checked with onnxruntime.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,11 @@ def write_onnx(problem, value_function, rho, folder: Path, name: str) -> Path:
     module = _Controller(problem, value_function, rho).to(torch.float32)
     path = folder / f"{name}.onnx"
     x = torch.as_tensor(problem.sample(np.random.default_rng(0), 1), dtype=torch.float32)
-    with torch.no_grad():
+    # The tracer warns of every constant it records (the design, the problem's parameters) and
+    # of the legacy exporter; the graph is checked numerically against the library after export.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(module, (x,), str(path), input_names=["x"], output_names=["u", "V"],
                           opset_version=ONNX_OPSET, dynamo=False)
     return path
