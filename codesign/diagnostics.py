@@ -13,8 +13,8 @@ import numpy as np
 
 from .errors import CodesignError, UsageError
 from .hjb.base import ERROR_SAMPLES_SEED, ValueFunction
-from .hjb.galerkin import GalerkinSolver
-from .hjb.trajopt import OpenLoopValue
+from .hjb.galerkin.solver import GalerkinSolver
+from .hjb.trajopt.solver import OpenLoopValue
 from .problem import Problem
 from .registry import SOLVERS, make_solver
 

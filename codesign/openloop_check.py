@@ -29,7 +29,7 @@ from typing import Optional
 
 import numpy as np
 
-from .hjb.trajopt import OpenLoopValue
+from .hjb.trajopt.solver import OpenLoopValue
 from .problem import Problem
 
 __all__ = ["REPLAY_AMPLIFICATION_LIMIT", "TIME_GRID_STATES", "replay_amplification", "open_loop_parts"]

@@ -122,7 +122,7 @@ def plot_simulation(problem, rho, value_function, result, path=None):
     """
     from matplotlib.figure import Figure
 
-    from .hjb.trajopt import OpenLoopValue
+    from .hjb.trajopt.solver import OpenLoopValue
     from .simulate import feedback
 
     ts, paths = result.sample_paths

@@ -12,10 +12,10 @@ import typing
 
 from .errors import UsageError
 from .hjb.base import HJBSolver
-from .hjb.galerkin import GalerkinSolver
+from .hjb.galerkin.solver import GalerkinSolver
 from .hjb.pinn import PINNSolver
-from .hjb.riccati import RiccatiSolver
-from .hjb.trajopt import TrajoptSolver
+from .hjb.lqr.riccati import RiccatiSolver
+from .hjb.trajopt.solver import TrajoptSolver
 from .parsing import parse_value
 
 __all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class", "solver_from_options", "solver_options"]

@@ -24,10 +24,10 @@ import numpy as np
 from .diagnostics import reference_differences
 from .errors import UsageError
 from .hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, ValueFunction
-from .hjb.galerkin import GalerkinValue
+from .hjb.galerkin.solver import GalerkinValue
 from .hjb.pinn import PINNValue
-from .hjb.riccati import QuadraticValue, RiccatiSolver
-from .hjb.trajopt import OpenLoopValue
+from .hjb.lqr.riccati import QuadraticValue, RiccatiSolver
+from .hjb.trajopt.solver import OpenLoopValue
 from .io import read_json, to_jsonable, write_json_atomic
 from .loading import load_problem
 from .outer import CoDesignResult, Polish, evaluate_design, solve_nested, solve_simultaneous

@@ -43,7 +43,7 @@ from .design_gradient import INITIAL_STATES_STREAM, draw_initial_states
 from .errors import UsageError
 from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
-from .hjb.trajopt import OpenLoopValue
+from .hjb.trajopt.solver import OpenLoopValue
 from .problem import Problem
 from .integrators import SimulationBudgetError
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, open_loop_parts, replay_amplification
@@ -351,7 +351,7 @@ def null_controllability_probe(problem: Problem, rho, samples: int = 64, max_sec
     linearisation, saturated at the bounds, from ``samples`` states of ω. Returns what it saw where
     some of them are not brought to the origin (the design's actuator is then too small for ω,
     as far as that feedback and the solver can tell), else None."""
-    from .hjb.riccati import RiccatiSolver
+    from .hjb.lqr.riccati import RiccatiSolver
 
     if not (problem.is_bounded and problem.is_regulator):
         return None

@@ -36,7 +36,7 @@ from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
-from .hjb.riccati import discounted_care, lqr_gain
+from .hjb.lqr.riccati import discounted_care, lqr_gain
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
 from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama, saturation_fractions
 from .problem import Problem
@@ -184,7 +184,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         The problem and the design.
     value_function
         A solver's V̂ (its gradient gives the feedback), or an
-        :class:`~codesign.hjb.trajopt.OpenLoopValue` whose controls are replayed.
+        :class:`~codesign.hjb.trajopt.solver.OpenLoopValue` whose controls are replayed.
     J_predicted
         The solver's J, reported beside J_sim.
     samples
@@ -223,7 +223,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         envelope theorem (:func:`~codesign.integrators.euler_maruyama`), in
         :attr:`SimulationResult.design_gradient`.
     """
-    from .hjb.trajopt import OpenLoopValue
+    from .hjb.trajopt.solver import OpenLoopValue
 
     t_start = time.perf_counter()
     rho = problem.check_rho(rho)

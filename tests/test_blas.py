@@ -1,10 +1,10 @@
-"""codesign/blas.py: NumPy's and SciPy's OpenBLAS on one thread for a block, restored after."""
+"""codesign/hjb/pinn/blas.py: NumPy's and SciPy's OpenBLAS on one thread for a block, restored after."""
 
 import numpy as np
 import pytest
 import scipy.linalg  # noqa: F401  (loads SciPy's own OpenBLAS where it has one)
 
-from codesign.blas import _functions, openblas_libraries, single_threaded_blas
+from codesign.hjb.pinn.blas import _functions, openblas_libraries, single_threaded_blas
 
 
 def test_every_loaded_openblas_runs_on_one_thread_in_the_block_and_is_restored():

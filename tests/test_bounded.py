@@ -16,7 +16,7 @@ import torch
 from codesign import Box, Problem
 from codesign.errors import ProblemDefinitionError, SolverNotApplicableError
 from codesign.hjb import GalerkinSolver
-from codesign.hjb.riccati import RiccatiSolver
+from codesign.hjb.lqr.riccati import RiccatiSolver
 from codesign.loading import load_problem
 from codesign.outer import solve_nested
 from codesign.problem.actuator import CASADI, NUMPY, TORCH, Actuator
@@ -216,7 +216,7 @@ def test_simulated_control_never_exceeds_its_limit():
 def test_trajopt_against_galerkin_on_planar_saturated():
     """The open-loop optimum with the box constraint and the saturated Galerkin solution at one
     design: J within the stated tolerance (the clipped V converges slowly in the degree)."""
-    from codesign.hjb.trajopt import TrajoptSolver
+    from codesign.hjb.trajopt.solver import TrajoptSolver
 
     pb, _ = load_problem("planar_saturated")
     rho = [2.16]
@@ -245,7 +245,7 @@ def test_an_infeasible_design_exits_1_with_its_status(tmp_path):
 @pytest.fixture(scope="module")
 def planar_saturated_reference():
     """trajopt nested on planar_saturated with the bound as a box constraint: (ρ*, J*)."""
-    from codesign.hjb.trajopt import TrajoptSolver
+    from codesign.hjb.trajopt.solver import TrajoptSolver
 
     pb, _ = load_problem("planar_saturated")
     res = solve_nested(pb, TrajoptSolver())

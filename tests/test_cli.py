@@ -133,7 +133,7 @@ def test_evaluate_galerkin_on_planar(tmp_path):
     p = _run("evaluate", "problems/planar.py", "--solver", "galerkin", "--rho", "2.0", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     rec = json.loads((tmp_path / "result.json").read_text())
-    # degree-8 Galerkin at ρ = 2; the converged value (REFERENCES §3b) is ∫V = 2.655 over the square
+    # degree-8 Galerkin at ρ = 2; the converged value (a published re-implementation of Hoshino's scripts) is ∫V = 2.655 over the square
     # degree 8 is 0.25% below the converged value (the basis truncation), so allow 0.4%
     assert abs(4 * rec["integral_V"] - 2.655) < 0.01 and abs(rec["J"] - (2.0 + 4 * rec["integral_V"])) < 1e-12
     assert "J = " in p.stdout and rec["options"]["degree"] == 8

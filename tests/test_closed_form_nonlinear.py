@@ -15,11 +15,7 @@ from codesign.outer import solve_nested, solve_simultaneous
 
 import problems.nevistic_primbs as npx
 
-#: V* lies in the degree-2 span, so Galerkin meets it up to quadrature and round-off.
-GALERKIN_RTOL = 1e-9
-#: A PINN inner solve at a fixed ρ (4000 epochs): relative L² error of V̂ and of u.
-PINN_VALUE_RTOL = 0.01
-PINN_CONTROL_RTOL = 0.03
+from tolerances import CLOSED_FORM_GALERKIN_RTOL, CLOSED_FORM_PINN_CONTROL_RTOL, CLOSED_FORM_PINN_VALUE_RTOL
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +36,8 @@ def test_galerkin_recovers_the_closed_form_value_and_feedback(pb, rho, degree):
     assert sol.success
     X = pb.sample(np.random.default_rng(0), 400)
     V = npx.value(X, rho)
-    assert np.linalg.norm(sol.value(X) - V) / np.linalg.norm(V) < GALERKIN_RTOL
-    assert abs(sol.integral_V - 0.5 / rho) < GALERKIN_RTOL
+    assert np.linalg.norm(sol.value(X) - V) / np.linalg.norm(V) < CLOSED_FORM_GALERKIN_RTOL
+    assert abs(sol.integral_V - 0.5 / rho) < CLOSED_FORM_GALERKIN_RTOL
     np.testing.assert_allclose(sol.policy(X)[:, 0], _exact_control(X), rtol=1e-7, atol=1e-9)
     # d∫ωV/dρ = −1/(2ρ²), by the implicit-function gradient
     assert abs(sol.grad_integral_V[0] + 0.5 / rho**2) < 1e-8
@@ -65,10 +61,10 @@ def test_pinn_inner_solve_matches_the_closed_form(pb):
     assert sol.success
     X = pb.sample(np.random.default_rng(1), 2000)
     V = npx.value(X, rho)
-    assert np.linalg.norm(sol.value(X) - V) / np.linalg.norm(V) < PINN_VALUE_RTOL
+    assert np.linalg.norm(sol.value(X) - V) / np.linalg.norm(V) < CLOSED_FORM_PINN_VALUE_RTOL
     u = _exact_control(X)
-    assert np.linalg.norm(sol.policy(X)[:, 0] - u) / np.linalg.norm(u) < PINN_CONTROL_RTOL
-    assert abs(sol.integral_V / (0.5 / rho) - 1) < PINN_VALUE_RTOL
+    assert np.linalg.norm(sol.policy(X)[:, 0] - u) / np.linalg.norm(u) < CLOSED_FORM_PINN_CONTROL_RTOL
+    assert abs(sol.integral_V / (0.5 / rho) - 1) < CLOSED_FORM_PINN_VALUE_RTOL
 
 
 def test_bad_weight_is_refused_with_the_reason():

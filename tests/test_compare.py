@@ -1,4 +1,4 @@
-"""codesign compare (issue #5): every pair runs or is listed with the reason it does not apply."""
+"""codesign compare: every pair runs or is listed with the reason it does not apply."""
 
 import csv
 import json
@@ -17,7 +17,7 @@ def test_compare_lists_every_pair_with_results_or_reasons(tmp_path, capsys):
         assert lqr["V_rel_diff"] < 1e-10  # against the exact V
         lo, hi = lqr["J_sim_ci95"]
         assert lo <= 2.76549088673297 <= hi
-        # degree 8 in five dimensions: applicable since the integrals are exact (issue #18);
+        # degree 8 in five dimensions: applicable since the integrals are exact;
         # V is quadratic, in the basis, so the optimum is the closed-form one
         gal = rows[("galerkin", strategy)]
         assert gal["status"] == "success" and abs(gal["rho"][0] - 0.97324755131957) < 1e-7

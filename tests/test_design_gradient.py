@@ -4,7 +4,6 @@ against a closed form (``problems/noisy_quartic.py``, whose V* and dJ/dρ are kn
 import math
 
 import numpy as np
-import pytest
 
 from codesign.control_variates import MonomialFeatures, controlled_mean, feature_degree
 from codesign.design_gradient import measure_design_gradient, paths_for

@@ -7,16 +7,11 @@ from codesign import Problem, SolverNotApplicableError
 from codesign.hjb import GalerkinSolver, RiccatiSolver
 from codesign.loading import load_problem
 from codesign.outer import solve_nested, solve_simultaneous
-from tolerances import FD_GRADIENT_RTOL
+from tolerances import EXACT_IN_SPAN_RTOL, FD_GRADIENT_RTOL, GALERKIN_TABLE_TOL
 
-# shared/REFERENCES.md §2: converged planar optima for even monomials up to each degree
+# Published converged planar optima for even monomials up to each degree
 # (an independent re-implementation reproducing Hoshino's MATLAB results to 4 digits).
 HOSHINO_TABLE = {2: (1.940, 4.027), 4: (2.085, 4.507), 6: (2.117, 4.616), 8: (2.125, 4.639), 10: (2.127, 4.643)}
-#: Issue #3 acceptance: ρ* and J* within 0.003 of the table, which is given to 3 decimals.
-TABLE_TOL = 0.003
-#: Galerkin with a degree-2 basis contains the exact quadratic V of the stochastic LQR;
-#: the quadrature is exact for it, so only round-off remains (issue #3: 1e-8 relative).
-EXACT_IN_SPAN_RTOL = 1e-8
 
 
 @pytest.fixture(scope="module")
@@ -34,15 +29,15 @@ def planar_results(planar):
 def test_planar_optimum_matches_published_table(planar_results, degree, strategy):
     res = planar_results[degree, strategy]
     rho_ref, J_ref = HOSHINO_TABLE[degree]
-    # The optimiser converges at every degree; the self-check (issue #20) confirms the
+    # The optimiser converges at every degree; the self-check confirms the
     # coarse degrees' V only where it is accurate: degree 2's feedback realises 47% more
     # than its V predicts, degree 4's 7.5% more, degree 6 and up within the 2% tolerance.
     if degree >= 6:
         assert res.success, res.message
     else:
         assert not res.success and res.status == "unverified", res.message
-    assert abs(res.rho[0] - rho_ref) <= TABLE_TOL
-    assert abs(res.fun - J_ref) <= TABLE_TOL
+    assert abs(res.rho[0] - rho_ref) <= GALERKIN_TABLE_TOL
+    assert abs(res.fun - J_ref) <= GALERKIN_TABLE_TOL
 
 
 def test_strategies_agree(planar_results):
@@ -70,7 +65,7 @@ def test_default_degree_is_accurate(planar, planar_results):
 
 
 def test_integral_at_rho_2_matches_reference(planar):
-    # shared/REFERENCES.md §3b: at ρ = 2 the truth is ∫V = 2.655 over the square.
+    # Published: at ρ = 2 the converged value is ∫V = 2.655 over the square.
     sol = GalerkinSolver(degree=10).solve(planar, [2.0])
     assert abs(4 * sol.integral_V - 2.655) < 0.002
 
@@ -129,7 +124,7 @@ def test_basis_too_large_is_refused(monkeypatch):
     """Degree 8 at d = 20: 186166 basis functions, refused before they are enumerated (their dense
     system alone: 48 · 186166² bytes = 1.66 TB); with the memory for that, the exact path's
     1.39e9 monomials are refused before any build."""
-    import codesign.hjb.galerkin_plan as gal
+    import codesign.hjb.galerkin.plan as gal
 
     pb = load_problem("stochastic_lqr", {"d": "20", "R": "4"})[0]
     with pytest.raises(SolverNotApplicableError, match=r"gives 1\.862e\+05 basis functions, whose dense system alone "
@@ -142,7 +137,7 @@ def test_basis_too_large_is_refused(monkeypatch):
 
 @pytest.mark.parametrize("d", [10, 20])
 def test_exact_integration_matches_riccati_in_high_dimension(d):
-    """Issue #18: degree 2 at d = 10 and 20 (no tensor rule: 10^10 nodes and more) against the
+    """Degree 2 at d = 10 and 20 (no tensor rule: 10^10 nodes and more) against the
     closed-form Riccati solution, to 1e-8, value and gradient."""
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": "4"})[0]
     g = GalerkinSolver(degree=2).solve(pb, [3.0])
@@ -184,7 +179,6 @@ def test_uncertain_parameter_augmentation_matches_averaged_solves():
     assert abs(aug.grad_integral_V[0] / avg_grad - 1) < 1e-5
 
 
-
 @pytest.mark.parametrize(("name", "params"), [
     ("stochastic_lqr", {"d": "1", "R": "1"}), ("stochastic_lqr", {"d": "2", "R": "1"}),
     ("stochastic_lqr", {"d": "3", "R": "1"}), ("planar", {}), ("mass_spring_damper", {})])
@@ -198,7 +192,7 @@ def test_size_estimate_counts_the_nodes_the_quadrature_builds(name, params):
 def test_a_build_larger_than_memory_is_refused_before_it_starts(monkeypatch):
     """d = 6 at degree 4 (1.06e6 nodes × 22 basis functions) needs about 100 GB; on this
     24 GB machine it once ran out of memory instead of being refused."""
-    import codesign.hjb.galerkin_plan as gal
+    import codesign.hjb.galerkin.plan as gal
     monkeypatch.setattr(gal, "available_memory", lambda: 24e9)
     pb = load_problem("stochastic_lqr", {"d": "6", "R": "2"})[0]
     with pytest.raises(SolverNotApplicableError, match=r"about 98\.\d GB of memory .* 24\.0 GB available"):

@@ -1,4 +1,4 @@
-"""Issue #18: the Galerkin solver's exact integration, sparse bases and Sobol' rule, beyond d = 5."""
+"""The Galerkin solver's exact integration, sparse bases and Sobol' rule, beyond d = 5."""
 
 import importlib.util
 from pathlib import Path
@@ -10,17 +10,16 @@ import pytest
 from codesign import Ball, Box
 from codesign.errors import SolverNotApplicableError
 from codesign.hjb import GalerkinSolver
-from codesign.hjb.galerkin_moments import uniform_moments
-from codesign.hjb.polynomial import NotPolynomial, expand
+from codesign.hjb.galerkin.moments import uniform_moments
+from codesign.hjb.galerkin.polynomial import NotPolynomial, expand
 from codesign.loading import load_problem
 from codesign.outer import solve_nested, solve_simultaneous
+
+from tolerances import EXACT_VS_TENSOR_RTOL
 
 _spec = importlib.util.spec_from_file_location("mixed_quartic", Path(__file__).parents[1] / "problems" / "mixed_quartic.py")
 mq = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(mq)
-
-#: Exact and tensor integration of the same polynomial problem: both exact, so they agree to round-off.
-EXACT_VS_TENSOR_RTOL = 1e-10
 
 
 @pytest.mark.parametrize("domain", [Box((-1.0, -0.5, 0.0), (1.0, 2.0, 3.0)), Ball(3, 1.7)])
@@ -138,7 +137,7 @@ def test_mixed_quartic_closed_form():
 
 @pytest.mark.parametrize("d", [8, pytest.param(10, marks=pytest.mark.slow)])
 def test_nested_galerkin_reaches_the_closed_form_optimum_in_high_dimension(d):
-    """Issue #18 acceptance: degree 4, nested, ρ within 1e-4 (relative) of the closed form."""
+    """Degree 4, nested, ρ within 1e-4 (relative) of the closed form."""
     pb = load_problem("problems/mixed_quartic.py", {"d": str(d)})[0]
     res = solve_nested(pb, GalerkinSolver(degree=4), check=None)
     rho_star, J_star = mq.optimum(d)

@@ -1,4 +1,4 @@
-"""Issue #18: Galerkin and the PINN agree in high dimension, each against a closed form.
+"""Galerkin and the PINN agree in high dimension, each against a closed form.
 
 ``problems/mixed_quartic.py`` at d = 6: a nonlinear regulator whose value function is quartic
 and couples every coordinate (V* = W(Qx)/ρ, Q the DCT matrix), with a closed-form optimum.

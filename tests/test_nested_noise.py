@@ -1,4 +1,4 @@
-"""The nested strategy with a noisy inner solver (the PINN, issue #17): the noise of ∫ωV̂
+"""The nested strategy with a noisy inner solver (the PINN): the noise of ∫ωV̂
 measured at the start sets IPOPT's stop, and the inner solves' d∫ωV/dρ is the closed loop's."""
 
 import json

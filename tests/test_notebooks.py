@@ -1,4 +1,4 @@
-"""Issue #6: the three notebooks execute top to bottom (FAST mode, as CI runs them)."""
+"""The three notebooks execute top to bottom (FAST mode, as CI runs them)."""
 
 from pathlib import Path
 

@@ -13,7 +13,7 @@ from codesign.outer import InnerSolveCallback, solve_nested, solve_simultaneous
 from conftest import k_closed_form
 from tolerances import FD_GRADIENT_RTOL, J_STAR, RHO_STAR
 
-# Published optima, shared/REFERENCES.md §1 (p = q = γ = 1).
+# Published optima (p = q = γ = 1).
 SLQR_OPTIMA = {(5, 2.0): (0.97324755131957, 2.76549088673297), (10, 4.0): (3.08770998709517, 6.76289922497045)}
 PLANAR_LQR = (2.4234330425, 5.4926202356)
 
@@ -46,7 +46,7 @@ def test_stochastic_lqr_optimum(strategy, d, R):
 @pytest.mark.parametrize("strategy", [solve_nested, solve_simultaneous])
 def test_planar_linearisation_baseline(strategy, planar):
     res = strategy(planar, RiccatiSolver(linearize=True))
-    # a baseline, not the answer: the optimiser converges, and the self-check (issue #20)
+    # a baseline, not the answer: the optimiser converges, and the self-check
     # finds that its feedback realises 24% less than its quadratic V predicts on this plant
     assert not res.success and res.status == "unverified"
     assert res.extra["self_check"]["relative_difference"] < -0.1
@@ -142,7 +142,7 @@ def test_a_signal_while_a_solve_is_journalled_waits_until_it_is_on_disk(msd, tmp
 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig):
-    """Ctrl-C or SIGTERM while IPOPT runs (issue #19: a trajopt simultaneous solve went on to
+    """Ctrl-C or SIGTERM while IPOPT runs (a trajopt simultaneous solve went on to
     the end and said success): the signal, raised here at IPOPT's third iteration, stops the
     NLP at that iteration, and the result says interrupted, not success, with no J."""
     import os
@@ -176,7 +176,7 @@ def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig)
 @pytest.mark.slow  # about 25 s; the algebraic and journalled interrupt tests stay
 def test_a_trajopt_run_stops_at_an_interrupt_in_its_start_solve(monkeypatch):
     """The trajopt simultaneous NLP starts from an inner solve at ρ0, an IPOPT run of its own
-    (issue #19: a signal there waited for it to finish): a SIGINT at that solve's second
+    (a signal there waited for it to finish): a SIGINT at that solve's second
     iteration stops it, and the co-design result says interrupted at ρ0, without a J."""
     import os
     import signal

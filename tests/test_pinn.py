@@ -15,10 +15,7 @@ from codesign.hjb.pinn.trainer import Trainer as _Trainer
 from codesign.loading import load_problem
 from codesign.outer import solve_simultaneous
 
-from tolerances import NESTED_PINN_RHO_ATOL, PLANAR_RHO_STAR
-
-#: Issue #4: relative L² difference of V on a grid between the PINN and Galerkin (degree 10).
-AGREEMENT_RTOL = 0.03
+from tolerances import NESTED_PINN_RHO_ATOL, PINN_GALERKIN_AGREEMENT_RTOL, PLANAR_RHO_STAR
 
 
 def _grid(n=41):
@@ -129,7 +126,7 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     part is the Lyapunov sensitivity. The correction starts at zero: V̂ = xᵀPx at first."""
     import copy
 
-    from codesign.hjb.riccati_sensitivity import riccati_sensitivity
+    from codesign.hjb.lqr.sensitivity import riccati_sensitivity
 
     pb, _ = load_problem("load_positioning")
     rho0 = np.asarray(pb.rho0, float)
@@ -178,8 +175,8 @@ def test_galerkin_and_pinn_agree_on_planar(planar, planar_pinn_at_2):
     ref = GalerkinSolver(degree=10).solve(planar, [2.0])
     X = _grid()
     Vp, Vg = planar_pinn_at_2.value(X), ref.value(X)
-    assert np.linalg.norm(Vp - Vg) / np.linalg.norm(Vg) <= AGREEMENT_RTOL
-    assert abs(planar_pinn_at_2.integral_V / ref.integral_V - 1) <= AGREEMENT_RTOL
+    assert np.linalg.norm(Vp - Vg) / np.linalg.norm(Vg) <= PINN_GALERKIN_AGREEMENT_RTOL
+    assert abs(planar_pinn_at_2.integral_V / ref.integral_V - 1) <= PINN_GALERKIN_AGREEMENT_RTOL
     # the learned sensitivity drives ρ: within 10% of the implicit Galerkin gradient
     assert abs(planar_pinn_at_2.grad_integral_V[0] / ref.grad_integral_V[0] - 1) < 0.1
 
@@ -247,7 +244,7 @@ def _short_run(epochs, folder):
 
 def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
     rc, rec = _short_run(150, tmp_path)
-    # 150 epochs do not train V̂: the self-check (issue #20) says so, with exit status 1
+    # 150 epochs do not train V̂: the self-check says so, with exit status 1
     assert rc == 1 and rec["status"] == "unverified" and not rec["self_check"]["passed"]
     assert rec["seed"] == 1 and rec["options"]["seed"] == 1 and rec["strategy"] == "simultaneous"
     assert rec["history"][0]["epoch"] == 0 and "L_HJB" in rec["history"][-1]
@@ -267,12 +264,12 @@ def test_a_polish_cut_off_at_its_reach_is_not_a_success(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_planar_algorithm_1_reaches_the_galerkin_optimum(planar, seed):
-    """Issue #4 acceptance: |ρ − ρ*(Galerkin, 10)| ≤ 0.03 and ∫V̂ within 2% (defaults)."""
+    """|ρ − ρ*(Galerkin, 10)| ≤ 0.03 and ∫V̂ within 2% (defaults)."""
     res = solve_simultaneous(planar, PINNSolver(seed=seed))
     assert abs(res.rho[0] - 2.1274) <= 0.03
     ref = GalerkinSolver(degree=10).solve(planar, res.rho)
     assert abs(res.integral_V / ref.integral_V - 1) <= 0.02
-    # issue #5: the feedback's simulated J within 1% of the predicted J and of Galerkin-10's J*
+    # The feedback's simulated J within 1% of the predicted J and of Galerkin-10's J*
     from codesign.simulate import simulate
     sim = simulate(planar, res.rho, res.solution.value_function, J_predicted=res.fun)
     assert abs(sim.relative_difference) <= 0.01
@@ -282,7 +279,7 @@ def test_planar_algorithm_1_reaches_the_galerkin_optimum(planar, seed):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_stochastic_lqr_d5_algorithm_1(seed):
-    """Issue #4 acceptance: ρ within 1% of 0.97324755 and V̂ relative L² error ≤ 1%."""
+    """Ρ within 1% of 0.97324755 and V̂ relative L² error ≤ 1%."""
     pb = load_problem("stochastic_lqr", {"d": "5", "R": "2"})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=seed))
     assert abs(res.rho[0] / 0.97324755131957 - 1) <= 0.01
@@ -304,7 +301,7 @@ def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatc
                "--option", "checkpoint_every=10", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "diverged"
-    # issue #8: the last good checkpoint (after epoch 19) is kept and named in the message
+    # The last good checkpoint (after epoch 19) is kept and named in the message
     assert "checkpoint (20 epochs)" in rec["message"]
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert state["next_epoch"] == 20 and all(torch.isfinite(v).all() for v in state["net"].values())
@@ -320,8 +317,8 @@ def test_uncertain_parameter_enters_the_network_and_matches_galerkin():
     ref = GalerkinSolver(degree=8, phi_degree=4).solve(pu, [2.0])
     X = pu.sample(np.random.default_rng(0), 4000)
     assert sol.value_function.n_in == 3
-    assert np.linalg.norm(sol.value(X) - ref.value(X)) / np.linalg.norm(ref.value(X)) <= AGREEMENT_RTOL
-    assert abs(sol.integral_V / ref.integral_V - 1) <= AGREEMENT_RTOL
+    assert np.linalg.norm(sol.value(X) - ref.value(X)) / np.linalg.norm(ref.value(X)) <= PINN_GALERKIN_AGREEMENT_RTOL
+    assert abs(sol.integral_V / ref.integral_V - 1) <= PINN_GALERKIN_AGREEMENT_RTOL
 
 
 def test_stochastic_lqr_fixed_design_matches_the_closed_form():
@@ -337,7 +334,7 @@ def test_stochastic_lqr_fixed_design_matches_the_closed_form():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_stochastic_lqr_d10_algorithm_1(seed):
-    """Issue #4 acceptance: ρ within 1% of 3.08770999 and V̂ relative L² error ≤ 2%
+    """Ρ within 1% of 3.08770999 and V̂ relative L² error ≤ 2%
     (measured for seed 0 with the fused kernel: ρ = 3.0889, 0.04%, 66 s)."""
     pb = load_problem("stochastic_lqr", {"d": "10", "R": "4"})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=seed))
@@ -411,7 +408,7 @@ def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
 
 @pytest.mark.slow  # about 30 s; every default-run PINN result is self-checked the same way
 def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
-    """Issue #5: the closed loop of u = −½R⁻¹gᵀ∂V̂ costs what the PINN predicts (within 1%), and
+    """The closed loop of u = −½R⁻¹gᵀ∂V̂ costs what the PINN predicts (within 1%), and
     what the converged optimal cost at ρ = 2 is (the open-loop optimum, trajopt, within 1%)."""
     from codesign.hjb import TrajoptSolver
     from codesign.simulate import simulate
@@ -426,7 +423,7 @@ def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
 
 
 def test_reference_solver_differences_are_reported(planar, tmp_path):
-    """Issue #4: without an exact V, the difference from a named reference solver goes in result.json."""
+    """Without an exact V, the difference from a named reference solver goes in result.json."""
     assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
                  "--option", "rho_warmup=100", "--option", "hidden=16,16", "--option", "reference=galerkin",
                  "--out", str(tmp_path)]) in (0, 1)
@@ -445,7 +442,7 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
 def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
-    """Issue #7 acceptance: ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
+    """Ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
     (benchmarks/results/high_dim.md has the measured rows: ρ within 0.04%, 0.02% and 0.01% of ρ*
     at d = 20, 50 and 100, all with the exact Laplacian through the fused kernel; under pytest
     102, 228 and 542 s)."""

@@ -1,7 +1,6 @@
 """The L-BFGS finish of a fixed-design PINN solve (codesign/hjb/pinn/finish.py), against
 closed forms and an independent finite-difference reference."""
 
-import numpy as np
 import pytest
 
 from codesign.hjb import PINNSolver

@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from codesign.hjb.pinn.region import REACH_CAP, REACH_QUANTILE, REACH_SAMPLES, REACH_SEED, reach_factors, training_box
-from codesign.hjb.riccati import lqr_of_linearisation
+from codesign.hjb.lqr.riccati import lqr_of_linearisation
 from codesign.loading import load_problem
 
 

@@ -1,4 +1,4 @@
-"""Property test of the exit-code contract on result folders (issue #19): a folder whose files
+"""Property test of the exit-code contract on result folders: a folder whose files
 are corrupt, missing, swapped with another run's or edited so that they disagree is refused by
 every reader with exit 2 and a message, never exit 0 (a silently wrong answer), never exit 3
 ("this is a bug") and never a traceback."""

@@ -1,4 +1,4 @@
-"""Issue #8: a PINN run killed partway and resumed ends exactly where the uninterrupted run ends."""
+"""A PINN run killed partway and resumed ends exactly where the uninterrupted run ends."""
 
 import json
 import signal

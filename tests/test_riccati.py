@@ -135,7 +135,7 @@ def test_large_simultaneous_nlp_warns_of_its_cost_and_still_solves():
 
 
 def test_a_simultaneous_nlp_estimated_over_its_limit_is_refused_with_the_estimate(tmp_path, capsys):
-    """d = 200 was estimated at about 390000 s and started anyway (issue #19); now exit 2
+    """d = 200 was estimated at about 390000 s and started anyway; now exit 2
     with the estimate, the nested alternative and the option that forces it."""
     from codesign.cli import main
 
@@ -149,7 +149,7 @@ def test_a_simultaneous_nlp_estimated_over_its_limit_is_refused_with_the_estimat
 def test_riccati_sensitivity_matches_finite_differences(name):
     """∂P/∂ρ from the Lyapunov equation, and the Cholesky factor's derivative, against central
     differences of the Schur-method CARE; the Newton–Kleinman warm start against the Schur method."""
-    from codesign.hjb.riccati_sensitivity import cholesky_sensitivity, riccati_sensitivity
+    from codesign.hjb.lqr.sensitivity import cholesky_sensitivity, riccati_sensitivity
 
     pb, _ = load_problem(name)
     rho = np.asarray(pb.rho0, float)

@@ -1,4 +1,4 @@
-"""Robustness (issue #19, first items): no NaN reported as success, negative designs on the command line."""
+"""Robustness: no NaN reported as success, negative designs on the command line."""
 
 import json
 
@@ -26,7 +26,7 @@ def test_a_negative_design_in_scientific_notation_is_a_value_not_an_option(tmp_p
 
 
 def test_a_reused_folder_never_pairs_one_runs_result_with_anothers_solution(tmp_path):
-    """Issue #19: a failed run in a reused --out left the previous solution.json beside its own result."""
+    """A failed run in a reused --out left the previous solution.json beside its own result."""
     out = str(tmp_path)
     assert main(["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=4",
                  "--out", out]) in (0, 1)
@@ -122,7 +122,7 @@ def test_a_wrong_input_matrix_shape_names_the_shape_it_must_have():
 
 
 def test_a_drift_that_is_nan_on_a_small_disc_is_refused_when_defined():
-    """Issue #19: NaN on the disc |x − (0.5, 0.5)| < 0.1 (0.8% of the square) passed the 80-point check."""
+    """NaN on the disc |x − (0.5, 0.5)| < 0.1 (0.8% of the square) passed the 80-point check."""
     from codesign.errors import ProblemDefinitionError
     from codesign.loading import load_problem
     from codesign import Problem
@@ -159,7 +159,7 @@ def test_a_solution_with_a_non_finite_residual_is_never_a_success():
                                               (["--dt", "inf"], "--dt: must be a finite number"),
                                               (["--dt", "0.5", "--horizon", "1"], "less than 10 steps")])
 def test_simulate_settings_that_would_check_nothing_are_refused_before_any_work(args, reason, tmp_path, capsys):
-    """Issue #19: a zero horizon gave J_sim = the prediction by construction and overwrote simulation.json."""
+    """A zero horizon gave J_sim = the prediction by construction and overwrote simulation.json."""
     out = str(tmp_path)
     assert main(["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=2",
                  "--out", out]) == 0
@@ -171,7 +171,7 @@ def test_simulate_settings_that_would_check_nothing_are_refused_before_any_work(
 
 
 def test_high_dimensional_diagnostics_stay_small():
-    """Issue #19: at d = 200 the residual's 1024 samples were 1.2 GB of g and σ and 35 s of an
+    """At d = 200 the residual's 1024 samples were 1.2 GB of g and σ and 35 s of an
     evaluate, and result.json held Riccati's P and K (1.2 MB): the samples are capped by the
     size of the matrices per point (64 at d = 200, all 1024 up to d = 20) and large info
     arrays are named by their shape (they are in solution.json)."""

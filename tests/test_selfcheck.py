@@ -1,4 +1,4 @@
-"""The self-check (issue #20): a result whose feedback does not realise the cost V̂ predicts is
+"""The self-check: a result whose feedback does not realise the cost V̂ predicts is
 not reported as a success."""
 
 import json
@@ -12,18 +12,14 @@ from codesign.hjb import GalerkinSolver, PINNSolver, RiccatiSolver
 from codesign.outer import solve_nested, solve_simultaneous
 from codesign.loading import load_problem
 from codesign.selfcheck import SelfCheck, check_solution
-from tolerances import NOISY_OSCILLATOR_J_069, NOISY_OSCILLATOR_J_RTOL
-
-#: An accurate V̂ (Galerkin degree 10 on planar: V within 0.02% of trajopt's converged
-#: optimum) realises its prediction to the integrator's and the truncation's accuracy.
-ACCURATE_AGREEMENT = 2e-3
+from tolerances import NOISY_OSCILLATOR_J_069, NOISY_OSCILLATOR_J_RTOL, SELFCHECK_ACCURATE_AGREEMENT
 
 
 def test_an_accurate_solution_passes_and_records_both_numbers(planar):
     res = solve_nested(planar, GalerkinSolver(degree=10))
     chk = res.extra["self_check"]
     assert res.success and res.status == "success" and chk["passed"]
-    assert abs(chk["realised"] - chk["predicted"]) <= ACCURATE_AGREEMENT * chk["predicted"]
+    assert abs(chk["realised"] - chk["predicted"]) <= SELFCHECK_ACCURATE_AGREEMENT * chk["predicted"]
     assert chk["samples"] == 64 and "self-check passed" in res.message
 
 
@@ -112,7 +108,7 @@ def test_state_dependent_noise_is_simulated_point_by_point():
     must be V's (Euler–Maruyama at dt = 2e-3 biases it by about a·dt ≈ 0.4%); σ taken as
     constant (its value at 0 is 0) would realise 1.875x² instead of 2x², 6% low."""
     from codesign import Ball, Problem
-    from codesign.hjb.quadratic_value import QuadraticValue
+    from codesign.hjb.lqr.quadratic_value import QuadraticValue
 
     a, s = 2.0, 0.5
     pb = Problem(name="geometric_noise", n=1, m=1, domain=Ball(dim=1, radius=1.0),

@@ -1,4 +1,4 @@
-"""codesign simulate against closed forms (issue #5)."""
+"""codesign simulate against closed forms."""
 
 import json
 
@@ -8,12 +8,7 @@ from codesign.cli import main
 from codesign.hjb import RiccatiSolver, TrajoptSolver
 from codesign.simulate import simulate
 
-#: DOP853 at rtol 1e-10 on an exponentially stable linear closed loop, Gauss nodes exact for
-#: the quadratic x0ᵀPx0: round-off and integrator error only.
-LQ_CLOSED_LOOP_RTOL = 1e-7
-#: Trajopt's Hermite–Simpson controls replayed by an adaptive integrator (linear
-#: interpolation between the grid points): the collocation error, measured 2e-6.
-OPEN_LOOP_REPLAY_RTOL = 1e-4
+from tolerances import LQ_CLOSED_LOOP_RTOL, OPEN_LOOP_REPLAY_RTOL
 
 
 def test_lq_closed_loop_cost_is_exact(msd):
@@ -27,7 +22,7 @@ def test_lq_closed_loop_cost_is_exact(msd):
 
 
 def test_stochastic_lqr_exact_cost_lies_in_the_monte_carlo_interval(slqr5):
-    """Issue #5 acceptance: Euler–Maruyama with exit detection, d = 5, Riccati feedback."""
+    """Euler–Maruyama with exit detection, d = 5, Riccati feedback."""
     rho = [0.97324755131957]
     sol = RiccatiSolver().solve(slqr5, rho)
     sim = simulate(slqr5, rho, sol.value_function, J_predicted=sol.J, samples=2000, seed=0)

@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 
 from codesign.hjb.base import relative_hjb_residual, residual_samples
-from codesign.hjb.galerkin import RELATIVE_RESIDUAL, GalerkinSolver
+from codesign.hjb.galerkin.solver import RELATIVE_RESIDUAL, GalerkinSolver
 from codesign.loading import load_problem
 from codesign.outer import solve_nested
 from codesign.vocabulary import Status
 from problems import noisy_quartic
 
-#: Exact integration of a V in the basis: round-off, amplified by the basis's conditioning.
-EXACT_RTOL = 1e-8
+from tolerances import STOCHASTIC_EXIT_EXACT_RTOL, STOCHASTIC_EXIT_PINN_RHO_RTOL
 
 
 @pytest.mark.parametrize("d", [2, 6])
@@ -29,11 +28,11 @@ def test_the_stochastic_closed_form_is_solved_exactly(d):
     sol = GalerkinSolver(degree=4).solve(pb, rho)
     C = noisy_quartic.constants(d)[2]
     assert sol.success and sol.status == Status.CONVERGED
-    assert abs(sol.integral_V / (C / 1.3) - 1) < EXACT_RTOL
-    assert abs(sol.grad_integral_V[0] / (-C / 1.3 ** 2) - 1) < EXACT_RTOL
+    assert abs(sol.integral_V / (C / 1.3) - 1) < STOCHASTIC_EXIT_EXACT_RTOL
+    assert abs(sol.grad_integral_V[0] / (-C / 1.3 ** 2) - 1) < STOCHASTIC_EXIT_EXACT_RTOL
     X = pb.sample(np.random.default_rng(5), 400)
     exact = pb.evaluate("exact_value", X, rho)
-    assert np.max(np.abs(sol.value_function.value(X) - exact)) < EXACT_RTOL * np.max(np.abs(exact))
+    assert np.max(np.abs(sol.value_function.value(X) - exact)) < STOCHASTIC_EXIT_EXACT_RTOL * np.max(np.abs(exact))
     assert (sol.info.get("least_squares") is not None) == (d == 6)
 
 
@@ -63,10 +62,6 @@ def test_galerkin_on_the_noisy_oscillator_never_claims_a_root_that_solves_nothin
             assert "residual" in sol.message
 
 
-#: Algorithm 1's design on the stochastic closed form, as the issue asks (0.5% in ρ).
-PINN_RHO_RTOL = 0.005
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("d", [2, 6])
 def test_algorithm_1_with_the_defaults_finds_the_stochastic_closed_forms_design(d):
@@ -77,4 +72,4 @@ def test_algorithm_1_with_the_defaults_finds_the_stochastic_closed_forms_design(
     res = solve_simultaneous(pb, PINNSolver(seed=0))
     rho_star, J_star = noisy_quartic.optimum(d)
     assert res.success, res.message
-    assert abs(res.rho[0] / rho_star - 1) < PINN_RHO_RTOL and abs(res.fun / J_star - 1) < PINN_RHO_RTOL
+    assert abs(res.rho[0] / rho_star - 1) < STOCHASTIC_EXIT_PINN_RHO_RTOL and abs(res.fun / J_star - 1) < STOCHASTIC_EXIT_PINN_RHO_RTOL

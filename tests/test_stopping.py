@@ -1,4 +1,4 @@
-"""Algorithm 1's convergence stop (issue #17): the tests, the cool-down, the record and resuming."""
+"""Algorithm 1's convergence stop: the tests, the cool-down, the record and resuming."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""codesign sweep (issue #6): parallel seeds, summary, band figures, resume after an interrupt, Dask."""
+"""codesign sweep: parallel seeds, summary, band figures, resume after an interrupt, Dask."""
 
 import json
 import signal
@@ -71,7 +71,7 @@ def test_sweep_bad_input(tmp_path, capsys):
 
 
 def test_a_failed_seed_is_reported_with_its_reason_and_no_figure_is_claimed(tmp_path, capsys):
-    """Issue #19: a failed seed was listed without why, and the sweep then said it wrote band
+    """A failed seed was listed without why, and the sweep then said it wrote band
     figures that did not exist."""
     rc = main(["sweep", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "degree=4",
                "--option", "max_iter=1", "--seeds", "1", "--workers", "1", "--no-simulate", "--out", str(tmp_path)])

@@ -1,4 +1,4 @@
-"""Issue #16: the threads of a PINN run, and runs whose cores are shared.
+"""The threads of a PINN run, and runs whose cores are shared.
 
 The reference for the bit-for-bit tests is the same run on one thread, alone: the fused
 kernel's blocks do not depend on the thread count and are reduced in block order, and

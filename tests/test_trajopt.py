@@ -1,4 +1,4 @@
-"""The open-loop trajectory-optimisation baseline (issue #5)."""
+"""The open-loop trajectory-optimisation baseline."""
 
 import dataclasses
 import json
@@ -10,14 +10,7 @@ from codesign.cli import main
 from codesign.hjb import GalerkinSolver, RiccatiSolver, TrajoptSolver
 from codesign.outer import solve_nested, solve_simultaneous
 
-from tolerances import FD_GRADIENT_RTOL
-
-#: Issue #5 acceptance: planar trajopt against the degree-10 Galerkin optimum.
-PLANAR_RHO_TOL = 0.005
-PLANAR_J_TOL = 0.005
-#: Hermite–Simpson with 50 graded intervals on [0, 10] against the exact LQR cost of an
-#: LQ problem (deterministic: open loop = closed loop); measured 1e-7 relative.
-LQ_RTOL = 1e-5
+from tolerances import FD_GRADIENT_RTOL, TRAJOPT_LQ_RTOL, TRAJOPT_PLANAR_J_TOL, TRAJOPT_PLANAR_RHO_TOL, TRAJOPT_SHOOTING_RTOL
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +25,8 @@ def test_planar_trajopt_reaches_the_galerkin_optimum(planar, galerkin10, strateg
     # which reaches the same NLP, is not checked a second time
     res = run(planar, TrajoptSolver(), **({} if strategy == "nested" else {"check": None}))
     assert res.success, res.message
-    assert abs(res.rho[0] - galerkin10.rho[0]) <= PLANAR_RHO_TOL
-    assert abs(res.fun - galerkin10.fun) <= PLANAR_J_TOL
+    assert abs(res.rho[0] - galerkin10.rho[0]) <= TRAJOPT_PLANAR_RHO_TOL
+    assert abs(res.fun - galerkin10.fun) <= TRAJOPT_PLANAR_J_TOL
 
 
 def test_envelope_gradient_matches_finite_differences(planar):
@@ -51,8 +44,8 @@ def test_linear_quadratic_open_loop_cost_is_the_riccati_cost(msd):
     ol = TrajoptSolver().solve(msd, rho)
     assert ol.success
     X = ol.value_function.nodes
-    np.testing.assert_allclose(ol.value_function.values, exact.value_function.value(X), rtol=LQ_RTOL)
-    assert ol.integral_V == pytest.approx(exact.integral_V, rel=LQ_RTOL)
+    np.testing.assert_allclose(ol.value_function.values, exact.value_function.value(X), rtol=TRAJOPT_LQ_RTOL)
+    assert ol.integral_V == pytest.approx(exact.integral_V, rel=TRAJOPT_LQ_RTOL)
     np.testing.assert_allclose(ol.grad_integral_V, exact.grad_integral_V, rtol=1e-4)
 
 
@@ -70,17 +63,13 @@ def _deterministic_lq_ball(d=2, R=2.0, gamma=1.0):
                    exact_value=lambda x, r, be: k(r, be) * be.sum(x * x))
 
 
-#: RK4 shooting with 150 piecewise-constant controls on [0, 3]: measured 4e-6 relative.
-SHOOTING_RTOL = 1e-4
-
-
 def test_exit_time_shooting_matches_the_closed_form():
     pb = _deterministic_lq_ball()
     s = TrajoptSolver(nodes_per_dim=4)
     sol = s.solve(pb, [1.3])
     assert sol.success and "RK4" in sol.message
     X = sol.value_function.nodes
-    np.testing.assert_allclose(sol.value_function.values, pb.evaluate("exact_value", X, [1.3]), rtol=SHOOTING_RTOL)
+    np.testing.assert_allclose(sol.value_function.values, pb.evaluate("exact_value", X, [1.3]), rtol=TRAJOPT_SHOOTING_RTOL)
     h = 1e-5
     fd = (s.solve(pb, [1.3 + h]).integral_V - s.solve(pb, [1.3 - h]).integral_V) / (2 * h)
     assert sol.grad_integral_V[0] == pytest.approx(fd, rel=1e-4)

@@ -1,9 +1,9 @@
-"""One table of test tolerances, each with its reason."""
+"""One table of test tolerances, each with its reason (every test tolerance lives here)."""
 
 #: Closed-form Riccati values against closed forms: float64 round-off of a CARE solve.
 RICCATI_CLOSED_FORM = 1e-10
 
-#: Optimal design from IPOPT at tol=1e-10 (issue #2 acceptance: 1e-7 on ρ*, 1e-8 on J*).
+#: Optimal design from IPOPT at tol=1e-10 against a closed form: 1e-7 on ρ*, 1e-8 on J*.
 RHO_STAR = 1e-7
 J_STAR = 1e-8
 
@@ -41,18 +41,18 @@ FINISHED_VALUE_RTOL = 2e-3
 #: The noisy oscillator's J at ρ = 0.69 from the finite-difference reference (Kushner's upwind
 #: scheme with policy iteration): grid means 2.29069, 2.27748, 2.26995 at h = 0.04, 0.02, 0.01,
 #: first order; extrapolated 2.2605–2.2630 (ratio of differences 0.57 or the ideal 0.5); the
-#: midpoint. The issue asks J within 0.5%, which also covers the extrapolation's spread (0.06%).
+#: midpoint. The requirement is J within 0.5%, which also covers the extrapolation's spread (0.06%).
 NOISY_OSCILLATOR_J_069 = 2.2617
 NOISY_OSCILLATOR_J_RTOL = 5e-3
 
 #: The exported controller (CasADi function or compiled C) against the library's u and V in
-#: float64: the same operations in another order, so round-off (the issue asks 1e-12; measured
+#: float64: the same operations in another order, so round-off (the requirement is 1e-12; measured
 #: 0 for Galerkin, which evaluates the same CasADi expression, and 1e-16 for Riccati).
 EXPORT_FLOAT64_RTOL = 1e-12
 #: Its realised cost in the library's deterministic closed loop: the ODE integrator's
-#: adaptive steps react to round-off in u, so 1e-9 (the issue's tolerance).
+#: adaptive steps react to round-off in u, so 1e-9 (the required tolerance).
 EXPORT_CLOSED_LOOP_RTOL = 1e-9
-#: The ONNX export in float32 against the library's float64 (the issue's tolerance).
+#: The ONNX export in float32 against the library's float64 (the required tolerance).
 EXPORT_FLOAT32_RTOL = 1e-5
 
 #: Planar's optimal design, Galerkin degree 10 (trajopt, converged: 2.1282).
@@ -62,3 +62,86 @@ PLANAR_RHO_STAR = 2.1274
 #: design within 0.005 of planar's optimum, the tolerance the results page states (about 4×
 #: the spread of Algorithm 1's seeds and the distance between Galerkin-10 and trajopt).
 NESTED_PINN_RHO_ATOL = 5e-3
+
+
+# test_closed_form_nonlinear.py
+
+#: V* lies in the degree-2 span, so Galerkin meets it up to quadrature and round-off.
+CLOSED_FORM_GALERKIN_RTOL = 1e-9
+
+#: A PINN inner solve at a fixed ρ (4000 epochs): relative L² error of V̂, and of u, which
+#: takes V̂'s gradient and so carries about three times its error.
+CLOSED_FORM_PINN_VALUE_RTOL = 0.01
+CLOSED_FORM_PINN_CONTROL_RTOL = 0.03
+
+
+# test_front.py
+
+#: Galerkin degree 8 (the planar default) against degree 10's optimum: the basis truncation,
+#: measured 2.1251 against 2.1274.
+PLANAR_DEGREE_8_RHO_ATOL = 5e-3
+
+
+# test_galerkin.py
+
+#: Galerkin's planar optima by degree against the published table, given to 3 decimals.
+GALERKIN_TABLE_TOL = 0.003
+
+#: Galerkin with a degree-2 basis contains the exact quadratic V of the stochastic LQR;
+#: the quadrature is exact for it, so only round-off remains (1e-8 relative).
+EXACT_IN_SPAN_RTOL = 1e-8
+
+
+# test_galerkin_exact.py
+
+#: Exact and tensor integration of the same polynomial problem: both exact, so they agree to round-off.
+EXACT_VS_TENSOR_RTOL = 1e-10
+
+
+# test_pinn.py
+
+#: The relative L² difference of V on a grid between the PINN and Galerkin (degree 10): the
+#: agreement CI asserts between the two solvers.
+PINN_GALERKIN_AGREEMENT_RTOL = 0.03
+
+
+# test_selfcheck.py
+
+#: An accurate V̂ (Galerkin degree 10 on planar: V within 0.02% of trajopt's converged
+#: optimum) realises its prediction to the integrator's and the truncation's accuracy.
+SELFCHECK_ACCURATE_AGREEMENT = 2e-3
+
+
+# test_simulate.py
+
+#: DOP853 at rtol 1e-10 on an exponentially stable linear closed loop, Gauss nodes exact for
+#: the quadratic x0ᵀPx0: round-off and integrator error only.
+LQ_CLOSED_LOOP_RTOL = 1e-7
+
+#: Trajopt's Hermite–Simpson controls replayed by an adaptive integrator (linear
+#: interpolation between the grid points): the collocation error, measured 2e-6.
+OPEN_LOOP_REPLAY_RTOL = 1e-4
+
+
+# test_stochastic_exit.py
+
+#: Exact integration of a V in the basis: round-off, amplified by the basis's conditioning.
+STOCHASTIC_EXIT_EXACT_RTOL = 1e-8
+
+#: Algorithm 1's design on the stochastic closed form, the required 0.5% in ρ.
+STOCHASTIC_EXIT_PINN_RHO_RTOL = 0.005
+
+
+# test_trajopt.py
+
+#: Planar trajopt against the degree-10 Galerkin optimum, in ρ* and J*: Galerkin-10's own
+#: truncation (ρ* 2.1274 against trajopt's converged 2.1282) is well inside.
+TRAJOPT_PLANAR_RHO_TOL = 0.005
+TRAJOPT_PLANAR_J_TOL = 0.005
+
+#: Hermite–Simpson with 50 graded intervals on [0, 10] against the exact LQR cost of an
+#: LQ problem (deterministic: open loop = closed loop); measured 1e-7 relative.
+TRAJOPT_LQ_RTOL = 1e-5
+
+#: RK4 shooting with 150 piecewise-constant controls on [0, 3]: measured 4e-6 relative.
+TRAJOPT_SHOOTING_RTOL = 1e-4

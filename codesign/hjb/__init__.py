@@ -11,7 +11,7 @@ from .base import (AlgebraicSolver, HJBSolution, HJBSolver, JointTrainingOutcome
                    JournalledSolver, ValueFunction, hjb_residual)
 from .galerkin import GalerkinSolver, GalerkinValue
 from .pinn import PINNSolver, PINNValue
-from .riccati import QuadraticValue, RiccatiSolver
+from .lqr import QuadraticValue, RiccatiSolver
 from .trajopt import OpenLoopValue, TrajoptSolver
 
 __all__ = ["HJBSolution", "HJBSolver", "AlgebraicSolver", "JointTrainingSolver", "JointTrainingOutcome",

@@ -24,7 +24,6 @@ near the design it was trained at (Algorithm 1's exploration is 15% of |ρ|).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numpy as np

@@ -12,10 +12,10 @@ import math
 import sys
 import time
 
-from ...blas import single_threaded_blas
+from .blas import single_threaded_blas
 from ...cpus import usable_cpus
 from ...interrupts import interrupts_handled_by
-from ...progress import ProgressBar
+from .progress import ProgressBar
 from .checkpoint import save_checkpoint
 from .stopping import CONVERGED
 
@@ -45,7 +45,7 @@ def training_threads(count: int, torch_count: int = 1):
     core a run slowed 4-9 times (``benchmarks/under_load.py``); on one thread (``torch_count``,
     default 1) they lose 10-25% of an epoch alone at d = 10, and the numbers do not depend
     on ``count``. NumPy's and
-    SciPy's OpenBLAS run on one thread too (:mod:`codesign.blas`): their spinning workers
+    SciPy's OpenBLAS run on one thread too (:mod:`codesign.hjb.pinn.blas`): their spinning workers
     would take the cores from the kernel's."""
     import torch
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from ...domains import Box
 from ...problem import Problem
-from ..riccati import lqr_gain
+from ..lqr.riccati import lqr_gain
 
 __all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_QUANTILE", "REACH_SAMPLES"]
 

@@ -23,8 +23,8 @@ import numpy as np
 
 from ...domains import Ball
 from ...errors import SolverNotApplicableError
-from ..riccati import lqr_of_linearisation
-from ..riccati_sensitivity import cholesky_sensitivity, riccati_sensitivity
+from ..lqr.riccati import lqr_of_linearisation
+from ..lqr.sensitivity import cholesky_sensitivity, riccati_sensitivity
 from .adam import Adam
 from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_gradient_applies,
                            fused_kernel_applies, isotropic_diffusion, use_compile)
@@ -259,7 +259,7 @@ class Trainer:
 
     def _batch(self) -> Batch:
         """The interior batch of this epoch: the cached one, or fresh samples every ``resample_every`` epochs."""
-        pb, tp, s = self.pb, self.tp, self.s
+        s = self.s
         stale = self._cache is None or self.epoch - self._cache.epoch >= s.resample_every
         uses_policy = self.formulation == "policy_iteration" or self.epoch < self.policy_epochs
         if not stale and uses_policy and self._cache.policy_round != self.policy_round:
@@ -298,7 +298,7 @@ class Trainer:
     # --------------------------------------------------------------- the two steps
     def theta_step(self, total):
         """One Adam step on θ (epoch ``self.epoch`` of ``total``); returns (L_HJB, L_bdry)."""
-        torch, s, pb = self.torch, self.s, self.pb
+        torch, s = self.torch, self.s
         for group in self.opt.param_groups:
             group["lr"] = self.stop.rate(s.lr, s.lr_final, self.epoch, 0, total)
         b = self._batch()

@@ -1,7 +1,7 @@
 """The trajopt solver's NLP: direct collocation (Hermite–Simpson, regulators, with the LQR
 terminal cost) or shooting (exit-time and stochastic problems, a smoothed exit and
 Euler–Maruyama scenarios), with its LQR warm start. Functions of a
-:class:`~codesign.hjb.trajopt.TrajoptSolver`'s settings and a problem.
+:class:`~codesign.hjb.trajopt.solver.TrajoptSolver`'s settings and a problem.
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import math
 import casadi as ca
 import numpy as np
 
-from ..domains import Ball
-from ..problem import Problem
-from .riccati import discounted_care, lqr_of_linearisation, riccati_constraints
+from ...domains import Ball
+from ...problem import Problem
+from ..lqr.riccati import discounted_care, lqr_of_linearisation, riccati_constraints
 
 __all__ = ["build", "guess", "lqr_closure", "controls", "control_bound"]
 
@@ -27,7 +27,7 @@ def dynamics(solver, problem: Problem):
     f = s.drift_function(*args)
     g = s.input_matrix_function(*args)
     if problem.is_bounded:  # the NLP's control variable w: u = a(ρ) ⊙ w or a(ρ) ⊙ tanh(w)
-        from ..problem.actuator import CASADI
+        from ...problem.actuator import CASADI
 
         act, a = problem.actuator, s.u_max
         F = ca.Function("F", [xs, us, s.rho], [f + g @ act.from_variable(us, a, CASADI)])

@@ -30,12 +30,12 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ..domains import gauss_legendre_box
-from ..errors import SolverNotApplicableError
-from ..problem import LinearQuadraticData, Problem
-from ..vocabulary import Status
-from .lqr_bound import limit_binds, refuse_bounded_simultaneous
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
+from ...domains import gauss_legendre_box
+from ...errors import SolverNotApplicableError
+from ...problem import LinearQuadraticData, Problem
+from ...vocabulary import Status
+from .bound import limit_binds, refuse_bounded_simultaneous
+from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .quadratic_value import QuadraticValue
 
 __all__ = ["RiccatiSolver", "QuadraticValue", "discounted_care", "lqr_gain", "lqr_of_linearisation", "riccati_constraints"]

@@ -44,21 +44,21 @@ from typing import Optional, final
 
 import numpy as np
 
-from ..domains import Ball, Box
-from ..errors import SolverNotApplicableError
-from ..heartbeat import stage
-from ..problem import Problem
-from ..vocabulary import Status
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, residual_samples
-from .galerkin_basis import GalerkinValue, is_symmetric, monomial_exponents
-from .galerkin_exact import MomentSystem
-from .galerkin_lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,
+from ...domains import Ball, Box
+from ...errors import SolverNotApplicableError
+from ...heartbeat import stage
+from ...problem import Problem
+from ...vocabulary import Status
+from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, residual_samples
+from .basis import GalerkinValue, is_symmetric, monomial_exponents
+from .exact import MomentSystem
+from .lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,
                            spurious_root_message)
-from .galerkin_nodal import NumericNodalSystem
-from .galerkin_plan import Plan, basis_size, plan, refuse_basis_size
-from .galerkin_simultaneous import galerkin_simultaneous
-from .galerkin_system import build_system, sobol_rule
-from .riccati import discounted_care, lqr_gain
+from .nodal import NumericNodalSystem
+from .plan import Plan, basis_size, plan, refuse_basis_size
+from .simultaneous import galerkin_simultaneous
+from .system import build_system, sobol_rule
+from ..lqr.riccati import discounted_care, lqr_gain
 
 __all__ = ["GalerkinSolver", "GalerkinValue", "monomial_exponents"]
 
@@ -379,7 +379,7 @@ class GalerkinSolver(AlgebraicSolver):
     # ------------------------------------------------------------------ simultaneous
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
         """z = c (and a Lyapunov certificate); h(ρ, z) = r(c, ρ), the projected HJB
-        (:func:`~codesign.hjb.galerkin_simultaneous.galerkin_simultaneous`)."""
+        (:func:`~codesign.hjb.galerkin.simultaneous.galerkin_simultaneous`)."""
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         start = self.solve(problem, rho0)

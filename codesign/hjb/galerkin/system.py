@@ -3,7 +3,7 @@ r(c, ρ) = ⟨χ_n, F(V_c)⟩, the policy evaluation of an initial linear contro
 
 The rule is the tensor Gauss cubature (exact for polynomial integrands up to its order) or,
 where that is too large, a scrambled Sobol' set (:func:`sobol_rule`). The exact alternative
-for polynomial problems is :mod:`~codesign.hjb.galerkin_exact`; both expose the same methods.
+for polynomial problems is :mod:`~codesign.hjb.galerkin.exact`; both expose the same methods.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..problem import Problem
-from .galerkin_basis import value_expression, value_functions
+from ...problem import Problem
+from .basis import value_expression, value_functions
 
 __all__ = ["ProjectedSystem", "build_system", "hjb_expression", "sobol_rule", "LastPoint", "half_net_estimate"]
 
@@ -144,7 +144,7 @@ def build_system(problem: Problem, exps: list, rule, info: dict) -> ProjectedSys
     K = ca.SX.sym("K", problem.m, n)
     u0 = -K @ x
     if problem.is_bounded:  # within the bounds
-        from ..problem.actuator import CASADI
+        from ...problem.actuator import CASADI
 
         u0 = problem.actuator.saturate(u0, s.u_max, CASADI)
     F0 = second + ca.dot(s.f_phys + s.g_phys @ u0, dV) + s.control_cost(u0) + s.L - gamma * V

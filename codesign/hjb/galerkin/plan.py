@@ -4,7 +4,7 @@ Three ways, in the order ``integration="auto"`` tries them:
 
 - ``exact``: the problem is polynomial in the state (f, g, σ, L̂, M and ω's density; any
   functions of ρ) on a box or a ball about the origin. The integrals are closed-form monomial
-  moments (:mod:`~codesign.hjb.galerkin_exact`); the cost grows with the number of basis
+  moments (:mod:`~codesign.hjb.galerkin.exact`); the cost grows with the number of basis
   functions and monomials, not like order^d.
 - ``tensor``: the tensor Gauss cubature of ``quadrature_order`` nodes per coordinate (exact for
   polynomial integrands up to that order); its work grows like order^d.
@@ -26,12 +26,12 @@ from typing import Optional
 
 import numpy as np
 
-from ..domains import Ball
-from ..errors import SolverNotApplicableError
-from ..sizes import available_memory
-from ..problem import Problem
-from .galerkin_exact import bubble_exponents, exact_degree
-from .galerkin_moments import Monomials, moment_matrix_nnz
+from ...domains import Ball
+from ...errors import SolverNotApplicableError
+from ...sizes import available_memory
+from ...problem import Problem
+from .exact import bubble_exponents, exact_degree
+from .moments import Monomials, moment_matrix_nnz
 from .polynomial import NotPolynomial, PolynomialData, problem_polynomials
 
 __all__ = ["Plan", "plan", "basis_size", "refuse_basis_size", "MAX_WORK", "BYTES_PER_WORK_ENTRY", "MAX_MOMENT_ENTRIES"]
@@ -116,7 +116,7 @@ def _polynomial(problem: Problem):
 
 
 def _nodal(problem: Problem, nb: int, nodes: int, integration: str, reason: str) -> Plan:
-    """A rule's plan: deterministic problems tabulate the basis in NumPy (galerkin_nodal.py, 8 bytes
+    """A rule's plan: deterministic problems tabulate the basis in NumPy (nodal.py, 8 bytes
     per node × basis × (n + 3), doubled for temporaries), stochastic ones build CasADi's nodal system."""
     if not problem.is_stochastic:
         memory = 16.0 * nodes * nb * (problem.n_aug + 3) + 8.0 * nb * nb * 4

@@ -20,9 +20,9 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ..problem import Problem
-from ..vocabulary import Status
-from .base import HJBSolution, SimultaneousNLP
+from ...problem import Problem
+from ...vocabulary import Status
+from ..base import HJBSolution, SimultaneousNLP
 
 __all__ = ["galerkin_simultaneous"]
 

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import gammaln
 
-from ..domains import Ball, Box
+from ...domains import Ball, Box
 
 __all__ = ["Monomials", "uniform_moments", "symmetric_coordinates", "moment_matrix", "moment_matrix_nnz",
            "evaluate_monomials", "PolyAlgebra"]

@@ -9,9 +9,9 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..domains import Ball, Box
-from ..problem import Problem
-from .base import ValueFunction
+from ...domains import Ball, Box
+from ...problem import Problem
+from ..base import ValueFunction
 
 __all__ = ["GalerkinValue", "monomial_exponents", "value_expression", "value_functions", "count_monomials",
            "is_symmetric"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ValueFunction
+from ..base import ValueFunction
 
 __all__ = ["QuadraticValue"]
 

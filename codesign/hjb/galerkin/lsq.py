@@ -17,7 +17,7 @@ the span, so no spurious zero exists. Elsewhere it is the least-squares approxim
 the solver uses only where it leaves at most 1% of the HJB: on the oscillator at ρ = 1 it left
 6.4%, and its ∫ωV was 16% off what its feedback realises. Its stationarity conditions ∇_cΦ = 0
 play the role of the projected equations for the design gradient (the adjoint of
-:meth:`~codesign.hjb.galerkin.GalerkinSolver._finish`): ``evaluate`` returns them, with the
+:meth:`~codesign.hjb.galerkin.solver.GalerkinSolver._finish`): ``evaluate`` returns them, with the
 ∫ωV parts left to the exact or quadrature system.
 """
 
@@ -26,11 +26,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..heartbeat import stage
-from ..problem import Problem
-from .base import hjb_residual_norms
-from .galerkin_basis import GalerkinValue
-from .galerkin_system import hjb_expression, sobol_rule
+from ...heartbeat import stage
+from ...problem import Problem
+from ..base import hjb_residual_norms
+from .basis import GalerkinValue
+from .system import hjb_expression, sobol_rule
 
 __all__ = ["LeastSquaresSystem", "lsq_points", "checked_root", "RELATIVE_RESIDUAL", "LSQ_RELATIVE_RESIDUAL",
            "spurious_root_message"]

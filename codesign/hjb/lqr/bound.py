@@ -7,9 +7,9 @@ from typing import Optional
 
 import numpy as np
 
-from ..domains import Box
-from ..errors import SolverNotApplicableError
-from ..problem import Problem
+from ...domains import Box
+from ...errors import SolverNotApplicableError
+from ...problem import Problem
 
 __all__ = ["limit_binds", "refuse_bounded_simultaneous"]
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..problem import Problem
+from ...problem import Problem
 
 __all__ = ["NotPolynomial", "PolynomialData", "expand", "problem_polynomials"]
 
@@ -228,7 +228,7 @@ def problem_polynomials(problem: Problem) -> PolynomialData:
     if s.M is not None:
         add("M", s.M)
     if problem.weighting is not None:
-        from ..backend import CasadiOps
+        from ...backend import CasadiOps
         add("h", ca.SX(problem.weighting(s.xa, CasadiOps())))
     polys = expand(exprs, s.xa, s.rho)
     nv = problem.n_aug

@@ -1,6 +1,6 @@
 """The Galerkin solver's projected equations on the nodes of a rule, in NumPy (deterministic problems).
 
-The same equations as :mod:`~codesign.hjb.galerkin_system`, r_n = Σ_k w_k χ_n(x_k) F(V_c)(x_k),
+The same equations as :mod:`~codesign.hjb.galerkin.system`, r_n = Σ_k w_k χ_n(x_k) F(V_c)(x_k),
 but with the basis and its first derivatives tabulated at the nodes once (N × nb and n × N × nb
 arrays) and the problem's f, G = g R⁻¹ gᵀ, L̂, M and their ρ-derivatives evaluated at the nodes
 once per design by compiled CasADi functions. The c-Jacobian is one (nb × N)(N × nb) product:
@@ -17,11 +17,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..problem import Problem
-from .galerkin_basis import value_expression, value_functions
-from .galerkin_exact import NLP_CHECK_POINTS, _ResidualCallback, bubble_exponents
-from .galerkin_moments import evaluate_monomials
-from .galerkin_system import LastPoint, half_net_estimate
+from ...problem import Problem
+from .basis import value_expression, value_functions
+from .exact import NLP_CHECK_POINTS, _ResidualCallback, bubble_exponents
+from .moments import evaluate_monomials
+from .system import LastPoint, half_net_estimate
 
 __all__ = ["NumericNodalSystem", "BYTES_PER_NODE_BASIS"]
 
@@ -163,7 +163,7 @@ class NumericNodalSystem(LastPoint):
         return self.Phi @ np.asarray(c, float) + self._data(rho)["M"]
 
     def error_estimate(self, c, rho) -> dict:
-        """:func:`~codesign.hjb.galerkin_system.half_net_estimate` at the solution c."""
+        """:func:`~codesign.hjb.galerkin.system.half_net_estimate` at the solution c."""
         c = np.asarray(c, float)
         V, _, _, F = self._at_nodes(c, self._data(rho))
         return half_net_estimate(self.Phi.T, self.weights, self.omega_weights, F, V, self.evaluate(c, rho)[1])

@@ -1,13 +1,13 @@
 """The Galerkin solver's projected equations integrated exactly, for polynomial problems.
 
 Where f, g, σ, L̂, M (and ω's density) are polynomials in the state
-(:func:`~codesign.hjb.polynomial.problem_polynomials`), every entry of the projected HJB
+(:func:`~codesign.hjb.galerkin.polynomial.problem_polynomials`), every entry of the projected HJB
 
     r_n(c, ρ) = ⟨χ_n, F(V_c)⟩,   F(V) = ½ tr(σσᵀ ∂²V) + fᵀ∂V − ¼ ∂Vᵀ G ∂V + L̂ − γV,
 
 is an integral of a polynomial. F(V_c) is formed as a coefficient vector over the monomials
 of its degree, and ⟨χ_n, x^b⟩ = Σ_t β_t E[x^{e_n + t + b}] is a fixed sparse matrix of closed-form
-moments (:mod:`~codesign.hjb.galerkin_moments`), so
+moments (:mod:`~codesign.hjb.galerkin.moments`), so
 
     r = Mχ F(V_c),   ∂r/∂c = Mχ Pᵀ,   P_j = 𝓛_u χ_j = ½ σσᵀ:∂²χ_j + (f − ½ G ∂V_c)ᵀ ∂χ_j − γ χ_j,
 
@@ -24,11 +24,11 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..domains import Ball
-from ..problem import Problem
-from .galerkin_basis import value_expression, value_functions
-from .galerkin_system import LastPoint
-from .galerkin_moments import Monomials, PolyAlgebra, evaluate_monomials, moment_matrix, uniform_moments
+from ...domains import Ball
+from ...problem import Problem
+from .basis import value_expression, value_functions
+from .system import LastPoint
+from .moments import Monomials, PolyAlgebra, evaluate_monomials, moment_matrix, uniform_moments
 from .polynomial import PolynomialData
 
 __all__ = ["MomentSystem", "exact_degree", "bubble_exponents"]

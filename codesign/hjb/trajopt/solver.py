@@ -47,14 +47,14 @@ from typing import Optional, final
 import casadi as ca
 import numpy as np
 
-from ..domains import gauss_legendre_box
-from ..errors import SolverNotApplicableError
-from ..heartbeat import stage
-from ..interrupts import SignalStop
-from ..problem import Problem
-from ..vocabulary import Status
-from .base import AlgebraicSolver, HJBSolution, SimultaneousNLP, ValueFunction
-from .trajopt_nlp import build, controls, guess
+from ...domains import gauss_legendre_box
+from ...errors import SolverNotApplicableError
+from ...heartbeat import stage
+from ...interrupts import SignalStop
+from ...problem import Problem
+from ...vocabulary import Status
+from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, ValueFunction
+from .nlp import build, controls, guess
 
 __all__ = ["TrajoptSolver", "OpenLoopValue"]
 

@@ -12,7 +12,7 @@ from typing import Optional
 import numpy as np
 import scipy.linalg as sla
 
-from ..problem import Problem
+from ...problem import Problem
 from .riccati import discounted_care
 
 __all__ = ["riccati_sensitivity", "cholesky_sensitivity"]

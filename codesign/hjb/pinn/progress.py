@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 import time
 
-from .heartbeat import wrote_progress
+from ...heartbeat import wrote_progress
 
 __all__ = ["ProgressBar"]
 
