@@ -27,10 +27,15 @@ import importlib
 #: ``import codesign`` (and the command line's first instant, where a Ctrl-C must already be
 #: handled) does not load NumPy, CasADi and torch.
 _PUBLIC = {
+    "solve": "front", "evaluate": "front",
     "Ball": "domains", "Box": "domains",
     "Problem": "problem", "UncertainParameter": "problem", "LinearQuadraticData": "problem",
     "linear_quadratic": "problem",
-    "CodesignError": "errors", "ProblemDefinitionError": "errors", "SolverFailedError": "errors",
+    "load_problem": "loading", "load_run": "runs",
+    "RiccatiSolver": "hjb", "GalerkinSolver": "hjb", "PINNSolver": "hjb", "TrajoptSolver": "hjb",
+    "HJBSolution": "hjb", "ValueFunction": "hjb",
+    "CoDesignResult": "outer", "Polish": "outer", "SelfCheck": "selfcheck",
+    "CodesignError": "errors", "ProblemDefinitionError": "errors",
     "SolverNotApplicableError": "errors", "UsageError": "errors",
 }
 __all__ = list(_PUBLIC)

@@ -31,7 +31,7 @@ from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
 from .loading import load_problem_and_defaults
 from .parsing import parse_assignments, parse_list, parse_number, parse_value
-from .registry import PLANNED, SOLVERS, make_solver
+from .registry import SOLVERS, make_solver
 from .runs import (STRATEGIES, check_resumable, check_writable, evaluate, load_run, prepare_folder, run, save_run,
                    simulation_record)
 from .outer import Polish
@@ -84,7 +84,7 @@ def _folder(text: str) -> Path:
 
 
 def _parser() -> argparse.ArgumentParser:
-    solvers = sorted(SOLVERS) + sorted(PLANNED)
+    solvers = sorted(SOLVERS)
     common = _new_parser(add_help=False)
     common.add_argument("problem", help="path to a problem file, or a name in problems/ (planar, stochastic_lqr, ...)")
     common.add_argument("--solver", required=True, choices=solvers, help="inner HJB solver")
@@ -391,7 +391,14 @@ def _joined_rho(argv):
 def main(argv=None) -> int:
     """Run one command; the exit status (0 success, 1 finished without success, 2 a user's
     mistake, 3 an internal error, 130 interrupted)."""
-    signals.install()  # (again, for callers that come here directly): SIGINT and SIGTERM interrupt
+    previous = signals.install()  # (again, for callers that come here directly): SIGINT and SIGTERM interrupt
+    try:
+        return _main(argv)
+    finally:
+        signals.restore(previous)
+
+
+def _main(argv) -> int:
     signals.signalled.clear()
     parser = _parser()
     try:

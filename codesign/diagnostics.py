@@ -53,7 +53,7 @@ def relative_l2_difference(a, b) -> float:
 def check_reference_name(name: str) -> None:
     """Refuse a ``reference=`` that names no solver."""
     if name and name not in SOLVERS:
-        raise UsageError(f"--option reference={name!r} names no solver; choose one of {sorted(SOLVERS)}")
+        raise UsageError(f"reference={name!r} names no solver; choose one of {sorted(SOLVERS)}")
 
 
 def reference_differences(problem: Problem, rho, V: ValueFunction, reference: str, count: int = 4096) -> dict:

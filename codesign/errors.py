@@ -11,7 +11,6 @@ __all__ = [
     "CodesignError",
     "ProblemDefinitionError",
     "SolverNotApplicableError",
-    "SolverFailedError",
     "UsageError",
 ]
 
@@ -26,14 +25,6 @@ class ProblemDefinitionError(CodesignError, ValueError):
 
 class SolverNotApplicableError(CodesignError):
     """A solver was asked to solve a problem outside the class it handles."""
-
-
-class SolverFailedError(CodesignError):
-    """A solve ran but did not succeed; ``result`` carries what it reached."""
-
-    def __init__(self, message: str, result=None):
-        super().__init__(message)
-        self.result = result
 
 
 class UsageError(CodesignError, ValueError):

@@ -24,6 +24,9 @@ __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "R
            "Budget", "SimulationBudgetError", "Flow", "saturation_fractions"]
 
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
+#: The default final time of a deterministic regulator's closed loop (simulate, the polish):
+#: a converged regulator has met the reached tests well before it.
+REGULATOR_HORIZON = 200.0
 REACHED_RADIUS = 1e-4
 #: ... or once its remaining cost e^{−γt}V̂(x_t) is below this fraction of its cost so far.
 REACHED_TAIL = 1e-6
@@ -57,7 +60,7 @@ class Budget:
         if self.max_seconds is not None and time.perf_counter() - self.t0 > self.max_seconds:
             raise SimulationBudgetError(
                 f"the simulation ran out of its budget of {self.max_seconds:g} s{where}; raise the budget "
-                "(--max-seconds), or lower the samples or the horizon")
+                "(max_seconds), or lower the samples or the horizon")
 
 
 def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_value, tail_tol: float = 1e-10,

@@ -97,8 +97,9 @@ def _defaults(module, spec: str) -> dict[str, dict]:
     return {str(k): dict(v) for k, v in defaults.items()}
 
 
-def load_problem(spec: str, params: dict[str, str] | None = None) -> tuple[Problem, dict]:
-    """Build a problem from its file or name and string parameters.
+def load_problem(spec: str, params: dict | None = None) -> tuple[Problem, dict]:
+    """Build a problem from its file or name and its parameters (strings as the command line
+    gives them, parsed against the factory's signature, or typed values).
 
     Returns the problem and the typed parameters used (defaults filled in).
     """
@@ -122,10 +123,12 @@ def load_problem_and_defaults(spec: str, params: dict[str, str] | None = None) -
     for k, p in accepted.items():
         if k in params and params[k] == "None" and p.default is None:  # a recorded default of None
             typed[k] = None
+        elif k in params and not isinstance(params[k], str):  # a typed value, from Python
+            typed[k] = params[k]
         elif k in params:
             kind = p.annotation if p.annotation is not inspect.Parameter.empty else type(p.default)
             kind = _resolve(kind)
-            typed[k] = parse_value(params[k], kind, f"--param {k}")
+            typed[k] = parse_value(params[k], kind, f"parameter {k}")
         elif p.default is not inspect.Parameter.empty:
             typed[k] = p.default
     stage(f"building problem {name!r} and checking its functions on the domain")

@@ -18,43 +18,52 @@ from .hjb.lqr.riccati import RiccatiSolver
 from .hjb.trajopt.solver import TrajoptSolver
 from .parsing import parse_value
 
-__all__ = ["SOLVERS", "PLANNED", "make_solver", "solver_class", "solver_from_options", "solver_options"]
+__all__ = ["SOLVERS", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
 
 SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
                                        "trajopt": TrajoptSolver}
 
-#: Solvers named by the command line that are not yet built, with the issue that tracks them.
-PLANNED: dict[str, str] = {}
-
-
 def solver_class(name: str) -> type[HJBSolver]:
     if name in SOLVERS:
         return SOLVERS[name]
-    if name in PLANNED:
-        raise UsageError(f"solver {name!r} ({PLANNED[name]}) is not yet available; available now: {sorted(SOLVERS)}")
-    raise UsageError(f"unknown solver {name!r}; choose one of {sorted(SOLVERS) + sorted(PLANNED)}")
+    raise UsageError(f"unknown solver {name!r}; choose one of {', '.join(sorted(SOLVERS))}")
 
 
 def make_solver(name: str, options: dict[str, str], seed: int | None = None,
                 defaults: dict | None = None) -> tuple[HJBSolver, dict]:
-    """Build a solver from string options over typed ``defaults`` (a problem's
-    ``SOLVER_DEFAULTS`` for this solver); returns it and the typed options used."""
+    """Build a solver from string options (``--option NAME=VALUE``) over typed ``defaults`` (a
+    problem's ``SOLVER_DEFAULTS`` for this solver); returns it and the typed options used."""
     cls = solver_class(name)
+    hints = typing.get_type_hints(cls)
+    _check_names(name, cls, options)
+    typed = {k: parse_value(v, _kind(hints[k]), f"option {k}") for k, v in options.items()}
+    solver = build_solver(name, typed, seed=seed, defaults=defaults)
+    return solver, solver_options(solver)
+
+
+def build_solver(name: str, options: dict, seed: int | None = None, defaults: dict | None = None) -> HJBSolver:
+    """The solver ``name`` with typed ``options`` over typed ``defaults`` (a problem's
+    ``SOLVER_DEFAULTS`` for it) and ``seed`` where it takes one; UsageError names an unknown
+    solver or option and a value the solver refuses."""
+    cls = solver_class(name)
+    _check_names(name, cls, options)
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    bad = sorted(set(defaults or {}) - fields)
+    if bad:
+        raise UsageError(f"the problem's SOLVER_DEFAULTS give solver {name!r} unknown options {', '.join(bad)}")
+    typed = {**(defaults or {}), **options}
+    if seed is not None and "seed" in fields and "seed" not in typed:
+        typed["seed"] = seed
+    return _build(name, cls, typed)
+
+
+def _check_names(name, cls, options):
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(options) - set(fields))
     if unknown:
         valid = ", ".join(f"{k} ({_name(hints[k])}, default {f.default!r})" for k, f in fields.items()) or "none"
         raise UsageError(f"solver {name!r} has no option {', '.join(unknown)}; valid options: {valid}")
-    bad = sorted(set(defaults or {}) - set(fields))
-    if bad:
-        raise UsageError(f"the problem's SOLVER_DEFAULTS give solver {name!r} unknown options {', '.join(bad)}")
-    typed = dict(defaults or {})
-    typed.update({k: parse_value(v, _kind(hints[k]), f"--option {k}") for k, v in options.items()})
-    if seed is not None and "seed" in fields and "seed" not in typed:
-        typed["seed"] = seed
-    solver = _build(name, cls, typed)
-    return solver, solver_options(solver)
 
 
 def solver_options(solver: HJBSolver) -> dict:

@@ -61,19 +61,19 @@ def check_resumable(out, solver: HJBSolver, strategy: str, run: Optional[dict] =
     interrupted run, or one whose result.json records a different ``run`` (problem, params,
     solver, strategy, seed). The checkpoint itself is matched to the options when it is read."""
     if not resumable(solver, strategy):
-        raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
-                         "(they are short); run without --resume")
+        raise UsageError(f"resume: the {solver.name} solver's {strategy} runs are not checkpointed "
+                         "(they are short); run without resuming")
     path = Path(out) / CHECKPOINT[strategy]
     if not path.exists():
-        raise UsageError(f"--resume: {path} does not exist, so there is nothing to resume in {out}; give the "
-                         "--out folder of an interrupted run, or run without --resume to start afresh")
+        raise UsageError(f"resume: {path} does not exist, so there is nothing to resume in {out}; give the "
+                         "result folder of an interrupted run, or start afresh without resuming")
     if run and (Path(out) / "result.json").is_file():
         record = _read(Path(out) / "result.json")
         for key, value in run.items():
             if to_jsonable(record.get(key)) != to_jsonable(value):
-                raise UsageError(f"--resume: {out}/result.json is of another run ({key} {record.get(key)!r}, this "
+                raise UsageError(f"resume: {out}/result.json is of another run ({key} {record.get(key)!r}, this "
                                  f"run's {value!r}): the folder mixes runs; resume with that run's settings, or "
-                                 "start afresh without --resume")
+                                 "start afresh without resuming")
 
 
 def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume: bool = False,
@@ -91,8 +91,8 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
     if resumable(solver, strategy) and out is not None:
         kwargs = {"checkpoint": Path(out) / CHECKPOINT[strategy], "resume": resume}
     elif resume:
-        raise UsageError(f"--resume: the {solver.name} solver's {strategy} runs are not checkpointed "
-                         "(they are short); run without --resume")
+        raise UsageError(f"resume: the {solver.name} solver's {strategy} runs are not checkpointed "
+                         "(they are short); run without resuming")
     kwargs["polish"] = polish
     strategy_fn = solve_nested if strategy == "nested" else solve_simultaneous
     result = strategy_fn(problem, solver, verbose=verbose, ipopt_options=ipopt_options, check=check, **kwargs)
@@ -100,7 +100,7 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
 
 
 def evaluate(problem: Problem, solver: HJBSolver, rho, reference: str = "") -> CoDesignResult:
-    """J at a fixed design (:func:`~codesign.outer.result.evaluate_design`), with the reference differences."""
+    """J at a fixed design (:func:`~codesign.outer.fixed_design.evaluate_design`), with the reference differences."""
     return _with_reference(problem, evaluate_design(problem, solver, rho), reference)
 
 
@@ -119,12 +119,12 @@ def prepare_folder(out, resume: bool = False) -> Path:
     if not str(out).strip():
         raise UsageError("the result folder is empty; give a folder name (it is created if missing)")
     if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file, not a folder: give a folder (it is created if missing)")
+        raise UsageError(f"the result folder {out} is a file: give a folder (it is created if missing)")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise UsageError(f"cannot create the result folder {out} ({e.strerror or e}); choose another --out") from None
-    check_writable(out, "choose another --out")
+        raise UsageError(f"cannot create the result folder {out} ({e.strerror or e}); choose another result folder") from None
+    check_writable(out, "choose another result folder")
     if not resume:
         for name in RESULT_FILES + (CHECKPOINT["simultaneous"],):
             (out / name).unlink(missing_ok=True)
@@ -271,7 +271,7 @@ def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
     """Rebuild (problem, record, value function) from a ``codesign solve`` result folder."""
     folder = Path(result_dir)
     if not (folder / "result.json").is_file():
-        raise UsageError(f"{folder} has no result.json: give the --out folder of a codesign solve run")
+        raise UsageError(f"{folder} has no result.json: give the result folder of a codesign solve run")
     record = _read(folder / "result.json")
     if not (folder / "solution.json").is_file():
         raise UsageError(f"{folder} has no solution.json (the run did not produce a solution: status "

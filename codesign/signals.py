@@ -70,11 +70,20 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def install() -> None:
-    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (and are remembered)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _interrupt)
-        signal.signal(signal.SIGTERM, _interrupt)
+def install() -> dict:
+    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (and are remembered);
+    returns the handlers they replace, for :func:`restore`."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def restore(previous: dict) -> None:
+    """Put back the handlers that :func:`install` replaced (a caller of the command line from
+    Python keeps its own handlers after the command)."""
+    for sig, handler in previous.items():
+        if handler is not None:
+            signal.signal(sig, handler)
 
 
 def interrupted() -> int:

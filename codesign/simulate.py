@@ -38,7 +38,8 @@ from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.lqr.riccati import discounted_care, lqr_gain
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
-from .integrators import Budget, Flow, deterministic_exit, deterministic_regulator, euler_maruyama, saturation_fractions
+from .integrators import (REGULATOR_HORIZON, Budget, Flow, deterministic_exit, deterministic_regulator,
+                          euler_maruyama, saturation_fractions)
 from .problem import Problem
 from .simulation_result import Z95, SimulationResult
 
@@ -228,17 +229,17 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
     t_start = time.perf_counter()
     rho = problem.check_rho(rho)
     if samples < 2:
-        raise UsageError(f"--samples must be at least 2, got {samples}")
+        raise UsageError(f"samples must be at least 2, got {samples}")
     check_paths(samples, "samples", problem.n_aug)
     if not (math.isfinite(dt) and dt > 0):
-        raise UsageError(f"--dt must be positive and finite, got {dt}")
+        raise UsageError(f"dt must be positive and finite, got {dt}")
     if horizon is not None and not (math.isfinite(horizon) and horizon > 0):
-        raise UsageError(f"--horizon must be positive and finite, got {horizon}: with no time to run, J_sim would "
+        raise UsageError(f"horizon must be positive and finite, got {horizon}: with no time to run, J_sim would "
                          "be V̂'s own prediction (the tail estimate), not a check of it")
     if horizon is not None and problem.is_stochastic and horizon < 10 * dt:
-        raise UsageError(f"--horizon {horizon:g} is less than 10 steps of --dt {dt:g}: lower --dt or raise --horizon")
+        raise UsageError(f"horizon {horizon:g} is less than 10 steps of dt {dt:g}: lower dt or raise the horizon")
     if max_seconds is not None and not max_seconds > 0:
-        raise UsageError(f"--max-seconds must be positive, got {max_seconds}")
+        raise UsageError(f"max_seconds must be positive, got {max_seconds}")
     budget = Budget(max_seconds)
     rng = np.random.default_rng(seed)
     open_loop = isinstance(value_function, OpenLoopValue)
@@ -248,7 +249,7 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         elif problem.is_stochastic or not problem.is_regulator:
             horizon = 50.0
         else:
-            horizon = 200.0
+            horizon = REGULATOR_HORIZON
     if open_loop:
         X0, w0 = value_function.nodes, value_function.weights
         base = _open_loop(problem, rho, value_function)

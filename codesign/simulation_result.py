@@ -78,7 +78,7 @@ class SimulationResult:
             if step.get("significant"):
                 lines.append(f"warning: the time step biases J_sim: at 2·dt = {2 * step['dt']:g} it moves by "
                              f"{step['J_at_2dt_minus_J']:+.4g} (± {step['standard_error']:.2g}), so J_sim is off by "
-                             f"about {step['bias_estimate']:+.3g}, which the interval does not cover; lower --dt")
+                             f"about {step['bias_estimate']:+.3g}, which the interval does not cover; lower dt")
             else:
                 lines.append(f"the interval covers the Monte Carlo error only; the time step's bias, estimated "
                              f"at 2·dt, is within the noise (± {step.get('standard_error') or 0:.2g})")
@@ -88,5 +88,5 @@ class SimulationResult:
         if tail and tail > 1e-6 * max(abs(self.integral_sim), 1e-300):
             lines.append(f"note: the cost after t = {self.details.get('t_final', 0):.4g} is V̂'s estimate (up to "
                          f"{tail:.3g} per trajectory), so J_sim and its interval inherit V̂'s error there; "
-                         "a longer --horizon leaves less of it")
+                         "a longer horizon leaves less of it")
         return "\n".join(lines)

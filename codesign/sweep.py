@@ -200,9 +200,9 @@ def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simul
     out = Path(out)
     seeds = [int(s) for s in seeds]
     if not seeds:
-        raise UsageError("sweep: no seeds given (--seeds N runs seeds 0 … N−1)")
+        raise UsageError("sweep: no seeds given (seeds=N runs seeds 0 … N−1)")
     if workers < 1:
-        raise UsageError(f"sweep: --workers must be ≥ 1, got {workers}")
+        raise UsageError(f"sweep: workers must be ≥ 1, got {workers}")
     problem, params = load_problem(spec, {k: str(v) for k, v in (params or {}).items()})
     threads = max(1, usable_cpus() // workers)
     jobs = [SweepJob(spec, params, solver, strategy, dict(options or {}), s, str(out / f"seed-{s}"), threads,
@@ -214,7 +214,7 @@ def sweep(spec: str, seeds, out, *, solver: str = "pinn", strategy: str = "simul
     elif executor == "dask":
         rows, interrupted = _run_dask(jobs, workers, scheduler, log)
     else:
-        raise UsageError(f"sweep: --executor must be process or dask, got {executor!r}")
+        raise UsageError(f"sweep: executor must be process or dask, got {executor!r}")
     rows.sort(key=lambda r: r["seed"])
     summarize(rows, out, problem, {"solver": solver, "strategy": strategy, "options": options or {},
                                    "params": params, "workers": workers, "executor": executor,
@@ -264,7 +264,7 @@ def _run_dask(jobs, workers, scheduler, log):
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
-        raise UsageError("sweep --executor dask needs Dask: pip install -e \".[dask]\"") from None
+        raise UsageError("sweep: the dask executor needs Dask: pip install -e \".[dask]\"") from None
     cluster = None
     if scheduler:
         client = Client(scheduler)

@@ -53,7 +53,7 @@ def _killed_and_resumed_equals_whole(tmp_path, args, epochs):
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     partial = json.loads((parts / "result.json").read_text())
-    assert partial["status"] == "interrupted" and "--resume" in partial["message"] and not partial["success"]
+    assert partial["status"] == "interrupted" and "resume the run" in partial["message"] and not partial["success"]
     assert (parts / "model.pt").is_file()
     stopped = partial["nit"]
     assert 200 <= stopped < epochs
@@ -149,7 +149,7 @@ def test_killed_and_resumed_nested_run_equals_the_uninterrupted_run(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
     partial = json.loads((parts / "result.json").read_text())
-    assert partial["status"] == "interrupted" and "--resume" in partial["message"]
+    assert partial["status"] == "interrupted" and "resume the run" in partial["message"]
     assert 2 <= partial["nfev"] < reference["nfev"]
 
     main([*base, "--out", str(parts), "--resume"])

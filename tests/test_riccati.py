@@ -142,7 +142,7 @@ def test_a_simultaneous_nlp_estimated_over_its_limit_is_refused_with_the_estimat
     rc = main(["solve", "stochastic_lqr", "--param", "d=200", "--solver", "lqr", "--strategy", "simultaneous",
                "--out", str(tmp_path)])
     err = capsys.readouterr().err
-    assert rc == 2 and "about 390000 s" in err and "--strategy nested" in err and "simultaneous_limit_s" in err
+    assert rc == 2 and "about 390000 s" in err and "strategy nested" in err and "simultaneous_limit_s" in err
 
 
 @pytest.mark.parametrize("name", ["load_positioning", "planar", "nevistic_primbs", "stochastic_lqr"])

@@ -81,6 +81,15 @@ CLOSED_FORM_PINN_CONTROL_RTOL = 0.03
 #: measured 2.1251 against 2.1274.
 PLANAR_DEGREE_8_RHO_ATOL = 5e-3
 
+#: Algorithm 1 with the defaults on planar: within 0.01 of the optimum, the results page's
+#: tolerance (seeds 0–4 measured 2.1275–2.1286).
+ALGORITHM_1_PLANAR_RHO_ATOL = 1e-2
+
+#: planar_saturated's optimum by the open-loop baseline with the box constraint (converged).
+PLANAR_SATURATED_RHO_STAR = 2.1581
+#: Galerkin's bounded planar design against it: the required 0.005 (measured 2.1595, +0.0014).
+BOUNDED_PLANAR_RHO_ATOL = 5e-3
+
 
 # test_galerkin.py
 

@@ -212,6 +212,8 @@ class HJBSolution:
         return self.problem.feedback(X, self.rho, self.value_gradient(X))
 
     def residual_at(self, X) -> np.ndarray:
+        """The HJB residual of V̂ at the states X (N, n_aug), shape (N,): zero for the exact V
+        (:func:`hjb_residual`)."""
         return hjb_residual(self.problem, self.rho, self.value_function, np.atleast_2d(X))
 
 

@@ -3,7 +3,8 @@
 from .callback import InnerSolveCallback
 from .nested import solve_nested
 from .polish import Polish
-from .result import CoDesignResult, evaluate_design
+from .fixed_design import evaluate_design
+from .result import CoDesignResult
 from .simultaneous import solve_simultaneous
 
 __all__ = ["InnerSolveCallback", "CoDesignResult", "Polish", "evaluate_design", "solve_nested", "solve_simultaneous"]

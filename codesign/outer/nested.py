@@ -25,7 +25,9 @@ from .polish import (ClosedLoopGradient, Polish, applies, closed_loop_integral_g
 from .stochastic_polish import first_paths, stochastic_applies
 from ..design_gradient import measure_design_gradient
 from ..selfcheck import SelfCheck, check_horizon
-from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
+from .checked import self_checked
+from .ipopt import check_ipopt_options, ipopt_settings, ipopt_status
+from .result import CoDesignResult
 
 __all__ = ["solve_nested"]
 
@@ -276,7 +278,7 @@ def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
     last = cb.last_good()
     rho = np.asarray(last.rho if last is not None else problem.rho0, float)
     nan = float("nan")
-    more = f"; continue with --resume (journal {journal})" if journal is not None else ""
+    more = f"; resume the run to continue it (journal {journal})" if journal is not None else ""
     return CoDesignResult(
         rho=rho, fun=last.J if last is not None else nan, integral_V=last.integral_V if last is not None else nan,
         design_cost=problem.evaluate_design_cost(rho),

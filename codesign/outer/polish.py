@@ -48,7 +48,7 @@ import numpy as np
 from ..cpus import torch_on_one_thread
 from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
-from ..integrators import Budget, Flow, SimulationBudgetError, deterministic_regulator
+from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
 from ..vocabulary import Status
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
@@ -136,7 +136,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     t0 = time.perf_counter()
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
-    horizon = check_horizon(problem, check) or 200.0  # the simulator's default for regulators
+    horizon = check_horizon(problem, check) or REGULATOR_HORIZON
     half = 0.5 * (problem.rho_upper - problem.rho_lower)
     floor = np.where(np.isfinite(half), 0.01 * half, 1e-3)
     rho = np.asarray(result.rho, float)
@@ -233,7 +233,7 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
     loop diverges."""
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
-    horizon = check_horizon(problem, check) or 200.0
+    horizon = check_horizon(problem, check) or REGULATOR_HORIZON
     g, _, _, (realised, predicted) = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
                                                 X0, w0, horizon, polish, Budget(polish.max_seconds), hessian=False)
     dI = (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c if problem.w_c \

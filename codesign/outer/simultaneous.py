@@ -28,7 +28,9 @@ from ..vocabulary import HistoryRecord, Status
 from ..selfcheck import SelfCheck
 from ..interrupts import SignalStop
 from .polish import Polish, polished
-from .result import CoDesignResult, check_ipopt_options, ipopt_settings, ipopt_status, self_checked
+from .checked import self_checked
+from .ipopt import check_ipopt_options, ipopt_settings, ipopt_status
+from .result import CoDesignResult
 
 __all__ = ["solve_simultaneous"]
 

@@ -95,11 +95,6 @@ class Plan:
     moment_entries: Optional[int] = None  # exact: entries of the moment matrix (None: not counted)
     universe: Optional[Monomials] = None  # exact: the monomials, handed to the build
 
-    def describe(self) -> str:
-        if self.integration == "exact":
-            return f"exact monomial moments ({self.monomials} monomials)"
-        return f"{self.nodes} {'tensor Gauss' if self.integration == 'tensor' else 'Sobol'} nodes"
-
 
 def _polynomial(problem: Problem):
     """The problem's polynomial expansion, or the reason there is none."""

@@ -45,7 +45,7 @@ from typing import Optional, final
 import numpy as np
 
 from ...domains import Ball, Box
-from ...errors import SolverNotApplicableError
+from ...errors import SolverNotApplicableError, UsageError
 from ...heartbeat import stage
 from ...problem import Problem
 from ...vocabulary import Status
@@ -119,20 +119,22 @@ class GalerkinSolver(AlgebraicSolver):
     _plans: OrderedDict = field(init=False, repr=False, compare=False, default_factory=OrderedDict)
 
     # ------------------------------------------------------------------ set-up
-    def check_applicable(self, problem: Problem) -> None:
+    def __post_init__(self):
+        """Settings that no problem could make right are refused when the solver is built."""
         if not isinstance(self.degree, int) or self.degree < 1:
-            raise SolverNotApplicableError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
+            raise UsageError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
         if self.basis not in ("auto", "even", "full"):
-            raise SolverNotApplicableError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
+            raise UsageError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
         if self.index_set not in ("total", "hyperbolic"):
-            raise SolverNotApplicableError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
+            raise UsageError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
         if self.integration not in ("auto", "exact", "tensor", "sobol"):
-            raise SolverNotApplicableError(
-                f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
+            raise UsageError(f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
         if self.quadrature_order is not None and self.quadrature_order < 1:
-            raise SolverNotApplicableError("galerkin: quadrature_order must be ≥ 1")
+            raise UsageError("galerkin: quadrature_order must be ≥ 1")
         if self.sobol_points is not None and (not isinstance(self.sobol_points, int) or self.sobol_points < 16):
-            raise SolverNotApplicableError(f"galerkin: sobol_points must be an integer ≥ 16, got {self.sobol_points!r}")
+            raise UsageError(f"galerkin: sobol_points must be an integer ≥ 16, got {self.sobol_points!r}")
+
+    def check_applicable(self, problem: Problem) -> None:
         if problem.is_regulator and self.degree < 2:
             raise SolverNotApplicableError("galerkin: a regulator needs degree ≥ 2 (V is at least quadratic at 0)")
         if not problem.is_regulator:

@@ -153,7 +153,7 @@ class RiccatiSolver(AlgebraicSolver):
             raise SolverNotApplicableError(
                 f"the lqr solver needs a linear-quadratic problem, but in problem {problem.name!r} "
                 + "; ".join(problem.linear_quadratic_defects)
-                + ". Pass --option linearize=true (RiccatiSolver(linearize=True)) for the LQR of the "
+                + ". Set the option linearize=true (RiccatiSolver(linearize=True)) for the LQR of the "
                 "linearisation at x = 0, which is an approximation, or use the galerkin or pinn solver."
             )
         if self.phi_order < 1:
@@ -260,7 +260,7 @@ class RiccatiSolver(AlgebraicSolver):
                 raise SolverNotApplicableError(
                     f"in problem {problem.name!r} the Dirichlet data M differs from xᵀPx + c on the boundary "
                     f"(relative mismatch {mismatch:.2e}), so the quadratic is not the exact value function "
-                    "of the exit-time problem. Use the galerkin or pinn solver, or --option linearize=true "
+                    "of the exit-time problem. Use the galerkin or pinn solver, or the option linearize=true "
                     "for the quadratic as an approximation."
                 )
             exact = False
@@ -316,11 +316,11 @@ class RiccatiSolver(AlgebraicSolver):
             why = (f"lqr simultaneous: the NLP has n(n+1)/2 = {problem.n * (problem.n + 1) // 2} Cholesky unknowns per "
                    f"φ node and its cost grows like n⁵ (measured on a 2-core CPU: 3.9 s at n = 20, 33 s at n = 30; "
                    f"n = {problem.n} extrapolates to about {estimate:.0f} s). The nested strategy "
-                   "solves the same co-design exactly in seconds (--strategy nested)")
+                   "(strategy nested) solves the same co-design exactly in seconds")
             if estimate > self.simultaneous_limit_s:
                 raise SolverNotApplicableError(
                     f"{why}; refused, since that is over simultaneous_limit_s = {self.simultaneous_limit_s:g} s "
-                    f"(--option simultaneous_limit_s={10 ** math.ceil(math.log10(estimate)):g} runs it anyway)")
+                    f"(the option simultaneous_limit_s={10 ** math.ceil(math.log10(estimate)):g} runs it anyway)")
             warnings.warn(why + ".", RuntimeWarning, stacklevel=2)
         s = problem.symbolic
         n, gamma = problem.n, problem.discount

@@ -215,7 +215,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         if dev.startswith("cuda") and not torch.cuda.is_available():
             raise SolverNotApplicableError(
                 f"pinn: device {dev!r} was asked for, but torch sees no CUDA device on this machine "
-                "(torch.cuda.is_available() is False); use --option device=cpu")
+                "(torch.cuda.is_available() is False); set the option device='cpu'")
         return torch.device(dev)
 
     def nested_ipopt_options(self) -> dict:
@@ -330,15 +330,15 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         elif tr.stop.enabled and stop["reason"] == MAX_EPOCHS:
             message += (f"; the maximum of {self.epochs} epochs was reached before ρ and the HJB loss settled "
                         f"(ρ settled: {_at(stop['rho_settled_at'])}, loss: {_at(stop['loss_settled_at'])}); "
-                        "raise epochs, or resume with --resume and a larger --option epochs")
+                        "raise epochs, or resume the run with a larger epochs")
         if start:
             message += f", resumed at epoch {start}"
         if fresh:
-            message += f"; --resume found no checkpoint ({checkpoint}), so the run started afresh"
+            message += f"; resuming found no checkpoint ({checkpoint}), so the run started afresh"
         if tr.interrupted:
             message = f"interrupted after {done} of {self.epochs} epochs; " + message
             if tr.checkpoint is not None:
-                message += f"; continue with --resume (checkpoint {tr.checkpoint})"
+                message += f"; resume the run to continue it (checkpoint {tr.checkpoint})"
         status = Status.INTERRUPTED if tr.interrupted else (Status.SUCCESS if sol.success else sol.status)
         if status == Status.SUCCESS and tr.stop.enabled and stop["reason"] != CONVERGED:
             status = Status.MAXIMUM_ITERATIONS_EXCEEDED

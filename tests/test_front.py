@@ -1,0 +1,93 @@
+"""The front door (codesign.solve, codesign.evaluate): the README's example runs, results match
+the references, and bad input is refused in the caller's terms (no command-line flag)."""
+
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import codesign
+from codesign.errors import SolverNotApplicableError, UsageError
+from codesign.runs import load_run
+
+from tolerances import (ALGORITHM_1_PLANAR_RHO_ATOL, BOUNDED_PLANAR_RHO_ATOL, PLANAR_DEGREE_8_RHO_ATOL,
+                        PLANAR_RHO_STAR, PLANAR_SATURATED_RHO_STAR)
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_solve_by_name_reaches_the_planar_optimum():
+    res = codesign.solve("planar", "galerkin")
+    assert res.success, res.message
+    assert abs(res.rho[0] - PLANAR_RHO_STAR) <= PLANAR_DEGREE_8_RHO_ATOL, res.rho
+
+
+def test_solve_writes_the_folder_the_command_line_writes(tmp_path):
+    res = codesign.solve("planar", codesign.GalerkinSolver(degree=6), out=tmp_path / "run")
+    problem, record, vf = load_run(tmp_path / "run")
+    assert record["solver"] == "galerkin" and record["options"]["degree"] == 6
+    assert record["rho"] == res.rho.tolist() and record["J"] == res.fun
+    X = problem.sample(np.random.default_rng(0), 50)
+    np.testing.assert_array_equal(vf.value(X), res.solution.value_function.value(X))
+
+
+def test_evaluate_takes_typed_parameters_and_options():
+    """The stochastic LQR's closed form at a fixed design: J(ρ) by Riccati, exact."""
+    res = codesign.evaluate("stochastic_lqr", [1.0], "lqr", params={"d": 3, "R": 1.5})
+    problem, _ = codesign.load_problem("stochastic_lqr", {"d": 3, "R": 1.5})
+    exact = codesign.evaluate(problem, [1.0], codesign.RiccatiSolver())
+    assert res.success and res.fun == exact.fun
+
+
+def test_the_readme_example_runs():
+    """Every ```python block of the README's Python API section, in order, in one namespace."""
+    section = README.read_text().split("## Python API\n", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert blocks, "the README has no Python example"
+    namespace = {}
+    for block in blocks:
+        exec(compile(block, str(README), "exec"), namespace)  # noqa: S102
+    res, alg1, sat = namespace["res"], namespace["alg1"], namespace["sat"]
+    assert res.success and abs(res.rho[0] - PLANAR_RHO_STAR) <= 1e-3, res.rho
+    assert alg1.success and abs(alg1.rho[0] - PLANAR_RHO_STAR) <= ALGORITHM_1_PLANAR_RHO_ATOL, alg1.rho
+    assert sat.success and abs(sat.rho[0] - PLANAR_SATURATED_RHO_STAR) <= BOUNDED_PLANAR_RHO_ATOL, sat.rho
+
+
+def test_residual_at_is_the_hjb_residual_of_the_solution():
+    """The Riccati solution of the stochastic LQR is exact: its residual is round-off, and that
+    of a perturbed design's value function is not."""
+    problem, _ = codesign.load_problem("stochastic_lqr", {"d": 3, "R": 1.5})
+    X = problem.sample(np.random.default_rng(1), 200)
+    sol = codesign.RiccatiSolver().solve(problem, np.array([1.0]))
+    scale = np.max(np.abs(sol.value(X)))
+    assert np.max(np.abs(sol.residual_at(X))) <= 1e-10 * scale
+    other = codesign.RiccatiSolver().solve(problem, np.array([1.3]))
+    wrong = dataclasses.replace(sol, value_function=other.value_function)
+    assert np.max(np.abs(wrong.residual_at(X))) > 1e-3 * scale
+
+
+BAD_CALLS = [
+    (lambda: codesign.solve("planar", "galerkn"), UsageError, "unknown solver"),
+    (lambda: codesign.solve("planar", "galerkin", "nestd"), UsageError, "strategy"),
+    (lambda: codesign.solve("planar", "galerkin", options={"degre": 4}), UsageError, "no option degre"),
+    (lambda: codesign.solve("no_such_plant"), UsageError, "no_such_plant"),
+    (lambda: codesign.solve("stochastic_lqr", params={"dim": 3}), UsageError, "no parameter dim"),
+    (lambda: codesign.solve(codesign.load_problem("planar")[0], params={"q": 2}), UsageError, "params"),
+    (lambda: codesign.solve("planar", codesign.GalerkinSolver(), options={"degree": 4}), UsageError, "options"),
+    (lambda: codesign.solve(42), UsageError, "problem must be"),
+    (lambda: codesign.solve("planar", "lqr"), SolverNotApplicableError, "nonlinear"),
+    (lambda: codesign.evaluate("planar", [50.0]), UsageError, "outside its bounds"),
+    (lambda: codesign.evaluate("planar", [1.0, 2.0]), UsageError, "rho needs 1"),
+    (lambda: codesign.solve("planar", "galerkin", options={"degree": -2}), UsageError, "degree"),
+]
+
+
+@pytest.mark.parametrize("call, error, text", BAD_CALLS, ids=[b[2] for b in BAD_CALLS])
+def test_bad_input_is_refused_in_the_callers_terms(call, error, text):
+    with pytest.raises(error) as info:
+        call()
+    message = str(info.value)
+    assert text in message, message
+    assert not re.search(r"(^|\s)--[a-z]", message), f"the message names a command-line flag: {message}"
