@@ -100,6 +100,26 @@ def test_solvers_and_the_problem_model_import_nothing_above_them(graph):
     assert not bad, "\n".join(sorted(bad))
 
 
+#: One package per inner solver. The closed-form LQR is the one they may share (Galerkin's and
+#: trajopt's LQR start, the PINN's Riccati head); no other solver package uses another.
+SOLVER_PACKAGES = ("codesign.hjb.galerkin", "codesign.hjb.lqr", "codesign.hjb.pinn", "codesign.hjb.trajopt")
+SHARED_SOLVER = "codesign.hjb.lqr"
+
+
+def test_each_solver_is_a_package_that_uses_no_other_but_the_lqr(graph):
+    def package(name):
+        return next((p for p in SOLVER_PACKAGES if name == p or name.startswith(p + ".")), None)
+
+    assert all(any(m == p for m in graph) for p in SOLVER_PACKAGES), "a solver package is missing"
+    flat = [m for m in graph if m.startswith("codesign.hjb.") and m.count(".") == 2 and package(m) is None
+            and m not in ("codesign.hjb.base",)]
+    assert not flat, f"solver modules outside a solver package: {flat}"
+    bad = [f"{m} -> {t}" for m, ts in graph.items() for t in ts
+           if package(m) and package(t) and package(t) != package(m)
+           and not (package(t) == SHARED_SOLVER and package(m) != SHARED_SOLVER)]
+    assert not bad, "solver packages that use each other:\n" + "\n".join(sorted(bad))
+
+
 def test_there_is_no_import_cycle(graph):
     index, low, stack, on, cycles = {}, {}, [], set(), []
 

@@ -191,6 +191,18 @@ class HJBSolution:
                                "problem's functions are probably not finite somewhere on the domain, so this is "
                                "not a solution")
 
+    @classmethod
+    def failed(cls, problem: Problem, rho, status: Status, message: str, solver: str, *, nit: int = 0,
+               info: Optional[dict] = None) -> "HJBSolution":
+        """A solve that found no solution: ∫ωV, its gradient and the residual NaN, no value function."""
+        return cls(problem, np.asarray(rho, float), float("nan"), np.full(problem.l, np.nan), None, float("nan"),
+                   False, status, message, False, solver, nit=nit, info=dict(info or {}))
+
+    @property
+    def reported_grad_J(self) -> np.ndarray:
+        """dJ/dρ where the solve succeeded, NaN where it did not (never a gradient of a failed solve)."""
+        return self.grad_J if self.success else np.full(self.problem.l, np.nan)
+
     @property
     def J(self) -> float:
         """J(ρ) = w_p J_p(ρ) + w_c ∫ωV (paper eq. (9))."""

@@ -25,7 +25,7 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
     sol = solver.solve(problem, rho)
     ok = bool(sol.success)
     J = sol.J if ok else float("nan")
-    jac = sol.grad_J if ok else np.full(problem.l, np.nan)
+    jac = sol.reported_grad_J
     status, message = sol.status, sol.message
     if ok and not (np.isfinite(J) and np.all(np.isfinite(jac))):  # never a NaN reported as success
         ok, status = False, Status.FAILED

@@ -143,7 +143,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     result = CoDesignResult(
         rho=rho_star, fun=J, integral_V=float(inner.integral_V),
         design_cost=problem.evaluate_design_cost(rho_star),
-        jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
+        jac=inner.reported_grad_J,
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
@@ -276,16 +276,11 @@ def design_scaling(H) -> np.ndarray:
 def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
     """The partial result of an interrupted run: the last design solved successfully."""
     last = cb.last_good()
-    rho = np.asarray(last.rho if last is not None else problem.rho0, float)
-    nan = float("nan")
+    rho = last.rho if last is not None else problem.rho0
     more = f"; resume the run to continue it (journal {journal})" if journal is not None else ""
-    return CoDesignResult(
-        rho=rho, fun=last.J if last is not None else nan, integral_V=last.integral_V if last is not None else nan,
-        design_cost=problem.evaluate_design_cost(rho),
-        jac=last.grad_J if last is not None else np.full(problem.l, nan), success=False, status=Status.INTERRUPTED,
-        message=f"interrupted after {cb.nsolves} inner solves ({int(stats.get('iter_count', 0))} IPOPT "
-                f"iterations); the design is the last one solved{more}",
-        nit=int(stats.get("iter_count", 0)), nfev=cb.nsolves, strategy="nested", solver=solver.name,
-        history=tuple(cb.history), wall_time=time.perf_counter() - t0, solution=last,
-        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {},
-    )
+    k = int(stats.get("iter_count", 0))
+    return CoDesignResult.interrupted(
+        problem, rho, message=f"interrupted after {cb.nsolves} inner solves ({k} IPOPT iterations); the design "
+        f"is the last one solved{more}", strategy="nested", solver=solver.name, nit=k, nfev=cb.nsolves,
+        wall_time=time.perf_counter() - t0, solution=last, history=cb.history,
+        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {})

@@ -60,6 +60,22 @@ class CoDesignResult:
     solution: Optional[HJBSolution] = None
     extra: dict = field(default_factory=dict)
 
+    @classmethod
+    def interrupted(cls, problem, rho, *, message: str, strategy: str, solver: str, nit: int, nfev: int,
+                    wall_time: float, solution: Optional[HJBSolution] = None, history=(),
+                    extra: Optional[dict] = None) -> "CoDesignResult":
+        """The partial result of an interrupted run: never a success; J, ∫ωV and dJ/dρ those of
+        ``solution`` (the last design solved), NaN without one."""
+        rho = np.asarray(rho, float)
+        nan = float("nan")
+        return cls(rho=rho, fun=solution.J if solution is not None else nan,
+                   integral_V=solution.integral_V if solution is not None else nan,
+                   design_cost=problem.evaluate_design_cost(rho),
+                   jac=solution.grad_J if solution is not None else np.full(problem.l, nan),
+                   success=False, status=Status.INTERRUPTED, message=message, nit=nit, nfev=nfev,
+                   strategy=strategy, solver=solver, history=tuple(history), wall_time=wall_time,
+                   solution=solution, extra=dict(extra or {}))
+
     def _terms(self, pb) -> str:
         """The weighted terms of J as they add up: w_c·∫ωV, and w_p·J_p where w_p ≠ 0."""
         if pb is None:

@@ -101,7 +101,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     return self_checked(problem, CoDesignResult(
         rho=rho_star, fun=float(inner.J) if inner.success else float(sol["f"]),
         integral_V=float(inner.integral_V), design_cost=problem.evaluate_design_cost(rho_star),
-        jac=inner.grad_J if inner.success else np.full(problem.l, np.nan),
+        jac=inner.reported_grad_J,
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
@@ -112,12 +112,10 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
 def _interrupted(problem, solver, rho, stats, objective, nz, wall) -> CoDesignResult:
     """The partial result of an interrupted NLP: IPOPT's last iterate, unchecked, not a success."""
     k = int(stats.get("iter_count", 0))
-    return CoDesignResult(
-        rho=rho, fun=float("nan"), integral_V=float("nan"), design_cost=problem.evaluate_design_cost(rho),
-        jac=np.full(problem.l, np.nan), success=False, status=Status.INTERRUPTED,
-        message=f"interrupted after {k} IPOPT iterations; rho is the last iterate, not a solution (rerun to finish)",
-        nit=k, nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
-        history=(), wall_time=wall, solution=None, extra={"nlp_objective": objective, "n_inner_unknowns": nz})
+    return CoDesignResult.interrupted(
+        problem, rho, message=f"interrupted after {k} IPOPT iterations; rho is the last iterate, not a solution "
+        "(rerun to finish)", strategy="simultaneous", solver=solver.name, nit=k,
+        nfev=int(stats.get("n_call_nlp_f", 0)), wall_time=wall, extra={"nlp_objective": objective, "n_inner_unknowns": nz})
 
 
 def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcome) -> CoDesignResult:

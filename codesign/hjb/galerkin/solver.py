@@ -234,8 +234,7 @@ class GalerkinSolver(AlgebraicSolver):
         try:
             c, nit, rnorm = self._iterate(problem, sysm, rho, warm_start)
         except _Failure as e:
-            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
-                               False, e.status, e.message, False, self.name)
+            return HJBSolution.failed(problem, rho, e.status, e.message, self.name)
         return self._finish(problem, sysm, rho, c, nit, rnorm)
 
     def _iterate(self, problem, sysm, rho, warm_start):

@@ -250,8 +250,7 @@ class RiccatiSolver(AlgebraicSolver):
         try:
             sols = [self._solve_node(problem, rho, phi) for phi in nodes]
         except _NodeFailure as e:
-            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
-                               False, Status.FAILED, str(e), False, self.name)
+            return HJBSolution.failed(problem, rho, Status.FAILED, str(e), self.name)
         integral = float(sum(w * s.integral for w, s in zip(weights, sols)))
         grad = sum(w * s.grad for w, s in zip(weights, sols))
         mismatch = max(s.boundary_mismatch for s in sols)

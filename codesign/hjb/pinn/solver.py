@@ -269,8 +269,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
             if tr.interrupted:
                 raise KeyboardInterrupt
         except Diverged as e:
-            return HJBSolution(problem, rho, float("nan"), np.full(problem.l, np.nan), None, float("nan"),
-                               False, Status.DIVERGED, str(e), False, self.name, nit=e.epoch)
+            return HJBSolution.failed(problem, rho, Status.DIVERGED, str(e), self.name, nit=e.epoch)
         finished = None
         if self.finish_iterations > 0:
             finished = finish(tr, rho, self.finish_iterations, max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * (time.perf_counter() - t_train)))
