@@ -8,17 +8,18 @@ equation based on physics-informed learning*) and ``README.md``.
 
 The layers, bottom up (each imports only from those below; ``tests/test_layers.py``):
 
-* ``vocabulary``, ``errors``, ``io``, ``interrupts``, ``progress``, ``backend``: the shared
+* ``vocabulary``, ``errors``, ``io``, ``interrupts``, ``signals``, ``backend``: the shared
   words (:class:`~codesign.vocabulary.Status`, history records), error types, atomic
   writes, signal handling, the per-point array namespaces;
 * ``domains``: :class:`Box` and :class:`Ball` (sampling, quadrature, geometry);
 * ``problem``: :class:`Problem`, one definition for CasADi, NumPy and torch;
-* ``hjb``: the inner solvers behind :class:`~codesign.hjb.base.HJBSolver`;
+* ``hjb``: the inner solvers behind :class:`~codesign.hjb.base.HJBSolver`, one package each
+  (``lqr``, ``galerkin``, ``trajopt``, ``pinn``);
 * ``outer``: the Callback and the nested and simultaneous strategies;
 * ``registry``: solver names and option parsing;
 * ``simulate`` (with ``integrators``), ``diagnostics``: checks of a solution;
 * ``plots``, ``runs``: figures and the one run path (result folders, resume);
-* ``compare``, ``sweep``, ``cli``: the front ends.
+* ``front`` (:func:`solve`, :func:`evaluate`), ``compare``, ``sweep``, ``export``, ``cli``: the front ends.
 """
 
 import importlib
