@@ -37,7 +37,7 @@ _PUBLIC = {
     "HJBSolution": "hjb", "ValueFunction": "hjb",
     "CoDesignResult": "outer", "Polish": "outer", "SelfCheck": "selfcheck",
     "CodesignError": "errors", "ProblemDefinitionError": "errors",
-    "SolverNotApplicableError": "errors", "UsageError": "errors",
+    "SolverNotApplicableError": "errors", "UsageError": "errors", "SettingError": "errors",
 }
 __all__ = list(_PUBLIC)
 __version__ = "0.1.0"

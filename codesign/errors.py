@@ -12,6 +12,7 @@ __all__ = [
     "ProblemDefinitionError",
     "SolverNotApplicableError",
     "UsageError",
+    "SettingError",
 ]
 
 
@@ -29,3 +30,9 @@ class SolverNotApplicableError(CodesignError):
 
 class UsageError(CodesignError, ValueError):
     """Bad arguments: unknown names, values of the wrong type, unavailable devices."""
+
+
+class SettingError(UsageError, SolverNotApplicableError):
+    """A solver setting out of its range or not one of its choices, refused when the solver is
+    built (before any problem is seen). It is a :class:`UsageError` (the caller's mistake) and,
+    as earlier versions raised, a :class:`SolverNotApplicableError`."""

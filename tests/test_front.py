@@ -81,6 +81,9 @@ BAD_CALLS = [
     (lambda: codesign.evaluate("planar", [50.0]), UsageError, "outside its bounds"),
     (lambda: codesign.evaluate("planar", [1.0, 2.0]), UsageError, "rho needs 1"),
     (lambda: codesign.solve("planar", "galerkin", options={"degree": -2}), UsageError, "degree"),
+    (lambda: codesign.TrajoptSolver(intervals=-1), UsageError, "intervals must"),
+    (lambda: codesign.RiccatiSolver(phi_order=0), UsageError, "phi_order must"),
+    (lambda: codesign.PINNSolver(epochs=0), UsageError, "epochs"),
 ]
 
 

@@ -45,7 +45,7 @@ from typing import Optional, final
 import numpy as np
 
 from ...domains import Ball, Box
-from ...errors import SolverNotApplicableError, UsageError
+from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...problem import Problem
 from ...vocabulary import Status
@@ -122,17 +122,17 @@ class GalerkinSolver(AlgebraicSolver):
     def __post_init__(self):
         """Settings that no problem could make right are refused when the solver is built."""
         if not isinstance(self.degree, int) or self.degree < 1:
-            raise UsageError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
+            raise SettingError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
         if self.basis not in ("auto", "even", "full"):
-            raise UsageError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
+            raise SettingError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
         if self.index_set not in ("total", "hyperbolic"):
-            raise UsageError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
+            raise SettingError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
         if self.integration not in ("auto", "exact", "tensor", "sobol"):
-            raise UsageError(f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
+            raise SettingError(f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
         if self.quadrature_order is not None and self.quadrature_order < 1:
-            raise UsageError("galerkin: quadrature_order must be ≥ 1")
+            raise SettingError("galerkin: quadrature_order must be ≥ 1")
         if self.sobol_points is not None and (not isinstance(self.sobol_points, int) or self.sobol_points < 16):
-            raise UsageError(f"galerkin: sobol_points must be an integer ≥ 16, got {self.sobol_points!r}")
+            raise SettingError(f"galerkin: sobol_points must be an integer ≥ 16, got {self.sobol_points!r}")
 
     def check_applicable(self, problem: Problem) -> None:
         if problem.is_regulator and self.degree < 2:

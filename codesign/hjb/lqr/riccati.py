@@ -31,7 +31,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ...domains import gauss_legendre_box
-from ...errors import SolverNotApplicableError
+from ...errors import SettingError, SolverNotApplicableError
 from ...problem import LinearQuadraticData, Problem
 from ...vocabulary import Status
 from .bound import limit_binds, refuse_bounded_simultaneous
@@ -148,6 +148,14 @@ class RiccatiSolver(AlgebraicSolver):
 
     name = "lqr"
 
+    def __post_init__(self):
+        """Settings that no problem could make right are refused when the solver is built."""
+        if not isinstance(self.phi_order, (int, np.integer)) or self.phi_order < 1:
+            raise SettingError(f"lqr: phi_order must be an integer ≥ 1, got {self.phi_order!r}")
+        if not (self.boundary_rtol > 0 and self.simultaneous_limit_s > 0):
+            raise SettingError(f"lqr: boundary_rtol and simultaneous_limit_s must be positive, got "
+                             f"{self.boundary_rtol!r} and {self.simultaneous_limit_s!r}")
+
     def check_applicable(self, problem: Problem) -> None:
         if not problem.is_linear_quadratic and not self.linearize:
             raise SolverNotApplicableError(
@@ -156,8 +164,6 @@ class RiccatiSolver(AlgebraicSolver):
                 + ". Set the option linearize=true (RiccatiSolver(linearize=True)) for the LQR of the "
                 "linearisation at x = 0, which is an approximation, or use the galerkin or pinn solver."
             )
-        if self.phi_order < 1:
-            raise SolverNotApplicableError(f"phi_order must be ≥ 1, got {self.phi_order}")
         if problem.uncertain and problem.weighting is not None:
             raise SolverNotApplicableError(
                 "the lqr solver averages over φ with the uniform law; a non-uniform weighting together with "

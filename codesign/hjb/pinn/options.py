@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ...errors import SolverNotApplicableError
+from ...errors import SettingError
 from .acceleration import compile_mode
 
 __all__ = ["validate_options"]
@@ -17,8 +17,8 @@ _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update
 
 
 def validate_options(solver) -> None:
-    """Raise :class:`~codesign.errors.SolverNotApplicableError` on the first bad option of ``solver``."""
-    bad = SolverNotApplicableError
+    """Raise :class:`~codesign.errors.SettingError` on the first bad option of ``solver``."""
+    bad = SettingError
     for key, allowed in _CHOICES.items():
         if getattr(solver, key) not in allowed:
             raise bad(f"pinn: {key} must be {', '.join(allowed[:-1])} or {allowed[-1]}, got {getattr(solver, key)!r}")

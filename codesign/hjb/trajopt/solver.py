@@ -48,7 +48,7 @@ import casadi as ca
 import numpy as np
 
 from ...domains import gauss_legendre_box
-from ...errors import SolverNotApplicableError
+from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...interrupts import SignalStop
 from ...problem import Problem
@@ -166,8 +166,9 @@ class TrajoptSolver(AlgebraicSolver):
     name = "trajopt"
 
     # ------------------------------------------------------------------ checks
-    def check_applicable(self, problem: Problem) -> None:
-        bad = SolverNotApplicableError
+    def __post_init__(self):
+        """Settings that no problem could make right are refused when the solver is built."""
+        bad = SettingError
         if int(self.n_states) < 0:
             raise bad(f"trajopt: n_states must be ≥ 1 (0: automatic), got {self.n_states!r}")
         for name in ("nodes_per_dim", "phi_order", "n_scenarios", "max_iter"):
@@ -177,6 +178,9 @@ class TrajoptSolver(AlgebraicSolver):
             raise bad(f"trajopt: intervals must be ≥ 1 (0: automatic), got {self.intervals!r}")
         if not (self.horizon >= 0 and self.grading >= 0 and self.tol > 0 and self.smoothing > 0):
             raise bad("trajopt: horizon must be ≥ 0 (0: automatic), tol and smoothing positive, grading ≥ 0")
+
+    def check_applicable(self, problem: Problem) -> None:
+        bad = SolverNotApplicableError
         n_x0 = self.nodes_per_dim ** problem.n if self._uses_rule(problem) else self._N(problem)
         size = n_x0 * self._n_scenarios(problem) * self._K(problem) * 2 * (problem.n_aug + problem.m)
         if size > 3e6:
