@@ -365,8 +365,7 @@ def _run(args) -> int:
 def _outside_bounds(problem, rho, allowed: bool) -> str:
     """'' for a design within the problem's bounds; else the reason, or a UsageError unless ``allowed``."""
     rho = np.asarray(rho, float)
-    out = [f"{name} = {v:g} not in [{lo:g}, {hi:g}]" for name, v, lo, hi
-           in zip(problem.rho_names, rho, problem.rho_lower, problem.rho_upper) if not lo <= v <= hi]
+    out = problem.bounds_violations(rho)
     if not out:
         return ""
     if not allowed:

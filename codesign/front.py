@@ -109,8 +109,7 @@ def evaluate(problem: ProblemLike, rho, solver: SolverLike = "galerkin", *, para
     pb, typed_params, spec, name, hjb = _resolve(problem, params, solver, options, seed)
     hjb.check_applicable(pb)
     rho = pb.check_rho(rho)
-    bad = [f"{n} = {v:g} not in [{lo:g}, {hi:g}]" for n, v, lo, hi
-           in zip(pb.rho_names, rho, pb.rho_lower, pb.rho_upper) if not lo <= v <= hi]
+    bad = pb.bounds_violations(rho)
     if bad:
         raise UsageError(f"problem {pb.name!r}: the design is outside its bounds ({'; '.join(bad)})")
     folder = prepare_folder(out) if out is not None else None

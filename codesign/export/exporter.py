@@ -59,11 +59,11 @@ def export_controller(problem, rho, value_function, fmt: str, out, *, source: di
     True
     """
     _check_format(fmt)
-    rho = np.asarray(rho, float).reshape(-1)
+    rho, source = np.asarray(rho, float).reshape(-1), dict(source or {})
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     stage(f"export: writing the {fmt} controller")
-    files, evaluate, loop, note = _write_and_load(problem, rho, value_function, fmt, folder, source or {})
+    files, evaluate, loop, note = _write_and_load(problem, rho, value_function, fmt, folder, source)
     check = {"loaded_by": note}
     if evaluate is not None:
         stage(f"export: checking the {fmt} controller against the library's")
@@ -75,7 +75,6 @@ def export_controller(problem, rho, value_function, fmt: str, out, *, source: di
                                                      ExportedController(loop, problem.n_aug),
                                                      closed_loop_samples // few, states=CLOSED_LOOP_STATES // few,
                                                      rtol=rtol)
-    source = source or {}
     result = {"format": fmt, "files": [p.name for p in files], "problem": source.get("problem", problem.name),
               "params": source.get("params"), "solver": source.get("solver"), "run_id": source.get("run_id"),
               "rho": rho.tolist(), "rho_names": list(problem.rho_names), "input": _state_order(problem),

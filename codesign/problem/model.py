@@ -252,6 +252,11 @@ class Problem(BoundedInputs):
             raise UsageError(f"problem {self.name!r}: rho must be finite, got {r.tolist()}")
         return r
 
+    def bounds_violations(self, rho) -> list[str]:
+        """Each coordinate of the design ρ outside its bounds, as ``name = v not in [lo, hi]``."""
+        return [f"{name} = {v:g} not in [{lo:g}, {hi:g}]" for name, v, lo, hi
+                in zip(self.rho_names, np.asarray(rho, float), self.rho_lower, self.rho_upper) if not lo <= v <= hi]
+
     # ------------------------------------------------------------------ CasADi
     @functools.cached_property
     def symbolic(self) -> SymbolicProblem:
