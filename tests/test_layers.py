@@ -36,7 +36,7 @@ LAYERS = [
     ("codesign", 12),  # the package's own __init__: the public names
 ]
 
-#: What the solvers and the problem model must never import (the issue's item 9).
+#: What the solvers and the problem model must never import.
 UPPER = ("codesign.outer", "codesign.cli", "codesign.compare", "codesign.sweep", "codesign.simulate",
          "codesign.selfcheck", "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
 LOWER = ("codesign.hjb", "codesign.problem", "codesign.domains", "codesign.backend")

@@ -193,8 +193,8 @@ def test_algorithm_1_on_the_noisy_oscillator_is_polished_to_the_reference(seed):
     closed loop's measured dJ/dρ from there (codesign.outer.stochastic_polish), each solve
     finished by L-BFGS (codesign.hjb.pinn.finish). The reference is finite differences
     (benchmarks/noisy_oscillator_reference.py: ρ* = 0.6964 at h = 0.01, 0.695 extrapolated;
-    J at 0.69 extrapolated 2.2617, tolerances.py; Galerkin-8: 0.69406, 2.25732). The issue's
-    acceptance: success, ρ within 0.02 and J within 0.5%. Measured 2026-12-21, seed 0:
+    J at 0.69 extrapolated 2.2617, tolerances.py; Galerkin-8: 0.69406, 2.25732). The required
+    result: success, ρ within 0.02 and J within 0.5%. Measured 2026-12-21, seed 0:
     ρ = 0.6874, J = 2.26338 (+0.07%), 392 s."""
     pb = load_problem("noisy_oscillator")[0]
     res = solve_simultaneous(pb, PINNSolver(seed=seed))

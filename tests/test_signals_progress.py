@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-#: The longest silence allowed on a terminal, as the issue asks (the heartbeat speaks after 5 s).
+#: The longest silence allowed on a terminal (the heartbeat speaks after 5 s).
 MAX_SILENCE = 10.0
 #: How long each command is watched before the SIGINT (past the imports and into the work).
 WATCH = 16.0
