@@ -21,7 +21,7 @@ from _common import machine, median_time, write  # noqa: E402
 from codesign.hjb import GalerkinSolver, RiccatiSolver, TrajoptSolver  # noqa: E402
 from codesign.loading import load_problem  # noqa: E402
 from codesign.outer import solve_nested  # noqa: E402
-from codesign.simulate import simulate  # noqa: E402
+from codesign.simulation import simulate  # noqa: E402
 
 
 def main():

@@ -17,9 +17,10 @@ The layers, bottom up (each imports only from those below; ``tests/test_layers.p
   (``lqr``, ``galerkin``, ``trajopt``, ``pinn``);
 * ``outer``: the Callback and the nested and simultaneous strategies;
 * ``registry``: solver names and option parsing;
-* ``simulate`` (with ``integrators``), ``diagnostics``: checks of a solution;
+* ``simulation`` (with ``integrators``), ``diagnostics``: checks of a solution;
 * ``plots``, ``runs``: figures and the one run path (result folders, resume);
-* ``front`` (:func:`solve`, :func:`evaluate`), ``compare``, ``sweep``, ``export``, ``cli``: the front ends.
+* ``front`` (:func:`solve`, :func:`evaluate`, :func:`simulate`), ``compare``, ``sweep``, ``export``,
+  ``cli``: the front ends.
 """
 
 import importlib
@@ -28,11 +29,11 @@ import importlib
 #: ``import codesign`` (and the command line's first instant, where a Ctrl-C must already be
 #: handled) does not load NumPy, CasADi and torch.
 _PUBLIC = {
-    "solve": "front", "evaluate": "front",
+    "solve": "front", "evaluate": "front", "simulate": "front", "SimulationResult": "simulation_result",
     "Ball": "domains", "Box": "domains",
     "Problem": "problem", "UncertainParameter": "problem", "LinearQuadraticData": "problem",
     "linear_quadratic": "problem",
-    "load_problem": "loading", "load_run": "runs",
+    "load_problem": "loading", "load_problem_file": "loading", "LoadedProblem": "loading", "load_run": "runs",
     "RiccatiSolver": "hjb", "GalerkinSolver": "hjb", "PINNSolver": "hjb", "TrajoptSolver": "hjb",
     "HJBSolution": "hjb", "ValueFunction": "hjb",
     "CoDesignResult": "outer", "Polish": "outer", "SelfCheck": "selfcheck",

@@ -29,11 +29,10 @@ from . import signals
 from .heartbeat import Heartbeat
 from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
-from .loading import load_problem_and_defaults
+from .loading import load_problem_and_defaults, load_problem_file
 from .parsing import parse_assignments, parse_list, parse_number, parse_value
-from .registry import SOLVERS, make_solver
-from .runs import (STRATEGIES, check_resumable, check_writable, evaluate, load_run, prepare_folder, run, save_run,
-                   simulation_record)
+from .registry import SOLVERS, make_solver, parse_options
+from .runs import STRATEGIES, check_writable, load_run, simulation_record
 from .outer import Polish
 from .selfcheck import SelfCheck
 
@@ -245,15 +244,15 @@ def _export(args) -> int:
 
 
 def _simulate(args) -> int:
+    from .front import simulate
     from .plots import plot_simulation
-    from .simulate import simulate
 
     problem, record, vf = load_run(args.result_dir)  # simulate() checks --samples and --dt
     check_writable(args.result_dir, "simulate writes simulation.json and trajectories.png there: make the "
                    "folder writable, or copy it")
     rho = np.asarray(record["rho"], float)
-    res = simulate(problem, rho, vf, J_predicted=record.get("J"), samples=args.samples, seed=args.seed, dt=args.dt,
-                   horizon=args.horizon, max_seconds=args.max_seconds)
+    res = simulate(problem, vf, rho=rho, J_predicted=record.get("J"), samples=args.samples, seed=args.seed,
+                   dt=args.dt, horizon=args.horizon, max_seconds=args.max_seconds)
     out = dict(res.to_dict(), problem=record["problem"], solver=record["solver"], strategy=record["strategy"],
                rho=rho.tolist(), seed=args.seed, samples=args.samples)
     write_json_atomic(args.result_dir / "simulation.json", simulation_record(args.result_dir, out))
@@ -322,36 +321,24 @@ def _run(args) -> int:
         return _sweep(args)
     if args.command == "export":
         return _export(args)
-    problem, params, all_defaults = load_problem_and_defaults(args.problem, parse_assignments(args.param, "--param"))
+    from .front import evaluate, solve
+
+    loaded = load_problem_file(args.problem, parse_assignments(args.param, "--param"))
     option_strings, reference = _solver_options(args.option)
-    defaults = all_defaults.get(args.solver)
-    solver, options = make_solver(args.solver, option_strings, seed=args.seed, defaults=defaults)
-    solver.check_applicable(problem)
+    options = parse_options(args.solver, option_strings)
     strategy = args.strategy if args.command == "solve" else "evaluate"
-    out = args.out or Path("runs") / f"{problem.name}-{args.solver}-{strategy}"
+    out = args.out or Path("runs") / f"{loaded.problem.name}-{args.solver}-{strategy}"
+    common = dict(options=options, seed=args.seed, out=out, reference=reference)
     if args.command == "solve":  # every setting parsed and checked before the folder is touched
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
         check, polish = _self_check(args.check), _settings(Polish, args.polish, "--polish")
-        if args.resume:
-            check_resumable(out, solver, strategy, {"problem": problem.name, "params": params, "solver": args.solver,
-                                                    "strategy": strategy, "seed": args.seed})
-        out = prepare_folder(out, resume=args.resume)
-        result = run(problem, solver, strategy, out, resume=args.resume, ipopt_options=ipopt, verbose=args.verbose,
-                     reference=reference, check=check, polish=polish)
-        results = [result]
+        results = [solve(loaded, args.solver, strategy, check=check, polish=polish, ipopt_options=ipopt,
+                         resume=args.resume, verbose=args.verbose, **common)]
     else:
-        designs = [_parse_rho(t, problem) for t in args.rho]
-        outside = [_outside_bounds(problem, rho, args.allow_outside_bounds) for rho in designs]
-        out = prepare_folder(out)
-        results = [evaluate(problem, solver, rho, reference=reference) for rho in designs]
-        for r, note in zip(results, outside):
-            if note:
-                r.extra["outside_bounds"] = note
-        ok = [r for r in results if r.success]
-        result = min(ok, key=lambda r: r.fun) if ok else results[0]
-
-    save_run(out, result, problem, params, options, args.seed, args.problem, args.solver,
-             evaluations=results if len(results) > 1 else None)
+        designs = [_parse_rho(t, loaded.problem) for t in args.rho]
+        for rho in designs:
+            _outside_bounds(loaded.problem, rho, args.allow_outside_bounds)
+        results = evaluate(loaded, designs, args.solver, allow_outside_bounds=True, **common)
     for r in results:
         print(r.summary())
         if r.extra.get("outside_bounds"):
@@ -362,17 +349,14 @@ def _run(args) -> int:
     return 0 if all(r.success for r in results) else 1
 
 
-def _outside_bounds(problem, rho, allowed: bool) -> str:
-    """'' for a design within the problem's bounds; else the reason, or a UsageError unless ``allowed``."""
+def _outside_bounds(problem, rho, allowed: bool) -> None:
+    """A UsageError in the command line's terms for a design outside the problem's bounds, unless ``allowed``."""
     rho = np.asarray(rho, float)
     out = problem.bounds_violations(rho)
-    if not out:
-        return ""
-    if not allowed:
+    if out and not allowed:
         raise UsageError(f"--rho {','.join(f'{v:g}' for v in rho)} is outside the bounds of problem "
                          f"{problem.name!r}: {'; '.join(out)}. Give a design within them, or add "
                          "--allow-outside-bounds to evaluate it anyway")
-    return f"the design is outside the problem's bounds ({'; '.join(out)})"
 
 
 def _joined_rho(argv):

@@ -2,7 +2,7 @@
 
 Each applicable (solver, strategy) pair runs with its default options, its result
 folder is written as ``codesign solve`` would write it, its control law is simulated
-(:func:`codesign.simulate.simulate`), and its V at its own ρ* is set against a
+(:func:`codesign.simulation.simulate`), and its V at its own ρ* is set against a
 reference V at the same ρ* on a common grid: the problem's exact value where it has
 one, else the degree-10 Galerkin solution (n_aug ≤ 3), else none. A pair that does not
 apply is listed with the reason. The LQR on a nonlinear problem runs with
@@ -33,7 +33,7 @@ from .plots import save_figure
 from .problem import Problem
 from .registry import SOLVERS, solver_from_options, solver_options
 from .runs import STRATEGIES, prepare_folder, run, save_run, simulation_record
-from .simulate import initial_state_rule, simulate
+from .simulation import initial_state_rule, simulate
 from .vocabulary import Status
 
 __all__ = ["compare", "ComparisonRow", "plot_comparison"]

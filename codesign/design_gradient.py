@@ -23,7 +23,7 @@ import numpy as np
 
 from .control_variates import controlled_mean
 from .problem import Problem
-from .simulate import simulate
+from .simulation import simulate
 
 __all__ = ["DesignGradient", "measure_design_gradient", "paths_for", "draw_initial_states", "INITIAL_STATES_STREAM"]
 

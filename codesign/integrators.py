@@ -1,11 +1,11 @@
-"""The integrators behind :func:`codesign.simulate.simulate`: batched DOP853 for deterministic
+"""The integrators behind :func:`codesign.simulation.simulate`: batched DOP853 for deterministic
 regulators, one trajectory at a time with an exit event for deterministic exit-time problems,
 and Euler–Maruyama with interpolated and Brownian-bridge exits for stochastic problems.
 
 Each takes the closed loop ``closed_loop(X, t, rows) ->`` :class:`Flow` (f + g u, L̂ + uᵀRu and,
 for a feedback law, the ∂ₓV̂ it came from) for the batch X of the trajectories ``rows`` and
 returns the discounted cost of every trajectory with what happened to it;
-:mod:`codesign.simulate` turns that into J_sim.
+:mod:`codesign.simulation` turns that into J_sim.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ import importlib.util
 import inspect
 import pkgutil
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import CodesignError, ProblemDefinitionError, UsageError
@@ -14,7 +15,7 @@ from .heartbeat import stage
 from .parsing import parse_assignments, parse_value
 from .problem import Problem
 
-__all__ = ["load_problem", "load_problem_and_defaults", "problem_factory", "available_problems", "parse_value", "parse_assignments",
+__all__ = ["LoadedProblem", "load_problem_file", "load_problem", "load_problem_and_defaults", "problem_factory", "available_problems", "parse_value", "parse_assignments",
            "solver_defaults"]
 
 
@@ -105,6 +106,35 @@ def load_problem(spec: str, params: dict | None = None) -> tuple[Problem, dict]:
     """
     pb, typed, _ = load_problem_and_defaults(spec, params)
     return pb, typed
+
+
+@dataclass(frozen=True)
+class LoadedProblem:
+    """A problem built from its file, with what a result folder records of it.
+
+    Attributes
+    ----------
+    problem
+        The built :class:`~codesign.Problem`.
+    params
+        Every parameter of the file's ``problem()`` factory, typed (the given ones and the defaults).
+    solver_defaults
+        The file's ``SOLVER_DEFAULTS``: typed options per solver name.
+    spec
+        The name or path it was loaded from.
+    """
+
+    problem: Problem
+    params: dict
+    solver_defaults: dict
+    spec: str
+
+
+def load_problem_file(spec: str, params: dict | None = None) -> LoadedProblem:
+    """The problem named ``spec`` (a file in ``problems/`` or a path) built with ``params``
+    (strings, parsed by the factory's annotations, or typed values)."""
+    problem, typed, defaults = load_problem_and_defaults(str(spec), params)
+    return LoadedProblem(problem, typed, defaults, str(spec))
 
 
 def load_problem_and_defaults(spec: str, params: dict[str, str] | None = None) -> tuple[Problem, dict, dict]:

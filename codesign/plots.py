@@ -123,7 +123,7 @@ def plot_simulation(problem, rho, value_function, result, path=None):
     from matplotlib.figure import Figure
 
     from .hjb.trajopt.solver import OpenLoopValue
-    from .simulate import feedback
+    from .simulation import feedback
 
     ts, paths = result.sample_paths
     fig = Figure(figsize=(5.6, 4.8))

@@ -18,7 +18,7 @@ from .hjb.lqr.riccati import RiccatiSolver
 from .hjb.trajopt.solver import TrajoptSolver
 from .parsing import parse_value
 
-__all__ = ["SOLVERS", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
+__all__ = ["SOLVERS", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
 
 SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
                                        "trajopt": TrajoptSolver}
@@ -29,15 +29,19 @@ def solver_class(name: str) -> type[HJBSolver]:
     raise UsageError(f"unknown solver {name!r}; choose one of {', '.join(sorted(SOLVERS))}")
 
 
+def parse_options(name: str, options: dict[str, str]) -> dict:
+    """String options (``NAME=VALUE`` of the command line) typed by the solver's fields."""
+    cls = solver_class(name)
+    hints = typing.get_type_hints(cls)
+    _check_names(name, cls, options)
+    return {k: parse_value(v, _kind(hints[k]), f"option {k}") for k, v in options.items()}
+
+
 def make_solver(name: str, options: dict[str, str], seed: int | None = None,
                 defaults: dict | None = None) -> tuple[HJBSolver, dict]:
     """Build a solver from string options (``--option NAME=VALUE``) over typed ``defaults`` (a
     problem's ``SOLVER_DEFAULTS`` for this solver); returns it and the typed options used."""
-    cls = solver_class(name)
-    hints = typing.get_type_hints(cls)
-    _check_names(name, cls, options)
-    typed = {k: parse_value(v, _kind(hints[k]), f"option {k}") for k, v in options.items()}
-    solver = build_solver(name, typed, seed=seed, defaults=defaults)
+    solver = build_solver(name, parse_options(name, options), seed=seed, defaults=defaults)
     return solver, solver_options(solver)
 
 

@@ -47,7 +47,7 @@ from .hjb.trajopt.solver import OpenLoopValue
 from .problem import Problem
 from .integrators import SimulationBudgetError
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, open_loop_parts, replay_amplification
-from .simulate import simulate
+from .simulation import simulate
 
 __all__ = ["SelfCheck", "CheckOutcome", "check_solution", "check_horizon", "initial_states"]
 

@@ -1,4 +1,4 @@
-"""What a closed-loop simulation measured (:func:`codesign.simulate.simulate`), and its summary."""
+"""What a closed-loop simulation measured (:func:`codesign.simulation.simulate`), and its summary."""
 
 from __future__ import annotations
 

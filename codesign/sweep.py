@@ -36,7 +36,7 @@ from .outer import Polish
 from .registry import solver_from_options, solver_options
 from .runs import check_run_files, prepare_folder, resumable, run, save_run, simulation_record
 from .selfcheck import SelfCheck
-from .simulate import simulate
+from .simulation import simulate
 from .sweep_summary import FINISHED, summarize
 from .vocabulary import Status
 

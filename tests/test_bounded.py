@@ -20,7 +20,7 @@ from codesign.hjb.lqr.riccati import RiccatiSolver
 from codesign.loading import load_problem
 from codesign.outer import solve_nested
 from codesign.problem.actuator import CASADI, NUMPY, TORCH, Actuator
-from codesign.simulate import simulate
+from codesign.simulation import simulate
 from codesign.vocabulary import Status
 from problems.saturated_quartic import optimum
 

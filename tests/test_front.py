@@ -13,7 +13,7 @@ from codesign.errors import SolverNotApplicableError, UsageError
 from codesign.runs import load_run
 
 from tolerances import (ALGORITHM_1_PLANAR_RHO_ATOL, BOUNDED_PLANAR_RHO_ATOL, PLANAR_DEGREE_8_RHO_ATOL,
-                        PLANAR_RHO_STAR, PLANAR_SATURATED_RHO_STAR)
+                        PLANAR_RHO_STAR, PLANAR_SATURATED_RHO_STAR, SELFCHECK_ACCURATE_AGREEMENT)
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -39,6 +39,28 @@ def test_evaluate_takes_typed_parameters_and_options():
     problem, _ = codesign.load_problem("stochastic_lqr", {"d": 3, "R": 1.5})
     exact = codesign.evaluate(problem, [1.0], codesign.RiccatiSolver())
     assert res.success and res.fun == exact.fun
+
+
+def test_simulate_a_result_its_folder_and_a_value_function(tmp_path):
+    """The closed loop of planar's Galerkin-8 feedback realises the J it predicts (an independent
+    integration of the plant), and the three ways to name what to simulate give the same run."""
+    res = codesign.solve("planar", "galerkin", out=tmp_path / "run", check=None, polish=None)
+    sim = codesign.simulate("planar", res)
+    assert abs(sim.relative_difference) <= SELFCHECK_ACCURATE_AGREEMENT, sim.summary()
+    assert sim.fraction_diverged == 0
+    assert codesign.simulate(tmp_path / "run").J_sim == sim.J_sim
+    by_value = codesign.simulate("planar", res.solution.value_function, rho=res.rho)
+    assert by_value.J_sim == sim.J_sim and by_value.J_predicted is None
+
+
+def test_evaluate_several_designs_returns_one_result_each(tmp_path):
+    """Two designs: one result per design, the folder's result the better one (planar's J at
+    2.0 is below J at 1.5: J is convex with its minimum at ρ* = 2.127)."""
+    rows = codesign.evaluate("planar", [[1.5], [2.0]], "galerkin", options={"degree": 6}, out=tmp_path / "ev")
+    assert [float(r.rho[0]) for r in rows] == [1.5, 2.0]
+    assert rows[1].fun < rows[0].fun
+    record = codesign.load_run(tmp_path / "ev")[1]
+    assert record["rho"] == [2.0] and len(record["evaluations"]) == 2
 
 
 def test_the_readme_example_runs():
@@ -84,6 +106,11 @@ BAD_CALLS = [
     (lambda: codesign.TrajoptSolver(intervals=-1), UsageError, "intervals must"),
     (lambda: codesign.RiccatiSolver(phi_order=0), UsageError, "phi_order must"),
     (lambda: codesign.PINNSolver(epochs=0), UsageError, "epochs"),
+    (lambda: codesign.simulate("planar"), UsageError, "result folder"),
+    (lambda: codesign.simulate("planar", 42), UsageError, "CoDesignResult"),
+    (lambda: codesign.simulate("planar", codesign.solve("planar", "galerkin", check=None,
+                                                        polish=None).solution.value_function), UsageError, "rho"),
+    (lambda: codesign.solve("planar", "pinn", "simultaneous", resume=True), UsageError, "out"),
 ]
 
 

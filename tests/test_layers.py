@@ -24,7 +24,7 @@ LAYERS = [
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),
-    ("codesign.integrators", 4), ("codesign.simulate", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
+    ("codesign.integrators", 4), ("codesign.simulation", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
     ("codesign.openloop_check", 4), ("codesign.control_variates", 4), ("codesign.design_gradient", 4),
     ("codesign.outer", 5),
     ("codesign.registry", 6),
@@ -37,7 +37,7 @@ LAYERS = [
 ]
 
 #: What the solvers and the problem model must never import.
-UPPER = ("codesign.outer", "codesign.cli", "codesign.compare", "codesign.sweep", "codesign.simulate",
+UPPER = ("codesign.outer", "codesign.cli", "codesign.compare", "codesign.sweep", "codesign.simulation",
          "codesign.selfcheck", "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
 LOWER = ("codesign.hjb", "codesign.problem", "codesign.domains", "codesign.backend")
 

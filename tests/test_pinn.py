@@ -270,7 +270,7 @@ def test_planar_algorithm_1_reaches_the_galerkin_optimum(planar, seed):
     ref = GalerkinSolver(degree=10).solve(planar, res.rho)
     assert abs(res.integral_V / ref.integral_V - 1) <= 0.02
     # The feedback's simulated J within 1% of the predicted J and of Galerkin-10's J*
-    from codesign.simulate import simulate
+    from codesign.simulation import simulate
     sim = simulate(planar, res.rho, res.solution.value_function, J_predicted=res.fun)
     assert abs(sim.relative_difference) <= 0.01
     assert abs(sim.J_sim / 4.6433 - 1) <= 0.01
@@ -411,7 +411,7 @@ def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
     """The closed loop of u = −½R⁻¹gᵀ∂V̂ costs what the PINN predicts (within 1%), and
     what the converged optimal cost at ρ = 2 is (the open-loop optimum, trajopt, within 1%)."""
     from codesign.hjb import TrajoptSolver
-    from codesign.simulate import simulate
+    from codesign.simulation import simulate
 
     sol = planar_pinn_at_2
     sim = simulate(planar, [2.0], sol.value_function, J_predicted=sol.J)

@@ -58,7 +58,7 @@ def test_the_check_on_a_stochastic_problem_allows_for_its_monte_carlo_error(slqr
 def test_the_martingale_control_variate_has_mean_zero_and_removes_most_of_the_noise(slqr5):
     """Σ e^{−γt}∂ₓV̂ᵀσΔW over each path has mean zero (to 3 standard errors), and for the exact V
     (the Riccati solution) cost − V(x₀) − martingale varies far less than cost − V(x₀)."""
-    from codesign.simulate import simulate
+    from codesign.simulation import simulate
 
     sol = RiccatiSolver().solve(slqr5, [0.97324755131957])
     sim = simulate(slqr5, sol.rho, sol.value_function, samples=512, seed=3, dt=2e-3)
@@ -159,7 +159,7 @@ def test_the_paths_design_gradient_is_dV_drho_by_the_envelope_theorem(slqr5):
     """Each path's Σ e^{−γt}∂_ρH Δt + e^{−γτ}∂_ρM has mean ∂_ρV(x₀) for the exact V: against the
     closed form's ρ-derivative (central difference of V_exact), within 3 standard errors plus
     the Euler–Maruyama and stride error (1% of it)."""
-    from codesign.simulate import simulate
+    from codesign.simulation import simulate
 
     rho = np.array([0.8])
     sim = simulate(slqr5, rho, _TorchQuadratic(slqr5, rho), samples=512, seed=5, dt=2e-3, design_gradient=True)

@@ -6,7 +6,7 @@ import pytest
 
 from codesign.cli import main
 from codesign.hjb import RiccatiSolver, TrajoptSolver
-from codesign.simulate import simulate
+from codesign.simulation import simulate
 
 from tolerances import LQ_CLOSED_LOOP_RTOL, OPEN_LOOP_REPLAY_RTOL
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..hjb.base import ValueFunction
 from ..problem import Problem
-from ..simulate import simulate
+from ..simulation import simulate
 
 __all__ = ["ExportedController", "agreement", "closed_loop_agreement", "AGREEMENT_STATES", "CHECK_SEED",
            "CLOSED_LOOP_STATES", "CHECK_RTOL"]
@@ -31,7 +31,7 @@ CHECK_RTOL = {"float64": 1e-10, "float32": 1e-6}
 class ExportedController(ValueFunction):
     """A value function whose values and feedback come from an exported artefact:
     ``evaluate(X) -> (U (N, m), V (N,))``. Its :meth:`control` replaces the library's
-    feedback in closed loop (:func:`codesign.simulate.feedback_closed_loop`)."""
+    feedback in closed loop (:func:`codesign.simulation.feedback_closed_loop`)."""
 
     def __init__(self, evaluate: Callable, n_aug: int):
         self._evaluate = evaluate

@@ -63,7 +63,7 @@ class OpenLoopValue(ValueFunction):
     """Optimal open-loop costs at the initial states, with the controls that achieve them.
 
     It is not a function of x: ``value`` answers only at the initial states, and there
-    is no gradient (no feedback law). :mod:`codesign.simulate` replays the controls.
+    is no gradient (no feedback law). :mod:`codesign.simulation` replays the controls.
     """
 
     def symbolic(self, x):
