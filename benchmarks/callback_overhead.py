@@ -1,4 +1,4 @@
-"""Outer-loop overhead: the CasADi Callback's cost per call against the inner solve (issue #7).
+"""Outer-loop overhead: the CasADi Callback's cost per call against the inner solve.
 
 For each inner solver, in the same run:
 

@@ -1,4 +1,4 @@
-"""`codesign compare planar` with default options (issue #5): every solver with every strategy.
+"""`codesign compare planar` with default options: every solver with every strategy.
 
 Writes the comparison into benchmarks/results/compare_planar/ and the total wall time,
 which the issue bounds by 5 minutes on this 2-core machine.

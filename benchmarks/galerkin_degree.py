@@ -1,4 +1,4 @@
-"""Planar co-design time by Galerkin degree (issue #3), nested and simultaneous.
+"""Planar co-design time by Galerkin degree, nested and simultaneous.
 
 The baseline in the same run is the closed-form LQR of the linearisation (nested): each
 Galerkin time is also given as a ratio to it. The solver is built afresh for each run, so

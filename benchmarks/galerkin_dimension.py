@@ -1,4 +1,4 @@
-"""Galerkin cost against degree and dimension: the curse of dimensionality and what lifts it (issues #7, #18).
+"""Galerkin cost against degree and dimension: the curse of dimensionality and what lifts it.
 
 Table 1, the stochastic LQR (ball of radius 2, ρ = 1), one inner solve for d = 1 … 14 and total
 degree 2, 4, 6, 8: with exact integration (monomial moments, the default for polynomial

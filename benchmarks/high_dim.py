@@ -1,4 +1,4 @@
-"""Stochastic LQR co-design in high dimension with the PINN's Algorithm 1 (issue #7).
+"""Stochastic LQR co-design in high dimension with the PINN's Algorithm 1.
 
 For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8) one run of Algorithm 1 with the default
 options (seed 0), against the closed form ρ*(d, R) solved in the same run (Riccati, the

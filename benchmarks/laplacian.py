@@ -1,4 +1,4 @@
-"""PINN training-step time of the three ways to get the diffusion term (issue #7).
+"""PINN training-step time of the three ways to get the diffusion term.
 
 For the stochastic LQR in d ∈ {2, 5, 10, 20, 50, 100} and N ∈ {1000, 10000} samples, one
 full θ step of Algorithm 1 (residual, loss, backward, Adam) with

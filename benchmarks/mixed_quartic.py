@@ -1,4 +1,4 @@
-"""Co-design of the coupled quartic regulator against its closed form, by dimension (issue #18).
+"""Co-design of the coupled quartic regulator against its closed form, by dimension.
 
 ``problems/mixed_quartic.py``: V* = W(Qx)/ρ (quartic, every coordinate coupled through the DCT
 matrix Q), ρ* = (C/w_p)^{1/2}. Galerkin degree 4 (exact integration; V* is in the basis)

@@ -1,4 +1,4 @@
-"""Planar Algorithm 1 (issue #4): wall time, ρ and ∫V̂ against Galerkin, by seed and formulation.
+"""Planar Algorithm 1: wall time, ρ and ∫V̂ against Galerkin, by seed and formulation.
 
 Baseline in the same run: the degree-10 Galerkin nested co-design (the reference answer).
 Rows: the default PINN (policy iteration, quadratic head) for each seed, and the paper's

@@ -1,4 +1,4 @@
-"""Time to ρ* (issue #7): planar and the stochastic LQR at d = 5 and 10, every strategy.
+"""Time to ρ*: planar and the stochastic LQR at d = 5 and 10, every strategy.
 
 For each problem the reference ρ* is independent of the runs timed: the closed form for the
 stochastic LQR (Riccati, which is also the baseline timed in the same run), and the

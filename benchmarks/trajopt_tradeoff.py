@@ -1,4 +1,4 @@
-"""The open-loop baseline's accuracy and cost against the number of initial states and the horizon (issue #5).
+"""The open-loop baseline's accuracy and cost against the number of initial states and the horizon.
 
 Planar problem, nested strategy. The reference is the converged open-loop optimum (the
 largest setting, which for a deterministic problem is the optimal feedback cost); the

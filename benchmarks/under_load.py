@@ -1,4 +1,4 @@
-"""PINN runs whose cores are shared (issue #16): each time as a ratio to the same run alone.
+"""PINN runs whose cores are shared: each time as a ratio to the same run alone.
 
 Workloads, each a ``codesign solve … --solver pinn --strategy simultaneous`` with a fixed
 number of epochs (``stop=off``) and the default self-check:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import check_reference_name
-from . import signals
+from . import __version__, signals
 from .heartbeat import Heartbeat
 from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
@@ -97,6 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
 
     p = _new_parser(prog="codesign", description="Control co-design through HJB solutions.")
+    p.add_argument("--version", action="version", version=f"codesign {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_new_parser)
     s = sub.add_parser("solve", parents=[common], help="optimise the design ρ")
     s.add_argument("--strategy", required=True, choices=["nested", "simultaneous"])

@@ -7,7 +7,7 @@ same point cost one inner solve, and each solve is warm-started from the last go
 
 CasADi pitfalls handled here: ``Callback.__init__`` is
 called first and ``construct`` last; the Jacobian Callback is kept referenced by its
-parent for as long as the parent lives (casadi issue #3217); a failed inner solve
+parent for as long as the parent lives (CasADi does not own it: freed early, it crashes); a failed inner solve
 returns NaN, which IPOPT treats as an invalid point and backtracks from, instead of an
 exception through CasADi's C++ layer.
 

@@ -1,8 +1,8 @@
 """How the PINN's exact derivative pass runs: the fused CPU kernel, ``torch.compile``, or eager
 tensor operations, and when the Hutchinson estimator replaces the exact Laplacian.
 
-The measurements behind the thresholds are in ``benchmarks/README.md`` (one training step
-by method and dimension, ``benchmarks/laplacian.py``).
+The measurements behind the thresholds are in the documentation's design notes
+(``docs/notes/speed.md``: one training step by method and dimension, ``benchmarks/laplacian.py``).
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     """Physics-informed network V̂(ρ, x; θ) for the HJB equation, parametric in ρ.
 
     Every default is chosen to reach the accuracy of the README's tables without tuning;
-    ``benchmarks/README.md`` gives the measurement behind each one.
+    The design notes (``docs/notes/pinn-defaults.md``) give the measurement behind each one.
 
     Parameters
     ----------
