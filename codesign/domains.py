@@ -33,6 +33,13 @@ class Box:
     ----------
     lower, upper
         Corner coordinates, each of length n, with lower < upper componentwise.
+
+    Examples
+    --------
+    >>> from codesign import Box
+    >>> box = Box((-1, -1), (1, 1))
+    >>> box.dim
+    2
     """
 
     lower: tuple[float, ...]
@@ -172,6 +179,13 @@ class Ball:
         R > 0.
     center
         Defaults to the origin.
+
+    Examples
+    --------
+    >>> from codesign import Ball
+    >>> ball = Ball(dim=3, radius=2.0)
+    >>> ball.dim, ball.radius
+    (3, 2.0)
     """
 
     dim: int

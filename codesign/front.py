@@ -92,8 +92,8 @@ def solve(problem: ProblemLike, solver: SolverLike = "galerkin", strategy: str =
     Examples
     --------
     >>> import codesign
-    >>> res = codesign.solve("planar", "galerkin")                       # doctest: +SKIP
-    >>> round(float(res.rho[0]), 3), res.success                         # doctest: +SKIP
+    >>> res = codesign.solve("planar", "galerkin")
+    >>> round(float(res.rho[0]), 3), res.success
     (2.125, True)
     """
     if strategy not in STRATEGIES:
@@ -144,9 +144,9 @@ def evaluate(problem: ProblemLike, rho, solver: SolverLike = "galerkin", *, para
     Examples
     --------
     >>> import codesign
-    >>> res = codesign.evaluate("planar", [2.0], "galerkin", options={"degree": 8})  # doctest: +SKIP
-    >>> round(res.fun, 3)                                                             # doctest: +SKIP
-    4.647
+    >>> res = codesign.evaluate("planar", [2.0], "galerkin", options={"degree": 8})
+    >>> round(res.fun, 3)
+    4.649
     """
     pb, typed_params, spec, name, hjb = _resolve(problem, params, solver, options, seed)
     hjb.check_applicable(pb)
@@ -202,10 +202,10 @@ def simulate(problem, result=None, *, rho=None, J_predicted: Optional[float] = N
     Examples
     --------
     >>> import codesign
-    >>> res = codesign.solve("planar", "galerkin")                      # doctest: +SKIP
-    >>> sim = codesign.simulate("planar", res)                          # doctest: +SKIP
-    >>> abs(sim.relative_difference) < 1e-3                             # doctest: +SKIP
-    True
+    >>> res = codesign.solve("planar", "galerkin")
+    >>> sim = codesign.simulate("planar", res)
+    >>> round(sim.J_sim, 4), round(res.fun, 4)         # degree 8's V̂ is 0.12% low
+    (4.6442, 4.6388)
     """
     if result is None:
         if not isinstance(problem, (str, Path)) or not (Path(problem) / "result.json").is_file():

@@ -103,6 +103,13 @@ def load_problem(spec: str, params: dict | None = None) -> tuple[Problem, dict]:
     gives them, parsed against the factory's signature, or typed values).
 
     Returns the problem and the typed parameters used (defaults filled in).
+
+    Examples
+    --------
+    >>> import codesign
+    >>> problem, params = codesign.load_problem("stochastic_lqr", {"d": 3})
+    >>> problem.n, params["d"]
+    (3, 3)
     """
     pb, typed, _ = load_problem_and_defaults(spec, params)
     return pb, typed
@@ -122,6 +129,13 @@ class LoadedProblem:
         The file's ``SOLVER_DEFAULTS``: typed options per solver name.
     spec
         The name or path it was loaded from.
+
+    Examples
+    --------
+    >>> import codesign
+    >>> loaded = codesign.load_problem_file("planar", {"a": "2"})
+    >>> loaded.problem.name, loaded.params["a"], loaded.spec
+    ('planar', 2.0, 'planar')
     """
 
     problem: Problem
@@ -132,7 +146,15 @@ class LoadedProblem:
 
 def load_problem_file(spec: str, params: dict | None = None) -> LoadedProblem:
     """The problem named ``spec`` (a file in ``problems/`` or a path) built with ``params``
-    (strings, parsed by the factory's annotations, or typed values)."""
+    (strings, parsed by the factory's annotations, or typed values).
+
+    Examples
+    --------
+    >>> import codesign
+    >>> loaded = codesign.load_problem_file("load_positioning")
+    >>> loaded.problem.l, loaded.solver_defaults["galerkin"]
+    (5, {'degree': 4})
+    """
     problem, typed, defaults = load_problem_and_defaults(str(spec), params)
     return LoadedProblem(problem, typed, defaults, str(spec))
 

@@ -268,7 +268,17 @@ def simulation_record(folder, data: dict) -> dict:
 
 
 def load_run(result_dir) -> tuple[Problem, dict, ValueFunction]:
-    """Rebuild (problem, record, value function) from a ``codesign solve`` result folder."""
+    """Rebuild (problem, record, value function) from a ``codesign solve`` result folder.
+
+    Examples
+    --------
+    >>> import tempfile, codesign
+    >>> out = tempfile.mkdtemp()
+    >>> res = codesign.solve("planar", codesign.GalerkinSolver(degree=6), out=out, check=None)
+    >>> problem, record, V = codesign.load_run(out)
+    >>> record["rho"] == res.rho.tolist(), record["solver"]
+    (True, 'galerkin')
+    """
     folder = Path(result_dir)
     if not (folder / "result.json").is_file():
         raise UsageError(f"{folder} has no result.json: give the result folder of a codesign solve run")

@@ -97,6 +97,14 @@ class SelfCheck:
         The design check's step, a fraction of each parameter's range (0.05).
     enabled
         False skips the check (the result is then reported as its strategy found it).
+
+    Examples
+    --------
+    >>> import codesign
+    >>> check = codesign.SelfCheck(tolerance=0.05, samples=32)
+    >>> res = codesign.solve("planar", codesign.GalerkinSolver(degree=6), check=check)
+    >>> res.success
+    True
     """
 
     samples: int = 64

@@ -15,7 +15,16 @@ Z95 = 1.959963984540054
 
 @dataclass
 class SimulationResult:
-    """What :func:`simulate` measured (all JSON-serialisable)."""
+    """What :func:`simulate` measured (all JSON-serialisable).
+
+    Examples
+    --------
+    >>> import codesign
+    >>> res = codesign.solve("planar", codesign.GalerkinSolver(degree=6), check=None)
+    >>> sim = codesign.simulate("planar", res)
+    >>> sim.fraction_diverged, abs(sim.relative_difference) < 0.01
+    (0.0, True)
+    """
 
     J_sim: float
     J_sim_ci95: tuple

@@ -34,7 +34,17 @@ ERROR_SAMPLES_SEED = 2024
 
 
 class ValueFunction(abc.ABC):
-    """An approximation of V(ρ, ·) at one fixed design, evaluated on batches of shape (N, n_aug)."""
+    """An approximation of V(ρ, ·) at one fixed design, evaluated on batches of shape (N, n_aug).
+
+    Examples
+    --------
+    >>> import codesign, numpy as np
+    >>> problem, _ = codesign.load_problem("planar")
+    >>> V = codesign.GalerkinSolver(degree=4).solve(problem, np.array([2.0])).value_function
+    >>> X = np.array([[0.0, 0.0], [0.5, 0.5]])
+    >>> np.round(V.value(X), 4).tolist(), V.gradient(X).shape
+    ([0.0, 0.4653], (2, 2))
+    """
 
     @abc.abstractmethod
     def value(self, X: np.ndarray) -> np.ndarray:
@@ -160,6 +170,14 @@ class HJBSolution:
         Iterations of the inner solve.
     info
         Solver-specific diagnostics (JSON-serialisable).
+
+    Examples
+    --------
+    >>> import codesign, numpy as np
+    >>> problem, _ = codesign.load_problem("planar")
+    >>> sol = codesign.GalerkinSolver(degree=4).solve(problem, np.array([2.0]))
+    >>> sol.status == "converged", round(sol.integral_V, 4)
+    (True, 0.628)
     """
 
     problem: Problem

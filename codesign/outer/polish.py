@@ -91,6 +91,12 @@ class Polish:
         ... the most paths of one measurement (8192).
     stochastic_max_seconds
         ... the wall-clock budget of all measurements and solves (900).
+
+    Examples
+    --------
+    >>> import codesign
+    >>> off = codesign.Polish(steps=0)              # no polish of the trained design
+    >>> res = codesign.solve("planar", "pinn", "simultaneous", polish=off)   # doctest: +SKIP
     """
 
     steps: int = 5

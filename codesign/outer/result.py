@@ -41,6 +41,19 @@ class CoDesignResult:
         Seconds.
     solution
         The inner solution at ρ.
+
+    Examples
+    --------
+    Planar with Galerkin degree 8 (the published optimum at that degree: ρ* = 2.125,
+    J* = 4.639). At degree 4 the same call ends ``unverified``: that V̂ is more than 2% off its
+    own closed loop.
+
+    >>> import codesign
+    >>> res = codesign.solve("planar", codesign.GalerkinSolver(degree=8))
+    >>> res.success, round(float(res.rho[0]), 3), round(res.fun, 3)
+    (True, 2.125, 4.639)
+    >>> codesign.solve("planar", codesign.GalerkinSolver(degree=4)).status
+    <Status.UNVERIFIED: 'unverified'>
     """
 
     rho: np.ndarray

@@ -20,6 +20,20 @@ def linear_quadratic(*, A: PointFunction, B: PointFunction, Q: PointFunction,
     ``sigma(rho, be) -> (n, w)`` and ``q0(rho, be) -> scalar``. The dynamics are
     dX = (A X + B U) dt + σ dW and L̂(x) = xᵀQx + q0. The remaining fields are those
     of :class:`Problem`.
+
+    Examples
+    --------
+    The integrator ẋ = ρu with cost x² + u², whose value is V = x²/ρ:
+
+    >>> import codesign, numpy as np
+    >>> pb = codesign.linear_quadratic(
+    ...     A=lambda rho, be: be.matrix([[0.0]]), B=lambda rho, be: be.matrix([[rho[0]]]),
+    ...     Q=lambda rho, be: be.matrix([[1.0]]), name="integrator", n=1, m=1,
+    ...     domain=codesign.Box((-1,), (1,)), control_weight=[[1.0]],
+    ...     rho0=[1.0], rho_lower=[0.5], rho_upper=[2.0])
+    >>> sol = codesign.RiccatiSolver().solve(pb, np.array([2.0]))
+    >>> round(float(sol.value(np.array([[0.5]]))[0]), 10)
+    0.125
     """
     n = problem_fields["n"]
 

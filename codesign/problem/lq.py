@@ -22,6 +22,16 @@ class LinearQuadraticData:
     The dynamics are dX = (A X + B U) dt + σ dW and the running cost is
     xᵀQx + q0 + uᵀRu. ``Sigma`` is σσᵀ. Each ``d*`` array has a trailing axis of
     length l: ``dA[..., i] = ∂A/∂ρ_i``.
+
+    Examples
+    --------
+    The linearisation of planar at the origin, ρ = 2 (f = (−a x₁³ − x₂, x₁ + x₂), g = (0, ρ)):
+
+    >>> import codesign
+    >>> problem, _ = codesign.load_problem("planar")
+    >>> lq = problem.linear_quadratic_data([2.0])
+    >>> lq.A.tolist(), lq.B.ravel().tolist()
+    ([[0.0, -1.0], [1.0, 1.0]], [0.0, 2.0])
     """
 
     A: np.ndarray

@@ -47,7 +47,14 @@ PointFunction = Callable[..., Any]
 
 @dataclass(frozen=True)
 class UncertainParameter:
-    """An uncertain model parameter φ, uniform on [low, high] (paper Remark 1)."""
+    """An uncertain model parameter φ, uniform on [low, high] (paper Remark 1).
+
+    Examples
+    --------
+    >>> from codesign import UncertainParameter
+    >>> UncertainParameter("mass", 0.8, 1.2)
+    UncertainParameter(name='mass', low=0.8, high=1.2)
+    """
 
     name: str
     low: float
@@ -113,6 +120,21 @@ class Problem(BoundedInputs):
         The parameters the problem was built with (recorded in results).
     description
         One line, with the source.
+
+    Examples
+    --------
+    The paper's planar example, written once for CasADi, NumPy and torch:
+
+    >>> from codesign import Box, Problem
+    >>> pb = Problem(
+    ...     name="planar", n=2, m=1, domain=Box((-1, -1), (1, 1)),
+    ...     drift=lambda x, rho, be: be.vector([-x[0]**3 - x[1], x[0] + x[1]]),
+    ...     input_matrix=lambda x, rho, be: be.matrix([[0.0], [rho[0]]]),
+    ...     state_cost=lambda x, rho, be: x[0]**2 + x[1]**2,
+    ...     control_weight=[[1.0]], rho0=[1.0], rho_lower=[0.1], rho_upper=[10.0],
+    ...     design_cost=lambda rho, be: be.abs(rho[0]), w_p=1.0, w_c=4.0)
+    >>> pb.l, pb.is_regulator, pb.is_stochastic
+    (1, True, False)
     """
 
     name: str

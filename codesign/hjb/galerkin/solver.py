@@ -98,6 +98,13 @@ class GalerkinSolver(AlgebraicSolver):
         Start from the previous design's coefficients instead of the LQR control. Off by
         default: Newton from a warm start can land on a non-stabilising root, while the
         LQR start converges in about five iterations anyway.
+
+    Examples
+    --------
+    >>> import codesign
+    >>> res = codesign.solve("planar", codesign.GalerkinSolver(degree=6))
+    >>> round(float(res.rho[0]), 3)      # the published degree-6 optimum: 2.117
+    2.117
     """
 
     degree: int = 8

@@ -139,6 +139,18 @@ class RiccatiSolver(AlgebraicSolver):
     simultaneous_limit_s
         The simultaneous (Riccati-constrained) NLP is refused where its estimated time
         (about 3.9 s · (n/20)⁵ on a 2-core CPU) is over this (600 s); raise it to run anyway.
+
+    Examples
+    --------
+    The stochastic LQR, whose value is known in closed form:
+
+    >>> import codesign, numpy as np
+    >>> problem, _ = codesign.load_problem("stochastic_lqr", {"d": 3})
+    >>> sol = codesign.RiccatiSolver().solve(problem, np.array([1.0]))
+    >>> X = problem.sample(np.random.default_rng(0), 5)
+    >>> exact = [float(problem.exact_value(x, np.array([1.0]), np)) for x in X]
+    >>> sol.status == "exact", np.allclose(sol.value(X), exact, rtol=1e-10)
+    (True, True)
     """
 
     linearize: bool = False

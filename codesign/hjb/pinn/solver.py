@@ -129,6 +129,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     history_stride, checkpoint_every, progress, verbose
         Epochs between history records (100) and checkpoints (500); a progress bar: ``auto``
         (on a terminal), ``on`` or ``off``; ``verbose`` shows it anywhere.
+
+    Examples
+    --------
+    >>> import codesign
+    >>> solver = codesign.PINNSolver(epochs=4000, seed=1)
+    >>> solver.epochs, solver.seed
+    (4000, 1)
+    >>> res = codesign.solve("planar", solver, "simultaneous")   # Algorithm 1   # doctest: +SKIP
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)

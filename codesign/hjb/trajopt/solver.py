@@ -144,6 +144,12 @@ class TrajoptSolver(AlgebraicSolver):
         ω's rule or samples (empty, the default: those).
     tol, max_iter
         IPOPT settings of the inner NLP.
+
+    Examples
+    --------
+    >>> import codesign
+    >>> solver = codesign.TrajoptSolver(intervals=40)
+    >>> res = codesign.evaluate("planar", [2.0], solver)     # open-loop optimal J(2)  # doctest: +SKIP
     """
 
     horizon: float = 0.0
