@@ -40,7 +40,7 @@ class SimulationResult:
     relative_difference: Optional[float]
     wall_time_s: float
     details: dict = field(default_factory=dict)
-    #: Trajectories for plotting (not written to JSON): times (T,), states (N_plot, T, n_aug).
+    #: Trajectories for plotting (not written to JSON): times (T,), states (T, N_plot, n_aug).
     sample_paths: tuple = field(default=(), repr=False)
     #: The initial states, their weights and each one's realised cost (not written to JSON).
     trajectories: tuple = field(default=(), repr=False)

@@ -1,4 +1,4 @@
-"""The three notebooks execute top to bottom (FAST mode, as CI runs them)."""
+"""The four notebooks execute top to bottom (FAST mode, as CI runs them)."""
 
 from pathlib import Path
 
@@ -9,13 +9,14 @@ import pytest
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 
 
-def test_there_are_three_notebooks():
+def test_there_are_four_notebooks():
     assert [p.name for p in NOTEBOOKS] == ["01_planar_rho_star.ipynb", "02_nested_vs_simultaneous.ipynb",
-                                           "03_stochastic_lqr_high_dim.ipynb"]
+                                           "03_stochastic_lqr_high_dim.ipynb", "04_your_own_plant.ipynb"]
 
 
-#: The planar notebook (the ρ* ≈ 2.1 check) runs by default; the other two, minutes each, with -m slow.
-DEFAULT_NOTEBOOKS = ("01_planar_rho_star",)
+#: The planar notebook (the ρ* ≈ 2.1 check) and the own-plant tutorial (about 30 s) run by default;
+#: the other two, minutes each, with -m slow.
+DEFAULT_NOTEBOOKS = ("01_planar_rho_star", "04_your_own_plant")
 
 
 @pytest.mark.parametrize("path", [p if p.stem in DEFAULT_NOTEBOOKS else pytest.param(p, marks=pytest.mark.slow)
