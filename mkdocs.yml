@@ -44,6 +44,7 @@ nav:
   - Command line: cli.md
   - API reference: api.md
   - Results: results.md
+  - How the code is laid out: architecture.md
   - Design notes:
       - The PINN's defaults: notes/pinn-defaults.md
       - Nested PINN runs and the polish: notes/nested-pinn.md

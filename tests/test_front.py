@@ -65,7 +65,7 @@ def test_evaluate_several_designs_returns_one_result_each(tmp_path):
 
 def test_the_readme_example_runs():
     """Every ```python block of the README's Python API section, in order, in one namespace."""
-    section = README.read_text().split("## Python API\n", 1)[1].split("\n## ", 1)[0]
+    section = README.read_text().split("## Python\n", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
     assert blocks, "the README has no Python example"
     namespace = {}
