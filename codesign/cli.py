@@ -92,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                         help="solver setting, e.g. linearize=true (repeatable)")
     common.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    common.add_argument("--reference", default="", metavar="NAME",
+                        help="record V's and the control's relative L2 differences at the final design from the "
+                             "solution of solver NAME (lqr, galerkin, pinn, trajopt)")
     common.add_argument("--out", type=_folder, default=None, help="output folder (default runs/PROBLEM-SOLVER-STRATEGY)")
     common.add_argument("--verbose", action="store_true", help="print the optimiser's log")
     common.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -197,12 +200,12 @@ def _number_or_text(text: str):
     return text
 
 
-def _solver_options(items) -> tuple[dict, str]:
-    """``--option`` strings, less ``reference`` (a run option that any solver takes)."""
+def _solver_options(items) -> dict:
+    """``--option`` strings; ``reference`` is a flag of its own (``--reference NAME``)."""
     options = parse_assignments(items, "--option")
-    reference = options.pop("reference", "")
-    check_reference_name(reference)
-    return options, reference
+    if "reference" in options:
+        raise UsageError(f"reference is not a solver option: give --reference {options['reference']} instead")
+    return options
 
 
 def _settings(cls, items, flag):
@@ -272,9 +275,7 @@ def _sweep(args) -> int:
     if args.first_seed + args.seeds > SEED_LIMIT:
         raise UsageError(f"--first-seed + --seeds must be ≤ {SEED_LIMIT} (seeds are 0 … {SEED_LIMIT - 1})")
     params = parse_assignments(args.param, "--param")
-    options, reference = _solver_options(args.option)
-    if reference:
-        raise UsageError("sweep takes no --option reference=...; compare a seed's folder with codesign compare")
+    options = _solver_options(args.option)
     problem, _, all_defaults = load_problem_and_defaults(args.problem, params)
     defaults = all_defaults.get(args.solver) or {}
     _, typed = make_solver(args.solver, options, defaults=defaults)  # parsed once, here; the workers get typed values
@@ -325,11 +326,11 @@ def _run(args) -> int:
     from .front import evaluate, solve
 
     loaded = load_problem_file(args.problem, parse_assignments(args.param, "--param"))
-    option_strings, reference = _solver_options(args.option)
-    options = parse_options(args.solver, option_strings)
+    check_reference_name(args.reference)
+    options = parse_options(args.solver, _solver_options(args.option))
     strategy = args.strategy if args.command == "solve" else "evaluate"
     out = args.out or Path("runs") / f"{loaded.problem.name}-{args.solver}-{strategy}"
-    common = dict(options=options, seed=args.seed, out=out, reference=reference)
+    common = dict(options=options, seed=args.seed, out=out, reference=args.reference)
     if args.command == "solve":  # every setting parsed and checked before the folder is touched
         ipopt = {k: _number_or_text(v) for k, v in parse_assignments(args.ipopt, "--ipopt").items()}
         check, polish = _self_check(args.check), _settings(Polish, args.polish, "--polish")

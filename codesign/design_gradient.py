@@ -8,8 +8,8 @@ envelope theorem), so
     dJ/dρ = w_p ∇J_p + w_c Σ_i w_i G_i,   x_i ~ ω,
 
 needs no ∂V̂/∂ρ of the network, only its ∂ₓV̂ (which the HJB residual trains). The mean is taken
-with the control variates of :mod:`codesign.control_variates` (on the noisy oscillator, 512
-paths: a standard error of 0.008 against 0.024 without them). The number of paths follows
+with the control variates of :mod:`codesign.control_variates`, which divide its standard error
+by three to twenty on the problems measured. The number of paths follows
 from the spread measured per path (:func:`paths_for`), not from a constant.
 """
 

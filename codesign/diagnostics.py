@@ -1,7 +1,7 @@
 """How far a solution is from a reference: the exact value function where a problem has one,
 or another solver's solution at the same design.
 
-Used by the run path for ``--option reference=NAME`` and by ``codesign compare``; the
+Used by the run path for a run's ``reference`` solver and by ``codesign compare``; the
 inner solvers themselves never build another solver.
 """
 
@@ -51,9 +51,9 @@ def relative_l2_difference(a, b) -> float:
 
 
 def check_reference_name(name: str) -> None:
-    """Refuse a ``reference=`` that names no solver."""
+    """Refuse a reference that names no solver."""
     if name and name not in SOLVERS:
-        raise UsageError(f"reference={name!r} names no solver; choose one of {sorted(SOLVERS)}")
+        raise UsageError(f"reference {name!r} names no solver; choose one of {sorted(SOLVERS)}")
 
 
 def reference_differences(problem: Problem, rho, V: ValueFunction, reference: str, count: int = 4096) -> dict:

@@ -14,6 +14,7 @@ from typing import Optional, Union
 
 import numpy as np
 
+from .diagnostics import check_reference_name
 from .errors import UsageError
 from .hjb.base import HJBSolver, ValueFunction
 from .loading import LoadedProblem, load_problem_file
@@ -65,8 +66,9 @@ def solve(problem: ProblemLike, solver: SolverLike = "galerkin", strategy: str =
         run (the PINN's Algorithm 1, a nested run's inner-solve journal) continues from the
         folder's checkpoint with ``resume=True``, which refuses a folder of another run.
     reference
-        The name of a reference value function of the problem (``"exact"`` where it has a
-        closed form): the result records the solution's distances from it.
+        The name of a second solver (``"galerkin"``): the result records the relative L²
+        differences of V and of the feedback from that solver's solution at the final design.
+        A problem with a closed form (``exact_value``) is compared with it in any case.
     verbose
         Print the outer loop's progress.
 
@@ -98,6 +100,7 @@ def solve(problem: ProblemLike, solver: SolverLike = "galerkin", strategy: str =
     """
     if strategy not in STRATEGIES:
         raise UsageError(f"strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
+    check_reference_name(reference)
     pb, typed_params, spec, name, hjb = _resolve(problem, params, solver, options, seed)
     hjb.check_applicable(pb)
     if resume and out is None:
@@ -148,6 +151,7 @@ def evaluate(problem: ProblemLike, rho, solver: SolverLike = "galerkin", *, para
     >>> round(res.fun, 3)
     4.649
     """
+    check_reference_name(reference)
     pb, typed_params, spec, name, hjb = _resolve(problem, params, solver, options, seed)
     hjb.check_applicable(pb)
     designs = _designs(pb, rho)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
 import numpy as np
@@ -21,7 +22,7 @@ from .errors import CodesignError
 from .heartbeat import stage
 
 __all__ = ["deterministic_regulator", "deterministic_exit", "euler_maruyama", "REACHED_RADIUS", "REACHED_TAIL",
-           "Budget", "SimulationBudgetError", "Flow", "saturation_fractions"]
+           "Budget", "SimulationBudgetError", "Flow", "Trajectories", "saturation_fractions", "diverged_states"]
 
 #: A regulator's trajectory has reached the origin within this fraction of the domain's extent ...
 #: The default final time of a deterministic regulator's closed loop (simulate, the polish):
@@ -34,6 +35,52 @@ REACHED_TAIL = 1e-6
 #: (at its horizon, or once every cost has settled) does not come back: with a bounded input,
 #: its state lies outside what the actuator can bring to the origin.
 FAR_AT_END = 0.05
+#: A trajectory has diverged where a state is not finite or |x_i| reaches this many times the
+#: domain's extent: the one definition for every integrator.
+DIVERGENCE_WIDTHS = 100.0
+
+
+def diverged_states(problem, X) -> np.ndarray:
+    """(N,) bool: the states X (N, n_aug) that count as diverged (:data:`DIVERGENCE_WIDTHS`)."""
+    with np.errstate(invalid="ignore"):
+        far = np.max(np.abs(X[:, : problem.n]), axis=1, initial=0.0) >= DIVERGENCE_WIDTHS * problem.domain.extent()
+    return ~np.all(np.isfinite(X), axis=1) | far
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """What every integrator returns: each trajectory's discounted cost and what became of it.
+
+    Attributes
+    ----------
+    cost
+        (N,) the discounted cost, with the remaining cost e^{−γt}V̂(x_t) of a trajectory still
+        running at the end (regulators) or the boundary cost of its exit; inf where diverged.
+    diverged
+        (N,) bool, by :func:`diverged_states`.
+    reached
+        (N,) bool for a deterministic regulator: within ``REACHED_RADIUS`` of the domain's
+        extent of the origin, or its remaining cost below ``REACHED_TAIL`` of its cost so far.
+        None elsewhere (a noisy path never settles at the origin; an exit-time path leaves).
+    exited
+        (N,) bool for an exit-time problem: the trajectory left 𝕏. None for a regulator.
+    times, paths
+        (T,) and (T, N_plot, n_aug): a few trajectories for the figures.
+    info
+        The integrator's details (``t_final``, ``tail_max``, ...).
+    martingale
+        Stochastic problems under a feedback: each path's Σ e^{−γt}∂ₓV̂ᵀσΔW (a zero-mean
+        control variate of its cost); None otherwise.
+    """
+
+    cost: np.ndarray
+    diverged: np.ndarray
+    reached: Optional[np.ndarray]
+    exited: Optional[np.ndarray]
+    times: np.ndarray
+    paths: np.ndarray
+    info: dict = field(default_factory=dict)
+    martingale: Optional[np.ndarray] = None
 
 
 class Flow(NamedTuple):
@@ -65,9 +112,10 @@ class Budget:
 
 def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_value, tail_tol: float = 1e-10,
                             budget: Budget | None = None, method: str = "DOP853", settle_tol: float = 0.0,
-                            channels: int = 1):
+                            channels: int = 1) -> Trajectories:
     """All trajectories as one ODE, in chunks of 5 time units. A trajectory that leaves
-    100 domain widths is stopped by an event and marked diverged; the rest go on.
+    :data:`DIVERGENCE_WIDTHS` domain widths is stopped by an event and marked diverged; the
+    rest go on.
 
     With ``channels`` > 1 the closed loop's running cost is (N, channels): the first column
     is the cost, the others more discounted integrands (the design gradient of
@@ -79,106 +127,126 @@ def deterministic_regulator(problem, rho, closed_loop, X0, horizon, rtol, tail_v
     ``settle_tol`` the run also stops once every cost grew by less than that fraction over
     a chunk, whatever V̂ says of the rest (the self-check's rule: it does not trust V̂).
     """
-    import scipy.sparse as sp
-    from scipy.integrate import solve_ivp
+    run = _RegulatorODE(problem, closed_loop, X0, horizon, rtol, budget, method, int(channels))
+    run.integrate(tail_value, tail_tol, settle_tol)
+    return run.outcome(tail_value)
 
-    N, na = X0.shape
-    gamma = problem.discount
-    bound = 100.0 * problem.domain.extent()
-    c = int(channels)
-    width = na + c
 
-    def rhs_for(rows):
-        M = len(rows)
+class _RegulatorODE:
+    """The batched ODE of :func:`deterministic_regulator`: its state Y (N, n_aug + channels),
+    the trajectories still running, and the frames kept for the figures."""
+
+    def __init__(self, problem, closed_loop, X0, horizon, rtol, budget, method, channels):
+        self.problem, self.closed_loop, self.horizon, self.rtol = problem, closed_loop, horizon, rtol
+        self.budget, self.method, self.c = budget, method, channels
+        self.N, self.na = X0.shape
+        self.width = self.na + channels
+        self.bound = DIVERGENCE_WIDTHS * problem.domain.extent()
+        self.Y = np.hstack([X0, np.zeros((self.N, channels))])
+        self.active = np.arange(self.N)
+        self.diverged = np.zeros(self.N, bool)
+        self.t0, self.nfev = 0.0, 0
+        self.ts, self.paths = [0.0], [X0.copy()]
+
+    def _rhs(self, rows):
+        M, na, width, c, gamma = len(rows), self.na, self.width, self.c, self.problem.discount
 
         def rhs(t, y):
-            if budget is not None:
-                budget.check(f" at t = {t:.4g}")
-            stage(f"simulate: {M} trajectories at t = {t:.4g} of {horizon:g}")
-            Y = y.reshape(M, width)
-            X = Y[:, :na]
-            dx, L = closed_loop(X, t, rows)[:2]
+            if self.budget is not None:
+                self.budget.check(f" at t = {t:.4g}")
+            stage(f"simulate: {M} trajectories at t = {t:.4g} of {self.horizon:g}")
+            X = y.reshape(M, width)[:, :na]
+            dx, L = self.closed_loop(X, t, rows)[:2]
             return np.hstack([dx, (math.exp(-gamma * t) * L).reshape(M, c)]).ravel()
 
         def escape(t, y):  # crosses zero when some trajectory leaves the bound
-            return bound - np.max(np.abs(y.reshape(M, width)[:, : problem.n]))
+            return self.bound - np.max(np.abs(y.reshape(M, width)[:, : self.problem.n]))
 
         escape.terminal = True
         return rhs, escape
 
-    Y = np.hstack([X0, np.zeros((N, c))])
-    # one trajectory's Jacobian block: nothing depends on the cost columns, so their columns
-    # are empty (n_aug finite-difference groups, not n_aug + channels)
-    block = np.zeros((width, width))
-    block[:, :na] = 1.0
-    active = np.arange(N)
-    diverged = np.zeros(N, bool)
-    t0, chunk = 0.0, (20.0 if method in ("BDF", "Radau") else 5.0)  # implicit: fewer restarts
-    ts, paths = [0.0], [X0.copy()]
-    nfev = 0
-    while len(active) and t0 < horizon:
-        before = Y[:, na].copy()
-        t1 = min(t0 + chunk, horizon)
-        rhs, escape = rhs_for(active)
+    def _chunk(self, t1):
+        """Integrate the running trajectories from t0 to t1 (or an escape event); keep frames."""
+        import scipy.sparse as sp
+        from scipy.integrate import solve_ivp
+
+        active, width = self.active, self.width
+        # one trajectory's Jacobian block: nothing depends on the cost columns, so their columns
+        # are empty (n_aug finite-difference groups, not n_aug + channels)
+        block = np.zeros((width, width))
+        block[:, : self.na] = 1.0
+        rhs, escape = self._rhs(active)
         implicit = {"jac_sparsity": sp.block_diag([block] * len(active), format="csc")} \
-            if method in ("BDF", "Radau") else {}
-        sol = solve_ivp(rhs, (t0, t1), Y[active].ravel(), method=method, rtol=rtol, atol=rtol * 1e-2,
-                        t_eval=np.linspace(t0, t1, 26)[1:], events=escape, **implicit)
-        nfev += sol.nfev
-        t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else t0
-        y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else Y[active].ravel())
-        Y[active] = y_end.reshape(len(active), width)
+            if self.method in ("BDF", "Radau") else {}
+        sol = solve_ivp(rhs, (self.t0, t1), self.Y[active].ravel(), method=self.method, rtol=self.rtol,
+                        atol=self.rtol * 1e-2, t_eval=np.linspace(self.t0, t1, 26)[1:], events=escape, **implicit)
+        self.nfev += sol.nfev
+        t_end = float(sol.t_events[0][0]) if sol.status == 1 else float(sol.t[-1]) if len(sol.t) else self.t0
+        y_end = sol.y_events[0][0] if sol.status == 1 else (sol.y[:, -1] if len(sol.t) else self.Y[active].ravel())
+        self.Y[active] = y_end.reshape(len(active), width)
         for k, tk in enumerate(sol.t):
-            frame = paths[-1].copy()
-            frame[active] = sol.y[:, k].reshape(len(active), width)[:, :na]
-            ts.append(float(tk))
-            paths.append(frame)
-        if sol.status == -1 or not np.all(np.isfinite(Y[active])):  # the integrator failed
-            diverged[active[~np.all(np.isfinite(Y[active]), 1)]] = True
-            break
-        r = np.max(np.abs(Y[active, : problem.n]), axis=1)
-        out = r >= bound * (1 - 1e-9)
-        diverged[active[out]] = True
-        active = active[~out]
-        t0 = t_end
-        if sol.status == 1:
-            continue  # go on with the others from the event time
-        X = Y[active, :na]
-        if len(active) and np.all(np.linalg.norm(X[:, : problem.n], axis=1) < 1e-8):
-            break
-        if len(active) and tail_value is not None:  # the rest of every cost is below tail_tol of it
-            tail = math.exp(-gamma * t0) * np.abs(tail_value(X))
-            if np.all(tail <= tail_tol * (1 + np.abs(Y[active, na]))):
+            frame = self.paths[-1].copy()
+            frame[active] = sol.y[:, k].reshape(len(active), width)[:, : self.na]
+            self.ts.append(float(tk))
+            self.paths.append(frame)
+        return sol.status, t_end
+
+    def integrate(self, tail_value, tail_tol, settle_tol):
+        na, gamma, n = self.na, self.problem.discount, self.problem.n
+        chunk = 20.0 if self.method in ("BDF", "Radau") else 5.0  # implicit: fewer restarts
+        while len(self.active) and self.t0 < self.horizon:
+            before = self.Y[:, na].copy()
+            status, t_end = self._chunk(min(self.t0 + chunk, self.horizon))
+            Y, active = self.Y, self.active
+            if status == -1 or not np.all(np.isfinite(Y[active])):  # the integrator failed
+                self.diverged[active[~np.all(np.isfinite(Y[active]), 1)]] = True
                 break
-        if settle_tol and len(active) and np.all(Y[active, na] - before[active] <= settle_tol * (1 + Y[active, na])):
-            break  # every cost has settled: it grew by less than settle_tol over the last chunk
-    X = Y[:, :na]
-    cost = Y[:, na].copy()
-    r = np.linalg.norm(X[:, : problem.n], axis=1)
-    diverged |= ~np.isfinite(cost) | ~np.isfinite(r)
-    tail = np.zeros(N)
-    if tail_value is not None:
-        ok = ~diverged
-        tail[ok] = math.exp(-gamma * t0) * tail_value(X[ok])
-    # reached: within REACHED_RADIUS of the domain's extent of the origin, or its remaining
-    # cost is below REACHED_TAIL of the cost so far (a converged regulator meets both by t = 200)
-    reached = (r < REACHED_RADIUS * problem.domain.extent()) | (np.abs(tail) <= REACHED_TAIL * (1 + np.abs(cost)))
-    cost = cost + tail
-    cost[diverged] = np.inf
-    reached &= ~diverged
-    far = (r >= FAR_AT_END * problem.domain.extent()) & ~diverged
-    info = {"t_final": t0, "rhs_evaluations": int(nfev), "tail_max": float(np.max(np.abs(tail))),
-            "fraction_far_at_end": float(np.mean(far | diverged)) if N else 0.0,
-            "integrator": f"{method} rtol {rtol:g}", "divergence_bound": bound,
-            "reached_means": f"|x| < {REACHED_RADIUS:g} × the domain's extent, or remaining cost < "
-                             f"{REACHED_TAIL:g} × the cost so far"}
-    if c > 1:
-        info["channels"] = Y[:, na + 1:].copy()
-    return cost, reached, diverged, np.array(ts), np.stack(paths, 0), info
+            out = np.max(np.abs(Y[active, :n]), axis=1) >= self.bound * (1 - 1e-9)
+            self.diverged[active[out]] = True
+            self.active = active = active[~out]
+            self.t0 = t_end
+            if status == 1:
+                continue  # go on with the others from the event time
+            X = Y[active, :na]
+            if len(active) and np.all(np.linalg.norm(X[:, :n], axis=1) < 1e-8):
+                break
+            if len(active) and tail_value is not None:  # the rest of every cost is below tail_tol of it
+                tail = math.exp(-gamma * self.t0) * np.abs(tail_value(X))
+                if np.all(tail <= tail_tol * (1 + np.abs(Y[active, na]))):
+                    break
+            if settle_tol and len(active) and np.all(Y[active, na] - before[active] <= settle_tol * (1 + Y[active, na])):
+                break  # every cost has settled: it grew by less than settle_tol over the last chunk
+
+    def outcome(self, tail_value) -> Trajectories:
+        problem, na, N = self.problem, self.na, self.N
+        X = self.Y[:, :na]
+        cost = self.Y[:, na].copy()
+        r = np.linalg.norm(X[:, : problem.n], axis=1)
+        diverged = self.diverged | ~np.isfinite(cost) | ~np.isfinite(r)
+        tail = np.zeros(N)
+        if tail_value is not None:
+            ok = ~diverged
+            tail[ok] = math.exp(-problem.discount * self.t0) * tail_value(X[ok])
+        # reached: within REACHED_RADIUS of the domain's extent of the origin, or its remaining
+        # cost is below REACHED_TAIL of the cost so far (a converged regulator meets both by t = 200)
+        reached = (r < REACHED_RADIUS * problem.domain.extent()) | (np.abs(tail) <= REACHED_TAIL * (1 + np.abs(cost)))
+        cost = cost + tail
+        cost[diverged] = np.inf
+        reached &= ~diverged
+        far = (r >= FAR_AT_END * problem.domain.extent()) & ~diverged
+        info = {"t_final": self.t0, "rhs_evaluations": int(self.nfev), "tail_max": float(np.max(np.abs(tail))),
+                "fraction_far_at_end": float(np.mean(far | diverged)) if N else 0.0,
+                "integrator": f"{self.method} rtol {self.rtol:g}", "divergence_bound": self.bound,
+                "reached_means": f"|x| < {REACHED_RADIUS:g} × the domain's extent, or remaining cost < "
+                                 f"{REACHED_TAIL:g} × the cost so far"}
+        if self.c > 1:
+            info["channels"] = self.Y[:, na + 1:].copy()
+        return Trajectories(cost=cost, diverged=diverged, reached=reached, exited=None, times=np.array(self.ts),
+                            paths=np.stack(self.paths, 0), info=info)
 
 
-def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Budget | None = None):
-    """One trajectory at a time with a terminal event at ∂𝕏."""
+def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Budget | None = None) -> Trajectories:
+    """One trajectory at a time with a terminal event at ∂𝕏, where M is paid."""
     from scipy.integrate import solve_ivp
 
     na = problem.n_aug
@@ -209,15 +277,18 @@ def deterministic_exit(problem, rho, closed_loop, X0, horizon, rtol, budget: Bud
         exited.append(hit)
         tt = np.clip(ts_all, 0, sol.t[-1])
         paths.append(sol.sol(tt)[:na].T)
-    return np.array(costs), np.array(exited), ts_all, np.stack(paths, 1)
+    paths = np.stack(paths, 1)
+    cost = np.array(costs)
+    return Trajectories(cost=cost, diverged=~np.isfinite(cost) | diverged_states(problem, paths[-1]), reached=None,
+                        exited=np.array(exited), times=ts_all, paths=paths,
+                        info={"integrator": f"DOP853 rtol {rtol:g}, terminal event at ∂𝕏"})
 
 
 def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_value, n_plot=20,
-                   budget: Budget | None = None, design_gradient: bool = False):
-    """Euler–Maruyama paths from X0 to ``horizon`` (or their exit); returns (cost, exited,
-    reached, diverged, times, sample paths, info, martingale).
+                   budget: Budget | None = None, design_gradient: bool = False) -> Trajectories:
+    """Euler–Maruyama paths from X0 to ``horizon`` (or their exit), as :class:`Trajectories`.
 
-    ``martingale`` (N,) is Σ_k e^{−γt_k} ∂ₓV̂(X_k)ᵀσ(X_k)ΔW_k over each path's steps inside 𝕏 where
+    Its ``martingale`` (N,) is Σ_k e^{−γt_k} ∂ₓV̂(X_k)ᵀσ(X_k)ΔW_k over each path's steps inside 𝕏 where
     the law is a feedback (:attr:`Flow.value_gradient`; zeros for open loop): every term has
     mean zero (X_k is known before ΔW_k is drawn), and by Itô's formula cost − V̂(x₀) −
     martingale is, for a V̂ that solves its own HJB, e^{−γτ}(M − V̂)(X_τ) plus the step's
@@ -228,122 +299,150 @@ def euler_maruyama(problem, rho, closed_loop, X0, w0, dt, horizon, rng, tail_val
     ∂_ρH = ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at u and ∂ₓV̂ held fixed: by the envelope theorem and
     Feynman–Kac its mean is ∂_ρV(x₀) where V̂ solves its HJB (the HJB differentiated in ρ is
     linear in ∂_ρV with the closed loop's generator). Paths still inside at the horizon add
-    nothing for the time after it. ∂_ρH is summed at every step. Summing every 8th step, each term
-    standing for its stride, was biased: a path that exits inside a stride had its last term
-    counted for steps it never took (on ``noisy_quartic`` at ρ*, where dJ/dρ = 0, the sum gave
-    −0.0097 against a standard error of 0.0003; at every step +0.0003 ± 0.0002).
+    nothing for the time after it. ∂_ρH is summed at every step: summing every few steps, each
+    term standing for its stride, is biased, as a path that exits inside a stride would have
+    its last term counted for steps it never took.
     ``info["design_gradient_features"]`` (N, 2p) then holds the control variates of
     :mod:`codesign.control_variates`: each path's φ_j(x₀) − E_ωφ_j and its martingale
     Σ_k e^{−γt_k}∇φ_j(X_k)ᵀσΔW_k, all of mean zero."""
-    N, na = X0.shape
-    n = problem.n
-    gamma = problem.discount
-    sigma_at, sigma_const = _diffusion(problem, rho)
-    exit_problem = not problem.is_regulator
-    X = X0.copy()
-    dist = problem.domain.distance_inside(X0[:, :n]) if exit_problem else None  # each step's d1 is the next's d0
-    alive = np.ones(N, bool)
-    cost = np.zeros(N)
-    mart = np.zeros(N)
-    grad = np.zeros((N, problem.l)) if design_gradient else None
-    feats = MonomialFeatures.for_problem(problem, N) if design_gradient else None
-    Zf = np.zeros((N, feats.count)) if feats is not None else None
-    exited = np.zeros(N, bool)
+    run = _Paths(problem, rho, X0, dt, rng, design_gradient)
     steps = int(math.ceil(horizon / dt))
-    keep = min(n_plot, N)
+    keep = min(n_plot, len(X0))
     stride = max(1, round(0.005 / dt))
     ts, paths = [0.0], [X0[:keep].copy()]
-    t = 0.0
+    k = 0
     for k in range(steps):
         if budget is not None:
-            budget.check(f" at step {k} of {steps} (t = {t:.4g})")
-        idx = np.flatnonzero(alive)
-        if k % 64 == 0:
-            stage(f"simulate: Euler–Maruyama step {k} of {steps}, {len(idx)} of {N} paths still running")
-        if not len(idx):
+            budget.check(f" at step {k} of {steps} (t = {run.t:.4g})")
+        if not run.step(closed_loop, k, steps):
             break
-        x = X[idx]
-        flow = closed_loop(x, t, idx)
-        drift, L, dV = flow.drift, flow.cost, flow.value_gradient
-        if sigma_const is not None:  # additive noise: one product for the batch
-            dW = rng.standard_normal((len(idx), sigma_const.shape[1])) * math.sqrt(dt)
-            noise = dW @ sigma_const.T
-        else:
-            sig = sigma_at(x)
-            dW = rng.standard_normal((len(idx), sig.shape[2])) * math.sqrt(dt)
-            noise = np.matmul(sig, dW[:, :, None])[:, :, 0]
-        xn = x + dt * drift + noise
-        disc = math.exp(-gamma * t)
-        if dV is not None:
-            mart[idx] += disc * np.einsum("ni,ni->n", dV[:, :n], noise[:, :n])
-        if Zf is not None:
-            Zf[idx] += disc * np.einsum("npi,ni->np", feats.gradients(x), noise)
-        if exit_problem:
-            d0 = dist[idx]
-            d1 = problem.domain.distance_inside(xn[:, :n])
-            dist[idx] = d1
-            out = d1 <= 0
-            s = np.ones(len(idx))
-            xe = xn.copy()
-            if out.any():
-                s[out] = problem.domain.crossing_fraction(x[out, :n], xn[out, :n])
-                xe[out, :n] = x[out, :n] + s[out, None] * (xn[out, :n] - x[out, :n])
-            inside = ~out
-            if inside.any():  # Brownian-bridge crossing between two inside points
-                nrm = problem.domain.outward_normal(x[inside, :n])
-                if sigma_const is not None:  # σᵀν: the normal's noise
-                    sn = nrm @ sigma_const[:n]
-                else:
-                    sn = np.matmul(nrm[:, None, :], sig[inside, :n])[:, 0]
-                sn2 = (sn * sn).sum(1)
-                p = np.exp(-2 * d0[inside] * d1[inside] / np.maximum(sn2 * dt, 1e-300))
-                bridge = rng.random(inside.sum()) < p
-                ii = np.flatnonzero(inside)[bridge]
-                if len(ii):
-                    out[ii] = True
-                    s[ii] = 0.5
-                    mid = 0.5 * (x[ii, :n] + xn[ii, :n])
-                    xe[ii, :n] = problem.domain.project_to_boundary(mid)
-            frac = np.where(out, s, 1.0)
-            cost[idx] += disc * L * dt * frac
-            if out.any():
-                te = t + s[out] * dt
-                cost[idx[out]] += np.exp(-gamma * te) * problem.M(xe[out], rho)
-                if grad is not None:
-                    grad[idx[out]] += np.exp(-gamma * te)[:, None] * problem.dM_drho(xe[out], rho).reshape(-1, problem.l)
-                alive[idx[out]] = False
-                exited[idx[out]] = True
-                xn[out] = xe[out]
-        else:
-            cost[idx] += disc * L * dt
-            frac = np.ones(len(idx))
-        if grad is not None:
-            grad[idx] += (disc * dt * frac)[:, None] * problem.hamiltonian_drho(
-                x, rho, dV[:, :n], flow.control)
-        X[idx] = xn
-        t += dt
-        bad = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)
-        alive &= ~bad
         if (k + 1) % stride == 0 and len(ts) < 2000:
-            ts.append(t)
-            paths.append(X[:keep].copy())
-    diverged = ~np.all(np.isfinite(X), 1) | (np.linalg.norm(X[:, :n], axis=1) > 1e6)
-    tail = np.zeros(N)
-    still = alive & ~diverged
-    if tail_value is not None and still.any():
-        tail[still] = math.exp(-gamma * t) * tail_value(X[still])
-    cost = cost + tail
-    cost[diverged] = np.inf
-    info = {"dt": dt, "t_final": t, "steps": k + 1, "tail_max": float(np.max(np.abs(tail))) if N else 0.0,
-            "still_inside_at_horizon": int(still.sum()) if exit_problem else None}
-    if grad is not None:
-        grad[diverged] = np.nan
-        info["design_gradient"] = grad
-        if feats is not None:  # the control variates of the design gradient (codesign.control_variates)
-            info["design_gradient_features"] = np.hstack([feats.values(X0) - feats.mean, Zf])
-            info["design_gradient_feature_variance"] = np.concatenate([feats.mean_variance, np.zeros(feats.count)])
-    reached = np.linalg.norm(X[:, :n], axis=1) < 1e-2 if not exit_problem else None
-    return cost, exited, reached, diverged, np.array(ts), np.stack(paths, 0), info, mart
+            ts.append(run.t)
+            paths.append(run.X[:keep].copy())
+    return run.outcome(tail_value, X0, k + 1, np.array(ts), np.stack(paths, 0))
+
+
+class _Paths:
+    """The state of :func:`euler_maruyama`'s paths: positions, costs, which still run, and the
+    sums kept beside the cost (the martingale, the design gradient and its control variates)."""
+
+    def __init__(self, problem, rho, X0, dt, rng, design_gradient):
+        N = len(X0)
+        self.problem, self.rho, self.dt, self.rng = problem, rho, dt, rng
+        self.sigma_at, self.sigma_const = _diffusion(problem, rho)
+        self.exit_problem = not problem.is_regulator
+        self.X = X0.copy()
+        self.dist = problem.domain.distance_inside(X0[:, :problem.n]) if self.exit_problem else None
+        self.alive = np.ones(N, bool)
+        self.cost, self.mart = np.zeros(N), np.zeros(N)
+        self.grad = np.zeros((N, problem.l)) if design_gradient else None
+        self.feats = MonomialFeatures.for_problem(problem, N) if design_gradient else None
+        self.Zf = np.zeros((N, self.feats.count)) if self.feats is not None else None
+        self.exited = np.zeros(N, bool)
+        self.t = 0.0
+
+    def _noise(self, x):
+        dt, rng = self.dt, self.rng
+        if self.sigma_const is not None:  # additive noise: one product for the batch
+            dW = rng.standard_normal((len(x), self.sigma_const.shape[1])) * math.sqrt(dt)
+            return dW @ self.sigma_const.T, None
+        sig = self.sigma_at(x)
+        dW = rng.standard_normal((len(x), sig.shape[2])) * math.sqrt(dt)
+        return np.matmul(sig, dW[:, :, None])[:, :, 0], sig
+
+    def step(self, closed_loop, k, steps) -> bool:
+        """One step of every running path; False where none runs."""
+        problem, n, dt, t = self.problem, self.problem.n, self.dt, self.t
+        idx = np.flatnonzero(self.alive)
+        if k % 64 == 0:
+            stage(f"simulate: Euler–Maruyama step {k} of {steps}, {len(idx)} of {len(self.X)} paths still running")
+        if not len(idx):
+            return False
+        x = self.X[idx]
+        flow = closed_loop(x, t, idx)
+        L, dV = flow.cost, flow.value_gradient
+        noise, sig = self._noise(x)
+        xn = x + dt * flow.drift + noise
+        disc = math.exp(-problem.discount * t)
+        if dV is not None:
+            self.mart[idx] += disc * np.einsum("ni,ni->n", dV[:, :n], noise[:, :n])
+        if self.Zf is not None:
+            self.Zf[idx] += disc * np.einsum("npi,ni->np", self.feats.gradients(x), noise)
+        if self.exit_problem:
+            frac = self._exits(idx, x, xn, sig, L, disc)
+        else:
+            self.cost[idx] += disc * L * dt
+            frac = np.ones(len(idx))
+        if self.grad is not None:
+            self.grad[idx] += (disc * dt * frac)[:, None] * problem.hamiltonian_drho(x, self.rho, dV[:, :n], flow.control)
+        self.X[idx] = xn
+        self.t = t + dt
+        self.alive &= ~diverged_states(problem, self.X)
+        return True
+
+    def _exits(self, idx, x, xn, sig, L, disc):
+        """The step's cost and exits of an exit-time problem (xn is moved to the exit point in
+        place): the fraction of the step each path spent inside."""
+        problem, n, dt, t, gamma = self.problem, self.problem.n, self.dt, self.t, self.problem.discount
+        d0 = self.dist[idx]
+        d1 = problem.domain.distance_inside(xn[:, :n])
+        self.dist[idx] = d1
+        out = d1 <= 0
+        s = np.ones(len(idx))
+        xe = xn.copy()
+        if out.any():
+            s[out] = problem.domain.crossing_fraction(x[out, :n], xn[out, :n])
+            xe[out, :n] = x[out, :n] + s[out, None] * (xn[out, :n] - x[out, :n])
+        inside = ~out
+        if inside.any():  # Brownian-bridge crossing between two inside points
+            nrm = problem.domain.outward_normal(x[inside, :n])
+            if self.sigma_const is not None:  # σᵀν: the normal's noise
+                sn = nrm @ self.sigma_const[:n]
+            else:
+                sn = np.matmul(nrm[:, None, :], sig[inside, :n])[:, 0]
+            sn2 = (sn * sn).sum(1)
+            p = np.exp(-2 * d0[inside] * d1[inside] / np.maximum(sn2 * dt, 1e-300))
+            bridge = self.rng.random(inside.sum()) < p
+            ii = np.flatnonzero(inside)[bridge]
+            if len(ii):
+                out[ii] = True
+                s[ii] = 0.5
+                mid = 0.5 * (x[ii, :n] + xn[ii, :n])
+                xe[ii, :n] = problem.domain.project_to_boundary(mid)
+        frac = np.where(out, s, 1.0)
+        self.cost[idx] += disc * L * dt * frac
+        if out.any():
+            te = t + s[out] * dt
+            self.cost[idx[out]] += np.exp(-gamma * te) * problem.M(xe[out], self.rho)
+            if self.grad is not None:
+                self.grad[idx[out]] += np.exp(-gamma * te)[:, None] * problem.dM_drho(xe[out], self.rho).reshape(
+                    -1, problem.l)
+            self.alive[idx[out]] = False
+            self.exited[idx[out]] = True
+            xn[out] = xe[out]
+        return frac
+
+    def outcome(self, tail_value, X0, steps, ts, paths) -> Trajectories:
+        problem, N, X, t = self.problem, len(self.X), self.X, self.t
+        diverged = diverged_states(problem, X)
+        tail = np.zeros(N)
+        still = self.alive & ~diverged
+        if tail_value is not None and still.any():
+            tail[still] = math.exp(-problem.discount * t) * tail_value(X[still])
+        cost = self.cost + tail
+        cost[diverged] = np.inf
+        info = {"dt": self.dt, "t_final": t, "steps": steps, "tail_max": float(np.max(np.abs(tail))) if N else 0.0,
+                "still_inside_at_horizon": int(still.sum()) if self.exit_problem else None}
+        if self.grad is not None:
+            self.grad[diverged] = np.nan
+            info["design_gradient"] = self.grad
+            if self.feats is not None:  # the control variates of the design gradient (codesign.control_variates)
+                info["design_gradient_features"] = np.hstack([self.feats.values(X0) - self.feats.mean, self.Zf])
+                info["design_gradient_feature_variance"] = np.concatenate([self.feats.mean_variance,
+                                                                           np.zeros(self.feats.count)])
+        return Trajectories(cost=cost, diverged=diverged, reached=None,
+                            exited=self.exited if self.exit_problem else None, times=ts, paths=paths, info=info,
+                            martingale=self.mart)
 
 
 def _diffusion(problem, rho):

@@ -11,14 +11,19 @@ import dataclasses
 import typing
 
 from .errors import UsageError
-from .hjb.base import HJBSolver
-from .hjb.galerkin.solver import GalerkinSolver
-from .hjb.pinn import PINNSolver
-from .hjb.lqr.riccati import RiccatiSolver
-from .hjb.trajopt.solver import TrajoptSolver
-from .parsing import parse_value
+from pathlib import Path
 
-__all__ = ["SOLVERS", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
+import numpy as np
+
+from .hjb.base import HJBSolver, ValueFunction
+from .hjb.galerkin.solver import GalerkinSolver, GalerkinValue
+from .hjb.pinn import PINNSolver, PINNValue
+from .hjb.lqr.riccati import QuadraticValue, RiccatiSolver
+from .hjb.trajopt.solver import OpenLoopValue, TrajoptSolver
+from .parsing import parse_value
+from .problem import Problem
+
+__all__ = ["SOLVERS", "value_function_from_dict", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
 
 SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
                                        "trajopt": TrajoptSolver}
@@ -109,3 +114,29 @@ def _kind(hint):
 
 def _name(hint) -> str:
     return getattr(hint, "__name__", str(hint))
+
+
+def value_function_from_dict(d: dict, problem: Problem, folder=None, record=None) -> ValueFunction:
+    """The inverse of ``ValueFunction.to_dict`` for every solver's value function, by its
+    ``kind`` (each class's ``KIND``); ``folder`` holds a network's weights, and ``record``
+    (``result.json``) the design and the options that rebuild a Riccati solution at any φ."""
+    kind = d.get("kind")
+    if kind == PINNValue.KIND:
+        vf = PINNValue.load(Path(folder) / d.get("weights_file", "model.pt"), problem)
+        if record is not None and vf.rho.tolist() != [float(v) for v in record["rho"]]:
+            raise UsageError(f"{folder}: model.pt was trained at rho = {vf.rho.tolist()}, but result.json is at "
+                             f"{record['rho']}: the files are from different runs; solve again into an empty folder")
+        return vf
+    if kind == GalerkinValue.KIND:
+        return GalerkinValue.from_dict(d, problem)
+    if kind == QuadraticValue.KIND:
+        solve_node = None
+        if record is not None:
+            rho = np.asarray(record["rho"], float)
+            solver = solver_from_options("lqr", record.get("options") or {})
+            assert isinstance(solver, RiccatiSolver)
+            solve_node = lambda phi: solver.P_and_c(problem, rho, phi)  # noqa: E731
+        return QuadraticValue.from_dict(d, solve_node)
+    if kind == OpenLoopValue.KIND:
+        return OpenLoopValue.from_dict(d)
+    raise UsageError(f"unknown value-function kind {kind!r} in solution.json")

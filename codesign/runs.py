@@ -24,20 +24,16 @@ import numpy as np
 from .diagnostics import reference_differences
 from .errors import UsageError
 from .hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, ValueFunction
-from .hjb.galerkin.solver import GalerkinValue
-from .hjb.pinn import PINNValue
-from .hjb.lqr.riccati import QuadraticValue, RiccatiSolver
-from .hjb.trajopt.solver import OpenLoopValue
 from .io import read_json, to_jsonable, write_json_atomic
 from .loading import load_problem
 from .outer import CoDesignResult, Polish, evaluate_design, solve_nested, solve_simultaneous
 from .plots import plot_training_history
 from .problem import Problem
-from .registry import solver_from_options
+from .registry import value_function_from_dict
 from .selfcheck import SelfCheck
 
 __all__ = ["CHECKPOINT", "STRATEGIES", "RESULT_FILES", "resumable", "check_resumable", "run", "evaluate", "prepare_folder", "check_writable", "save_run",
-           "load_run", "check_run_files", "simulation_record", "result_record", "value_function_from_dict"]
+           "load_run", "check_run_files", "simulation_record", "result_record"]
 
 #: The files a run writes into its folder (and a fresh run in the same folder removes first).
 RESULT_FILES = ("result.json", "solution.json", "model.pt", "simulation.json", "rho.png", "loss.png",
@@ -308,28 +304,3 @@ def _read(path: Path) -> dict:
     if not isinstance(data, dict):
         raise UsageError(f"{path} is not a codesign result (not a JSON object)")
     return data
-
-
-def value_function_from_dict(d: dict, problem: Problem, folder=None, record=None) -> ValueFunction:
-    """The inverse of ``ValueFunction.to_dict`` for every solver."""
-    kind = d.get("kind")
-    if kind == "pinn":
-        vf = PINNValue.load(Path(folder) / d.get("weights_file", "model.pt"), problem)
-        if record is not None and vf.rho.tolist() != [float(v) for v in record["rho"]]:
-            raise UsageError(f"{folder}: model.pt was trained at rho = {vf.rho.tolist()}, but result.json is at "
-                             f"{record['rho']}: the files are from different runs; solve again into an empty folder")
-        return vf
-    if kind == "galerkin":
-        return GalerkinValue.from_dict(d, problem)
-    if kind == "quadratic":
-        solve_node = None
-        if record is not None:
-            rho = np.asarray(record["rho"], float)
-            solver = solver_from_options("lqr", record.get("options") or {})
-            assert isinstance(solver, RiccatiSolver)
-            solve_node = lambda phi: solver.P_and_c(problem, rho, phi)  # noqa: E731
-        return QuadraticValue.from_dict(d, solve_node)
-    if kind == "trajopt":
-        return OpenLoopValue.from_dict(d)
-    raise UsageError(f"unknown value-function kind {kind!r} in solution.json")
-

@@ -73,10 +73,8 @@ class SelfCheck:
         Initial states drawn from ω (64) for deterministic problems.
     paths
         Paths of a stochastic problem (128): the paired Monte Carlo difference's standard
-        error, which widens the tolerance, falls like 1/√paths (with the martingale control
-        variate about 0.2% of V at 128 on the stochastic LQR at d = 10, R = 4, and 0.6% at
-        d = 5, R = 2, where more paths exit; without it 4–8%). The steps, not the paths,
-        cost the time: 3.3, 4.0 and 4.9 s for 64, 128 and 256 paths at d = 10.
+        error, which widens the tolerance, falls like 1/√paths; the martingale control variate
+        divides it by about ten (the measurements: the design notes, "The self-check").
     tolerance
         Relative disagreement allowed between the realised and the predicted cost (0.02).
     seed

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -38,8 +38,8 @@ from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.lqr.riccati import discounted_care, lqr_gain
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
-from .integrators import (REGULATOR_HORIZON, Budget, Flow, deterministic_exit, deterministic_regulator,
-                          euler_maruyama, saturation_fractions)
+from .integrators import (REGULATOR_HORIZON, Budget, Flow, Trajectories, deterministic_exit,
+                          deterministic_regulator, euler_maruyama, saturation_fractions)
 from .problem import Problem
 from .simulation_result import Z95, SimulationResult
 
@@ -147,11 +147,13 @@ def _open_loop(problem: Problem, rho, ol):
     return u
 
 
-def _time_step_bias(problem, rho, law, X0, w0, dt, horizon, rng, tail_value, budget, cost) -> dict:
+def _time_step_bias(problem, rho, run, dt, horizon, rng, budget, cost) -> dict:
     """The same initial states at step 2·dt: the difference of the weighted means and its
     standard error (the two runs' noise is independent), and whether it is significant. With a
     weak error J(h) ≈ J + c·h, J(2dt) − J(dt) ≈ c·dt is the bias of J(dt)."""
-    coarse = euler_maruyama(problem, rho, law, X0, w0, 2 * dt, horizon, rng, tail_value, budget=budget)[0]
+    w0 = run.w0
+    coarse = euler_maruyama(problem, rho, run.law, run.X0, w0, 2 * dt, horizon, rng, run.tail_value,
+                            budget=budget).cost
     if not (np.isfinite(cost).all() and np.isfinite(coarse).all()):
         return {"dt": dt, "bias_estimate": None, "significant": False}
     N = len(cost)
@@ -224,10 +226,32 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         envelope theorem (:func:`~codesign.integrators.euler_maruyama`), in
         :attr:`SimulationResult.design_gradient`.
     """
-    from .hjb.trajopt.solver import OpenLoopValue
-
     t_start = time.perf_counter()
     rho = problem.check_rho(rho)
+    _check_settings(problem, samples, dt, horizon, max_seconds)
+    budget = Budget(max_seconds)
+    rng = np.random.default_rng(seed)
+    horizon = _default_horizon(problem) if horizon is None else horizon
+    run = _law_and_starts(problem, rho, value_function, samples, initial_states, rng)
+    if problem.is_stochastic:
+        bias_rng = np.random.default_rng([seed, 1])  # the coarse step's noise, apart from the main run's
+        traj = euler_maruyama(problem, rho, run.law, run.X0, run.w0, dt, horizon, rng, run.tail_value,
+                              budget=budget, design_gradient=design_gradient and not run.open_loop)
+        if step_check:
+            traj.info["time_step"] = _time_step_bias(problem, rho, run, dt, horizon, bias_rng, budget, traj.cost)
+        method = (f"{run.kind}; Euler–Maruyama, dt = {dt:g}, {len(run.X0)} paths"
+                  + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))
+    elif problem.is_regulator:
+        traj = deterministic_regulator(problem, rho, run.law, run.X0, horizon, rtol, run.tail_value, tail_tol,
+                                       budget=budget, method=method, settle_tol=settle_tol)
+        method = f"{run.kind}; {len(run.X0)} {run.start}, {traj.info['integrator']}"
+    else:
+        traj = deterministic_exit(problem, rho, run.law, run.X0, horizon, rtol, budget=budget)
+        method = f"{run.kind}; {len(run.X0)} initial states, {traj.info['integrator']}"
+    return _result(problem, rho, run, traj, method, J_predicted, rtol, time.perf_counter() - t_start)
+
+
+def _check_settings(problem, samples, dt, horizon, max_seconds) -> None:
     if samples < 2:
         raise UsageError(f"samples must be at least 2, got {samples}")
     check_paths(samples, "samples", problem.n_aug)
@@ -240,90 +264,91 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         raise UsageError(f"horizon {horizon:g} is less than 10 steps of dt {dt:g}: lower dt or raise the horizon")
     if max_seconds is not None and not max_seconds > 0:
         raise UsageError(f"max_seconds must be positive, got {max_seconds}")
-    budget = Budget(max_seconds)
-    rng = np.random.default_rng(seed)
-    open_loop = isinstance(value_function, OpenLoopValue)
-    if horizon is None:
-        if problem.is_stochastic and problem.is_regulator:
-            horizon = -math.log(1e-8) / problem.discount
-        elif problem.is_stochastic or not problem.is_regulator:
-            horizon = 50.0
-        else:
-            horizon = REGULATOR_HORIZON
-    if open_loop:
-        X0, w0 = value_function.nodes, value_function.weights
-        base = _open_loop(problem, rho, value_function)
-        if problem.is_stochastic:  # repeat every node over fresh noise paths
-            reps = max(1, samples // len(X0))
-            X0 = np.repeat(X0, reps, axis=0)
-            w0 = np.repeat(w0, reps) / reps
-            U_rep = np.repeat(value_function.controls, reps, axis=0)
-            ol = OpenLoopValue(rho, X0, w0, np.repeat(value_function.values, reps), value_function.times, U_rep,
-                               value_function.piecewise_constant)
-            base = _open_loop(problem, rho, ol)
-        law = closed_loop(problem, rho, base)
-        tail_value = None
-        kind = "open-loop replay of the trajopt controls (then the LQR of the linearisation after T)"
-        amp = replay_amplification(problem, rho, float(value_function.times[-1]))
-        if amp > REPLAY_AMPLIFICATION_LIMIT:
-            kind += (f"; ill-conditioned: the plant's linearisation grows by e^(λT) = {amp:.3g} over the replay, "
-                     "which multiplies the controls' discretisation error, so J_sim measures the replay, not the "
-                     "open-loop optimum (the self-check re-solves its quadrature and time grid instead)")
-        start = "trajopt nodes"
-    else:
-        if isinstance(value_function, TorchValueFunction):
-            law = torch_closed_loop(problem, rho, value_function)
-        else:
-            law = feedback_closed_loop(problem, rho, value_function)
-        tail_value = value_function.value
-        kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂" + (f" within the bounds ({problem.saturation})" if problem.is_bounded else "")
-        rule = None if problem.is_stochastic or initial_states is not None else initial_state_rule(problem)
-        start = "Gauss nodes of ω"
-        if initial_states is not None:
-            X0, w0 = (np.asarray(a, float) for a in initial_states)
-            start = "given initial states"
-        elif rule is not None:
-            X0, w0 = rule
-        else:
-            start = "samples of ω"
-            X0 = problem.sample(rng, samples)
-            h = problem.weight_density(X0)
-            w0 = h / h.sum()
 
-    reached = exited = martingale = None
-    if problem.is_stochastic:
-        bias_rng = np.random.default_rng([seed, 1])  # the coarse step's noise, apart from the main run's
-        cost, ex, re, diverged, ts, paths, info, martingale = euler_maruyama(problem, rho, law, X0, w0, dt, horizon,
-                                                                             rng, tail_value, budget=budget,
-                                                                             design_gradient=design_gradient and not open_loop)
-        if step_check:
-            info["time_step"] = _time_step_bias(problem, rho, law, X0, w0, dt, horizon, bias_rng, tail_value,
-                                                budget, cost)
-        exited, reached = (ex, None) if not problem.is_regulator else (None, re)
-        method = (f"{kind}; Euler–Maruyama, dt = {dt:g}, {len(X0)} paths"
-                  + (", Brownian-bridge exit correction" if not problem.is_regulator else f", T = {horizon:.3g}"))
-    elif problem.is_regulator:
-        cost, reached, diverged, ts, paths, info = deterministic_regulator(problem, rho, law, X0, horizon, rtol,
-                                                                           tail_value, tail_tol, budget=budget,
-                                                                           method=method, settle_tol=settle_tol)
-        method = f"{kind}; {len(X0)} {start}, {info['integrator']}"
-    else:
-        cost, exited, ts, paths = deterministic_exit(problem, rho, law, X0, horizon, rtol, budget=budget)
-        diverged = ~np.isfinite(cost)
-        info = {"integrator": f"DOP853 rtol {rtol:g}, terminal event at ∂𝕏"}
-        method = f"{kind}; {len(X0)} initial states, {info['integrator']}"
 
+def _default_horizon(problem) -> float:
+    """e^{−γT} = 1e-8 for a stochastic regulator; 50 for an exit-time problem (its paths leave 𝕏
+    long before); :data:`~codesign.integrators.REGULATOR_HORIZON` for a deterministic regulator."""
+    if problem.is_stochastic and problem.is_regulator:
+        return -math.log(1e-8) / problem.discount
+    if problem.is_stochastic or not problem.is_regulator:
+        return 50.0
+    return REGULATOR_HORIZON
+
+
+class _Run(NamedTuple):
+    """The control law to run, from which initial states with which weights, and what to say of it."""
+
+    law: object
+    X0: np.ndarray
+    w0: np.ndarray
+    tail_value: object
+    kind: str
+    start: str
+    open_loop: bool
+
+
+def _law_and_starts(problem, rho, value_function, samples, initial_states, rng) -> _Run:
+    from .hjb.trajopt.solver import OpenLoopValue
+
+    if isinstance(value_function, OpenLoopValue):
+        return _open_loop_run(problem, rho, value_function, samples)
+    if isinstance(value_function, TorchValueFunction):
+        law = torch_closed_loop(problem, rho, value_function)
+    else:
+        law = feedback_closed_loop(problem, rho, value_function)
+    kind = "closed-loop feedback u = −½R⁻¹gᵀ∂ₓV̂" + (f" within the bounds ({problem.saturation})" if problem.is_bounded else "")
+    rule = None if problem.is_stochastic or initial_states is not None else initial_state_rule(problem)
+    if initial_states is not None:
+        X0, w0 = (np.asarray(a, float) for a in initial_states)
+        start = "given initial states"
+    elif rule is not None:
+        (X0, w0), start = rule, "Gauss nodes of ω"
+    else:
+        start = "samples of ω"
+        X0 = problem.sample(rng, samples)
+        h = problem.weight_density(X0)
+        w0 = h / h.sum()
+    return _Run(law, X0, w0, value_function.value, kind, start, False)
+
+
+def _open_loop_run(problem, rho, value_function, samples) -> _Run:
+    """trajopt's controls replayed from its own nodes (on a stochastic problem, each node over
+    fresh noise paths), then the LQR of the linearisation after T."""
+    from .hjb.trajopt.solver import OpenLoopValue
+
+    X0, w0 = value_function.nodes, value_function.weights
+    base = _open_loop(problem, rho, value_function)
+    if problem.is_stochastic:  # repeat every node over fresh noise paths
+        reps = max(1, samples // len(X0))
+        X0 = np.repeat(X0, reps, axis=0)
+        w0 = np.repeat(w0, reps) / reps
+        U_rep = np.repeat(value_function.controls, reps, axis=0)
+        ol = OpenLoopValue(rho, X0, w0, np.repeat(value_function.values, reps), value_function.times, U_rep,
+                           value_function.piecewise_constant)
+        base = _open_loop(problem, rho, ol)
+    kind = "open-loop replay of the trajopt controls (then the LQR of the linearisation after T)"
+    amp = replay_amplification(problem, rho, float(value_function.times[-1]))
+    if amp > REPLAY_AMPLIFICATION_LIMIT:
+        kind += (f"; ill-conditioned: the plant's linearisation grows by e^(λT) = {amp:.3g} over the replay, "
+                 "which multiplies the controls' discretisation error, so J_sim measures the replay, not the "
+                 "open-loop optimum (the self-check re-solves its quadrature and time grid instead)")
+    return _Run(closed_loop(problem, rho, base), X0, w0, None, kind, "trajopt nodes", True)
+
+
+def _result(problem, rho, run: _Run, traj: Trajectories, method, J_predicted, rtol, wall) -> SimulationResult:
+    """J_sim, its interval and the fractions, from the trajectories' costs."""
+    cost, w0, info = traj.cost, run.w0, traj.info
     Jp = problem.evaluate_design_cost(rho)
     finite = np.isfinite(cost)
     integral = float(np.sum(w0 * cost)) if finite.all() else float("inf")
     J_sim = problem.w_p * Jp + problem.w_c * integral
-    if problem.is_stochastic or start in ("samples of ω", "given initial states"):
+    if problem.is_stochastic or run.start in ("samples of ω", "given initial states"):
         # Monte Carlo (given initial states count as samples): weighted mean with w0 ∝ h, its
         # standard error by the ratio estimator
         if finite.all():
             Nn = len(cost)
-            z = Nn * w0 * cost
-            se = problem.w_c * float(np.std(z, ddof=1) / math.sqrt(Nn))
+            se = problem.w_c * float(np.std(Nn * w0 * cost, ddof=1) / math.sqrt(Nn))
         else:
             se = float("inf")
         ci = (J_sim - Z95 * se, J_sim + Z95 * se)
@@ -333,20 +358,21 @@ def simulate(problem: Problem, rho, value_function: ValueFunction, *, J_predicte
         ci = (J_sim - bound, J_sim + bound)
         info["error_bound"] = bound
     if problem.is_bounded:
-        info["saturation"] = saturation_fractions(problem, rho, law, ts, paths)
+        info["saturation"] = saturation_fractions(problem, rho, run.law, traj.times, traj.paths)
     worst = int(np.argmax(np.where(finite, cost, np.inf)))
     rel = None
     if J_predicted is not None and np.isfinite(J_predicted) and J_predicted != 0:
         rel = float((J_sim - J_predicted) / abs(J_predicted))
+    ts, paths = traj.times, traj.paths
     return SimulationResult(
         J_sim=float(J_sim), J_sim_ci95=tuple(float(v) for v in ci), J_predicted=J_predicted,
-        integral_sim=integral, design_cost=Jp, n_trajectories=int(len(X0)), method=method,
-        fraction_reached_origin=None if reached is None else float(np.mean(reached)),
-        fraction_exited=None if exited is None else float(np.mean(exited)),
-        fraction_diverged=float(np.mean(diverged)),
-        worst_case={"x0": X0[worst].tolist(), "cost": float(cost[worst])},
-        relative_difference=rel, wall_time_s=time.perf_counter() - t_start, details=info,
-        trajectories=(X0, w0, cost), martingale=None if open_loop else martingale,
+        integral_sim=integral, design_cost=Jp, n_trajectories=int(len(run.X0)), method=method,
+        fraction_reached_origin=None if traj.reached is None else float(np.mean(traj.reached)),
+        fraction_exited=None if traj.exited is None else float(np.mean(traj.exited)),
+        fraction_diverged=float(np.mean(traj.diverged)),
+        worst_case={"x0": run.X0[worst].tolist(), "cost": float(cost[worst])},
+        relative_difference=rel, wall_time_s=wall, details=info,
+        trajectories=(run.X0, w0, cost), martingale=None if run.open_loop else traj.martingale,
         design_gradient=info.pop("design_gradient", None),
         design_gradient_features=(info.pop("design_gradient_features"), info.pop("design_gradient_feature_variance"))
         if "design_gradient_features" in info else None,

@@ -111,6 +111,7 @@ BAD_CALLS = [
     (lambda: codesign.simulate("planar", codesign.solve("planar", "galerkin", check=None,
                                                         polish=None).solution.value_function), UsageError, "rho"),
     (lambda: codesign.solve("planar", "pinn", "simultaneous", resume=True), UsageError, "out"),
+    (lambda: codesign.solve("planar", reference="galerkn"), UsageError, "names no solver"),
 ]
 
 

@@ -425,7 +425,7 @@ def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
 def test_reference_solver_differences_are_reported(planar, tmp_path):
     """Without an exact V, the difference from a named reference solver goes in result.json."""
     assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
-                 "--option", "rho_warmup=100", "--option", "hidden=16,16", "--option", "reference=galerkin",
+                 "--option", "rho_warmup=100", "--option", "hidden=16,16", "--reference", "galerkin",
                  "--out", str(tmp_path)]) in (0, 1)
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rec["reference"] == "galerkin"

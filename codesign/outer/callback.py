@@ -246,10 +246,10 @@ class InnerSolveCallback(ca.Callback):
     def _solved_afresh(self, rho, warm: HJBSolution) -> HJBSolution:
         """A warm-started solve that its own closed loop contradicts, solved again from scratch.
 
-        Warm starts carry a network from design to design along IPOPT's path; on the
-        load-positioning plant the chain's policy iteration settled on a V̂ 6% above what its
-        feedback realises at residuals a fresh solve also has, so no residual bar told them
-        apart, while the closed loop (integrated for the gradient anyway) does."""
+        Warm starts carry a network from design to design along IPOPT's path; a chain's policy
+        iteration can settle on a V̂ several percent above what its feedback realises, at
+        residuals a fresh solve also has, so no residual bar tells them apart, while the
+        closed loop (integrated for the gradient anyway) does."""
         fresh = self._with_gradient(self.solver.solve(self.problem, rho, warm_start=None))
         return dataclasses.replace(fresh, nit=warm.nit + fresh.nit, info={
             **fresh.info, "warm_start_unverified": {"epochs": warm.nit, "integral_V": float(warm.integral_V),

@@ -66,12 +66,10 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         polished on the closed loop's design gradient (:mod:`.polish`), in up to
         ``POLISH_ROUNDS`` rounds, each from a fresh inner solve where the last stopped at its
         reach; None skips it. IPOPT's line search compares noisy values of J, so along a
-        direction where J is flat within the noise (the plant's base stiffness) it stalls:
-        the load-positioning plant's run backtracked for 15 inner solves at k_B = 14.44
-        (J 0.35% above the optimum at k_B = 10, the noise of one solve 0.15%). The polish
-        also takes over where IPOPT reaches its iteration limit (at α = 10 its L-BFGS steps,
-        scaled by d_B's curvature, moved k_B by 1e-3 an iteration); a stall or limit that no
-        polish takes on is ``not_converged`` or ``maximum_iterations_exceeded``.
+        direction where J is flat within the noise it stalls; the polish takes over there,
+        and where IPOPT reaches its iteration limit. A stall or limit that no polish takes on
+        is ``not_converged`` or ``maximum_iterations_exceeded`` (the measurements: the design
+        notes, "Nested PINN runs and the polish").
     """
     solver.check_applicable(problem)
     check_ipopt_options(ipopt_options)

@@ -2,9 +2,9 @@
 
 Algorithm 1 learns ∂V̂/∂ρ only from the exploration noise ρ_i = ρ + ε_i, and its ρ stops where
 that learned derivative balances the design cost. Near the optimum dJ/dρ is a small difference
-of two large terms, so a 1% error in d∫ωV̂/dρ moves planar's ρ by about 0.01 (seeds land
-between 2.118 and 2.145 around ρ* = 2.1274), and on a flat direction (the load-positioning
-plant's base stiffness) it moves ρ across much of its range.
+of two large terms, so a 1% error in d∫ωV̂/dρ moves ρ by a good fraction of a percent, and
+along a direction where J is flat it moves ρ across much of its range (the measurements:
+the design notes, "Nested PINN runs and the polish").
 
 The closed loop measures that derivative without ∂V̂/∂ρ. For the feedback u = π(x) held
 fixed, W = ∂V^π/∂ρ solves the HJB linearised in ρ along the closed loop, so from x₀
@@ -295,9 +295,9 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
 
     l = problem.l
     loop = _loop_with_design_gradient(problem, rho, vf)
-    cost, _, diverged, _, _, info = deterministic_regulator(
-        problem, rho, loop, X0, horizon, polish.rtol, vf.value, CHECK_TAIL, budget=budget,
-        method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
+    traj = deterministic_regulator(problem, rho, loop, X0, horizon, polish.rtol, vf.value, CHECK_TAIL, budget=budget,
+                                   method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
+    cost, diverged, info = traj.cost, traj.diverged, traj.info
     tp = problem.torch(dtype=torch.float64)
     X0t, w0t = torch.as_tensor(X0), torch.as_tensor(w0)
     r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)

@@ -1,9 +1,8 @@
 """A network's design on a stochastic problem, moved by the closed loop's measured dJ/dρ.
 
-A network's learned ∂V̂/∂ρ can point the wrong way where V̂ itself is right: on the noisy
-oscillator Algorithm 1 drives the damping to its lower bound, where the closed loop measures
-dJ/dρ = −0.50 ± 0.05 (:mod:`codesign.design_gradient`). This polish follows the measured
-gradient instead:
+A network's learned ∂V̂/∂ρ can point the wrong way where V̂ itself is right (Algorithm 1
+can drive a design to a bound where the closed loop's own dJ/dρ, :mod:`codesign.design_gradient`,
+says clearly that the optimum is inside). This polish follows the measured gradient instead:
 
 1. at the design ρ_k, measure g_k = dJ/dρ and its standard error s_k on N_k paths, with the same
    starts and noise at every design (common random numbers);

@@ -96,6 +96,9 @@ def count_monomials(n, degrees) -> int:
 class GalerkinValue(ValueFunction):
     """V(x) = M(x; ρ) + Σ c_j β(x) x^{e_j}, evaluated through compiled CasADi functions."""
 
+    #: The ``kind`` of its ``to_dict()``: what :func:`codesign.registry.value_function_from_dict` reads.
+    KIND = "galerkin"
+
     def __init__(self, problem: Problem, rho, coefficients, exponents, bubble_kind: str, fns):
         self.problem = problem
         self.rho = np.asarray(rho, float)
@@ -133,7 +136,7 @@ class GalerkinValue(ValueFunction):
                              ca.vertcat(x, ca.DM(self.rho), ca.DM(self.coefficients)))
 
     def to_dict(self):
-        return {"kind": "galerkin", "rho": self.rho.tolist(), "coefficients": self.coefficients.tolist(),
+        return {"kind": self.KIND, "rho": self.rho.tolist(), "coefficients": self.coefficients.tolist(),
                 "exponents": [list(e) for e in self.exponents], "bubble": self.bubble_kind}
 
     @classmethod

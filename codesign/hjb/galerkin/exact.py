@@ -298,7 +298,7 @@ class _ResidualCallback(ca.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jacobian = _ResidualJacobian(self, name, opts)  # kept referenced (casadi #3217)
+        self._jacobian = _ResidualJacobian(self, name, opts)  # kept referenced: CasADi does not own it, and a freed one crashes it
         return self._jacobian
 
 

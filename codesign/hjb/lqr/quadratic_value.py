@@ -22,6 +22,9 @@ class QuadraticValue(ValueFunction):
         Precomputed ``{tuple(phi): (P, c)}``.
     """
 
+    #: The ``kind`` of its ``to_dict()``: what :func:`codesign.registry.value_function_from_dict` reads.
+    KIND = "quadratic"
+
     def __init__(self, n: int, solve_node, nodes: dict):
         self.n = n
         self._solve_node = solve_node
@@ -74,7 +77,7 @@ class QuadraticValue(ValueFunction):
         return H
 
     def to_dict(self):
-        return {"kind": "quadratic", "n": self.n,
+        return {"kind": self.KIND, "n": self.n,
                 "nodes": [{"phi": list(k), "P": P.tolist(), "c": float(c)} for k, (P, c) in self._nodes.items()]}
 
     @classmethod

@@ -3,9 +3,8 @@
 NumPy and SciPy each load their own BLAS (OpenBLAS on most Linux wheels), whose worker
 threads spin for a while after each call. Inside a torch training loop the small LAPACK calls
 of a step (a 4 × 4 Riccati equation, a Lyapunov solve) leave those threads spinning on the
-cores that torch's own threads need: measured once on a 2-core machine, a load-positioning
-epoch went from 6.9 ms to 27 ms (on 2026-12-22 a 400-epoch nested solve of the same plant
-showed no difference beyond the noise: 14.6 ms per epoch limited, 13.4–17.7 ms not).
+cores that torch's own threads need (measured once on a 2-core machine as a fourfold slower
+epoch, and since as no difference beyond the noise: the design notes, "Speed").
 :func:`single_threaded_blas` limits every loaded BLAS (OpenBLAS, MKL, BLIS, through
 threadpoolctl) to one thread for a block and restores the previous counts after.
 """

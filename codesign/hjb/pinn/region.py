@@ -3,10 +3,9 @@
 A regulator's value function is defined on all of ℝⁿ, and ω only weights the integral ∫ωV.
 Along a characteristic, V(x₀) is the cost of the optimal trajectory from x₀, so the HJB must
 hold wherever the trajectories from ω go: where they leave 𝕏, V̂ on 𝕏 rests on the
-network's extrapolation outside it, which no residual constrains. On the load-positioning
-plant at α = 10 (base damping 0.28) 30 of the self-check's 64 trajectories leave the box
-(the base position by up to 1.54 of its half-width); the network's V̂ was 3.9% above the
-cost its feedback realised from those states and 0.9% from the rest, 2.0% over ω.
+network's extrapolation outside it, which no residual constrains (on a lightly damped plant,
+half of the self-check's trajectories can leave the box, and V̂ is then several percent off
+from those states: the design notes, "The PINN's defaults").
 
 The training box is ω's box with each state's half-width scaled by the ``REACH_QUANTILE``
 (95%) quantile over x₀ of the largest excursion max_t |x_i(t)|/half-width_i of the

@@ -20,6 +20,9 @@ __all__ = ["PINNValue", "evaluated_solution"]
 class PINNValue(TorchValueFunction):
     """A trained network at a fixed design, evaluated in float64 on the CPU."""
 
+    #: The ``kind`` of its ``to_dict()``: what :func:`codesign.registry.value_function_from_dict` reads.
+    KIND = "pinn"
+
     files = ("model.pt",)
 
     def __init__(self, net, rho, config: dict, problem: Optional[Problem] = None):
@@ -94,7 +97,7 @@ class PINNValue(TorchValueFunction):
         return torch.stack(rows, dim=1).detach().numpy()
 
     def to_dict(self):
-        return {"kind": "pinn", "rho": self.rho.tolist(), "config": self.config, "network": self.net.config(),
+        return {"kind": self.KIND, "rho": self.rho.tolist(), "config": self.config, "network": self.net.config(),
                 "weights_file": "model.pt"}
 
     def save(self, out_dir) -> None:

@@ -66,6 +66,9 @@ class OpenLoopValue(ValueFunction):
     is no gradient (no feedback law). :mod:`codesign.simulation` replays the controls.
     """
 
+    #: The ``kind`` of its ``to_dict()``: what :func:`codesign.registry.value_function_from_dict` reads.
+    KIND = "trajopt"
+
     def symbolic(self, x):
         raise NotImplementedError("the open-loop baseline (trajopt) has no feedback law: its controls are "
                                   "open-loop trajectories from its initial states, not a function of x")
@@ -99,7 +102,7 @@ class OpenLoopValue(ValueFunction):
         raise NotImplementedError("an open-loop solution has no value-function Hessian")
 
     def to_dict(self):
-        return {"kind": "trajopt", "rho": self.rho.tolist(), "nodes": self.nodes.tolist(),
+        return {"kind": self.KIND, "rho": self.rho.tolist(), "nodes": self.nodes.tolist(),
                 "weights": self.weights.tolist(), "values": self.values.tolist(), "times": self.times.tolist(),
                 "controls": self.controls.tolist(), "piecewise_constant": self.piecewise_constant}
 
