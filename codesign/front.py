@@ -75,8 +75,9 @@ def solve(problem: ProblemLike, solver: SolverLike = "galerkin", strategy: str =
     Returns
     -------
     CoDesignResult
-        ``rho``, ``fun`` (J), ``status``, ``success`` (true only where the result was checked),
-        ``message``, ``history`` and the ``solution`` with its value function.
+        ``rho``, ``fun`` (J), ``status``, ``success`` (true only where the self-check confirmed
+        J), ``message``, ``history`` and the ``solution`` with its value function. A failed,
+        interrupted or unverified run is returned, never raised: read ``status``.
 
     Raises
     ------
@@ -85,11 +86,6 @@ def solve(problem: ProblemLike, solver: SolverLike = "galerkin", strategy: str =
         a resume with nothing to continue.
     SolverNotApplicableError
         Where the solver cannot solve this problem (the message says which one can).
-
-    Notes
-    -----
-    A failed, interrupted or unverified run is returned, never raised: read ``status``. A
-    result is ``success`` only where its self-check confirmed J (see the checks page).
 
     Examples
     --------

@@ -1,7 +1,7 @@
 """MkDocs hooks: pages generated from the code, so that they cannot drift from it.
 
 * ``cli.md``: the ``<!-- cli-reference -->`` marker becomes the ``--help`` of the parser and of
-  each of its commands, from :func:`codesign.cli._parser` itself.
+  each of its commands, from :func:`codesign.arguments.build_parser` itself.
 * ``changelog.md``: the ``<!-- changelog -->`` marker becomes the repository's ``CHANGELOG.md``.
 * ``figures/``: the benchmarks' figures, served from ``benchmarks/results`` (one copy, in the
   repository, of each).
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cli_reference() -> str:
-    from codesign.cli import _parser
+    from codesign.arguments import build_parser as _parser
 
     os.environ.setdefault("COLUMNS", "100")  # argparse wraps its help at the terminal's width
     parser = _parser()

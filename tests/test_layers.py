@@ -32,7 +32,7 @@ LAYERS = [
     ("codesign.plots", 8),
     ("codesign.runs", 9),
     ("codesign.compare", 10), ("codesign.sweep", 10), ("codesign.sweep_summary", 10), ("codesign.export", 10), ("codesign.front", 10),
-    ("codesign.cli", 11), ("codesign.entry", 11), ("codesign.__main__", 11),
+    ("codesign.cli", 11), ("codesign.arguments", 11), ("codesign.entry", 11), ("codesign.__main__", 11),
     ("codesign", 12),  # the package's own __init__: the public names
 ]
 

@@ -80,47 +80,70 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     polishes = polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver)
     cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
     stop = cb.iteration_callback()
-    floor, stats = {}, {}
+    floor, stats, rho_found = {}, {}, rho0
     # a signal marks the run, never raises: a KeyboardInterrupt raised at whichever Python
     # bytecode IPOPT's callbacks happen to run would surface in CasADi as a failed solve
     # (exit 1); an inner solve installs its own handlers meanwhile
     with stop.handling():
         if isinstance(solver, NoisySolver):
-            def closed_loop(sol):  # None: keep the solver's own gradient
-                if applies(problem, sol) is None:
-                    return closed_loop_integral_gradient(problem, sol, check)
-                if stochastic_applies(problem, sol) is None:
-                    return stochastic_integral_gradient(problem, sol, check, polish or Polish())
-                return None
-
-            cb.gradient = closed_loop
-            cb.verify_tolerance = (check or SelfCheck()).tolerance
-            floor = _noise_floor(problem, cb, rho0)
-            if polishes:
-                cb.stall_trials = STALL_TRIALS
+            floor = _noisy_inner_solves(problem, cb, rho0, check, polish, polishes)
         if not cb.interrupted:
-            # IPOPT's variables are z = ρ / D (D = 1 unless the noise floor set a design scaling)
-            D = np.asarray(floor.get("design_scaling", np.ones(problem.l)), float)
-            z = ca.MX.sym("z", problem.l)
-            rho = z * ca.DM(D)
-            Jp = problem.symbolic.design_cost_function(rho)
-            objective = problem.w_p * Jp + problem.w_c * cb(rho)
             opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                                   solver.nested_ipopt_options(), floor.get("ipopt"), ipopt_options)
             opts["iteration_callback"] = stop
-            nlp = ca.nlpsol("nested", "ipopt", {"x": z, "f": objective}, opts)
-            sol = nlp(x0=rho0 / D, lbx=np.asarray(problem.rho_lower, float) / D,
-                      ubx=np.asarray(problem.rho_upper, float) / D)
-            rho_found = np.asarray(sol["x"]).ravel() * D
-            stats = nlp.stats()
+            rho_found, stats = _ipopt(problem, cb, rho0, floor, opts)
     stalled, cb.stalled, cb.stall_trials = cb.stalled, False, 0
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
-    success, status, message = ipopt_status(stats)
     # the polish takes IPOPT's last iterate on from a stall, or from its iteration limit (steps
-    # that crawl along a direction where J is flat within the noise: the plant's k_B at α = 10
-    # moved by 1e-3 an iteration); or the run is not converged
-    limited = polishes and status == Status.MAXIMUM_ITERATIONS_EXCEEDED and not cb.interrupted
+    # that crawl along a direction where J is flat within the noise); or the run is not converged
+    limited = polishes and ipopt_status(stats)[1] == Status.MAXIMUM_ITERATIONS_EXCEEDED
+    result = _result(problem, solver, cb, rho_found, stats, stalled, limited, floor, journal, t0)
+    if polishes:
+        result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
+    if (stalled or limited) and not result.extra.get("polish", {}).get("applied"):
+        result = dataclasses.replace(
+            result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
+            message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
+    return self_checked(problem, result, check)
+
+
+def _noisy_inner_solves(problem, cb: InnerSolveCallback, rho0, check, polish, polishes) -> dict:
+    """Set the callback up for a noisy inner solver (its gradient from the closed loop, the check
+    of its warm solves, the stall detector where a polish can take over) and measure the noise
+    floor of ∫ωV̂ at ρ0 (:func:`_noise_floor`), which it returns."""
+    def closed_loop(sol):  # None: keep the solver's own gradient
+        if applies(problem, sol) is None:
+            return closed_loop_integral_gradient(problem, sol, check)
+        if stochastic_applies(problem, sol) is None:
+            return stochastic_integral_gradient(problem, sol, check, polish or Polish())
+        return None
+
+    cb.gradient = closed_loop
+    cb.verify_tolerance = (check or SelfCheck()).tolerance
+    floor = _noise_floor(problem, cb, rho0)
+    if polishes:
+        cb.stall_trials = STALL_TRIALS
+    return floor
+
+
+def _ipopt(problem, cb: InnerSolveCallback, rho0, floor: dict, opts: dict):
+    """IPOPT on z = ρ / D (D = 1 unless the noise floor set a design scaling): ρ found, and IPOPT's stats."""
+    D = np.asarray(floor.get("design_scaling", np.ones(problem.l)), float)
+    z = ca.MX.sym("z", problem.l)
+    rho = z * ca.DM(D)
+    Jp = problem.symbolic.design_cost_function(rho)
+    objective = problem.w_p * Jp + problem.w_c * cb(rho)
+    nlp = ca.nlpsol("nested", "ipopt", {"x": z, "f": objective}, opts)
+    sol = nlp(x0=rho0 / D, lbx=np.asarray(problem.rho_lower, float) / D, ubx=np.asarray(problem.rho_upper, float) / D)
+    return np.asarray(sol["x"]).ravel() * D, nlp.stats()
+
+
+def _result(problem, solver, cb: InnerSolveCallback, rho_found, stats, stalled, limited, floor, journal,
+            t0) -> CoDesignResult:
+    """IPOPT's outcome at its design, with the inner solve there (a stall or an iteration limit
+    that a polish will take on counts as success until the polish says otherwise)."""
+    success, status, message = ipopt_status(stats)
     if stalled:
         success, status = True, Status.SUCCESS
         message = (f"IPOPT's line search stalled at the noise floor of J after {int(stats.get('iter_count', 0))} "
@@ -137,24 +160,15 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         message = f"{message}; the inner solve at the final design failed: {inner.message}"
     elif cb.last_error and not success:
         message = f"{message}; last inner failure: {cb.last_error}"
-    J = inner.J if inner.success else float("nan")
-    result = CoDesignResult(
-        rho=rho_star, fun=J, integral_V=float(inner.integral_V),
-        design_cost=problem.evaluate_design_cost(rho_star),
-        jac=inner.reported_grad_J,
+    return CoDesignResult(
+        rho=rho_star, fun=inner.J if inner.success else float("nan"), integral_V=float(inner.integral_V),
+        design_cost=problem.evaluate_design_cost(rho_star), jac=inner.reported_grad_J,
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
         extra={**({"replayed_inner_solves": cb.replayed} if journal is not None else {}),
                **({"noise_floor": {**floor, "inner_solves": cb.nsolves}} if floor else {})},
     )
-    if polishes:
-        result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
-    if (stalled or limited) and not result.extra.get("polish", {}).get("applied"):
-        result = dataclasses.replace(
-            result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
-            message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
-    return self_checked(problem, result, check)
 
 
 def stochastic_integral_gradient(problem: Problem, sol, check: Optional[SelfCheck], polish: Polish) -> ClosedLoopGradient:

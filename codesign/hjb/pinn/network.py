@@ -263,10 +263,10 @@ class ValueNetwork(nn.Module):
         z0 = self._inputs(rho, x)
         N = z0.shape[0]
         shared = directions.ndim == 2  # the same directions at every point (e.g. the coordinate axes)
-        k = directions.shape[-2]
         dx = directions / self.x_scale  # derivatives of the normalised input (ρ̃ does not move)
         second = weights is not None
         scalar_w = second and not torch.is_tensor(weights)
+        w = None
         if second and not scalar_w:
             w = weights if weights.ndim == 2 else weights.unsqueeze(0).expand(N, -1)
         elif second:
@@ -285,37 +285,51 @@ class ValueNetwork(nn.Module):
         if self.fused and shared and fused.applies(self, z0, dx, weights):
             o, Do, Lo = fused.trunk(self, z0, dx, weights if second else None)
         else:
-            *hidden, last = self.layers
-            first = hidden[0]
-            h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
-            s = 1 - h * h
-            A = dx @ first.weight[:, self.l:].t()  # (k, H) shared, or (N, k, H)
+            o, Do, Lo = self._trunk_derivatives(z0, dx, shared, second, scalar_w, w if second else None, wsum)
+        return self._head_derivatives(o, Do, Lo, z0, dx, shared, second, wsum)
+
+    def _trunk_derivatives(self, z0, dx, shared, second, scalar_w, w, wsum):
+        """The tanh trunk's output o (N,), its directional derivatives Do (N, k) and, with
+        ``second``, the weighted sum of second derivatives Lo (N,), in eager torch
+        (:meth:`derivatives` explains the recursion)."""
+        N, k = z0.shape[0], dx.shape[-2]
+        *hidden, last = self.layers
+        first = hidden[0]
+        h = torch.tanh(torch.addmm(first.bias, z0, first.weight.t()))
+        s = 1 - h * h
+        A = dx @ first.weight[:, self.l:].t()  # (k, H) shared, or (N, k, H)
+        L = None
+        if second:
+            if not shared:
+                q2 = wsum(A * A)
+            else:
+                q2 = w * (A * A).sum(0) if scalar_w else w @ (A * A)
+            L = -2 * s * h * q2
+        Da = A  # ∂_j a of the current layer; ∂_j h = s ⊙ Da
+        factored = shared
+        for layer in hidden[1:]:
+            Wt = layer.weight.t()
+            if factored:
+                M = (Da.t().unsqueeze(2) * Wt.unsqueeze(1)).reshape(Wt.shape[0], -1)  # (H_in, k·H_out)
+                Da_next = (s @ M).view(N, k, -1)
+                factored = False
+            else:
+                Da_next = ((s.unsqueeze(1) * Da).reshape(N * k, -1) @ Wt).view(N, k, -1)
+            h_next = torch.tanh(torch.addmm(layer.bias, h, Wt))
+            s_next = 1 - h_next * h_next
             if second:
-                if not shared:
-                    q2 = wsum(A * A)
-                else:
-                    q2 = w * (A * A).sum(0) if scalar_w else w @ (A * A)
-                L = -2 * s * h * q2
-            Da = A  # ∂_j a of the current layer; ∂_j h = s ⊙ Da
-            factored = shared
-            for layer in hidden[1:]:
-                Wt = layer.weight.t()
-                if factored:
-                    M = (Da.t().unsqueeze(2) * Wt.unsqueeze(1)).reshape(Wt.shape[0], -1)  # (H_in, k·H_out)
-                    Da_next = (s @ M).view(N, k, -1)
-                    factored = False
-                else:
-                    Da_next = ((s.unsqueeze(1) * Da).reshape(N * k, -1) @ Wt).view(N, k, -1)
-                h_next = torch.tanh(torch.addmm(layer.bias, h, Wt))
-                s_next = 1 - h_next * h_next
-                if second:
-                    L = s_next * (L @ Wt - 2 * h_next * wsum(Da_next * Da_next))
-                Da, h, s = Da_next, h_next, s_next
-            w_out = last.weight[0]
-            o = torch.addmv(last.bias, h, w_out)
-            sw = s * w_out
-            Do = sw @ Da.t() if factored else torch.bmm(Da, sw.unsqueeze(2)).squeeze(2)  # (N, k)
-            Lo = L @ w_out if second else None
+                L = s_next * (L @ Wt - 2 * h_next * wsum(Da_next * Da_next))
+            Da, h, s = Da_next, h_next, s_next
+        w_out = last.weight[0]
+        o = torch.addmv(last.bias, h, w_out)
+        sw = s * w_out
+        Do = sw @ Da.t() if factored else torch.bmm(Da, sw.unsqueeze(2)).squeeze(2)  # (N, k)
+        Lo = L @ w_out if second else None
+        return o, Do, Lo
+
+    def _head_derivatives(self, o, Do, Lo, z0, dx, shared, second, wsum):
+        """V̂, its directional derivatives and its weighted Laplacian through the output head."""
+        N = z0.shape[0]
         if self.output == "softplus":
             sig = torch.sigmoid(o)
             V = self.value_scale * nn.functional.softplus(o)
@@ -335,10 +349,7 @@ class ValueNetwork(nn.Module):
             vs = self.value_scale
             V = vs * B * o
             DV = vs * (dB * o.unsqueeze(1) + B.unsqueeze(1) * Do)
-            if second:
-                LV = vs * (wsum(d2B) * o + 2 * wsum(dB * Do) + B * Lo)
-            else:
-                LV = V.new_zeros(N)
+            LV = vs * (wsum(d2B) * o + 2 * wsum(dB * Do) + B * Lo) if second else V.new_zeros(N)
         else:
             V, DV = self.value_scale * o, self.value_scale * Do
             LV = self.value_scale * Lo if second else V.new_zeros(N)

@@ -21,14 +21,10 @@ from typing import Optional
 
 import numpy as np
 
-from ...domains import Ball
-from ...errors import SolverNotApplicableError
-from ..lqr.riccati import lqr_of_linearisation
-from ..lqr.sensitivity import cholesky_sensitivity, riccati_sensitivity
 from .adam import Adam
-from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, Compiled, fused_gradient_applies,
-                           fused_kernel_applies, isotropic_diffusion, use_compile)
+from .acceleration import Compiled
 from .checkpoint import fingerprint
+from .plan import VALUE_SCALE_SEED, lqr_value, plan_training, riccati_factor
 from .region import boundary_points, training_box
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
@@ -38,8 +34,6 @@ __all__ = ["Trainer", "PROBE_SEED_OFFSET", "VALUE_SCALE_SEED", "STATES_PER_DESIG
 
 #: The Hutchinson probes' generator is seeded with the solver's seed plus this offset.
 PROBE_SEED_OFFSET = 7919
-#: Seed of the samples of ω on which the LQR value's scale (the network's output scale) is taken.
-VALUE_SCALE_SEED = 0
 #: With the Riccati head a batch draws one design ρ_i per this many states (the designs tile
 #: the batch): the head's pass at x = 0 then runs on N/8 rows, not N (about 15% of a
 #: planar θ step), and ρ_i still varies from point to point within each group of 8.
@@ -59,85 +53,59 @@ class Trainer:
     def __init__(self, solver, problem, rho0: np.ndarray, epochs: int = 0):
         import torch
 
-        from .network import ValueNetwork
-
         self.torch = torch
         self.s, self.pb = solver, problem
-        self.formulation = solver.resolved_formulation(problem)
-        self.dtype = torch.float32 if solver.dtype == "float32" else torch.float64
-        self.device = solver.torch_device()
+        self.plan = plan = plan_training(solver, problem, rho0, epochs)
+        self.formulation, self.dtype, self.device = plan.formulation, plan.dtype, plan.device
         self.tp = problem.torch(dtype=self.dtype, device=self.device)
         self.rng = np.random.default_rng(solver.seed)
         self.torch_gen = torch.Generator(device="cpu").manual_seed(int(solver.seed) + PROBE_SEED_OFFSET)
-        n, na = problem.n, problem.n_aug
-        xc, xs = problem.aug_domain.center_and_half_widths()
-        # ρ̃ = (ρ − ρ0)/s with s ≈ |ρ0|: over the bounds (often a decade) the explored
-        # window would be a sliver of the input, and the tanh network's smoothness would
-        # flatten ∂V̂/∂ρ, which is what drives ρ.
-        half = 0.5 * (problem.rho_upper - problem.rho_lower)
-        rc = np.asarray(rho0, float)
-        rs = np.minimum(half, np.maximum(np.abs(rc), 0.1 * half))
-        self.lqr = self._lqr(rho0)
+        self.lqr, self.value_scale = plan.lqr, plan.value_scale
         #: the box the residual is sampled on where a regulator's closed loop leaves 𝕏 (None: ω's domain)
         self.region = training_box(problem, rho0, self.lqr)
-        scale = 1.0
-        if self.lqr is not None:
-            Xs = problem.sample(np.random.default_rng(VALUE_SCALE_SEED), 512)[:, :n]
-            scale = float(np.mean(np.abs(np.einsum("ni,ij,nj->n", Xs, self.lqr, Xs)))) or 1.0
-        # rounded to the training dtype, so that the Riccati head's factor and the network's
-        # value_scale buffer agree exactly
-        scale = float(torch.tensor(scale, dtype=self.dtype))
-        self.value_scale = scale
-        self._riccati_P = None  # the last Riccati solution of the head, Newton–Kleinman's start
-        self._x_scale = np.asarray(xs, float)[:n]
-        output = _output(problem, solver)
-        factor = None
-        if output in ("auto", "riccati"):
-            factor = self.riccati_factor(rho0)
-            if factor is None and output == "riccati":
-                raise SolverNotApplicableError(
-                    "pinn: output=riccati needs a stabilising LQR of the linearisation at x = 0 with P > 0 "
-                    f"at rho = {np.round(rho0, 8).tolist()}; use output=quadratic")
-            output = "quadratic" if factor is None else "riccati"
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(solver.seed)
-            self.net = ValueNetwork(na, problem.l, tuple(int(h) for h in solver.hidden), x_center=xc, x_scale=xs,
-                                    rho_center=rc, rho_scale=rs, value_scale=scale,
-                                    output=output, n_quad=n).to(self.device, self.dtype)
-        if factor is not None:
-            self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
-        self.target = _frozen_copy(self.net)
-        self.opt = Adam(self.net.parameters(), solver.lr)
+        #: the last Riccati solution of the head, Newton–Kleinman's start
+        self._riccati_P = plan.riccati[1] if plan.riccati is not None else None
+        self._x_scale = np.asarray(plan.x_scale, float)[: problem.n]
+        self._build_network(rho0)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
         self.rho_opt = Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
-        # the relative ρ step's floor near ρ_i = 0: 1% of the half-width of the bounds
-        self.rho_floor = self._t(np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3))
+        self.rho_floor = self._t(plan.rho_floor)
         self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
-        self.eye = torch.eye(na, dtype=self.dtype, device=self.device)[:n]
-        self.R = self.tp.R
-        self.R_inv = self.tp.R_inv
-        self.iso = isotropic_diffusion(problem)
-        fusable = fused_kernel_applies(solver, problem, self.iso, self.device, len(self.net.layers))
-        limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
-        self.hutchinson = problem.is_stochastic and (
-            solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
-        self.fused = fusable and not self.hutchinson
+        self.eye = torch.eye(problem.n_aug, dtype=self.dtype, device=self.device)[: problem.n]
+        self.R, self.R_inv = self.tp.R, self.tp.R_inv
+        self.iso, self.hutchinson, self.fused = plan.iso, plan.hutchinson, plan.fused
+        self.fused_gradient, self.compiled = plan.fused_gradient, plan.compiled
         self.net.fused = self.fused
-        #: a deterministic residual's V̂ and ∂ₓV̂ from the fused kernel (residual.py)
-        self.fused_gradient = fused_gradient_applies(solver, problem, self.device, len(self.net.layers),
-                                                     self.net.output)
-        # compiled: the derivative pass as one compiled graph (compiling the whole residual
-        # measured no faster)
-        self.compiled = use_compile(solver, problem, self.hutchinson, self.fused, self.device, epochs)
         self._derivatives = Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
-        self.M_depends_on_x = problem.terminal_cost is not None and bool(
-            __import__("casadi").depends_on(problem.symbolic.M, problem.symbolic.x))
+        self.M_depends_on_x = plan.M_depends_on_x
+        self._start_state(rho0)
+
+    def _build_network(self, rho0) -> None:
+        """The network (seeded by the solver's seed), its Riccati head at ρ0, the policy's frozen
+        copy and θ's optimiser."""
+        from .network import ValueNetwork
+
+        plan, s, pb = self.plan, self.s, self.pb
+        with self.torch.random.fork_rng(devices=[]):
+            self.torch.manual_seed(s.seed)
+            self.net = ValueNetwork(pb.n_aug, pb.l, tuple(int(h) for h in s.hidden), x_center=plan.x_center,
+                                    x_scale=plan.x_scale, rho_center=plan.rho_center, rho_scale=plan.rho_scale,
+                                    value_scale=plan.value_scale, output=plan.output,
+                                    n_quad=pb.n).to(self.device, self.dtype)
+        if plan.riccati is not None:
+            factor = plan.riccati[0]
+            self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
+        self.target = _frozen_copy(self.net)
+        self.opt = Adam(self.net.parameters(), s.lr)
+
+    def _start_state(self, rho0) -> None:
+        """The counters and records of a run that has not started."""
         self.epoch = 0
         #: the convergence stop (off unless the run sets one: :func:`.stopping.stop_rule`)
         self.stop = StopRule.off()
         self.policy_round = 0
-        self.policy_epochs = solver.policy_warmup
+        self.policy_epochs = self.s.policy_warmup
         self._cache: Optional[Batch] = None
         self.grad_norm: Optional[float] = None  # running mean of θ's gradient norm (grad_clip)
         #: an exponential mean of L_HJB (weight TRACK_WEIGHT) and its lowest value so far (rho_track)
@@ -166,26 +134,12 @@ class Trainer:
     # --------------------------------------------------------------- helpers
     def _lqr(self, rho):
         """P of the LQR of the linearisation at 0 (at the mid-point of Φ), or None."""
-        try:
-            P = lqr_of_linearisation(self.pb, rho)
-        except (np.linalg.LinAlgError, ValueError):
-            return None
-        return 0.5 * (P + P.T) if np.all(np.isfinite(P)) else None
+        return lqr_value(self.pb, rho)
 
     def riccati_factor(self, rho):
-        """Lᵀ and ∂Lᵀ/∂ρ (l, n, n) of the Riccati head at ρ (network coordinates: s·LLᵀ = D P D), or None
-        where the linearisation has no stabilising LQR with P > 0 (:func:`riccati_sensitivity`)."""
-        try:
-            P, dP = riccati_sensitivity(self.pb, np.asarray(rho, float), guess=self._riccati_P)
-            self._riccati_P = P
-            D = self._x_scale
-            L, dL = cholesky_sensitivity(D[:, None] * P * D / self.value_scale,
-                                         D[:, None] * dP * D / self.value_scale)
-        except (np.linalg.LinAlgError, ValueError):
-            return None
-        if not (np.all(np.isfinite(L)) and np.all(np.isfinite(dL))):
-            return None
-        return L.T, dL.transpose(0, 2, 1)
+        """Lᵀ and ∂Lᵀ/∂ρ (l, n, n) of the Riccati head at ρ, or None (:func:`.plan.riccati_factor`)."""
+        factor, self._riccati_P = riccati_factor(self.pb, rho, self._x_scale, self.value_scale, guess=self._riccati_P)
+        return factor
 
     def refresh_riccati(self, net=None, rho=None, rtol: float = 0.0) -> None:
         """Re-expand the Riccati head of ``net`` (default: the trained one) about ρ (default: the
@@ -396,12 +350,3 @@ def _frozen_copy(net):
     for p in target.parameters():
         p.requires_grad_(False)
     return target
-
-
-def _output(problem, solver) -> str:
-    if solver.output != "auto":
-        return solver.output
-    if problem.is_regulator:
-        # the Riccati head where the Hessian at 0 is the LQR's (deterministic, no φ), if P exists
-        return "auto" if not problem.is_stochastic and not problem.p else "quadratic"
-    return "ball_bubble" if isinstance(problem.domain, Ball) else "softplus"
