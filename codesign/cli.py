@@ -199,8 +199,8 @@ def _run(args) -> int:
         results = evaluate(loaded, designs, args.solver, allow_outside_bounds=True, **common)
     for r in results:
         print(r.summary())
-        if r.extra.get("outside_bounds"):
-            print(f"note: {r.extra['outside_bounds']}")
+        if r.outside_bounds:
+            print(f"note: {r.outside_bounds}")
     print(f"wrote {out / 'result.json'}")
     if any(r.status == "interrupted" for r in results):
         return 130

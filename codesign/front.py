@@ -9,6 +9,7 @@ evaluate``, ``codesign simulate``) is a thin layer over these three functions.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Optional, Union
 
@@ -154,9 +155,7 @@ def evaluate(problem: ProblemLike, rho, solver: SolverLike = "galerkin", *, para
     notes = [_bounds_note(pb, r, allow_outside_bounds) for r in designs]
     folder = prepare_folder(out) if out is not None else None
     results = [evaluate_at(pb, hjb, r, reference=reference) for r in designs]
-    for r, note in zip(results, notes):
-        if note:
-            r.extra["outside_bounds"] = note
+    results = [dataclasses.replace(r, outside_bounds=note) if note else r for r, note in zip(results, notes)]
     ok = [r for r in results if r.success]
     result = min(ok, key=lambda r: r.fun) if ok else results[0]
     if folder is not None:

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -79,7 +80,7 @@ def run(problem: Problem, solver: HJBSolver, strategy: str, out=None, *, resume:
 
     With a result folder ``out``, a resumable solver checkpoints into it and ``resume``
     continues from there. ``reference`` names a solver whose solution at the final design
-    V is compared with (``result.extra``); ``check`` is the self-check of the final design.
+    V is compared with (``result.reference``); ``check`` is the self-check of the final design.
     """
     if strategy not in STRATEGIES:
         raise UsageError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
@@ -103,7 +104,8 @@ def evaluate(problem: Problem, solver: HJBSolver, rho, reference: str = "") -> C
 def _with_reference(problem, result: CoDesignResult, reference: str) -> CoDesignResult:
     sol = result.solution
     if reference and sol is not None and sol.value_function is not None:
-        result.extra.update(reference_differences(problem, result.rho, sol.value_function, reference))
+        return dataclasses.replace(result, reference=reference_differences(problem, result.rho, sol.value_function,
+                                                                             reference))
     return result
 
 

@@ -23,23 +23,22 @@ def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfC
     A run that ended at its iteration or epoch maximum is checked too, and keeps its status
     with the verdict in its message (one whose polish was cut off at its reach becomes
     unverified where the check fails). Exact solutions (closed forms, checked by their own residual) and failed runs
-    are returned as they are; the outcome is recorded in ``extra["self_check"]``.
+    are returned as they are; the outcome is recorded in ``self_check``.
     """
     sol = result.solution
     checkable = result.success or result.status in (Status.MAXIMUM_ITERATIONS_EXCEEDED, Status.NOT_CONVERGED)
     if check is None or not check.enabled or not checkable or sol is None or sol.value_function is None:
         return result
     if sol.exact:
-        return dataclasses.replace(result, extra={**result.extra, "self_check": "exact solution"})
+        return dataclasses.replace(result, self_check="exact solution")
     out = check_solution(problem, result.rho, sol.value_function, check)
-    extra = {**result.extra, "self_check": out.to_dict()}
     if out.passed or result.status == Status.MAXIMUM_ITERATIONS_EXCEEDED:  # a run stopped at its maximum keeps it
-        return dataclasses.replace(result, extra=extra, message=f"{result.message}; {out.message}")
+        return dataclasses.replace(result, self_check=out, message=f"{result.message}; {out.message}")
     if out.not_null_controllable:  # bounded inputs: states of ω the feedback does not bring back
         return dataclasses.replace(
-            result, success=False, status=Status.NOT_NULL_CONTROLLABLE, extra=extra,
+            result, success=False, status=Status.NOT_NULL_CONTROLLABLE, self_check=out,
             message=(f"design rho = {np.round(result.rho, 6).tolist()} is not null-controllable on ω with the inputs' "
                      f"bounds {problem.control_limit_at(result.rho).tolist()}: {out.message}; J = {result.fun:.6g} "
                      f"is not a finite cost; {result.message}"))
-    return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, extra=extra,
+    return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, self_check=out,
                                message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

@@ -101,7 +101,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     result = _result(problem, solver, cb, rho_found, stats, stalled, limited, floor, journal, t0)
     if polishes:
         result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
-    if (stalled or limited) and not result.extra.get("polish", {}).get("applied"):
+    if (stalled or limited) and not (result.polish or {}).get("applied"):
         result = dataclasses.replace(
             result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
             message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
@@ -166,8 +166,8 @@ def _result(problem, solver, cb: InnerSolveCallback, rho_found, stats, stalled, 
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
-        extra={**({"replayed_inner_solves": cb.replayed} if journal is not None else {}),
-               **({"noise_floor": {**floor, "inner_solves": cb.nsolves}} if floor else {})},
+        replayed_inner_solves=cb.replayed if journal is not None else None,
+        noise_floor={**floor, "inner_solves": cb.nsolves} if floor else None,
     )
 
 
@@ -198,7 +198,7 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
         if not result.success or cb.interrupted:
             break
         done = polished(problem, solver, result, polish, check)
-        record = done.extra.get("polish", {})
+        record = done.polish or {}
         rounds.append({"rho_from": [float(v) for v in result.rho], "rho_to": [float(v) for v in done.rho],
                        "stopped": record.get("stopped", record.get("reason", ""))})
         # the stochastic polish solves the HJB again at each design itself: one round is all
@@ -213,10 +213,9 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
         message = f"{message}; polish round {k + 1} stopped at its reach, solved again at ρ = {np.round(done.rho, 6).tolist()}"
         result = dataclasses.replace(done, fun=inner.J, integral_V=float(inner.integral_V), jac=inner.grad_J,
                                      solution=inner, success=True, status=Status.SUCCESS, message=message)
-    extra = {**result.extra, "polish_rounds": rounds}
-    if "noise_floor" in extra:
-        extra["noise_floor"] = {**extra["noise_floor"], "inner_solves": cb.nsolves}
-    return dataclasses.replace(result, nfev=cb.nsolves, wall_time=time.perf_counter() - t0, extra=extra)
+    floor = None if result.noise_floor is None else {**result.noise_floor, "inner_solves": cb.nsolves}
+    return dataclasses.replace(result, nfev=cb.nsolves, wall_time=time.perf_counter() - t0, polish_rounds=rounds,
+                               noise_floor=floor)
 
 
 #: IPOPT stops once two successive iterations change J by less than this many times the
@@ -295,4 +294,4 @@ def _interrupted(problem, solver, cb, stats, t0, journal) -> CoDesignResult:
         problem, rho, message=f"interrupted after {cb.nsolves} inner solves ({k} IPOPT iterations); the design "
         f"is the last one solved{more}", strategy="nested", solver=solver.name, nit=k, nfev=cb.nsolves,
         wall_time=time.perf_counter() - t0, solution=last, history=cb.history,
-        extra={"replayed_inner_solves": cb.replayed} if journal is not None else {})
+        replayed_inner_solves=cb.replayed if journal is not None else None)

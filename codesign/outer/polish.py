@@ -128,7 +128,7 @@ class Polish:
 def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResult, polish: Optional[Polish],
              check: Optional[SelfCheck]) -> CoDesignResult:
     """``result`` of Algorithm 1 with its design polished (module docstring), or as it was where
-    the polish does not apply; ``extra["polish"]`` records what was done."""
+    the polish does not apply; ``polish`` records what was done."""
     sol = result.solution
     if polish is None or polish.steps == 0 or not result.success or sol is None:
         return result
@@ -138,7 +138,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
                                    curvature=np.diag(network_hessian(problem, sol)))
     vf = sol.value_function
     if why:
-        return dataclasses.replace(result, extra={**result.extra, "polish": {"applied": False, "reason": why}})
+        return dataclasses.replace(result, polish={"applied": False, "reason": why})
     t0 = time.perf_counter()
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
@@ -182,11 +182,11 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
               "wall_time_s": time.perf_counter() - t0}
     if np.array_equal(rho, result.rho):
-        return dataclasses.replace(result, extra={**result.extra, "polish": record})
+        return dataclasses.replace(result, polish=record)
     inner = solver.solution_at(sol, rho)
     if not inner.success:
         record["rejected"] = f"the solution at the polished design failed: {inner.message}"
-        return dataclasses.replace(result, extra={**result.extra, "polish": record})
+        return dataclasses.replace(result, polish=record)
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     message = f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}"
     status = {}
@@ -197,7 +197,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     return dataclasses.replace(
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
-        message=message, extra={**result.extra, "polish": record}, **status)
+        message=message, polish=record, **status)
 
 
 def applies(problem: Problem, solution) -> Optional[str]:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from types import MappingProxyType
+from typing import Mapping, Optional, Union
 
 import numpy as np
 
 from ..hjb.base import HJBSolution
+from ..selfcheck import CheckOutcome
 from ..vocabulary import Status
 
 __all__ = ["CoDesignResult"]
@@ -41,6 +43,28 @@ class CoDesignResult:
         Seconds.
     solution
         The inner solution at ρ.
+    self_check
+        What the self-check of the final design measured (:class:`~codesign.selfcheck.CheckOutcome`),
+        ``"exact solution"`` for a closed form, or None where it did not run.
+    polish
+        The polish of a trained network's design: what it measured and did (None: not tried).
+    polish_rounds
+        A nested run's rounds of polish, one record each.
+    noise_floor
+        A nested run's measured noise of ∫ωV̂ and the IPOPT settings it led to.
+    replayed_inner_solves
+        Inner solves a resumed nested run replayed from its journal.
+    reference
+        The relative L² differences of V and of the feedback from a reference solver's solution
+        (``reference``, ``value_rel_l2_difference``, ``control_rel_l2_difference``).
+    outside_bounds
+        Why the design is outside the problem's bounds, where it was evaluated there.
+    details
+        What the strategy and the solver report beyond these (the PINN's ``laplacian`` and
+        ``stop``, the simultaneous NLP's ``nlp_objective``, distances from a closed form), read-only.
+
+    Every field is set when the result is built and never changed after: a step that adds to a
+    result (the self-check, the polish) returns a new one (``dataclasses.replace``).
 
     Examples
     --------
@@ -71,12 +95,37 @@ class CoDesignResult:
     history: tuple = ()
     wall_time: float = 0.0
     solution: Optional[HJBSolution] = None
-    extra: dict = field(default_factory=dict)
+    self_check: Optional[Union[CheckOutcome, str]] = None
+    polish: Optional[Mapping] = None
+    polish_rounds: Optional[tuple] = None
+    noise_floor: Optional[Mapping] = None
+    replayed_inner_solves: Optional[int] = None
+    reference: Optional[Mapping] = None
+    outside_bounds: Optional[str] = None
+    details: Mapping = field(default_factory=dict)
+
+    #: The typed fields that ``result.json`` records under their own names (where set).
+    RECORDED = ("self_check", "polish", "polish_rounds", "noise_floor", "replayed_inner_solves", "outside_bounds")
+
+    def __post_init__(self):
+        object.__setattr__(self, "details", MappingProxyType(dict(self.details)))
+
+    @property
+    def extra(self) -> dict:
+        """Everything ``result.json`` records beyond the core fields, as one new dict: the
+        ``details``, the typed records that are set, and the reference differences (flat)."""
+        out = dict(self.details)
+        for key in self.RECORDED:
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value.to_dict() if isinstance(value, CheckOutcome) else value
+        out.update(self.reference or {})
+        return out
 
     @classmethod
     def interrupted(cls, problem, rho, *, message: str, strategy: str, solver: str, nit: int, nfev: int,
                     wall_time: float, solution: Optional[HJBSolution] = None, history=(),
-                    extra: Optional[dict] = None) -> "CoDesignResult":
+                    **records) -> "CoDesignResult":
         """The partial result of an interrupted run: never a success; J, ∫ωV and dJ/dρ those of
         ``solution`` (the last design solved), NaN without one."""
         rho = np.asarray(rho, float)
@@ -87,7 +136,7 @@ class CoDesignResult:
                    jac=solution.grad_J if solution is not None else np.full(problem.l, nan),
                    success=False, status=Status.INTERRUPTED, message=message, nit=nit, nfev=nfev,
                    strategy=strategy, solver=solver, history=tuple(history), wall_time=wall_time,
-                   solution=solution, extra=dict(extra or {}))
+                   solution=solution, **records)
 
     def _terms(self, pb) -> str:
         """The weighted terms of J as they add up: w_c·∫ωV, and w_p·J_p where w_p ≠ 0."""

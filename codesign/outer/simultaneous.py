@@ -105,7 +105,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
-        extra={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
+        details={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
     ), check)
 
 
@@ -115,7 +115,8 @@ def _interrupted(problem, solver, rho, stats, objective, nz, wall) -> CoDesignRe
     return CoDesignResult.interrupted(
         problem, rho, message=f"interrupted after {k} IPOPT iterations; rho is the last iterate, not a solution "
         "(rerun to finish)", strategy="simultaneous", solver=solver.name, nit=k,
-        nfev=int(stats.get("n_call_nlp_f", 0)), wall_time=wall, extra={"nlp_objective": objective, "n_inner_unknowns": nz})
+        nfev=int(stats.get("n_call_nlp_f", 0)), wall_time=wall,
+        details={"nlp_objective": objective, "n_inner_unknowns": nz})
 
 
 def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcome) -> CoDesignResult:
@@ -128,4 +129,4 @@ def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcom
         design_cost=problem.evaluate_design_cost(out.rho), jac=sol.grad_J if ok else np.full(problem.l, nan),
         success=out.status == Status.SUCCESS, status=out.status, message=out.message, nit=out.epochs,
         nfev=out.epochs, strategy="simultaneous", solver=solver.name, history=out.history, wall_time=out.wall_time,
-        solution=sol, extra=dict(out.extra))
+        solution=sol, details=out.extra)

@@ -105,9 +105,8 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
             break
     record = {"applied": True, "kind": "stochastic", "rho_trained": [float(v) for v in result.rho],
               "steps": steps, "stopped": note, "wall_time_s": time.perf_counter() - t0}
-    extra = {**result.extra, "polish": record}
     if sol is result.solution:
-        return dataclasses.replace(result, extra=extra, wall_time=result.wall_time + record["wall_time_s"])
+        return dataclasses.replace(result, polish=record, wall_time=result.wall_time + record["wall_time_s"])
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     status = {}
     if not note.startswith("the gradient is"):
@@ -117,7 +116,7 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
     return dataclasses.replace(
         result, rho=rho, fun=sol.J, integral_V=sol.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=sol.grad_J, solution=sol, wall_time=result.wall_time + record["wall_time_s"], message=message,
-        extra=extra, **status)
+        polish=record, **status)
 
 
 class _Walk:
