@@ -63,12 +63,12 @@ def test_a_line_search_that_stalls_stops_ipopt_and_leaves_the_inner_solves_alone
 
 def test_a_stalled_nested_pinn_run_without_the_polish_is_not_converged(tmp_path, monkeypatch):
     import codesign.outer.nested as nested
-    from codesign.outer.callback import InnerSolveCallback
+    from codesign.outer.inner_solves import WarmStart
 
     monkeypatch.setattr(nested, "STALL_TRIALS", 1)
     # every warm solve kept, so that this tiny run's line search backtracks (re-solving the
     # unverified ones afresh let it converge)
-    monkeypatch.setattr(InnerSolveCallback, "_unverified", lambda self, sol: False)
+    monkeypatch.setattr(WarmStart, "unverified", lambda self, sol: False)
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY[:-4], "--ipopt", "max_iter=20",
                "--check", "enabled=false", "--polish", "steps=0", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())

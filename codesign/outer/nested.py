@@ -20,6 +20,8 @@ from ..hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, NoisySo
 from ..problem import Problem
 from ..vocabulary import Status
 from .callback import InnerSolveCallback
+from .inner_solves import InnerSolves, SolutionCache, StallDetector, WarmStart
+from .journal import SolveJournal
 from .polish import (ClosedLoopGradient, Polish, applies, closed_loop_integral_gradient, network_hessian,
                      polished)
 from .stochastic_polish import first_paths, stochastic_applies
@@ -78,7 +80,13 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     journal = checkpoint if isinstance(solver, JournalledSolver) else None
     # a noisy solver whose network is parametric in ρ: IPOPT may stall, and the polish takes over
     polishes = polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver)
-    cb = InnerSolveCallback(problem, solver, journal=journal, resume=resume)
+    solves = InnerSolves(problem, solver, cache=SolutionCache(), stall=StallDetector(),
+                         warm=WarmStart(verify_tolerance=(check or SelfCheck()).tolerance
+                                        if isinstance(solver, NoisySolver) else None),
+                         journal=None if journal is None else SolveJournal(journal, problem, solver, resume),
+                         gradient=_closed_loop_gradient(problem, check, polish) if isinstance(solver, NoisySolver)
+                         else None)
+    cb = InnerSolveCallback(problem, solver, solves=solves)
     stop = cb.iteration_callback()
     floor, stats, rho_found = {}, {}, rho0
     # a signal marks the run, never raises: a KeyboardInterrupt raised at whichever Python
@@ -86,13 +94,15 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     # (exit 1); an inner solve installs its own handlers meanwhile
     with stop.handling():
         if isinstance(solver, NoisySolver):
-            floor = _noisy_inner_solves(problem, cb, rho0, check, polish, polishes)
+            floor = _noise_floor(problem, cb, rho0)
+            if polishes:  # from here on a line search that stalls is handed to the polish
+                solves.stall.arm(STALL_TRIALS)
         if not cb.interrupted:
             opts = ipopt_settings(tol, max_iter, verbose, {"hessian_approximation": "limited-memory"},
                                   solver.nested_ipopt_options(), floor.get("ipopt"), ipopt_options)
             opts["iteration_callback"] = stop
             rho_found, stats = _ipopt(problem, cb, rho0, floor, opts)
-    stalled, cb.stalled, cb.stall_trials = cb.stalled, False, 0
+    stalled = solves.stall.disarm()
     if cb.interrupted:
         return _interrupted(problem, solver, cb, stats, t0, journal)
     # the polish takes IPOPT's last iterate on from a stall, or from its iteration limit (steps
@@ -108,23 +118,16 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     return self_checked(problem, result, check)
 
 
-def _noisy_inner_solves(problem, cb: InnerSolveCallback, rho0, check, polish, polishes) -> dict:
-    """Set the callback up for a noisy inner solver (its gradient from the closed loop, the check
-    of its warm solves, the stall detector where a polish can take over) and measure the noise
-    floor of ∫ωV̂ at ρ0 (:func:`_noise_floor`), which it returns."""
-    def closed_loop(sol):  # None: keep the solver's own gradient
+def _closed_loop_gradient(problem, check, polish):
+    """A noisy solver's d∫ωV/dρ from its closed loop, where one applies (None: the solver's own)."""
+    def closed_loop(sol):
         if applies(problem, sol) is None:
             return closed_loop_integral_gradient(problem, sol, check)
         if stochastic_applies(problem, sol) is None:
             return stochastic_integral_gradient(problem, sol, check, polish or Polish())
         return None
 
-    cb.gradient = closed_loop
-    cb.verify_tolerance = (check or SelfCheck()).tolerance
-    floor = _noise_floor(problem, cb, rho0)
-    if polishes:
-        cb.stall_trials = STALL_TRIALS
-    return floor
+    return closed_loop
 
 
 def _ipopt(problem, cb: InnerSolveCallback, rho0, floor: dict, opts: dict):
@@ -206,7 +209,7 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
                 or k == POLISH_ROUNDS - 1):
             result = done
             break
-        inner = cb._guarded(done.rho)  # a fresh inner solve where this round's reach ended
+        inner = cb.solves.guarded(done.rho)  # a fresh inner solve where this round's reach ended
         if inner is None or not inner.success:
             result = done
             break
@@ -233,7 +236,7 @@ def _noise_floor(problem: Problem, cb: InnerSolveCallback, rho0) -> dict:
     gradient test relaxed to 1e-2. Where the closed loop's design gradient applies
     (deterministic regulators, :mod:`.polish`), the inner solves' d∫ωV/dρ comes from it
     instead of from the network's ∂V̂/∂ρ."""
-    first = cb._guarded(rho0)
+    first = cb.solves.guarded(rho0)
     if first is None or not first.success:
         return {}
     try:
