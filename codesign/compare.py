@@ -15,12 +15,13 @@ Outputs in the comparison folder: ``comparison.md``, ``comparison.csv``,
 from __future__ import annotations
 
 import csv
+import enum
 import io
 import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -36,7 +37,20 @@ from .runs import STRATEGIES, prepare_folder, run, save_run, simulation_record
 from .simulation import initial_state_rule, simulate
 from .vocabulary import Status
 
-__all__ = ["compare", "ComparisonRow", "plot_comparison"]
+__all__ = ["compare", "ComparisonRow", "RowState", "plot_comparison"]
+
+
+class RowState(str, enum.Enum):
+    """A comparison row that holds no run's status: the pair was not run, or cannot run."""
+
+    NOT_RUN = "not run"
+    NOT_APPLICABLE = "not applicable"
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
 
 #: Seed of the samples of ω on which V is compared where there is no Gauss rule (n_aug > 4).
 GRID_SAMPLES_SEED = 5
@@ -47,7 +61,7 @@ class ComparisonRow:
     solver: str
     strategy: str
     label: str
-    status: Status
+    status: Union[Status, RowState]  #: the run's status, or why there is none
     success: bool = False
     rho: Optional[list] = None
     J: Optional[float] = None
@@ -83,13 +97,13 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
         if name == "lqr" and not problem.is_linear_quadratic:
             options, label = {**options, "linearize": True}, "lqr (linearisation)"
         for strategy in strategies:
-            row = ComparisonRow(name, strategy, label, Status.NOT_RUN)
+            row = ComparisonRow(name, strategy, label, RowState.NOT_RUN)
             rows.append(row)
             try:
                 solver = solver_from_options(name, options, where_known={"seed": seed})
                 solver.check_applicable(problem)
             except CodesignError as e:
-                row.status, row.note = Status.NOT_APPLICABLE, str(e)
+                row.status, row.note = RowState.NOT_APPLICABLE, str(e)
                 log(f"{label:>22} {strategy:<12} not applicable: {e}")
                 continue
             t0 = time.perf_counter()

@@ -109,10 +109,21 @@ def _kind(hint):
     if origin is typing.Union:
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         return _kind(args[0]) if args else str
+    if origin is typing.Literal:
+        return type(typing.get_args(hint)[0])
     return hint
 
 
 def _name(hint) -> str:
+    """How the command line's messages name a setting's type: ``int``, ``auto|on|off``, ``int or None``."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return "|".join(map(str, typing.get_args(hint)))
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return " or ".join(_name(a) for a in args) + (" or None" if len(args) < len(typing.get_args(hint)) else "")
+    if origin is tuple:
+        return "comma-separated " + _name(typing.get_args(hint)[0]) + "s"
     return getattr(hint, "__name__", str(hint))
 
 

@@ -37,9 +37,6 @@ class Status(str, enum.Enum):
     #: with the inputs' bounds, some states of ω are not brought to the origin (V = ∞ there): the actuator is too small
     NOT_NULL_CONTROLLABLE = "not_null_controllable"
     FAILED = "failed"
-    # rows of ``codesign compare``
-    NOT_APPLICABLE = "not applicable"
-    NOT_RUN = "not run"
     # IPOPT's other return statuses, lower-cased
     INFEASIBLE_PROBLEM_DETECTED = "infeasible_problem_detected"
     SEARCH_DIRECTION_BECOMES_TOO_SMALL = "search_direction_becomes_too_small"

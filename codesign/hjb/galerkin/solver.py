@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Optional, final
+from typing import Literal, Optional, final
 
 import numpy as np
 
@@ -49,7 +49,7 @@ from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...problem import Problem
 from ...vocabulary import Status
-from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, residual_samples
+from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, check_choices, residual_samples
 from .basis import GalerkinValue, is_symmetric, monomial_exponents
 from .exact import MomentSystem
 from .lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,
@@ -108,9 +108,9 @@ class GalerkinSolver(AlgebraicSolver):
     """
 
     degree: int = 8
-    basis: str = "auto"
-    index_set: str = "total"
-    integration: str = "auto"
+    basis: Literal["auto", "even", "full"] = "auto"
+    index_set: Literal["total", "hyperbolic"] = "total"
+    integration: Literal["auto", "exact", "tensor", "sobol"] = "auto"
     quadrature_order: Optional[int] = None
     sobol_points: Optional[int] = None
     phi_degree: int = 2
@@ -130,12 +130,7 @@ class GalerkinSolver(AlgebraicSolver):
         """Settings that no problem could make right are refused when the solver is built."""
         if not isinstance(self.degree, int) or self.degree < 1:
             raise SettingError(f"galerkin: degree must be a positive integer, got {self.degree!r}")
-        if self.basis not in ("auto", "even", "full"):
-            raise SettingError(f"galerkin: basis must be auto, even or full, got {self.basis!r}")
-        if self.index_set not in ("total", "hyperbolic"):
-            raise SettingError(f"galerkin: index_set must be total or hyperbolic, got {self.index_set!r}")
-        if self.integration not in ("auto", "exact", "tensor", "sobol"):
-            raise SettingError(f"galerkin: integration must be auto, exact, tensor or sobol, got {self.integration!r}")
+        check_choices(self, "galerkin")
         if self.quadrature_order is not None and self.quadrature_order < 1:
             raise SettingError("galerkin: quadrature_order must be ≥ 1")
         if self.sobol_points is not None and (not isinstance(self.sobol_points, int) or self.sobol_points < 16):

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 from ...errors import SettingError
+from ..base import check_choices
 from .acceleration import compile_mode
 
 __all__ = ["validate_options"]
 
-_CHOICES = {"formulation": ("auto", "residual", "policy_iteration"),
-            "output": ("auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"),
-            "noise": ("gaussian", "uniform", "none"), "laplacian": ("auto", "exact", "hutchinson"),
-            "progress": ("auto", "on", "off"), "dtype": ("float32", "float64"), "stop": ("auto", "on", "off")}
 _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update_every", "n_interior", "n_boundary",
                  "n_rho", "resample_every", "rho_update_every", "history_stride", "checkpoint_every", "stop_window",
                  "stop_cooldown")
@@ -19,9 +16,7 @@ _AT_LEAST_ONE = ("epochs", "nested_epochs", "nested_warm_epochs", "policy_update
 def validate_options(solver) -> None:
     """Raise :class:`~codesign.errors.SettingError` on the first bad option of ``solver``."""
     bad = SettingError
-    for key, allowed in _CHOICES.items():
-        if getattr(solver, key) not in allowed:
-            raise bad(f"pinn: {key} must be {', '.join(allowed[:-1])} or {allowed[-1]}, got {getattr(solver, key)!r}")
+    check_choices(solver, "pinn")  # every Literal[...] setting (formulation, output, noise, laplacian, ...)
     for key in ("compile", "fused"):
         if compile_mode(getattr(solver, key)) is None:
             raise bad(f"pinn: {key} must be auto, on or off, got {getattr(solver, key)!r}")

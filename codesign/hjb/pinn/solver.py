@@ -6,7 +6,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, final
+from typing import Literal, Optional, final
 
 import numpy as np
 
@@ -140,10 +140,10 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     """
 
     hidden: tuple[int, ...] = (64, 64, 64)
-    output: str = "auto"
-    formulation: str = "auto"
+    output: Literal["auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"] = "auto"
+    formulation: Literal["auto", "residual", "policy_iteration"] = "auto"
     epochs: int = 10000
-    stop: str = "auto"
+    stop: Literal["auto", "on", "off"] = "auto"
     stop_window: int = 250
     rho_tol: float = 1e-2
     loss_rtol: float = 0.2
@@ -172,12 +172,12 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     rho_max_step: float = 0.015
     rho_track: float = 4.0
     n_rho: int = 256
-    noise: str = "gaussian"
+    noise: Literal["gaussian", "uniform", "none"] = "gaussian"
     noise_scale: float = 0.15
     noise_relative: bool = True
-    laplacian: str = "auto"
+    laplacian: Literal["auto", "exact", "hutchinson"] = "auto"
     probes: int = 8
-    dtype: str = "float32"
+    dtype: Literal["float32", "float64"] = "float32"
     device: str = "cpu"
     seed: int = 0
     threads: int = 0
@@ -186,7 +186,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     fused: str = "auto"
     history_stride: int = 100
     checkpoint_every: int = 500
-    progress: str = "auto"
+    progress: Literal["auto", "on", "off"] = "auto"
     verbose: bool = False
 
     name = "pinn"
