@@ -4,6 +4,8 @@ repo_url: ""
 docs_dir: docs
 site_dir: site
 strict: true
+exclude_docs: |
+  hooks.py
 theme:
   name: material
   features:

@@ -3,6 +3,9 @@
 * ``cli.md``: the ``<!-- cli-reference -->`` marker becomes the ``--help`` of the parser and of
   each of its commands, from :func:`codesign.arguments.build_parser` itself.
 * ``changelog.md``: the ``<!-- changelog -->`` marker becomes the repository's ``CHANGELOG.md``.
+* the docstrings' Sphinx roles (``:class:`~codesign.Problem```), which the numpy-style
+  docstrings keep for readers of the source, are shown as code: ``Problem`` (the ``~`` form by
+  its last name, as Sphinx does).
 * ``figures/``: the benchmarks' figures, served from ``benchmarks/results`` (one copy, in the
   repository, of each).
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,3 +59,15 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
         text = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
         markdown = markdown.replace("<!-- changelog -->", text.split("\n", 1)[1])  # less its own title
     return markdown
+
+
+_ROLE = re.compile(r":(?:class|func|mod|meth|attr|data|exc|obj):<code>(~?)([^<]+)</code>")
+
+
+def _role(match) -> str:
+    short, name = match.group(1), match.group(2)
+    return f"<code>{name.rsplit('.', 1)[-1] if short else name}</code>"
+
+
+def on_page_content(html: str, page, config, files) -> str:
+    return _ROLE.sub(_role, html)
