@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Optional
 
-__all__ = ["Status", "HistoryRecord", "SUCCESSFUL"]
+__all__ = ["Status", "HistoryRecord", "SUCCESSFUL", "SUCCEEDED"]
 
 
 class Status(str, enum.Enum):
@@ -80,6 +80,9 @@ class Status(str, enum.Enum):
 
 #: The statuses of a finished co-design run.
 SUCCESSFUL = (Status.SUCCESS, Status.ACCEPTABLE)
+#: The statuses that are a success: a finished run, or (a fixed design's result) an inner solve
+#: that found its solution. Every other status is not.
+SUCCEEDED = SUCCESSFUL + (Status.EXACT, Status.APPROXIMATION, Status.CONVERGED, Status.TRAINED, Status.SOLVED)
 
 
 @dataclass(frozen=True)

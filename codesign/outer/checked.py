@@ -36,9 +36,9 @@ def self_checked(problem: Problem, result: CoDesignResult, check: Optional[SelfC
         return dataclasses.replace(result, self_check=out, message=f"{result.message}; {out.message}")
     if out.not_null_controllable:  # bounded inputs: states of ω the feedback does not bring back
         return dataclasses.replace(
-            result, success=False, status=Status.NOT_NULL_CONTROLLABLE, self_check=out,
+            result, success=None, status=Status.NOT_NULL_CONTROLLABLE, self_check=out,
             message=(f"design rho = {np.round(result.rho, 6).tolist()} is not null-controllable on ω with the inputs' "
                      f"bounds {problem.control_limit_at(result.rho).tolist()}: {out.message}; J = {result.fun:.6g} "
                      f"is not a finite cost; {result.message}"))
-    return dataclasses.replace(result, success=False, status=Status.UNVERIFIED, self_check=out,
+    return dataclasses.replace(result, success=None, status=Status.UNVERIFIED, self_check=out,
                                message=f"{out.message}: J = {result.fun:.6g} is not confirmed; {result.message}")

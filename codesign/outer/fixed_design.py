@@ -9,7 +9,7 @@ import numpy as np
 from ..hjb.base import HJBSolver
 from ..problem import Problem
 from ..selfcheck import null_controllability_probe
-from ..vocabulary import HistoryRecord, Status
+from ..vocabulary import SUCCEEDED, HistoryRecord, Status
 from .result import CoDesignResult
 
 __all__ = ["evaluate_design"]
@@ -32,6 +32,8 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
         message = (f"the {solver.name} solve at rho = {rho.tolist()} returned a non-finite "
                    f"{'J' if not np.isfinite(J) else 'dJ/drho'} (J = {J}); {message}")
         J, jac = float("nan"), np.full(problem.l, np.nan)
+    if not ok and status in SUCCEEDED:  # a failed solve's status word never reads as a success
+        status = Status.FAILED
     if not ok and sol.status in _INADMISSIBLE and problem.is_bounded:
         probe = null_controllability_probe(problem, rho)
         if probe:

@@ -113,7 +113,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
     if (stalled or limited) and not (result.polish or {}).get("applied"):
         result = dataclasses.replace(
-            result, success=False, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
+            result, success=None, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
             message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
     return self_checked(problem, result, check)
 
@@ -166,7 +166,7 @@ def _result(problem, solver, cb: InnerSolveCallback, rho_found, stats, stalled, 
     return CoDesignResult(
         rho=rho_star, fun=inner.J if inner.success else float("nan"), integral_V=float(inner.integral_V),
         design_cost=problem.evaluate_design_cost(rho_star), jac=inner.reported_grad_J,
-        success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
+        status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=cb.nsolves, strategy="nested", solver=solver.name, history=tuple(cb.history),
         wall_time=time.perf_counter() - t0, solution=inner,
         replayed_inner_solves=cb.replayed if journal is not None else None,
@@ -215,7 +215,7 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
             break
         message = f"{message}; polish round {k + 1} stopped at its reach, solved again at ρ = {np.round(done.rho, 6).tolist()}"
         result = dataclasses.replace(done, fun=inner.J, integral_V=float(inner.integral_V), jac=inner.grad_J,
-                                     solution=inner, success=True, status=Status.SUCCESS, message=message)
+                                     solution=inner, success=None, status=Status.SUCCESS, message=message)
     floor = None if result.noise_floor is None else {**result.noise_floor, "inner_solves": cb.nsolves}
     return dataclasses.replace(result, nfev=cb.nsolves, wall_time=time.perf_counter() - t0, polish_rounds=rounds,
                                noise_floor=floor)

@@ -191,7 +191,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     message = f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}"
     status = {}
     if at_reach:  # Algorithm 1's design was too far from the optimum for the polish to finish
-        status = {"success": False, "status": Status.NOT_CONVERGED}
+        status = {"success": None, "status": Status.NOT_CONVERGED}
         message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from the trained "
                    f"design), so ρ is not an optimum; train longer (raise epochs, or leave stop on); {message}")
     return dataclasses.replace(

@@ -10,12 +10,12 @@ import numpy as np
 
 from ..hjb.base import HJBSolution
 from ..selfcheck import CheckOutcome
-from ..vocabulary import Status
+from ..vocabulary import SUCCEEDED, Status
 
 __all__ = ["CoDesignResult"]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class CoDesignResult:
     """The outcome of a co-design run (scipy.optimize vocabulary where it fits).
 
@@ -29,8 +29,12 @@ class CoDesignResult:
         ∫ωV and J_p(ρ).
     jac
         dJ/dρ there.
-    success, status, message
-        Whether the run met its tolerance; the optimiser's status word; a message.
+    status, message
+        What became of the run (:class:`~codesign.vocabulary.Status`), and why, in words.
+    success
+        Derived from ``status`` (:data:`~codesign.vocabulary.SUCCEEDED`): true for a run that
+        finished and was checked, or a fixed design whose solve found its solution. Given, it
+        must agree with the status.
     nit
         Outer iterations.
     nfev
@@ -85,7 +89,6 @@ class CoDesignResult:
     integral_V: float
     design_cost: float
     jac: np.ndarray
-    success: bool
     status: Status
     message: str
     nit: int
@@ -95,6 +98,7 @@ class CoDesignResult:
     history: tuple = ()
     wall_time: float = 0.0
     solution: Optional[HJBSolution] = None
+    success: Optional[bool] = None
     self_check: Optional[Union[CheckOutcome, str]] = None
     polish: Optional[Mapping] = None
     polish_rounds: Optional[tuple] = None
@@ -109,6 +113,11 @@ class CoDesignResult:
 
     def __post_init__(self):
         object.__setattr__(self, "details", MappingProxyType(dict(self.details)))
+        derived = self.status in SUCCEEDED
+        if self.success is not None and bool(self.success) != derived:
+            raise ValueError(f"a result with status {self.status!r} cannot have success={self.success!r}: "
+                             "success follows from the status")
+        object.__setattr__(self, "success", derived)
 
     @property
     def extra(self) -> dict:
@@ -134,7 +143,7 @@ class CoDesignResult:
                    integral_V=solution.integral_V if solution is not None else nan,
                    design_cost=problem.evaluate_design_cost(rho),
                    jac=solution.grad_J if solution is not None else np.full(problem.l, nan),
-                   success=False, status=Status.INTERRUPTED, message=message, nit=nit, nfev=nfev,
+                   status=Status.INTERRUPTED, message=message, nit=nit, nfev=nfev,
                    strategy=strategy, solver=solver, history=tuple(history), wall_time=wall_time,
                    solution=solution, **records)
 

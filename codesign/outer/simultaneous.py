@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import SolverNotApplicableError
 from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTrainingSolver
 from ..problem import Problem
-from ..vocabulary import HistoryRecord, Status
+from ..vocabulary import SUCCEEDED, HistoryRecord, Status
 from ..selfcheck import SelfCheck
 from ..interrupts import SignalStop
 from .polish import Polish, polished
@@ -85,14 +85,14 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     with stop.handling():
         sol = nlp(x0=np.concatenate([rho0, form.z0]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = nlp.stats()
-    success, status, message = ipopt_status(stats)
+    _, status, message = ipopt_status(stats)
     x = np.asarray(sol["x"]).ravel()
     rho_star, z_star = problem.clip_rho(x[: problem.l]), x[problem.l:]  # inside the bounds IPOPT relaxes
     if stop.interrupted:
         return _interrupted(problem, solver, rho_star, stats, float(sol["f"]), nz, time.perf_counter() - t0)
     inner = form.finish(rho_star, z_star)
-    if not inner.success:
-        success, status = False, inner.status
+    if not inner.success:  # the inner solution's own word for why, where it is not a success's
+        status = inner.status if inner.status not in SUCCEEDED else Status.INNER_FAILED
         message = f"{message}; {inner.message}"
     its = stats.get("iterations", {})
     for k in range(len(its.get("obj", []))):
@@ -102,7 +102,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         rho=rho_star, fun=float(inner.J) if inner.success else float(sol["f"]),
         integral_V=float(inner.integral_V), design_cost=problem.evaluate_design_cost(rho_star),
         jac=inner.reported_grad_J,
-        success=success, status=status, message=message, nit=int(stats.get("iter_count", 0)),
+        status=status, message=message, nit=int(stats.get("iter_count", 0)),
         nfev=int(stats.get("n_call_nlp_f", 0)), strategy="simultaneous", solver=solver.name,
         history=tuple(iterations), wall_time=time.perf_counter() - t0, solution=inner,
         details={"nlp_objective": float(sol["f"]), "n_inner_unknowns": nz},
@@ -127,6 +127,6 @@ def _from_training(problem: Problem, solver: HJBSolver, out: JointTrainingOutcom
     return CoDesignResult(
         rho=out.rho, fun=sol.J if ok else nan, integral_V=sol.integral_V if sol is not None else nan,
         design_cost=problem.evaluate_design_cost(out.rho), jac=sol.grad_J if ok else np.full(problem.l, nan),
-        success=out.status == Status.SUCCESS, status=out.status, message=out.message, nit=out.epochs,
+        status=out.status, message=out.message, nit=out.epochs,
         nfev=out.epochs, strategy="simultaneous", solver=solver.name, history=out.history, wall_time=out.wall_time,
         solution=sol, details=out.extra)

@@ -110,7 +110,7 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     status = {}
     if not note.startswith("the gradient is"):
-        status = {"success": False, "status": Status.NOT_CONVERGED}
+        status = {"success": None, "status": Status.NOT_CONVERGED}
     message = (f"{'' if not status else 'not converged: '}{result.message}; polished on the closed loop's "
                f"measured dJ/dρ in {len(steps)} measurement(s): ρ {moved} ({note})")
     return dataclasses.replace(
