@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The user-facing texts that must speak to users: no label of a round of work, no issue
 #: number, no path outside the repository.
 TEXTS = ["README.md", "CHANGELOG.md", "docs", "codesign", "problems", "notebooks", "benchmarks"]
-LABELS = re.compile(r"\bsession \d+|\bsessions? \d+[–-]\d+|\bissues? #\d+|\bround \d+ of work|\.\./shared/|\bshared/(paper|REFERENCES)")
+LABELS = re.compile(r"\bsession \d+|\bsessions? \d+[–-]\d+|\bissues? #\d+|\bround \d+ of work|\.\./shared/|\bshared/(paper|REFERENCES)", re.IGNORECASE)
 
 
 def _texts():
