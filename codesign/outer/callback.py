@@ -87,9 +87,6 @@ class InnerSolveCallback(ca.Callback):
     def last_good(self) -> HJBSolution | None:
         return self.solves.last_good()
 
-    def _guarded(self, rho) -> HJBSolution | None:
-        return self.solves.guarded(rho)
-
     def _value(self, rho) -> float:
         sol = self.solves.guarded(rho)
         return float(sol.integral_V) if sol is not None and sol.success else float("nan")

@@ -80,12 +80,7 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     journal = checkpoint if isinstance(solver, JournalledSolver) else None
     # a noisy solver whose network is parametric in ρ: IPOPT may stall, and the polish takes over
     polishes = polish is not None and isinstance(solver, JointTrainingSolver) and isinstance(solver, NoisySolver)
-    solves = InnerSolves(problem, solver, cache=SolutionCache(), stall=StallDetector(),
-                         warm=WarmStart(verify_tolerance=(check or SelfCheck()).tolerance
-                                        if isinstance(solver, NoisySolver) else None),
-                         journal=None if journal is None else SolveJournal(journal, problem, solver, resume),
-                         gradient=_closed_loop_gradient(problem, check, polish) if isinstance(solver, NoisySolver)
-                         else None)
+    solves = _inner_solves(problem, solver, journal, resume, check, polish)
     cb = InnerSolveCallback(problem, solver, solves=solves)
     stop = cb.iteration_callback()
     floor, stats, rho_found = {}, {}, rho0
@@ -116,6 +111,16 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
             result, success=None, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
             message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
     return self_checked(problem, result, check)
+
+
+def _inner_solves(problem, solver, journal, resume, check, polish) -> InnerSolves:
+    """The inner solves of a run: a noisy solver's gradient from its closed loop, and its warm
+    solves checked against it by the self-check's tolerance."""
+    noisy = isinstance(solver, NoisySolver)
+    return InnerSolves(problem, solver, cache=SolutionCache(), stall=StallDetector(),
+                       warm=WarmStart(verify_tolerance=(check or SelfCheck()).tolerance if noisy else None),
+                       journal=None if journal is None else SolveJournal(journal, problem, solver, resume),
+                       gradient=_closed_loop_gradient(problem, check, polish) if noisy else None)
 
 
 def _closed_loop_gradient(problem, check, polish):

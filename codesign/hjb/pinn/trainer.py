@@ -56,11 +56,11 @@ class Trainer:
         self.torch = torch
         self.s, self.pb = solver, problem
         self.plan = plan = plan_training(solver, problem, rho0, epochs)
-        self.formulation, self.dtype, self.device = plan.formulation, plan.dtype, plan.device
         self.tp = problem.torch(dtype=self.dtype, device=self.device)
         self.rng = np.random.default_rng(solver.seed)
         self.torch_gen = torch.Generator(device="cpu").manual_seed(int(solver.seed) + PROBE_SEED_OFFSET)
-        self.lqr, self.value_scale = plan.lqr, plan.value_scale
+        #: the first policy's LQR at ρ0, dropped (None) once the network's own policy takes over
+        self.lqr = plan.lqr
         #: the box the residual is sampled on where a regulator's closed loop leaves 𝕏 (None: ω's domain)
         self.region = training_box(problem, rho0, self.lqr)
         #: the last Riccati solution of the head, Newton–Kleinman's start
@@ -74,12 +74,21 @@ class Trainer:
         self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
         self.eye = torch.eye(problem.n_aug, dtype=self.dtype, device=self.device)[: problem.n]
         self.R, self.R_inv = self.tp.R, self.tp.R_inv
-        self.iso, self.hutchinson, self.fused = plan.iso, plan.hutchinson, plan.fused
-        self.fused_gradient, self.compiled = plan.fused_gradient, plan.compiled
         self.net.fused = self.fused
         self._derivatives = Compiled(self.net.derivatives) if self.compiled else self.net.derivatives
-        self.M_depends_on_x = plan.M_depends_on_x
         self._start_state(rho0)
+
+    # what the plan decided, read where the run's code expects it (never changed by the run)
+    formulation = property(lambda self: self.plan.formulation)
+    dtype = property(lambda self: self.plan.dtype)
+    device = property(lambda self: self.plan.device)
+    value_scale = property(lambda self: self.plan.value_scale)
+    iso = property(lambda self: self.plan.iso)
+    hutchinson = property(lambda self: self.plan.hutchinson)
+    fused = property(lambda self: self.plan.fused)
+    fused_gradient = property(lambda self: self.plan.fused_gradient)
+    compiled = property(lambda self: self.plan.compiled)
+    M_depends_on_x = property(lambda self: self.plan.M_depends_on_x)
 
     def _build_network(self, rho0) -> None:
         """The network (seeded by the solver's seed), its Riccati head at ρ0, the policy's frozen
