@@ -9,7 +9,7 @@ equation based on physics-informed learning*) and ``README.md``.
 The layers, bottom up (each imports only from those below; ``tests/test_layers.py``):
 
 * ``vocabulary``, ``errors``, ``io``, ``interrupts``, ``signals``, ``backend``: the shared
-  words (:class:`~codesign.vocabulary.Status`, history records), error types, atomic
+  words (:class:`~codesign.vocabulary.InnerStatus`, :class:`~codesign.vocabulary.RunStatus`, history records), error types, atomic
   writes, signal handling, the per-point array namespaces;
 * ``domains``: :class:`Box` and :class:`Ball` (sampling, quadrature, geometry);
 * ``problem``: :class:`Problem`, one definition for CasADi, NumPy and torch;

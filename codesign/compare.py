@@ -35,7 +35,7 @@ from .problem import Problem
 from .registry import SOLVERS, solver_from_options, solver_options
 from .runs import STRATEGIES, prepare_folder, run, save_run, simulation_record
 from .simulation import initial_state_rule, simulate
-from .vocabulary import Status
+from .vocabulary import RunStatus, Status
 
 __all__ = ["compare", "ComparisonRow", "RowState", "plot_comparison"]
 
@@ -111,10 +111,10 @@ def compare(problem: Problem, spec: str, out, *, solvers=None, strategies=STRATE
             try:
                 res = run(problem, solver, strategy)
             except CodesignError as e:
-                row.status, row.note = Status.FAILED, str(e)
+                row.status, row.note = RunStatus.FAILED, str(e)
                 log(f"{label:>22} {strategy:<12} failed: {e}")
                 continue
-            if res.status == Status.INTERRUPTED:  # the run stopped at its safe point: so does compare
+            if res.status == RunStatus.INTERRUPTED:  # the run stopped at its safe point: so does compare
                 log(f"{label:>22} {strategy:<12} interrupted")
                 raise KeyboardInterrupt
             row.wall_time_s = time.perf_counter() - t0

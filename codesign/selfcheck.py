@@ -17,7 +17,7 @@ standard error falls from about 4% of V to 0.2% on 128 paths of the stochastic L
 (and a V̂ that does not solve it leaves the mean difference, which the martingale does not
 change, to show it). The
 open-loop ``trajopt`` baseline replays its controls from its own initial states instead.
-A result that fails is reported with :attr:`~codesign.vocabulary.Status.UNVERIFIED`.
+A result that fails is reported with :attr:`~codesign.vocabulary.RunStatus.UNVERIFIED`.
 
 A V̂ can be right at its design and its design wrong: a network's learned ∂V̂/∂ρ steers the
 design (Algorithm 1, and nested IPOPT on a stochastic problem), and the check above looks at

@@ -38,7 +38,7 @@ from .runs import check_run_files, prepare_folder, resumable, run, save_run, sim
 from .selfcheck import SelfCheck
 from .simulation import simulate
 from .sweep_summary import FINISHED, summarize
-from .vocabulary import Status
+from .vocabulary import RunStatus
 
 __all__ = ["SweepJob", "run_seed", "sweep", "summarize"]
 
@@ -111,7 +111,7 @@ def _done(folder: Path, want_sim: bool) -> dict | None:
         rec = read_json(folder / "result.json")
     except (OSError, ValueError):
         return None
-    if rec.get("status") not in FINISHED + (Status.UNVERIFIED,):  # a finished run, checked or not
+    if rec.get("status") not in FINISHED + (RunStatus.UNVERIFIED,):  # a finished run, checked or not
         return None
     try:
         check_run_files(folder, rec)
@@ -147,7 +147,7 @@ def run_seed(job: SweepJob) -> dict:
 
 
 def _interrupted_row(job: SweepJob) -> dict:
-    return {"seed": job.seed, "status": Status.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
+    return {"seed": job.seed, "status": RunStatus.INTERRUPTED, "rho": None, "J": None, "J_sim": None,
             "J_sim_ci95": None, "wall_time_s": None, "skipped": False, "history": []}
 
 
@@ -292,7 +292,7 @@ def _collect(fut, job, log) -> dict:
     try:
         row = fut.result()
     except Exception as e:  # a failed seed is reported, not fatal to the sweep
-        row = {"seed": job.seed, "status": Status.FAILED, "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
+        row = {"seed": job.seed, "status": RunStatus.FAILED, "rho": None, "J": None, "J_sim": None, "J_sim_ci95": None,
                "wall_time_s": None, "skipped": False, "history": [], "error": f"{type(e).__name__}: {e}"}
     what = "skipped (finished earlier)" if row.get("skipped") else row["status"]
     line = f"seed {row['seed']}: {what}, ρ = {row['rho']}, J = {row['J']}, J_sim = {row['J_sim']}"

@@ -1,8 +1,8 @@
-"""The words every solver and strategy shares: the :class:`Status` of a solve or a run, and
-the :class:`HistoryRecord` of one step of it.
+"""The words every solver and strategy shares: the :class:`InnerStatus` of an inner solve, the
+:class:`RunStatus` of a run, and the :class:`HistoryRecord` of one step of it.
 
 Both serialise to the plain strings and dicts that ``result.json`` has always held: a
-status member *is* its string (``Status.SUCCESS == "success"``), and a history record is a
+status member *is* its string (``RunStatus.SUCCESS == "success"``), and a history record is a
 read-only mapping of its set fields.
 """
 
@@ -11,33 +11,52 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Optional
+from typing import Any, Optional, Union
 
-__all__ = ["Status", "HistoryRecord", "SUCCESSFUL", "SUCCEEDED"]
+__all__ = ["InnerStatus", "RunStatus", "Status", "HistoryRecord", "SUCCESSFUL", "SOLVED", "SUCCEEDED"]
 
 
-class Status(str, enum.Enum):
-    """What became of a solve or a run. The value is the word written to ``result.json``."""
+class _Word(str, enum.Enum):
+    """A status whose value is the word written to ``result.json``."""
 
-    # outer runs
-    SUCCESS = "success"  #: the optimiser met its tolerance (or Algorithm 1 finished)
-    ACCEPTABLE = "acceptable"  #: IPOPT's acceptable level: the objective's noise floor
-    INNER_FAILED = "inner_failed"  #: the inner solve at the final design failed
-    INTERRUPTED = "interrupted"  #: Ctrl-C or SIGTERM; a partial result
-    DIVERGED = "diverged"  #: training or an iteration produced non-finite numbers
-    UNVERIFIED = "unverified"  #: the optimiser finished, but the self-check found the feedback's cost ≠ V̂
-    # inner solves
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+
+class InnerStatus(_Word):
+    """What became of one inner solve (an :class:`~codesign.hjb.base.HJBSolution`)."""
+
     EXACT = "exact"  #: a closed form, exact to round-off
     APPROXIMATION = "approximation"  #: a closed form of an approximation (the LQR of a linearisation)
     CONVERGED = "converged"  #: an iteration met its tolerance (Galerkin)
     TRAINED = "trained"  #: a network trained for its budget, finite throughout
     SOLVED = "solved"  #: an inner NLP solved (trajopt)
     NOT_STABILISING = "not_stabilising"  #: the solution found does not stabilise the plant
-    NOT_CONVERGED = "not_converged"  #: an iteration ran out of iterations (or a polish stopped at its reach)
+    NOT_CONVERGED = "not_converged"  #: an iteration ran out of iterations
+    DIVERGED = "diverged"  #: training or an iteration produced non-finite numbers
+    FAILED = "failed"  #: no solution (the message says why; an inner NLP's own words are in it)
+
+
+class RunStatus(_Word):
+    """What became of a co-design run (a :class:`~codesign.outer.result.CoDesignResult`).
+
+    A fixed-design result (``codesign.evaluate``) carries its inner solve's
+    :class:`InnerStatus` instead, unless the check of the design adds a run's word."""
+
+    SUCCESS = "success"  #: the optimiser met its tolerance (or Algorithm 1 finished)
+    ACCEPTABLE = "acceptable"  #: IPOPT's acceptable level: the objective's noise floor
+    INNER_FAILED = "inner_failed"  #: the inner solve at the final design failed
+    INTERRUPTED = "interrupted"  #: Ctrl-C or SIGTERM; a partial result
+    DIVERGED = "diverged"  #: training produced non-finite numbers
+    UNVERIFIED = "unverified"  #: the optimiser finished, but the self-check found the feedback's cost ≠ V̂
+    NOT_CONVERGED = "not_converged"  #: a polish stopped at its reach, or the outer loop stalled
     #: with the inputs' bounds, some states of ω are not brought to the origin (V = ∞ there): the actuator is too small
     NOT_NULL_CONTROLLABLE = "not_null_controllable"
-    FAILED = "failed"
-    # IPOPT's other return statuses, lower-cased
+    FAILED = "failed"  #: the run raised an error (a sweep's or a comparison's row)
+    # IPOPT's own return statuses, lower-cased
     INFEASIBLE_PROBLEM_DETECTED = "infeasible_problem_detected"
     SEARCH_DIRECTION_BECOMES_TOO_SMALL = "search_direction_becomes_too_small"
     DIVERGING_ITERATES = "diverging_iterates"
@@ -58,14 +77,8 @@ class Status(str, enum.Enum):
     INTERNAL_ERROR = "internal_error"
     UNKNOWN = "unknown"
 
-    def __str__(self) -> str:
-        return self.value
-
-    def __format__(self, spec: str) -> str:
-        return format(self.value, spec)
-
     @classmethod
-    def from_ipopt(cls, return_status: str) -> "Status":
+    def from_ipopt(cls, return_status: str) -> "RunStatus":
         """IPOPT's ``return_status`` (e.g. ``Maximum_Iterations_Exceeded``) as a status; the two
         successful ones are :attr:`SUCCESS` and :attr:`ACCEPTABLE`."""
         if return_status == "Solve_Succeeded":
@@ -78,11 +91,17 @@ class Status(str, enum.Enum):
             return cls.UNKNOWN
 
 
+#: Either kind of status (a fixed-design result carries an inner one).
+Status = Union[InnerStatus, RunStatus]
+
 #: The statuses of a finished co-design run.
-SUCCESSFUL = (Status.SUCCESS, Status.ACCEPTABLE)
+SUCCESSFUL = (RunStatus.SUCCESS, RunStatus.ACCEPTABLE)
+#: The statuses of an inner solve that found its solution.
+SOLVED = (InnerStatus.EXACT, InnerStatus.APPROXIMATION, InnerStatus.CONVERGED, InnerStatus.TRAINED,
+          InnerStatus.SOLVED)
 #: The statuses that are a success: a finished run, or (a fixed design's result) an inner solve
 #: that found its solution. Every other status is not.
-SUCCEEDED = SUCCESSFUL + (Status.EXACT, Status.APPROXIMATION, Status.CONVERGED, Status.TRAINED, Status.SOLVED)
+SUCCEEDED = SUCCESSFUL + SOLVED
 
 
 @dataclass(frozen=True)

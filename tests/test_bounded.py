@@ -21,7 +21,7 @@ from codesign.loading import load_problem
 from codesign.outer import solve_nested
 from codesign.problem.actuator import CASADI, NUMPY, TORCH, Actuator
 from codesign.simulation import simulate
-from codesign.vocabulary import Status
+from codesign.vocabulary import InnerStatus
 from problems.saturated_quartic import optimum
 
 from tolerances import BOUNDED_GALERKIN_EXACT_RTOL, BOUNDED_PLANAR_J_RTOL, ROUNDOFF
@@ -194,9 +194,9 @@ def test_riccati_refuses_where_the_bound_binds():
     with pytest.raises(SolverNotApplicableError, match="beyond its bound"):
         RiccatiSolver().solve(small, pb.rho0)
     approx = RiccatiSolver(linearize=True).solve(small, pb.rho0)
-    assert approx.status == Status.APPROXIMATION and not approx.exact
+    assert approx.status == InnerStatus.APPROXIMATION and not approx.exact
     roomy = dataclasses.replace(pb, control_limit=[50.0] * pb.m)
-    assert RiccatiSolver().solve(roomy, pb.rho0).status == Status.EXACT
+    assert RiccatiSolver().solve(roomy, pb.rho0).status == InnerStatus.EXACT
 
 
 def test_simulated_control_never_exceeds_its_limit():

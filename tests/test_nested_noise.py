@@ -8,7 +8,7 @@ import pytest
 
 from codesign.cli import main
 from codesign.hjb.base import HJBSolution, HJBSolver
-from codesign.vocabulary import Status
+from codesign.vocabulary import InnerStatus
 from codesign.loading import load_problem
 from codesign.outer.nested import NOISE_MULTIPLE, SCALING_FLOOR, design_scaling
 
@@ -92,8 +92,8 @@ class _WarmBiased(HJBSolver):
         rho = np.asarray(rho, float)
         self.calls.append("warm" if warm_start is not None else "fresh")
         value = (1.0 + float(rho @ rho)) * (1.06 if warm_start is not None else 1.0)
-        return HJBSolution(problem, rho, value, 2.0 * rho, None, 0.0, True, Status.SUCCESS, "ok", False, self.name,
-                           nit=10, info={})
+        return HJBSolution(problem=problem, rho=rho, integral_V=value, grad_integral_V=2.0 * rho, value_function=None,
+                           residual=0.0, status=InnerStatus.TRAINED, message="ok", solver=self.name, nit=10)
 
 
 def test_a_warm_solve_its_closed_loop_contradicts_is_solved_afresh():

@@ -150,7 +150,7 @@ def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig)
 
     from codesign.hjb import GalerkinSolver
     from codesign.outer.callback import SignalStop
-    from codesign.vocabulary import Status
+    from codesign.vocabulary import RunStatus
 
     planar = load_problem("planar")[0]
     calls = []
@@ -165,7 +165,7 @@ def test_an_algebraic_simultaneous_solve_stops_at_an_interrupt(monkeypatch, sig)
     monkeypatch.setattr(SignalStop, "eval", eval_and_signal)
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     r = solve_simultaneous(planar, GalerkinSolver(degree=4), check=None)
-    assert r.status == Status.INTERRUPTED and not r.success and "interrupted after" in r.message
+    assert r.status == RunStatus.INTERRUPTED and not r.success and "interrupted after" in r.message
     assert len(calls) == 3 and r.nit <= 3 and np.isnan(r.fun)
     assert planar.rho_lower[0] <= r.rho[0] <= planar.rho_upper[0]
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # handlers restored
@@ -183,7 +183,7 @@ def test_a_trajopt_run_stops_at_an_interrupt_in_its_start_solve(monkeypatch):
 
     from codesign.hjb import TrajoptSolver
     from codesign.interrupts import SignalStop
-    from codesign.vocabulary import Status
+    from codesign.vocabulary import RunStatus
 
     planar = load_problem("planar")[0]
     calls = []
@@ -197,5 +197,5 @@ def test_a_trajopt_run_stops_at_an_interrupt_in_its_start_solve(monkeypatch):
 
     monkeypatch.setattr(SignalStop, "eval", eval_and_signal)
     r = solve_simultaneous(planar, TrajoptSolver(), check=None)
-    assert r.status == Status.INTERRUPTED and np.isnan(r.fun) and r.nit == 0 and len(calls) == 2
+    assert r.status == RunStatus.INTERRUPTED and np.isnan(r.fun) and r.nit == 0 and len(calls) == 2
     np.testing.assert_array_equal(r.rho, planar.rho0)

@@ -17,7 +17,7 @@ from codesign.outer.polish import _gradients, _newton_step, _secant, polish_stat
 from codesign.outer.result import CoDesignResult
 from codesign.integrators import Budget
 from codesign.selfcheck import SelfCheck
-from codesign.vocabulary import Status
+from codesign.vocabulary import InnerStatus, RunStatus
 
 
 class WrongInRho(TorchValueFunction):
@@ -156,8 +156,9 @@ class _Trained(JointTrainingSolver):
         r = torch.tensor(np.asarray(rho, float), requires_grad=True)
         I = (torch.as_tensor(w) * moved.torch_value(r, torch.as_tensor(X))).sum()
         (g,) = torch.autograd.grad(I, [r])
-        return HJBSolution(solution.problem, np.asarray(rho, float), float(I.detach()), g.numpy(), moved, 0.0, True,
-                           Status.TRAINED, "moved", False, self.name)
+        return HJBSolution(problem=solution.problem, rho=np.asarray(rho, float), integral_V=float(I.detach()),
+                           grad_integral_V=g.numpy(), value_function=moved, residual=0.0,
+                           status=InnerStatus.TRAINED, message="moved", solver=self.name)
 
 
 def test_polish_brings_a_design_with_a_wrong_rho_derivative_to_the_closed_form_optimum(nevistic):
@@ -165,11 +166,11 @@ def test_polish_brings_a_design_with_a_wrong_rho_derivative_to_the_closed_form_o
     1e-3 of ρ* = √5 (the closed loop's gradient vanishes there, the network's does not), and
     the result records every step."""
     pb = nevistic
-    start = HJBSolution(pb, np.array([2.0]), 0.0, np.zeros(1), OffInRho(2.0), 0.0, True, Status.TRAINED, "", False,
-                        "test")
+    start = HJBSolution(problem=pb, rho=np.array([2.0]), integral_V=0.0, grad_integral_V=np.zeros(1),
+                        value_function=OffInRho(2.0), residual=0.0, status=InnerStatus.TRAINED, message="", solver="test")
     sol = _Trained().solution_at(start, [2.0])
     result = CoDesignResult(rho=np.array([2.0]), fun=pb.objective([2.0], sol.integral_V), integral_V=sol.integral_V,
-                            design_cost=2.0, jac=np.zeros(1), success=True, status=Status.SUCCESS, message="trained",
+                            design_cost=2.0, jac=np.zeros(1), success=True, status=RunStatus.SUCCESS, message="trained",
                             nit=1, nfev=1, strategy="simultaneous", solver="test", solution=sol)
     out = polished(pb, _Trained(), result, Polish(steps=6), SelfCheck())
     assert out.rho[0] == pytest.approx(np.sqrt(5.0), abs=1e-3)
@@ -184,9 +185,10 @@ def test_the_polish_is_skipped_where_it_does_not_apply():
     pb = dataclasses.replace(load_problem("noisy_quartic")[0], diffusion=None)
     assert not pb.is_stochastic and not pb.is_regulator
     result = CoDesignResult(rho=pb.rho0, fun=1.0, integral_V=1.0, design_cost=0.0, jac=np.zeros(pb.l), success=True,
-                            status=Status.SUCCESS, message="", nit=1, nfev=1, strategy="simultaneous", solver="test",
-                            solution=HJBSolution(pb, pb.rho0, 1.0, np.zeros(pb.l), WrongInRho(1.0, 1.0), 0.0, True,
-                                                 Status.TRAINED, "", False, "test"))
+                            status=RunStatus.SUCCESS, message="", nit=1, nfev=1, strategy="simultaneous", solver="test",
+                            solution=HJBSolution(problem=pb, rho=pb.rho0, integral_V=1.0, grad_integral_V=np.zeros(pb.l),
+                                                 value_function=WrongInRho(1.0, 1.0), residual=0.0,
+                                                 status=InnerStatus.TRAINED, message="", solver="test"))
     out = polished(pb, _Trained(), result, Polish(), SelfCheck())
     assert out.rho is result.rho and out.extra["polish"] == {
         "applied": False, "reason": "the polish integrates deterministic regulators only"}

@@ -142,15 +142,16 @@ def test_a_solution_with_a_non_finite_residual_is_never_a_success():
 
     from codesign.hjb.base import HJBSolution
     from codesign.loading import load_problem
-    from codesign.vocabulary import Status
+    from codesign.vocabulary import InnerStatus
 
     pb = load_problem("planar", {})[0]
-    ok = HJBSolution(pb, np.array([2.0]), 1.0, np.array([0.1]), None, 0.2, True, Status.CONVERGED, "fine", False, "x")
+    ok = HJBSolution(problem=pb, rho=np.array([2.0]), integral_V=1.0, grad_integral_V=np.array([0.1]),
+                     value_function=None, residual=0.2, status=InnerStatus.CONVERGED, message="fine", solver="x")
     assert ok.success
     for integral, grad, res in [(float("nan"), [0.1], 0.2), (1.0, [float("inf")], 0.2)]:
-        sol = HJBSolution(pb, np.array([2.0]), integral, np.array(grad), None, res, True, Status.CONVERGED, "fine",
-                          False, "x")
-        assert not sol.success and sol.status == Status.FAILED and "non-finite" in sol.message
+        sol = HJBSolution(problem=pb, rho=np.array([2.0]), integral_V=integral, grad_integral_V=np.array(grad),
+                          value_function=None, residual=res, status=InnerStatus.CONVERGED, message="fine", solver="x")
+        assert not sol.success and sol.status == InnerStatus.FAILED and "non-finite" in sol.message
 
 
 @pytest.mark.parametrize(("args", "reason"), [(["--horizon", "0"], "--horizon: must be positive"),

@@ -13,7 +13,7 @@ from codesign.hjb.base import relative_hjb_residual, residual_samples
 from codesign.hjb.galerkin.solver import RELATIVE_RESIDUAL, GalerkinSolver
 from codesign.loading import load_problem
 from codesign.outer import solve_nested
-from codesign.vocabulary import Status
+from codesign.vocabulary import InnerStatus
 from problems import noisy_quartic
 
 from tolerances import STOCHASTIC_EXIT_EXACT_RTOL, STOCHASTIC_EXIT_PINN_RHO_RTOL
@@ -27,7 +27,7 @@ def test_the_stochastic_closed_form_is_solved_exactly(d):
     rho = np.array([1.3])
     sol = GalerkinSolver(degree=4).solve(pb, rho)
     C = noisy_quartic.constants(d)[2]
-    assert sol.success and sol.status == Status.CONVERGED
+    assert sol.success and sol.status == InnerStatus.CONVERGED
     assert abs(sol.integral_V / (C / 1.3) - 1) < STOCHASTIC_EXIT_EXACT_RTOL
     assert abs(sol.grad_integral_V[0] / (-C / 1.3 ** 2) - 1) < STOCHASTIC_EXIT_EXACT_RTOL
     X = pb.sample(np.random.default_rng(5), 400)
@@ -58,7 +58,7 @@ def test_galerkin_on_the_noisy_oscillator_never_claims_a_root_that_solves_nothin
             rel = relative_hjb_residual(pb, [rho], sol.value_function, Xr)
             assert rel < RELATIVE_RESIDUAL and math.isfinite(sol.integral_V), (degree, rho, rel)
         else:
-            assert sol.status in (Status.NOT_CONVERGED, Status.DIVERGED), (degree, rho, sol.status)
+            assert sol.status in (InnerStatus.NOT_CONVERGED, InnerStatus.DIVERGED), (degree, rho, sol.status)
             assert "residual" in sol.message
 
 

@@ -14,13 +14,14 @@ NumPy float64 crosses this boundary; tensors stay inside the torch solver.
 from __future__ import annotations
 
 import abc
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
 from ..problem import Problem
-from ..vocabulary import HistoryRecord, Status
+from ..vocabulary import SOLVED, HistoryRecord, InnerStatus, Status
 
 __all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "NoisySolver",
            "JointTrainingOutcome",
@@ -140,7 +141,7 @@ def hjb_residual_norms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -
     return res, (res / scale if scale > 0 else (0.0 if res == 0 else float("inf")))
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class HJBSolution:
     """The solution of the HJB equation at one design ρ.
 
@@ -159,9 +160,9 @@ class HJBSolution:
     residual
         Root mean square of the HJB residual :func:`hjb_residual` over samples of ω:
         an honest error measure for every solver.
-    success, status, message
-        Whether the solve met its own accuracy target, a short status word and a
-        human-readable message.
+    status, message
+        What became of the solve (:class:`~codesign.vocabulary.InnerStatus`) and why, in
+        words. :attr:`success` is derived from it.
     exact
         True when V is exact up to round-off (a closed form), False for approximations.
     solver
@@ -186,10 +187,9 @@ class HJBSolution:
     grad_integral_V: np.ndarray
     value_function: Optional[ValueFunction]
     residual: float
-    success: bool
-    status: Status
+    status: InnerStatus
     message: str
-    exact: bool
+    exact: bool = False
     solver: str
     nit: int = 0
     info: dict = field(default_factory=dict)
@@ -198,23 +198,34 @@ class HJBSolution:
         # Never a NaN success: a solve that claims success with a non-finite ∫ωV or
         # gradient is turned into a failure here, whichever solver built it. (The residual may be
         # NaN by design: an open-loop solve has no V(x) to take it of; solvers that have one check it.)
+        object.__setattr__(self, "status", InnerStatus(self.status))
         if not self.success:
             return
         bad = [name for name, v in (("∫ωV", self.integral_V), ("d∫ωV/dρ", self.grad_integral_V))
                if not np.all(np.isfinite(np.asarray(v, float)))]
         if bad:
-            object.__setattr__(self, "success", False)
-            object.__setattr__(self, "status", Status.FAILED)
+            object.__setattr__(self, "status", InnerStatus.FAILED)
             object.__setattr__(self, "message", f"{self.message}; but {' and '.join(bad)} is non-finite: the "
                                "problem's functions are probably not finite somewhere on the domain, so this is "
                                "not a solution")
 
     @classmethod
-    def failed(cls, problem: Problem, rho, status: Status, message: str, solver: str, *, nit: int = 0,
+    def failed(cls, problem: Problem, rho, status: InnerStatus, message: str, solver: str, *, nit: int = 0,
                info: Optional[dict] = None) -> "HJBSolution":
         """A solve that found no solution: ∫ωV, its gradient and the residual NaN, no value function."""
-        return cls(problem, np.asarray(rho, float), float("nan"), np.full(problem.l, np.nan), None, float("nan"),
-                   False, status, message, False, solver, nit=nit, info=dict(info or {}))
+        return cls(problem=problem, rho=np.asarray(rho, float), integral_V=float("nan"),
+                   grad_integral_V=np.full(problem.l, np.nan), value_function=None, residual=float("nan"),
+                   status=status, message=message, solver=solver, nit=nit, info=dict(info or {}))
+
+    def rejected(self, status: InnerStatus, message: str, solver: Optional[str] = None) -> "HJBSolution":
+        """This solve's numbers kept, but not a solution: ``status`` says why (e.g. a root of the
+        equations that does not stabilise the plant)."""
+        return dataclasses.replace(self, status=InnerStatus(status), message=message, solver=solver or self.solver)
+
+    @property
+    def success(self) -> bool:
+        """Whether the solve found its solution (its status is one of :data:`~codesign.vocabulary.SOLVED`)."""
+        return self.status in SOLVED
 
     @property
     def reported_grad_J(self) -> np.ndarray:
@@ -347,7 +358,7 @@ class JointTrainingOutcome:
     solution
         The inner solution there (None where training diverged).
     status, message
-        :attr:`Status.SUCCESS`, :attr:`Status.INTERRUPTED`, :attr:`Status.DIVERGED` or the
+        :attr:`RunStatus.SUCCESS`, :attr:`RunStatus.INTERRUPTED`, :attr:`RunStatus.DIVERGED` or the
         solution's own failure status, with a human message.
     epochs
         Epochs run (the epoch of divergence, where it diverged).

@@ -9,13 +9,13 @@ import numpy as np
 from ..hjb.base import HJBSolver
 from ..problem import Problem
 from ..selfcheck import null_controllability_probe
-from ..vocabulary import SUCCEEDED, HistoryRecord, Status
+from ..vocabulary import SUCCEEDED, HistoryRecord, InnerStatus, RunStatus
 from .result import CoDesignResult
 
 __all__ = ["evaluate_design"]
 
 #: Inner statuses that say no admissible (stabilising, finite-cost) feedback was found.
-_INADMISSIBLE = (Status.NOT_STABILISING, Status.DIVERGED, Status.NOT_CONVERGED, Status.FAILED)
+_INADMISSIBLE = (InnerStatus.NOT_STABILISING, InnerStatus.DIVERGED, InnerStatus.NOT_CONVERGED, InnerStatus.FAILED)
 
 
 def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
@@ -28,16 +28,16 @@ def evaluate_design(problem: Problem, solver: HJBSolver, rho) -> CoDesignResult:
     jac = sol.reported_grad_J
     status, message = sol.status, sol.message
     if ok and not (np.isfinite(J) and np.all(np.isfinite(jac))):  # never a NaN reported as success
-        ok, status = False, Status.FAILED
+        ok, status = False, RunStatus.FAILED
         message = (f"the {solver.name} solve at rho = {rho.tolist()} returned a non-finite "
                    f"{'J' if not np.isfinite(J) else 'dJ/drho'} (J = {J}); {message}")
         J, jac = float("nan"), np.full(problem.l, np.nan)
     if not ok and status in SUCCEEDED:  # a failed solve's status word never reads as a success
-        status = Status.FAILED
+        status = RunStatus.FAILED
     if not ok and sol.status in _INADMISSIBLE and problem.is_bounded:
         probe = null_controllability_probe(problem, rho)
         if probe:
-            status = Status.NOT_NULL_CONTROLLABLE
+            status = RunStatus.NOT_NULL_CONTROLLABLE
             message = (f"design rho = {rho.tolist()} appears not null-controllable on ω with the inputs' bounds: {probe}, "
                        f"and the {solver.name} solve found no admissible feedback ({message})")
     outside = (rho < problem.rho_lower) | (rho > problem.rho_upper)

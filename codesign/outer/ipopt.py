@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Optional
 
-from ..vocabulary import Status
+from ..vocabulary import RunStatus
 
 __all__ = ["ipopt_settings", "check_ipopt_options", "ipopt_status"]
 
@@ -93,12 +93,12 @@ class _captured_stdout:
         return False
 
 
-def ipopt_status(stats: dict) -> tuple[bool, Status, str]:
+def ipopt_status(stats: dict) -> tuple[bool, RunStatus, str]:
     """(success, status, message) from IPOPT's stats."""
     rs = stats.get("return_status", "unknown")
-    status = Status.from_ipopt(rs)
-    if status == Status.SUCCESS:
+    status = RunStatus.from_ipopt(rs)
+    if status == RunStatus.SUCCESS:
         return True, status, "IPOPT: optimal solution found"
-    if status == Status.ACCEPTABLE:
+    if status == RunStatus.ACCEPTABLE:
         return True, status, "IPOPT: solved to acceptable level (the objective's noise floor was reached)"
     return False, status, f"IPOPT stopped with status {rs}"

@@ -21,7 +21,7 @@ from ..hjb.base import HJBSolution, JournalledSolver
 from ..interrupts import interrupts_handled_by
 from ..io import read_json, write_json_atomic
 from ..problem import Problem
-from ..vocabulary import Status
+from ..vocabulary import SOLVED, InnerStatus
 
 __all__ = ["SolveJournal", "solve_key"]
 
@@ -86,12 +86,14 @@ class SolveJournal:
         if rec.get("model"):
             vf = self.solver.load_journalled(self.folder / rec["model"], self.problem)
         nan = float("nan")
+        ok = rec["success"]
         return HJBSolution(
-            self.problem, np.array([float.fromhex(v) for v in rec["rho_hex"]]),
-            float.fromhex(rec["integral_V_hex"]) if rec["success"] else nan,
-            np.array([float.fromhex(v) for v in rec["grad_hex"]]) if rec["success"] else np.full(self.problem.l, nan),
-            vf, rec["residual"] if rec["residual"] is not None else nan, rec["success"], Status(rec["status"]),
-            rec["message"], False, self.solver.name, nit=rec.get("nit", 0), info=rec.get("info", {}))
+            problem=self.problem, rho=np.array([float.fromhex(v) for v in rec["rho_hex"]]),
+            integral_V=float.fromhex(rec["integral_V_hex"]) if ok else nan,
+            grad_integral_V=np.array([float.fromhex(v) for v in rec["grad_hex"]]) if ok else np.full(self.problem.l, nan),
+            value_function=vf, residual=rec["residual"] if rec["residual"] is not None else nan,
+            status=_inner_status(rec["status"], ok), message=rec["message"], solver=self.solver.name,
+            nit=rec.get("nit", 0), info=rec.get("info", {}))
 
     def record(self, rho, sol: HJBSolution, ok: bool, again: bool, wall_time_s: float) -> None:
         """Append a finished solve (and its model), with the interrupts held back meanwhile."""
@@ -109,3 +111,13 @@ class SolveJournal:
                 "info": sol.info, "model": model, "wall_time_s": wall_time_s, "again": again,
             })
             self._write()
+
+
+def _inner_status(word: str, ok: bool) -> InnerStatus:
+    """A journalled solve's status (a journal of version 0.5 may hold an inner NLP's own word
+    for a failed trajopt solve: that is :attr:`InnerStatus.FAILED` now)."""
+    try:
+        status = InnerStatus(word)
+    except ValueError:
+        return InnerStatus.FAILED
+    return InnerStatus.FAILED if (status in SOLVED) != bool(ok) else status

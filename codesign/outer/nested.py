@@ -18,7 +18,7 @@ import numpy as np
 
 from ..hjb.base import HJBSolver, JointTrainingSolver, JournalledSolver, NoisySolver, TorchValueFunction
 from ..problem import Problem
-from ..vocabulary import Status
+from ..vocabulary import RunStatus
 from .callback import InnerSolveCallback
 from .inner_solves import InnerSolves, SolutionCache, StallDetector, WarmStart
 from .journal import SolveJournal
@@ -102,13 +102,13 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
         return _interrupted(problem, solver, cb, stats, t0, journal)
     # the polish takes IPOPT's last iterate on from a stall, or from its iteration limit (steps
     # that crawl along a direction where J is flat within the noise); or the run is not converged
-    limited = polishes and ipopt_status(stats)[1] == Status.MAXIMUM_ITERATIONS_EXCEEDED
+    limited = polishes and ipopt_status(stats)[1] == RunStatus.MAXIMUM_ITERATIONS_EXCEEDED
     result = _result(problem, solver, cb, rho_found, stats, stalled, limited, floor, journal, t0)
     if polishes:
         result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
     if (stalled or limited) and not (result.polish or {}).get("applied"):
         result = dataclasses.replace(
-            result, success=None, status=Status.NOT_CONVERGED if stalled else Status.MAXIMUM_ITERATIONS_EXCEEDED,
+            result, success=None, status=RunStatus.NOT_CONVERGED if stalled else RunStatus.MAXIMUM_ITERATIONS_EXCEEDED,
             message=f"not converged: {result.message}, and no polish took it on (off, or it does not apply)")
     return self_checked(problem, result, check)
 
@@ -153,18 +153,18 @@ def _result(problem, solver, cb: InnerSolveCallback, rho_found, stats, stalled, 
     that a polish will take on counts as success until the polish says otherwise)."""
     success, status, message = ipopt_status(stats)
     if stalled:
-        success, status = True, Status.SUCCESS
+        success, status = True, RunStatus.SUCCESS
         message = (f"IPOPT's line search stalled at the noise floor of J after {int(stats.get('iter_count', 0))} "
                    f"iterations ({STALL_TRIALS} inner solves without an accepted step)")
     elif limited:
-        success, status = True, Status.SUCCESS
+        success, status = True, RunStatus.SUCCESS
         message = f"IPOPT reached its limit of {int(stats.get('iter_count', 0))} iterations"
     # IPOPT relaxes the bounds by about 1e-8: report the design inside them (the inner
     # solve at the clipped point is the cached one unless a bound was active)
     rho_star = problem.clip_rho(rho_found)
     inner = cb.solution_at(rho_star)
     if not inner.success:
-        success, status = False, Status.INNER_FAILED
+        success, status = False, RunStatus.INNER_FAILED
         message = f"{message}; the inner solve at the final design failed: {inner.message}"
     elif cb.last_error and not success:
         message = f"{message}; last inner failure: {cb.last_error}"
@@ -210,7 +210,7 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
         rounds.append({"rho_from": [float(v) for v in result.rho], "rho_to": [float(v) for v in done.rho],
                        "stopped": record.get("stopped", record.get("reason", ""))})
         # the stochastic polish solves the HJB again at each design itself: one round is all
-        if (not record.get("applied") or record.get("kind") == "stochastic" or done.status != Status.NOT_CONVERGED
+        if (not record.get("applied") or record.get("kind") == "stochastic" or done.status != RunStatus.NOT_CONVERGED
                 or k == POLISH_ROUNDS - 1):
             result = done
             break
@@ -220,7 +220,7 @@ def _polished_rounds(problem, solver, cb, result, polish, check, t0) -> CoDesign
             break
         message = f"{message}; polish round {k + 1} stopped at its reach, solved again at ρ = {np.round(done.rho, 6).tolist()}"
         result = dataclasses.replace(done, fun=inner.J, integral_V=float(inner.integral_V), jac=inner.grad_J,
-                                     solution=inner, success=None, status=Status.SUCCESS, message=message)
+                                     solution=inner, success=None, status=RunStatus.SUCCESS, message=message)
     floor = None if result.noise_floor is None else {**result.noise_floor, "inner_solves": cb.nsolves}
     return dataclasses.replace(result, nfev=cb.nsolves, wall_time=time.perf_counter() - t0, polish_rounds=rounds,
                                noise_floor=floor)

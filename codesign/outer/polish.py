@@ -50,7 +50,7 @@ from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
 from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
-from ..vocabulary import Status
+from ..vocabulary import RunStatus
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
 from .result import CoDesignResult
 from .stochastic_polish import stochastic_applies, stochastic_polished
@@ -191,7 +191,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     message = f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}"
     status = {}
     if at_reach:  # Algorithm 1's design was too far from the optimum for the polish to finish
-        status = {"success": None, "status": Status.NOT_CONVERGED}
+        status = {"success": None, "status": RunStatus.NOT_CONVERGED}
         message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from the trained "
                    f"design), so ρ is not an optimum; train longer (raise epochs, or leave stop on); {message}")
     return dataclasses.replace(

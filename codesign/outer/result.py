@@ -10,7 +10,7 @@ import numpy as np
 
 from ..hjb.base import HJBSolution
 from ..selfcheck import CheckOutcome
-from ..vocabulary import SUCCEEDED, Status
+from ..vocabulary import SUCCEEDED, RunStatus, Status
 
 __all__ = ["CoDesignResult"]
 
@@ -30,7 +30,7 @@ class CoDesignResult:
     jac
         dJ/dρ there.
     status, message
-        What became of the run (:class:`~codesign.vocabulary.Status`), and why, in words.
+        What became of the run (a :class:`~codesign.vocabulary.RunStatus`, or a fixed design's :class:`~codesign.vocabulary.InnerStatus`), and why, in words.
     success
         Derived from ``status`` (:data:`~codesign.vocabulary.SUCCEEDED`): true for a run that
         finished and was checked, or a fixed design whose solve found its solution. Given, it
@@ -81,7 +81,7 @@ class CoDesignResult:
     >>> res.success, round(float(res.rho[0]), 3), round(res.fun, 3)
     (True, 2.125, 4.639)
     >>> codesign.solve("planar", codesign.GalerkinSolver(degree=4)).status
-    <Status.UNVERIFIED: 'unverified'>
+    <RunStatus.UNVERIFIED: 'unverified'>
     """
 
     rho: np.ndarray
@@ -143,7 +143,7 @@ class CoDesignResult:
                    integral_V=solution.integral_V if solution is not None else nan,
                    design_cost=problem.evaluate_design_cost(rho),
                    jac=solution.grad_J if solution is not None else np.full(problem.l, nan),
-                   status=Status.INTERRUPTED, message=message, nit=nit, nfev=nfev,
+                   status=RunStatus.INTERRUPTED, message=message, nit=nit, nfev=nfev,
                    strategy=strategy, solver=solver, history=tuple(history), wall_time=wall_time,
                    solution=solution, **records)
 

@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import SolverNotApplicableError
 from ..hjb.base import AlgebraicSolver, HJBSolver, JointTrainingOutcome, JointTrainingSolver
 from ..problem import Problem
-from ..vocabulary import SUCCEEDED, HistoryRecord, Status
+from ..vocabulary import SUCCEEDED, HistoryRecord, RunStatus
 from ..selfcheck import SelfCheck
 from ..interrupts import SignalStop
 from .polish import Polish, polished
@@ -92,7 +92,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
         return _interrupted(problem, solver, rho_star, stats, float(sol["f"]), nz, time.perf_counter() - t0)
     inner = form.finish(rho_star, z_star)
     if not inner.success:  # the inner solution's own word for why, where it is not a success's
-        status = inner.status if inner.status not in SUCCEEDED else Status.INNER_FAILED
+        status = inner.status if inner.status not in SUCCEEDED else RunStatus.INNER_FAILED
         message = f"{message}; {inner.message}"
     its = stats.get("iterations", {})
     for k in range(len(its.get("obj", []))):

@@ -33,7 +33,7 @@ from ..hjb.base import HJBSolver
 from ..integrators import SimulationBudgetError
 from ..problem import Problem
 from ..selfcheck import SelfCheck, check_horizon, path_gradient_unavailable
-from ..vocabulary import Status
+from ..vocabulary import RunStatus
 from .result import CoDesignResult
 
 __all__ = ["stochastic_polished", "stochastic_applies", "first_paths"]
@@ -110,7 +110,7 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     status = {}
     if not note.startswith("the gradient is"):
-        status = {"success": None, "status": Status.NOT_CONVERGED}
+        status = {"success": None, "status": RunStatus.NOT_CONVERGED}
     message = (f"{'' if not status else 'not converged: '}{result.message}; polished on the closed loop's "
                f"measured dJ/dρ in {len(steps)} measurement(s): ρ {moved} ({note})")
     return dataclasses.replace(

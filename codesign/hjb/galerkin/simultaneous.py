@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ...problem import Problem
-from ...vocabulary import Status
+from ...vocabulary import InnerStatus
 from ..base import HJBSolution, SimultaneousNLP
 
 __all__ = ["galerkin_simultaneous"]
@@ -69,10 +69,9 @@ def galerkin_simultaneous(problem: Problem, sysm, start: HJBSolution, rho0, reso
         cz = np.asarray(z_star[:nb])
         gap = float(np.max(np.abs(sol.value_function.coefficients - cz)) / (1 + np.max(np.abs(cz))))
         if gap > 1e-6:
-            return HJBSolution(problem, sol.rho, sol.integral_V, sol.grad_integral_V, sol.value_function,
-                               sol.residual, False, Status.NOT_STABILISING,
-                               "the simultaneous NLP reached a root of the projected HJB that is not the "
-                               f"stabilising one (coefficients differ by {gap:.2e})", False, "galerkin")
+            return sol.rejected(InnerStatus.NOT_STABILISING,
+                                "the simultaneous NLP reached a root of the projected HJB that is not the "
+                                f"stabilising one (coefficients differ by {gap:.2e})", "galerkin")
         return sol
 
     # Exact Hessians of the projected HJB are strongly indefinite away from the start and

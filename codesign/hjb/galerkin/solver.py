@@ -48,7 +48,7 @@ from ...domains import Ball, Box
 from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...problem import Problem
-from ...vocabulary import Status
+from ...vocabulary import InnerStatus
 from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, check_choices, residual_samples
 from .basis import GalerkinValue, is_symmetric, monomial_exponents
 from .exact import MomentSystem
@@ -223,7 +223,7 @@ class GalerkinSolver(AlgebraicSolver):
         try:
             P = discounted_care(d, problem.control_weight, problem.discount, regularisation=1e-12)
         except (np.linalg.LinAlgError, ValueError):
-            raise _Failure(Status.NOT_STABILISING,
+            raise _Failure(InnerStatus.NOT_STABILISING,
                            "no stabilising initial control: the linearisation at 0 is not stabilisable, so "
                            "the LQR gain cannot start the successive approximation")
         return lqr_gain(problem, d.B, P)
@@ -253,7 +253,7 @@ class GalerkinSolver(AlgebraicSolver):
             try:
                 c = -np.linalg.solve(J0, r0.ravel())
             except np.linalg.LinAlgError:
-                raise _Failure(Status.NOT_STABILISING,
+                raise _Failure(InnerStatus.NOT_STABILISING,
                                "the generalised HJB of the initial control is singular on this basis: "
                                "the initial control is not admissible")
             # A negative dip of the initial control's projected value need not mean that the
@@ -286,21 +286,21 @@ class GalerkinSolver(AlgebraicSolver):
             stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: iteration {it} of at most {self.max_iter}, "
                   f"projected residual {rnorm:.3e}")
             if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jc)):
-                raise _Failure(Status.DIVERGED, f"the successive approximation diverged at iteration {it} (non-finite residual)")
+                raise _Failure(InnerStatus.DIVERGED, f"the successive approximation diverged at iteration {it} (non-finite residual)")
             try:
                 step = np.linalg.solve(Jc, r)
             except np.linalg.LinAlgError:
-                raise _Failure(Status.DIVERGED, f"singular generalised HJB at iteration {it}: the policy is not admissible")
+                raise _Failure(InnerStatus.DIVERGED, f"singular generalised HJB at iteration {it}: the policy is not admissible")
             c = c - step
             if not np.all(np.isfinite(c)) or np.max(np.abs(c)) > 1e12:
-                raise _Failure(Status.DIVERGED, f"the successive approximation diverged at iteration {it}")
+                raise _Failure(InnerStatus.DIVERGED, f"the successive approximation diverged at iteration {it}")
             small_step = np.max(np.abs(step)) <= self.tol * (1 + np.max(np.abs(c))) * 10
             # An ill-conditioned basis leaves round-off in the step; a residual at the
             # round-off level is converged whatever the step says.
             if rnorm <= 1e3 * self.tol * scale and (small_step or rnorm <= self.tol * scale):
                 self._check_admissible(problem, sysm, rho, c, "the converged value function")
                 return c, it, float(np.max(np.abs(sysm.evaluate(c, rho)[0])))
-        raise _Failure(Status.NOT_CONVERGED,
+        raise _Failure(InnerStatus.NOT_CONVERGED,
                        f"the successive approximation did not converge in {self.max_iter} iterations "
                        f"(projected residual {rnorm:.3e}); raise max_iter or lower the degree")
 
@@ -311,7 +311,7 @@ class GalerkinSolver(AlgebraicSolver):
             return
         V = sysm.check_values(c, rho)
         if np.min(V) < -1e-9 * max(1.0, np.max(np.abs(V))):
-            raise _Failure(Status.NOT_STABILISING,
+            raise _Failure(InnerStatus.NOT_STABILISING,
                            f"{what} gives a value function that is negative on the domain (min {np.min(V):.3g}): "
                            "the control is not stabilising on the domain")
         n = problem.n
@@ -321,7 +321,7 @@ class GalerkinSolver(AlgebraicSolver):
         d = problem.linear_quadratic_data(rho, phi)
         A_cl = d.A - 0.5 * problem.discount * np.eye(n) - d.B @ np.linalg.solve(problem.control_weight, d.B.T @ P2)
         if np.max(np.linalg.eigvals(A_cl).real) >= 0:
-            raise _Failure(Status.NOT_STABILISING,
+            raise _Failure(InnerStatus.NOT_STABILISING,
                            f"{what} is not stabilising: its linearisation at 0 has eigenvalues "
                            f"{np.round(np.linalg.eigvals(A_cl), 4).tolist()}")
 
@@ -349,18 +349,21 @@ class GalerkinSolver(AlgebraicSolver):
         lam = np.linalg.solve(dr_dc.T, dI_dc)
         grad = dI_drho - lam @ dr_drho
         if not np.isfinite(res):  # f, g, σ or L̂ not finite somewhere on 𝕏
-            return HJBSolution(problem, rho, I, grad, V, res, False, Status.FAILED,
-                               f"converged in {nit} iterations, but the HJB residual is non-finite on samples of ω: "
-                               "the problem's functions are not finite somewhere on the domain", False, self.name,
-                               nit=nit)
+            return HJBSolution(problem=problem, rho=rho, integral_V=I, grad_integral_V=grad, value_function=V,
+                               residual=res, status=InnerStatus.FAILED,
+                               message=f"converged in {nit} iterations, but the HJB residual is non-finite on samples "
+                               "of ω: the problem's functions are not finite somewhere on the domain",
+                               solver=self.name, nit=nit)
         info = {"basis_size": len(c), "quadrature_nodes": sysm.n_nodes, "projected_residual": rnorm,
                 "even_basis": self._use_even(problem), "degree": self.degree, "index_set": self.index_set,
                 "relative_residual": rel, **sysm.info}
         if lsq is not None:
             info["least_squares"] = lsq
         if rel > RELATIVE_RESIDUAL:
-            return HJBSolution(problem, rho, I, grad, V, res, False, Status.NOT_CONVERGED,
-                               spurious_root_message(rnorm, rel, res, lsq), False, self.name, nit=nit, info=info)
+            return HJBSolution(problem=problem, rho=rho, integral_V=I, grad_integral_V=grad, value_function=V,
+                               residual=res, status=InnerStatus.NOT_CONVERGED,
+                               message=spurious_root_message(rnorm, rel, res, lsq), solver=self.name, nit=nit,
+                               info=info)
         if sysm.integration == "sobol":
             # two estimates, the larger reported: the first-order effect of the rule on c and ∫ωV
             # (its two half-nets), and ∫ωV of the same V on an independently scrambled set
@@ -376,8 +379,9 @@ class GalerkinSolver(AlgebraicSolver):
         if lsq is not None:
             msg += (f"; the projected equations' root left {lsq['root_relative_residual']:.1%}, so c minimises the "
                     f"squared residual on {lsq['points']} Sobol' points")
-        return HJBSolution(problem, rho, I, grad, V, res, True, Status.CONVERGED, msg,
-                           False, self.name, nit=nit, info=info)
+        return HJBSolution(problem=problem, rho=rho, integral_V=I, grad_integral_V=grad, value_function=V,
+                           residual=res, status=InnerStatus.CONVERGED, message=msg, solver=self.name, nit=nit,
+                           info=info)
 
     # ------------------------------------------------------------------ simultaneous
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:

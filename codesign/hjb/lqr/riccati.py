@@ -33,7 +33,7 @@ import scipy.linalg as sla
 from ...domains import gauss_legendre_box
 from ...errors import SettingError, SolverNotApplicableError
 from ...problem import LinearQuadraticData, Problem
-from ...vocabulary import Status
+from ...vocabulary import InnerStatus
 from .bound import limit_binds, refuse_bounded_simultaneous
 from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, hjb_residual, residual_samples
 from .quadratic_value import QuadraticValue
@@ -268,7 +268,7 @@ class RiccatiSolver(AlgebraicSolver):
         try:
             sols = [self._solve_node(problem, rho, phi) for phi in nodes]
         except _NodeFailure as e:
-            return HJBSolution.failed(problem, rho, Status.FAILED, str(e), self.name)
+            return HJBSolution.failed(problem, rho, InnerStatus.FAILED, str(e), self.name)
         integral = float(sum(w * s.integral for w, s in zip(weights, sols)))
         grad = sum(w * s.grad for w, s in zip(weights, sols))
         mismatch = max(s.boundary_mismatch for s in sols)
@@ -308,8 +308,10 @@ class RiccatiSolver(AlgebraicSolver):
                 "boundary_mismatch": mismatch, "phi_nodes": len(nodes)}
         if not problem.uncertain:
             info.update(P=sols[0].P.tolist(), c=sols[0].c, K=sols[0].K.tolist())
-        return HJBSolution(problem, rho, integral, np.asarray(grad, float), V, residual, True,
-                           Status.EXACT if exact else Status.APPROXIMATION, message, exact, self.name, nit=1, info=info)
+        return HJBSolution(problem=problem, rho=rho, integral_V=integral, grad_integral_V=np.asarray(grad, float),
+                           value_function=V, residual=residual,
+                           status=InnerStatus.EXACT if exact else InnerStatus.APPROXIMATION, message=message,
+                           exact=exact, solver=self.name, nit=1, info=info)
 
     def P_and_c(self, problem, rho, phi):
         """(P, c) of the closed form V = xᵀPx + c at one node φ."""
@@ -387,10 +389,9 @@ class RiccatiSolver(AlgebraicSolver):
             P_ref = sol.value_function._nodes[tuple(np.asarray(nodes[0]).tolist())][0]
             gap = float(np.max(np.abs(L @ L.T - P_ref)) / max(1.0, np.max(np.abs(P_ref))))
             if gap > 1e-6:
-                return HJBSolution(problem, sol.rho, sol.integral_V, sol.grad_integral_V, sol.value_function,
-                                   sol.residual, False, "not_stabilising",
-                                   "the simultaneous NLP reached a Riccati solution that is not the stabilising "
-                                   f"one (they differ by {gap:.2e})", sol.exact, self.name)
+                return sol.rejected(InnerStatus.NOT_STABILISING,
+                                    "the simultaneous NLP reached a Riccati solution that is not the stabilising "
+                                    f"one (they differ by {gap:.2e})", self.name)
             return sol
 
         return SimultaneousNLP(rho=s.rho, z=ca.vertcat(*zs), constraints=ca.vertcat(*cons),

@@ -12,7 +12,7 @@ import numpy as np
 
 from ...errors import SolverNotApplicableError, UsageError
 from ...problem import Problem
-from ...vocabulary import HistoryRecord, Status
+from ...vocabulary import HistoryRecord, InnerStatus, RunStatus
 from ..base import HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, NoisySolver
 from .acceleration import Compiled
 from .checkpoint import fingerprint, load_checkpoint
@@ -277,7 +277,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
             if tr.interrupted:
                 raise KeyboardInterrupt
         except Diverged as e:
-            return HJBSolution.failed(problem, rho, Status.DIVERGED, str(e), self.name, nit=e.epoch)
+            return HJBSolution.failed(problem, rho, InnerStatus.DIVERGED, str(e), self.name, nit=e.epoch)
         finished = None
         if self.finish_iterations > 0:
             finished = finish(tr, rho, self.finish_iterations, max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * (time.perf_counter() - t_train)))
@@ -323,7 +323,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
                 kept = f"; the last good checkpoint ({tr.checkpoint_epoch} epochs) is kept in {tr.checkpoint}" \
                     if tr.checkpoint_epoch else ""
                 return JointTrainingOutcome(
-                    rho=tr.rho.detach().cpu().numpy().astype(float), solution=None, status=Status.DIVERGED,
+                    rho=tr.rho.detach().cpu().numpy().astype(float), solution=None, status=RunStatus.DIVERGED,
                     message=f"Algorithm 1: {e}; lower lr or rho_lr{kept}", epochs=e.epoch,
                     history=_records(tr), wall_time=tr.elapsed_before + time.perf_counter() - t0)
             wall = tr.elapsed_before + time.perf_counter() - t0
@@ -346,9 +346,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
             message = f"interrupted after {done} of {self.epochs} epochs; " + message
             if tr.checkpoint is not None:
                 message += f"; resume the run to continue it (checkpoint {tr.checkpoint})"
-        status = Status.INTERRUPTED if tr.interrupted else (Status.SUCCESS if sol.success else sol.status)
-        if status == Status.SUCCESS and tr.stop.enabled and stop["reason"] != CONVERGED:
-            status = Status.MAXIMUM_ITERATIONS_EXCEEDED
+        status = RunStatus.INTERRUPTED if tr.interrupted else (RunStatus.SUCCESS if sol.success else sol.status)
+        if status == RunStatus.SUCCESS and tr.stop.enabled and stop["reason"] != CONVERGED:
+            status = RunStatus.MAXIMUM_ITERATIONS_EXCEEDED
         extra = {k: v for k, v in sol.info.items() if k.endswith("_error") or k in ("laplacian", "compiled")}
         return JointTrainingOutcome(rho=sol.rho, solution=sol, status=status, message=message, epochs=done,
                                     history=_records(tr), wall_time=wall,

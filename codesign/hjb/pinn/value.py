@@ -11,7 +11,7 @@ import numpy as np
 from ...errors import UsageError
 from ...io import atomic_file
 from ...problem import Problem
-from ...vocabulary import Status
+from ...vocabulary import InnerStatus
 from ..base import HJBSolution, TorchValueFunction, exact_value_errors, hjb_residual, residual_samples
 
 __all__ = ["PINNValue", "evaluated_solution"]
@@ -140,6 +140,6 @@ def evaluated_solution(pb, V: PINNValue, rho, info: dict, what: str, name: str, 
     res = float(np.sqrt(np.mean(hjb_residual(pb, rho, V, residual_samples(pb)) ** 2)))
     ok = bool(np.isfinite(integral.item()) and np.all(np.isfinite(grad.numpy())))
     msg = f"{what}, RMS HJB residual {res:.3g} on samples of ω"
-    return HJBSolution(pb, rho, float(integral.item()), grad.numpy().astype(float), V, res, ok,
-                       Status.TRAINED if ok else Status.FAILED, msg, False, name, nit=nit,
-                       info={**info, **exact_value_errors(pb, rho, V)})
+    return HJBSolution(problem=pb, rho=rho, integral_V=float(integral.item()), grad_integral_V=grad.numpy().astype(float),
+                       value_function=V, residual=res, status=InnerStatus.TRAINED if ok else InnerStatus.FAILED,
+                       message=msg, solver=name, nit=nit, info={**info, **exact_value_errors(pb, rho, V)})

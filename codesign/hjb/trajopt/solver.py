@@ -52,7 +52,7 @@ from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...interrupts import SignalStop
 from ...problem import Problem
-from ...vocabulary import Status
+from ...vocabulary import InnerStatus
 from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, ValueFunction
 from .nlp import build, controls, guess
 
@@ -310,7 +310,7 @@ class TrajoptSolver(AlgebraicSolver):
 
     def _solution(self, problem, rho, b, w, node_costs, integral, grad, stats, wall):
         ok = bool(stats.get("success", False)) and np.isfinite(integral)
-        status = Status.SOLVED if ok else Status.from_ipopt(stats.get("return_status", "unknown"))
+        status = InnerStatus.SOLVED if ok else InnerStatus.FAILED
         K = len(b["t"]) - 1
         m = problem.m
         N = len(b["X0"])
@@ -336,9 +336,12 @@ class TrajoptSolver(AlgebraicSolver):
                f"IPOPT: {stats.get('return_status')}")
         info = {"n_initial_states": N, "n_scenarios": len(b["phis"]), "intervals": K, "horizon": T,
                 "ipopt_iterations": int(stats.get("iter_count", 0)), "wall_time_s": wall}
-        return HJBSolution(problem, np.asarray(rho, float), integral if ok else float("nan"),
-                           grad if ok else np.full(problem.l, np.nan), vf, float("nan"), ok, status, msg,
-                           False, self.name, nit=int(stats.get("iter_count", 0)), info=info)
+        if not ok:
+            info["ipopt_status"] = str(stats.get("return_status", "unknown"))
+        return HJBSolution(problem=problem, rho=np.asarray(rho, float), integral_V=integral if ok else float("nan"),
+                           grad_integral_V=grad if ok else np.full(problem.l, np.nan), value_function=vf,
+                           residual=float("nan"), status=status, message=msg, solver=self.name,
+                           nit=int(stats.get("iter_count", 0)), info=info)
 
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
         """ρ and every trajectory as NLP variables (the classic simultaneous co-design)."""
