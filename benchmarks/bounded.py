@@ -41,7 +41,7 @@ WORKLOADS = {
 
 def run(name: str, epochs: int, out: Path) -> tuple[float, float, dict]:
     cmd = [sys.executable, "-m", "codesign", "solve", *WORKLOADS[name], "--solver", "pinn", "--strategy",
-           "simultaneous", "--option", "stop=off", "--option", f"epochs={epochs}", "--out", str(out)]
+           "simultaneous", "--option", "stop.enabled=false", "--option", f"epochs={epochs}", "--out", str(out)]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=False, capture_output=True, text=True)
     wall = time.perf_counter() - t0

@@ -38,8 +38,7 @@ CASES = [
     ("stochastic_lqr", {"d": "5", "R": "2"}, "riccati", lambda: RiccatiSolver(), 40),
     ("planar", {}, "galerkin degree 6", lambda: GalerkinSolver(degree=6), 20),
     ("planar", {}, "galerkin degree 10", lambda: GalerkinSolver(degree=10), 10),
-    ("planar", {}, "pinn (300/100 epochs)", lambda: PINNSolver(nested_epochs=300, nested_warm_epochs=100,
-                                                                threads=2), 4),
+    ("planar", {}, "pinn (300/100 epochs)", lambda: PINNSolver(inner={"epochs": 300, "warm_epochs": 100}, runtime={"threads": 2}), 4),
 ]
 
 

@@ -87,7 +87,7 @@ def table_lqr(dims, degrees, budget, tensor_max_dim):
 
 def pinn_cell(pb, rho) -> dict:
     t0 = time.perf_counter()
-    sol = PINNSolver(progress="off").solve(pb, rho)
+    sol = PINNSolver(runtime={"progress": False}).solve(pb, rho)
     row = {"time_s": time.perf_counter() - t0, "status": sol.status}
     if sol.value_function is not None:
         row["value_rel_l2_error"] = _errors(pb, sol, rho)

@@ -43,7 +43,7 @@ def case(d: int, threads: int) -> dict:
     R = RADIUS.get(d, 4.0)
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
     exact = solve_nested(pb, RiccatiSolver())
-    solver = PINNSolver(seed=0, threads=threads, progress="on")
+    solver = PINNSolver(seed=0, runtime={"threads": threads, "progress": True})
     res = solve_simultaneous(pb, solver)
     rho, rho_star = float(res.rho[0]), float(exact.rho[0])
     return {"d": d, "R": R, "rho": rho, "rho_star": rho_star, "rho_rel_error": abs(rho / rho_star - 1),

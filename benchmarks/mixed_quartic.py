@@ -55,7 +55,7 @@ def main(gdims, pdims, seed):
         rows.append(run(d, "galerkin 4, simultaneous", solve_simultaneous, GalerkinSolver(degree=4)))
     for d in pdims:
         rows.append(run(d, f"pinn, Algorithm 1 (seed {seed})", solve_simultaneous,
-                        PINNSolver(seed=seed, progress="off")))
+                        PINNSolver(seed=seed, runtime={"progress": False})))
     md = ["| d | method | ρ | ρ* | ρ/ρ* − 1 | V rel. L² error | status | iterations | NLP unknowns | wall [s] |",
           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

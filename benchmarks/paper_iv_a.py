@@ -28,12 +28,12 @@ from codesign.sweep_summary import _aligned  # noqa: E402
 #: The paper's network knows nothing of the LQR, so the quadratic head: the default Riccati
 #: head for regulators would hand ρ the exact ∂/∂ρ of the linearisation's value even
 #: without exploration noise, which is not the experiment of §IV-A.
-PAPER_HEAD = {"output": "quadratic"}
+PAPER_HEAD = {"network.output": "quadratic"}
 CONFIGS = {
-    "noise, N_up = 1": {"noise": "gaussian", "rho_update_every": 1, **PAPER_HEAD},
-    "no noise, N_up = 1": {"noise": "none", "rho_update_every": 1, **PAPER_HEAD},
-    "noise, N_up = 500": {"noise": "gaussian", "rho_update_every": 500, **PAPER_HEAD},
-    "no noise, N_up = 500": {"noise": "none", "rho_update_every": 500, **PAPER_HEAD},
+    "noise, N_up = 1": {"exploration.noise": "gaussian", "design.update_every": 1, **PAPER_HEAD},
+    "no noise, N_up = 1": {"exploration.noise": "none", "design.update_every": 1, **PAPER_HEAD},
+    "noise, N_up = 500": {"exploration.noise": "gaussian", "design.update_every": 500, **PAPER_HEAD},
+    "no noise, N_up = 500": {"exploration.noise": "none", "design.update_every": 500, **PAPER_HEAD},
 }
 #: Algorithm 1 as the paper runs it: without the polish of its design on the closed loop's
 #: gradient (codesign.outer.polish), which would move every run's ρ towards ρ* by up to 28%.

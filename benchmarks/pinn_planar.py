@@ -21,7 +21,7 @@ from codesign.hjb import GalerkinSolver, PINNSolver  # noqa: E402
 from codesign.loading import load_problem  # noqa: E402
 from codesign.outer import solve_nested, solve_simultaneous  # noqa: E402
 
-PAPER = dict(formulation="residual", output="softplus", origin_weight=0.0)
+PAPER = dict(loss={"formulation": "residual", "origin_weight": 0.0}, network={"output": "softplus"})
 
 
 def main():
@@ -34,7 +34,7 @@ def main():
     rows = []
     for label, extra in (("default", {}), ("paper formulation", PAPER)):
         for seed in args.seeds if label == "default" else args.seeds[:1]:
-            res = solve_simultaneous(pb, PINNSolver(seed=seed, threads=args.threads, **extra))
+            res = solve_simultaneous(pb, PINNSolver(seed=seed, **extra, runtime={"threads": args.threads}))
             g = GalerkinSolver(degree=10).solve(pb, res.rho)
             rows.append({"variant": label, "seed": seed, "wall_s": res.wall_time, "ratio_to_galerkin": res.wall_time / t_ref,
                          "rho": float(res.rho[0]), "rho_error": float(res.rho[0] - ref.rho[0]),

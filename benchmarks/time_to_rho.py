@@ -84,7 +84,7 @@ def main(only, threads):
             if params["d"] == "5":
                 rows.append(run("galerkin-2 nested", lambda: solve_nested(pb, GalerkinSolver(degree=2)), rho_star))
         rows.append(run("pinn simultaneous (Algorithm 1, defaults)",
-                        lambda: solve_simultaneous(pb, PINNSolver(threads=threads)), rho_star))
+                        lambda: solve_simultaneous(pb, PINNSolver(runtime={"threads": threads})), rho_star))
         base = rows[0]["wall_s"]
         for r in rows:
             r["ratio_to_reference"] = r["wall_s"] / base

@@ -7,7 +7,7 @@ number of epochs (``stop=off``) and the default self-check:
   needs first derivatives only, by double backward, so it always takes the tensor pass);
 * ``slqr10``: the stochastic LQR at d = 10, R = 4, 800 epochs (ρ moves from epoch 300 on,
   ``rho_warmup=300``, so that "the same ρ" tests a moving design), through the fused kernel;
-* ``slqr10-tensor``: the same with ``--option fused=off`` (a machine without a compiler).
+* ``slqr10-tensor``: the same with ``--option runtime.fused=false`` (a machine without a compiler).
 
 Scenarios: alone (before and after the others, to show the machine's drift; the ratios
 are to their mean), beside one and beside two CPU-bound processes
@@ -44,9 +44,9 @@ ROOT = HERE.parent
 WORKLOADS = {
     "planar": ["planar", "--option", "epochs=1500"],
     "slqr10": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=800",
-               "--option", "rho_warmup=300"],
+               "--option", "design.warmup=300"],
     "slqr10-tensor": ["stochastic_lqr", "--param", "d=10", "--param", "R=4", "--option", "epochs=800",
-                      "--option", "rho_warmup=300", "--option", "fused=off"],
+                      "--option", "design.warmup=300", "--option", "runtime.fused=false"],
 }
 SCENARIOS = ("alone", "busy1", "busy2", "pair", "alone_after")
 LIMITS = {"busy1": 2.5, "busy2": 4.0, "pair": 2.5}  # the acceptance, as ratios to alone
@@ -54,7 +54,7 @@ LIMITS = {"busy1": 2.5, "busy2": 4.0, "pair": 2.5}  # the issue's acceptance, as
 
 def _command(tree: Path, workload: str, out: Path) -> list[str]:
     return [sys.executable, "-m", "codesign", "solve", *WORKLOADS[workload], "--solver", "pinn",
-            "--strategy", "simultaneous", "--option", "stop=off", "--option", "progress=off", "--seed", "0",
+            "--strategy", "simultaneous", "--option", "stop.enabled=false", "--option", "runtime.progress=false", "--seed", "0",
             "--out", str(out)]
 
 

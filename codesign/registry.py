@@ -7,7 +7,6 @@ values, which :func:`solver_from_options` turns back into the same solver withou
 
 from __future__ import annotations
 
-import dataclasses
 import typing
 
 from .errors import UsageError
@@ -22,6 +21,7 @@ from .hjb.lqr.riccati import QuadraticValue, RiccatiSolver
 from .hjb.trajopt.solver import OpenLoopValue, TrajoptSolver
 from .parsing import parse_value
 from .problem import Problem
+from .settings import dotted_fields, flatten, from_dotted
 
 __all__ = ["SOLVERS", "value_function_from_dict", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
 
@@ -35,11 +35,19 @@ def solver_class(name: str) -> type[HJBSolver]:
 
 
 def parse_options(name: str, options: dict[str, str]) -> dict:
-    """String options (``NAME=VALUE`` of the command line) typed by the solver's fields."""
+    """String options (``NAME=VALUE`` of the command line, a group's field by its dotted name,
+    ``stop.rho_tol``) typed by the solver's fields; ``none`` (or ``auto``) for an optional one is None."""
     cls = solver_class(name)
-    hints = typing.get_type_hints(cls)
     _check_names(name, cls, options)
-    return {k: parse_value(v, _kind(hints[k]), f"option {k}") for k, v in options.items()}
+    leaves = dotted_fields(cls)
+    return {k: _parse(v, leaves[k][0], f"option {k}") for k, v in options.items()}
+
+
+def _parse(text: str, hint, what: str):
+    optional = typing.get_origin(hint) is typing.Union and type(None) in typing.get_args(hint)
+    if optional and str(text).strip().lower() in ("none", "auto"):
+        return None
+    return parse_value(text, _kind(hint), what)
 
 
 def make_solver(name: str, options: dict[str, str], seed: int | None = None,
@@ -51,52 +59,65 @@ def make_solver(name: str, options: dict[str, str], seed: int | None = None,
 
 
 def build_solver(name: str, options: dict, seed: int | None = None, defaults: dict | None = None) -> HJBSolver:
-    """The solver ``name`` with typed ``options`` over typed ``defaults`` (a problem's
-    ``SOLVER_DEFAULTS`` for it) and ``seed`` where it takes one; UsageError names an unknown
-    solver or option and a value the solver refuses."""
+    """The solver ``name`` with typed ``options`` (by dotted name) over typed ``defaults`` (a
+    problem's ``SOLVER_DEFAULTS`` for it) and ``seed`` where it takes one; UsageError names an
+    unknown solver or option and a value the solver refuses."""
     cls = solver_class(name)
     _check_names(name, cls, options)
-    fields = {f.name for f in dataclasses.fields(cls) if f.init}
-    bad = sorted(set(defaults or {}) - fields)
-    if bad:
-        raise UsageError(f"the problem's SOLVER_DEFAULTS give solver {name!r} unknown options {', '.join(bad)}")
+    try:
+        _check_names(name, cls, defaults or {})
+    except UsageError as e:
+        raise UsageError(f"the problem's SOLVER_DEFAULTS: {e}") from None
     typed = {**(defaults or {}), **options}
-    if seed is not None and "seed" in fields and "seed" not in typed:
+    if seed is not None and "seed" in dotted_fields(cls) and "seed" not in typed:
         typed["seed"] = seed
     return _build(name, cls, typed)
 
 
 def _check_names(name, cls, options):
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(options) - set(fields))
-    if unknown:
-        valid = ", ".join(f"{k} ({_name(hints[k])}, default {f.default!r})" for k, f in fields.items()) or "none"
-        raise UsageError(f"solver {name!r} has no option {', '.join(unknown)}; valid options: {valid}")
+    leaves = dotted_fields(cls)
+    groups = {k.split(".")[0] for k in leaves if "." in k}
+    unknown = sorted(k for k in options if k not in leaves and k not in groups)
+    if not unknown:
+        return
+    renamed = getattr(cls, "RENAMED", {})
+    moved = [f"{k} is now {renamed[k]}" for k in unknown if k in renamed]
+    if moved:
+        raise UsageError(f"solver {name!r}: option {'; '.join(moved)} (renamed in version 0.6)")
+    valid = ", ".join(f"{k} ({_name(h)}, default {d!r})" for k, (h, d) in leaves.items()) or "none"
+    raise UsageError(f"solver {name!r} has no option {', '.join(unknown)}; valid options: {valid}")
 
 
 def solver_options(solver: HJBSolver) -> dict:
-    """Every setting of a solver, typed (what ``result.json`` records as ``options``)."""
-    return {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver) if f.init}
+    """Every setting of a solver by dotted name, typed (what ``result.json`` records as ``options``)."""
+    return flatten(solver)
 
 
 def solver_from_options(name: str, options: dict, where_known: dict | None = None) -> HJBSolver:
-    """The solver of typed ``options`` (a result folder's record: JSON lists back to tuples);
-    ``where_known`` settings (a run's seed, a worker's threads) are applied to the solvers
-    that have such an option and ignored by the others."""
+    """The solver of typed ``options`` (a result folder's record: JSON lists back to tuples; a
+    record of version 0.5, with the flat names of :attr:`RENAMED`, is read too);
+    ``where_known`` settings (a run's seed, a worker's ``runtime.threads``) are applied to the
+    solvers that have such an option and ignored by the others."""
     cls = solver_class(name)
-    known = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(options) - known)
+    leaves = dotted_fields(cls)
+    renamed = getattr(cls, "RENAMED", {})
+    typed = {}
+    for k, v in options.items():
+        if k not in leaves and k in renamed:
+            k, v = cls.renamed(k, v)
+        typed[k] = tuple(v) if isinstance(v, list) else v
+    unknown = sorted(set(typed) - set(leaves))
     if unknown:
         raise UsageError(f"solver {name!r} has no option {', '.join(unknown)} (recorded by another version?)")
-    typed = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
-    typed.update({k: v for k, v in (where_known or {}).items() if k in known})
+    typed.update({k: v for k, v in (where_known or {}).items() if k in leaves})
     return _build(name, cls, typed)
 
 
 def _build(name, cls, typed: dict) -> HJBSolver:
     try:
-        return cls(**typed)
+        return cls(**from_dotted(cls, typed))
+    except KeyError as e:
+        raise UsageError(f"solver {name!r} has no option {e.args[0]}") from None
     except (TypeError, ValueError) as e:
         raise UsageError(f"solver {name!r}: {e}") from None
 

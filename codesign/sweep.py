@@ -161,10 +161,10 @@ def _run_seed(job: SweepJob) -> dict:
     import torch
 
     # torch's own operations on one thread (PINN training does the same); the worker's share
-    # of the cores goes to the fused kernel through the threads option
+    # of the cores goes to the fused kernel through the runtime.threads option
     torch.set_num_threads(1)
     problem, params = load_problem(job.spec, {k: str(v) for k, v in job.params.items()})
-    threads = {} if "threads" in job.options else {"threads": job.threads}
+    threads = {} if "runtime.threads" in job.options else {"runtime.threads": job.threads}
     solver = solver_from_options(job.solver, job.options, where_known={"seed": job.seed, **threads})
     solver.check_applicable(problem)
     prepare_folder(folder, resume=resumable(solver, job.strategy))

@@ -61,8 +61,8 @@ def test_evaluate_reports_J_and_integral(tmp_path):
 @pytest.mark.parametrize("args,fragment", [
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested"], "linearize=true"),
     (["solve", "planar", "--solver", "trajopt", "--strategy", "nested", "--option", "intervals=-1"], "intervals must"),
-    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "device=cuda:0"], "no CUDA device"),
-    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "hidden=0,4"], "positive widths"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "runtime.device=cuda:0"], "no CUDA device"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "nested", "--option", "network.hidden=0,4"], "positive whole widths"),
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--param", "foo=1"], "valid parameters: p"),
     (["solve", "stochastic_lqr", "--solver", "lqr", "--strategy", "nested", "--param", "d=five"], "type int"),
     (["solve", "planar", "--solver", "lqr", "--strategy", "nested", "--option", "bogus=1"], "valid options"),

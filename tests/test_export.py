@@ -19,18 +19,18 @@ RUNS = {
     "planar galerkin": ["solve", "planar", "--solver", "galerkin", "--strategy", "nested"],
     "planar riccati (linearised)": ["solve", "planar", "--solver", "lqr", "--strategy", "nested",
                                     "--option", "linearize=true"],
-    "planar pinn": ["evaluate", "planar", "--solver", "pinn", "--rho", "2.1", "--option", "nested_epochs=300"],
+    "planar pinn": ["evaluate", "planar", "--solver", "pinn", "--rho", "2.1", "--option", "inner.epochs=300"],
     "load positioning galerkin": ["solve", "load_positioning", "--solver", "galerkin", "--strategy", "nested"],
     "stochastic lqr d=10 riccati": ["solve", "stochastic_lqr", "--param", "d=10", "--param", "R=4",
                                     "--solver", "lqr", "--strategy", "nested"],
     "stochastic lqr d=3 pinn": ["evaluate", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver",
-                                "pinn", "--rho", "1.2", "--option", "nested_epochs=300"],
+                                "pinn", "--rho", "1.2", "--option", "inner.epochs=300"],
     "load positioning pinn": ["evaluate", "load_positioning", "--solver", "pinn", "--rho", "1,15,10,10,1",
-                              "--option", "nested_epochs=300"],
+                              "--option", "inner.epochs=300"],
     "stochastic lqr d=10 pinn": ["evaluate", "stochastic_lqr", "--param", "d=10", "--param", "R=4", "--solver",
-                                 "pinn", "--rho", "3.0", "--option", "nested_epochs=300"],
+                                 "pinn", "--rho", "3.0", "--option", "inner.epochs=300"],
     "planar saturated pinn": ["evaluate", "planar_saturated", "--solver", "pinn", "--rho", "2.2",
-                              "--option", "nested_epochs=300"],
+                              "--option", "inner.epochs=300"],
 }
 
 

@@ -165,12 +165,13 @@ def test_trainer_uses_the_fused_pass_by_default_and_it_trains_like_the_tensor_pa
     steps from the same seed give the same losses as the tensor pass to float32 rounding."""
     pb = load_problem("stochastic_lqr", {"d": "4", "R": "1.5"})[0]
     losses = {}
-    for mode in ("on", "off"):
-        tr = _Trainer(PINNSolver(n_interior=256, seed=0, fused=mode, compile="off"), pb, np.array([1.0]))
-        assert tr.fused == (mode == "on") and tr.net.fused == (mode == "on")
+    for mode in (True, False):
+        tr = _Trainer(PINNSolver(seed=0, collocation={"n_interior": 256}, runtime={"fused": mode, "compile": False}),
+                      pb, np.array([1.0]))
+        assert tr.fused == mode and tr.net.fused == mode
         losses[mode] = [tr.theta_step(30)[0] for _ in range(30)]
-    np.testing.assert_allclose(losses["on"], losses["off"], rtol=2e-3)
-    assert losses["on"][-1] < 0.5 * losses["on"][0]
-    tr = _Trainer(PINNSolver(n_interior=64, seed=0), pb, np.array([1.0]), epochs=10_000)
+    np.testing.assert_allclose(losses[True], losses[False], rtol=2e-3)
+    assert losses[True][-1] < 0.5 * losses[True][0]
+    tr = _Trainer(PINNSolver(seed=0, collocation={"n_interior": 64}), pb, np.array([1.0]), epochs=10_000)
     assert tr.fused and not tr.compiled  # the fused pass needs no compile
-    assert not _Trainer(PINNSolver(n_interior=64, compile="on"), pb, np.array([1.0])).fused
+    assert not _Trainer(PINNSolver(collocation={"n_interior": 64}, runtime={"compile": True}), pb, np.array([1.0])).fused

@@ -57,12 +57,12 @@ def _check(pb, gal, pinn, rho_tol, v_tol):
 
 
 def test_galerkin_and_pinn_agree_in_six_dimensions(d6, galerkin_d6):
-    pinn = solve_simultaneous(d6, PINNSolver(epochs=3000, rho_warmup=300, progress="off"), check=None)
+    pinn = solve_simultaneous(d6, PINNSolver(epochs=3000, design={"warmup": 300}, runtime={"progress": False}), check=None)
     _check(d6, galerkin_d6, pinn, FAST_RHO_RTOL, FAST_V_RTOL)
 
 
 @pytest.mark.slow
 def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerkin_d6):
-    pinn = solve_simultaneous(d6, PINNSolver(progress="off"), check=None)
+    pinn = solve_simultaneous(d6, PINNSolver(runtime={"progress": False}), check=None)
     assert pinn.success, pinn.message
     _check(d6, galerkin_d6, pinn, DEFAULT_RHO_RTOL, DEFAULT_V_RTOL)

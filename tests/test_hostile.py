@@ -16,7 +16,7 @@ from codesign.errors import UsageError
 from codesign.runs import load_run
 
 TINY_PINN = ["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=5",
-             "--option", "rho_warmup=1", "--check", "enabled=false"]
+             "--option", "design.warmup=1", "--check", "enabled=false"]
 
 
 def _rc_err(args, capsys):
@@ -38,7 +38,7 @@ def _rc_err(args, capsys):
     (["evaluate", "planar", "--solver", "lqr", "--solver", "galerkin", "--rho", "2"], "--solver is given twice"),
     (["evaluate", "planar", "--solver", "galerkin", "--rho", "100"], "outside the bounds"),
     (["evaluate", "planar", "--solver", "galerkin", "--rho=-2"], "--allow-outside-bounds"),
-    (["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "lr=inf"], "finite number"),
+    (["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "optimiser.lr=inf"], "finite number"),
     (["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "tol=inf"], "finite number"),
     (["solve", "planar", "--solver", "galerkin", "--strategy", "nested", "--option", "tol="], "empty value"),
     (["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--check", "samples=1000000000000"],

@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "codesign"
 LAYERS = [
     ("codesign.errors", 0), ("codesign.vocabulary", 0), ("codesign.interrupts", 0),
     ("codesign.io", 0), ("codesign.backend", 0), ("codesign.cpus", 0),
-    ("codesign.parsing", 0), ("codesign.sizes", 0), ("codesign.signals", 0), ("codesign.heartbeat", 0),
+    ("codesign.parsing", 0), ("codesign.settings", 0), ("codesign.sizes", 0), ("codesign.signals", 0), ("codesign.heartbeat", 0),
     ("codesign.domains", 1),
     ("codesign.problem", 2), ("codesign.loading", 2),
     ("codesign.hjb", 3),

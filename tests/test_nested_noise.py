@@ -12,8 +12,8 @@ from codesign.vocabulary import InnerStatus
 from codesign.loading import load_problem
 from codesign.outer.nested import NOISE_MULTIPLE, SCALING_FLOOR, design_scaling
 
-TINY = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "--option", "hidden=16,16",
-        "--option", "n_interior=200", "--option", "policy_update_every=100", "--option", "threads=1",
+TINY = ["--option", "inner.epochs=300", "--option", "inner.warm_epochs=100", "--option", "network.hidden=16,16",
+        "--option", "collocation.n_interior=200", "--option", "loss.policy_update_every=100", "--option", "runtime.threads=1",
         "--ipopt", "max_iter=3", "--check", "enabled=false"]
 
 

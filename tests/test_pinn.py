@@ -168,7 +168,7 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
 
 @pytest.fixture(scope="module")
 def planar_pinn_at_2(planar):
-    return PINNSolver(nested_epochs=3000, seed=0).solve(planar, [2.0])
+    return PINNSolver(seed=0, inner={"epochs": 3000}).solve(planar, [2.0])
 
 
 def test_galerkin_and_pinn_agree_on_planar(planar, planar_pinn_at_2):
@@ -194,9 +194,9 @@ def test_solution_is_populated_and_reloadable(planar, planar_pinn_at_2, tmp_path
 
 
 def test_same_seed_gives_the_same_result(planar):
-    a = PINNSolver(nested_epochs=150, seed=3).solve(planar, [2.0])
-    b = PINNSolver(nested_epochs=150, seed=3).solve(planar, [2.0])
-    c = PINNSolver(nested_epochs=150, seed=4).solve(planar, [2.0])
+    a = PINNSolver(seed=3, inner={"epochs": 150}).solve(planar, [2.0])
+    b = PINNSolver(seed=3, inner={"epochs": 150}).solve(planar, [2.0])
+    c = PINNSolver(seed=4, inner={"epochs": 150}).solve(planar, [2.0])
     assert a.integral_V == b.integral_V and np.array_equal(a.grad_integral_V, b.grad_integral_V)
     assert a.integral_V != c.integral_V
 
@@ -213,7 +213,7 @@ def test_theta_and_rho_gradients_stay_separate(planar):
     # recomputed here from the same samples at the same ρ
     samples, rho_before = copy.deepcopy(tr.rng), tr.rho.detach().clone()
     tr.rho_step(100)
-    Xn = tr.pb.sample(samples, tr.s.n_rho)
+    Xn = tr.pb.sample(samples, tr.s.exploration.n_rho)
     rho = rho_before.requires_grad_(True)
     (expected,) = torch.autograd.grad(tr.rho_loss(rho, tr._t(Xn), tr._t(tr.pb.weight_density(Xn))), [rho])
     assert torch.allclose(tr.rho.grad, expected, rtol=1e-10, atol=0), (tr.rho.grad, expected)
@@ -221,10 +221,10 @@ def test_theta_and_rho_gradients_stay_separate(planar):
 
 @pytest.mark.parametrize("noise", ["gaussian", "uniform"])
 def test_exploration_noise_is_zero_mean_and_inside_the_bounds(planar, noise):
-    tr = _Trainer(PINNSolver(noise=noise, seed=0), planar, np.array([2.0]))
+    tr = _Trainer(PINNSolver(seed=0, exploration={"noise": noise}), planar, np.array([2.0]))
     r = tr._sample_rho(200_000).numpy().ravel()
     assert abs(r.mean() - 2.0) < 3e-3  # σ = 0.3: standard error 7e-4
-    tr_edge = _Trainer(PINNSolver(noise=noise, noise_scale=1.0, seed=0), planar, np.array([0.12]))
+    tr_edge = _Trainer(PINNSolver(seed=0, exploration={"noise": noise, "scale": 1.0}), planar, np.array([0.12]))
     r = tr_edge._sample_rho(10_000).numpy()
     assert r.min() >= planar.rho_lower[0] and r.max() <= planar.rho_upper[0]
 
@@ -233,12 +233,12 @@ def test_unavailable_device_is_refused(planar):
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
     with pytest.raises(SolverNotApplicableError, match="no CUDA device"):
-        PINNSolver(device="cuda").solve(planar, [2.0])
+        PINNSolver(runtime={"device": "cuda"}).solve(planar, [2.0])
 
 
 def _short_run(epochs, folder):
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", f"epochs={epochs}",
-               "--option", "rho_warmup=100", "--option", "stop=off", "--seed", "1", "--out", str(folder)])
+               "--option", "design.warmup=100", "--option", "stop.enabled=false", "--seed", "1", "--out", str(folder)])
     return rc, json.loads((folder / "result.json").read_text())
 
 
@@ -295,17 +295,17 @@ def test_divergence_is_a_failure_status_not_a_crash(planar, tmp_path, monkeypatc
         return (float("nan"), lb) if self.epoch >= 20 else (lh, lb)
 
     monkeypatch.setattr(_Trainer, "theta_step", poisoned)
-    res = solve_simultaneous(planar, PINNSolver(epochs=50, rho_warmup=10, seed=0))
+    res = solve_simultaneous(planar, PINNSolver(epochs=50, seed=0, design={"warmup": 10}))
     assert not res.success and res.status == "diverged" and "epoch 20" in res.message
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=50",
-               "--option", "checkpoint_every=10", "--out", str(tmp_path)])
+               "--option", "runtime.checkpoint_every=10", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "diverged"
     # The last good checkpoint (after epoch 19) is kept and named in the message
     assert "checkpoint (20 epochs)" in rec["message"]
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert state["next_epoch"] == 20 and all(torch.isfinite(v).all() for v in state["net"].values())
-    assert not PINNSolver(nested_epochs=30, seed=0).solve(planar, [2.0]).success
+    assert not PINNSolver(seed=0, inner={"epochs": 30}).solve(planar, [2.0]).success
 
 
 @pytest.mark.slow  # about a minute
@@ -313,7 +313,7 @@ def test_uncertain_parameter_enters_the_network_and_matches_galerkin():
     """Paper Remark 1: the cubic coefficient a ~ U[0.5, 1.5] is a network input; checked
     against the augmented Galerkin solution, itself checked against averaged fixed-a solves."""
     pu = load_problem("planar_uncertain")[0]
-    sol = PINNSolver(nested_epochs=3000, seed=0).solve(pu, [2.0])
+    sol = PINNSolver(seed=0, inner={"epochs": 3000}).solve(pu, [2.0])
     ref = GalerkinSolver(degree=8, phi_degree=4).solve(pu, [2.0])
     X = pu.sample(np.random.default_rng(0), 4000)
     assert sol.value_function.n_in == 3
@@ -324,7 +324,7 @@ def test_uncertain_parameter_enters_the_network_and_matches_galerkin():
 def test_stochastic_lqr_fixed_design_matches_the_closed_form():
     """Exit-time problem on a ball: bubble head (V = M on the sphere exactly), exact Laplacian."""
     pb = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
-    sol = PINNSolver(nested_epochs=1500, seed=0).solve(pb, [1.2])
+    sol = PINNSolver(seed=0, inner={"epochs": 1500}).solve(pb, [1.2])
     assert sol.value_function.net.output == "ball_bubble"
     assert sol.info["value_rel_l2_error"] <= 0.01 and sol.info["control_rel_l2_error"] <= 0.03
     Xb = pb.domain.sample_boundary(np.random.default_rng(0), 50)
@@ -352,7 +352,7 @@ def test_nested_pinn_reaches_the_planar_optimum(planar):
 
 
 def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
-    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.01, rho_lr=1.0), planar, np.array([2.0]))
+    tr = _Trainer(PINNSolver(seed=0, design={"max_step": 0.01, "lr": 1.0}), planar, np.array([2.0]))
     for _ in range(3):
         before = tr.rho.item()
         tr.rho_step(100)
@@ -363,7 +363,7 @@ def test_rho_steps_can_be_capped_by_the_exploration_width(planar):
 
 def test_rho_slows_down_while_the_hjb_loss_is_above_its_best(planar):
     """rho_track: with the mean L_HJB at 10 times its lowest value, ρ's speed limit is 4/10 of itself."""
-    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.01, rho_lr=1.0, rho_track=4.0), planar, np.array([2.0]))
+    tr = _Trainer(PINNSolver(seed=0, design={"max_step": 0.01, "lr": 1.0, "track": 4.0}), planar, np.array([2.0]))
     tr.track(1.0)
     for _ in range(400):  # the exponential mean climbs to 10: within 4e-4 after 400 epochs
         tr.track(10.0)
@@ -373,11 +373,11 @@ def test_rho_slows_down_while_the_hjb_loss_is_above_its_best(planar):
     cap = 0.01 * 0.15 * abs(before) * tr.tracking_factor()
     assert abs(tr.rho.item() - before) <= cap * (1 + 1e-6) + np.spacing(np.float32(tr.rho.item()))
     assert abs(tr.rho.item() - before) >= 0.99 * cap  # rho_lr = 1: the (lowered) cap binds
-    assert _Trainer(PINNSolver(rho_track=0.0), planar, np.array([2.0])).tracking_factor() == 1.0
+    assert _Trainer(PINNSolver(design={"track": 0.0}), planar, np.array([2.0])).tracking_factor() == 1.0
 
 
 def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(planar):
-    tr = _Trainer(PINNSolver(seed=0, grad_clip=5.0, hidden=(16, 16), n_interior=200), planar, np.array([2.0]))
+    tr = _Trainer(PINNSolver(seed=0, optimiser={"grad_clip": 5.0}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}), planar, np.array([2.0]))
     for _ in range(20):
         tr.theta_step(100)
     mean = tr.grad_norm
@@ -392,16 +392,16 @@ def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(p
 @pytest.mark.parametrize(("relative", "rho0"), [(True, 2.0), (True, 0.5), (False, 2.0)])
 def test_rho_learning_rate_is_relative_to_the_design(planar, relative, rho0):
     # Adam's first step is exactly lr per component (m̂/√v̂ = ±1); a relative rate scales it by |ρ|.
-    tr = _Trainer(PINNSolver(seed=0, rho_max_step=0.0, rho_lr=1e-2, rho_warmup=0, rho_lr_relative=relative),
+    tr = _Trainer(PINNSolver(seed=0, design={"max_step": 0.0, "lr": 1e-2, "warmup": 0, "relative": relative}),
                   planar, np.array([rho0]))
     tr.rho_step(100)
     assert abs(tr.rho.item() - rho0) == pytest.approx(1e-2 * (rho0 if relative else 1.0), rel=1e-5)
 
 
 def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
-    budget = PINNSolver(nested_epochs=600, hidden=(16, 16), n_interior=200, threads=1).solve(planar, [2.0])
+    budget = PINNSolver(inner={"epochs": 600}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, runtime={"threads": 1}).solve(planar, [2.0])
     tol = 2 * budget.info["L_HJB"]  # reachable: the full budget ends at half of it
-    early = PINNSolver(nested_epochs=600, nested_tol=tol, hidden=(16, 16), n_interior=200, threads=1).solve(
+    early = PINNSolver(inner={"epochs": 600, "tol": tol}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, runtime={"threads": 1}).solve(
         planar, [2.0])
     assert 100 <= early.nit < 600 and early.success
 
@@ -425,7 +425,7 @@ def test_pinn_feedback_realises_its_predicted_cost(planar, planar_pinn_at_2):
 def test_reference_solver_differences_are_reported(planar, tmp_path):
     """Without an exact V, the difference from a named reference solver goes in result.json."""
     assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=300",
-                 "--option", "rho_warmup=100", "--option", "hidden=16,16", "--reference", "galerkin",
+                 "--option", "design.warmup=100", "--option", "network.hidden=16,16", "--reference", "galerkin",
                  "--out", str(tmp_path)]) in (0, 1)
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rec["reference"] == "galerkin"
@@ -461,33 +461,33 @@ def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
     lqr30 = load_problem("stochastic_lqr", {"d": "30", "R": "4"})[0]
     rho = np.array([1.0])
     long_run = PINNSolver().epochs
-    assert long_run >= COMPILE_MIN_EPOCHS > PINNSolver().nested_epochs
-    assert _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=long_run).compiled
-    assert not _Trainer(PINNSolver(fused="off"), lqr3, rho, epochs=PINNSolver().nested_epochs).compiled
+    assert long_run >= COMPILE_MIN_EPOCHS > PINNSolver().inner.epochs
+    assert _Trainer(PINNSolver(runtime={"fused": False}), lqr3, rho, epochs=long_run).compiled
+    assert not _Trainer(PINNSolver(runtime={"fused": False}), lqr3, rho, epochs=PINNSolver().inner.epochs).compiled
     from codesign.hjb.pinn import fused
     if fused.library() is not None:  # where the fused kernel runs the exact pass, nothing is compiled
         tr = _Trainer(PINNSolver(), lqr3, rho, epochs=long_run)
         assert tr.fused and not tr.compiled
-    assert not _Trainer(PINNSolver(compile="off"), lqr3, rho, epochs=long_run).compiled
-    tr30 = _Trainer(PINNSolver(fused="off"), lqr30, rho, epochs=long_run)
+    assert not _Trainer(PINNSolver(runtime={"compile": False}), lqr3, rho, epochs=long_run).compiled
+    tr30 = _Trainer(PINNSolver(runtime={"fused": False}), lqr30, rho, epochs=long_run)
     assert tr30.hutchinson and not tr30.compiled  # Hutchinson above d = 20 for the tensor pass
     if fused.library() is not None:  # the fused exact pass up to d = 100
         tr30 = _Trainer(PINNSolver(), lqr30, rho, epochs=long_run)
         assert tr30.fused and not tr30.hutchinson
         lqr101 = load_problem("stochastic_lqr", {"d": "101", "R": "8"})[0]
-        assert _Trainer(PINNSolver(n_interior=16), lqr101, rho).hutchinson
+        assert _Trainer(PINNSolver(collocation={"n_interior": 16}), lqr101, rho).hutchinson
     assert not _Trainer(PINNSolver(), planar, np.array([2.0]), epochs=long_run).compiled  # no Laplacian
-    assert _Trainer(PINNSolver(compile=True), lqr3, rho, epochs=10).compiled
-    with pytest.raises(SolverNotApplicableError, match="compile must be auto, on or off"):
-        PINNSolver(compile="fast").check_applicable(lqr3)
-    with pytest.raises(SolverNotApplicableError, match="rho_beta2"):
-        PINNSolver(rho_beta2=1.0).check_applicable(lqr3)
+    assert _Trainer(PINNSolver(runtime={"compile": True}), lqr3, rho, epochs=10).compiled
+    with pytest.raises(SolverNotApplicableError, match="compile must be true, false or None"):
+        PINNSolver(runtime={"compile": "fast"}).check_applicable(lqr3)
+    with pytest.raises(SolverNotApplicableError, match="design.beta2"):
+        PINNSolver(design={"beta2": 1.0}).check_applicable(lqr3)
 
 
 def test_compiled_derivative_pass_matches_the_eager_one():
     """The compiled exact pass gives the eager V̂, ∂V̂, Laplacian and θ-gradient (float32)."""
     pb = load_problem("stochastic_lqr", {"d": "4", "R": "1.5"})[0]
-    tr = _Trainer(PINNSolver(compile="on", n_interior=256, seed=0), pb, np.array([1.0]))
+    tr = _Trainer(PINNSolver(seed=0, runtime={"compile": True}, collocation={"n_interior": 256}), pb, np.array([1.0]))
     b = tr._batch()
     X, rho_i = b["X"], b["rho"]
     out_c = tr._derivatives(rho_i, X, tr.eye, float(tr.iso))
@@ -506,8 +506,7 @@ def test_a_warm_start_that_does_not_carry_over_is_solved_afresh(planar):
     """A warm-started inner solve ending far above its warm start's residual is redone from a
     fresh network with the full budget (and its info says so); one that carries over is not."""
     import dataclasses
-    s = PINNSolver(nested_epochs=120, nested_warm_epochs=40, hidden=(16, 16), n_interior=200,
-                   policy_update_every=40, threads=1, seed=0)
+    s = PINNSolver(seed=0, inner={"epochs": 120, "warm_epochs": 40}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, loss={"policy_update_every": 40}, runtime={"threads": 1})
     first = s.solve(planar, [2.0])
     assert first.success
     fresh = s.solve(planar, [2.0])

@@ -17,8 +17,8 @@ def slqr3():
 
 def test_the_finish_takes_a_short_solve_to_the_closed_form(slqr3):
     """300 Adam epochs leave V̂ about 2% off the Riccati value; the finish removes it."""
-    short = PINNSolver(nested_epochs=300, seed=0, finish_iterations=0).solve(slqr3, [1.2])
-    done = PINNSolver(nested_epochs=300, seed=0).solve(slqr3, [1.2])
+    short = PINNSolver(seed=0, inner={"epochs": 300, "finish_iterations": 0}).solve(slqr3, [1.2])
+    done = PINNSolver(seed=0, inner={"epochs": 300}).solve(slqr3, [1.2])
     rec = done.info["finish"]
     assert rec["applied"] and rec["kept"], rec
     assert rec["held_out_relative_before"] > TARGET >= rec["held_out_relative_after"], rec
@@ -29,15 +29,15 @@ def test_the_finish_takes_a_short_solve_to_the_closed_form(slqr3):
 
 def test_no_finish_where_adam_meets_the_target(slqr3):
     """Where Adam's network already meets the target the solve is Adam's, bit for bit."""
-    on = PINNSolver(nested_epochs=1500, seed=0).solve(slqr3, [1.2])
-    off = PINNSolver(nested_epochs=1500, seed=0, finish_iterations=0).solve(slqr3, [1.2])
+    on = PINNSolver(seed=0, inner={"epochs": 1500}).solve(slqr3, [1.2])
+    off = PINNSolver(seed=0, inner={"epochs": 1500, "finish_iterations": 0}).solve(slqr3, [1.2])
     assert on.info["finish"]["applied"] is False and on.info["finish"]["held_out_relative_before"] <= TARGET
     assert "finish" not in off.info
     assert on.integral_V == off.integral_V
 
 
 def test_no_finish_with_the_hutchinson_estimate(slqr3):
-    sol = PINNSolver(nested_epochs=50, seed=0, laplacian="hutchinson").solve(slqr3, [1.2])
+    sol = PINNSolver(seed=0, inner={"epochs": 50}, loss={"laplacian": "hutchinson"}).solve(slqr3, [1.2])
     assert sol.info["finish"]["applied"] is False and "Hutchinson" in sol.info["finish"]["reason"]
 
 
@@ -45,7 +45,7 @@ def test_a_bad_finish_setting_is_refused():
     from codesign import SolverNotApplicableError
 
     with pytest.raises(SolverNotApplicableError, match="finish_iterations"):
-        PINNSolver(finish_iterations=-1)
+        PINNSolver(inner={"finish_iterations": -1})
 
 
 @pytest.mark.slow

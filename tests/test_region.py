@@ -61,7 +61,7 @@ def test_a_pinn_run_samples_its_residual_where_the_plants_closed_loop_goes():
     from codesign.hjb.pinn.trainer import Trainer
 
     pb = load_problem("load_positioning")[0]
-    tr = Trainer(PINNSolver(hidden=(8,), n_interior=4000), pb, pb.rho0)
+    tr = Trainer(PINNSolver(network={"hidden": (8,)}, collocation={"n_interior": 4000}), pb, pb.rho0)
     X = tr._interior(4000)
     assert tr.region is not None and np.all(tr.region.contains(X))
     outside = ~pb.domain.contains(X)

@@ -12,8 +12,8 @@ from codesign.cli import main
 
 #: A small network and short run, single-threaded so that two processes compute bit-identical numbers;
 #: a fixed budget (stop=off: the convergence stop has tests of its own in test_stopping.py).
-OPTIONS = ["epochs=1500", "rho_warmup=100", "hidden=16,16", "n_interior=200", "policy_update_every=300",
-           "checkpoint_every=200", "history_stride=10", "threads=1", "stop=off"]
+OPTIONS = ["epochs=1500", "design.warmup=100", "network.hidden=16,16", "collocation.n_interior=200", "loss.policy_update_every=300",
+           "runtime.checkpoint_every=200", "runtime.history_stride=10", "runtime.threads=1", "stop.enabled=false"]
 
 
 def _args(out, *extra, epochs=1500):
@@ -73,11 +73,11 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(tmp_path):
 def test_killed_and_resumed_converging_run_equals_the_uninterrupted_run(tmp_path):
     """With the convergence stop on (windows of 300 epochs, loose tests: the cool-down starts
     at 600 and the run stops converged at 900), killed after its first checkpoint."""
-    stop = ["stop=on", "stop_window=300", "stop_cooldown=300", "rho_tol=1", "loss_rtol=0.99"]
+    stop = ["stop.enabled=true", "stop.window=300", "stop.cooldown=300", "stop.rho_tol=1", "stop.loss_rtol=0.99"]
 
     def args(out, *extra):
         a = _args(out)
-        a = [v for i, v in enumerate(a) if v != "stop=off" and not (v == "--option" and a[i + 1] == "stop=off")]
+        a = [v for i, v in enumerate(a) if v != "stop.enabled=false" and not (v == "--option" and a[i + 1] == "stop.enabled=false")]
         for o in stop:
             a += ["--option", o]
         return a + list(extra)
@@ -92,8 +92,8 @@ def test_killed_and_resumed_compiled_run_equals_the_uninterrupted_run(tmp_path):
     the resumed process compiles again and continues bit for bit. 1200 epochs leave ρ at 0.356
     (ρ* = 0.05 on its bound, J 12% lower): with the polish off, both runs are unverified by the
     design check."""
-    opts = ["epochs=1200", "rho_warmup=100", "hidden=16,16", "n_interior=200", "checkpoint_every=200",
-            "history_stride=10", "threads=1", "compile=on", "stop=off"]
+    opts = ["epochs=1200", "design.warmup=100", "network.hidden=16,16", "collocation.n_interior=200", "runtime.checkpoint_every=200",
+            "runtime.history_stride=10", "runtime.threads=1", "runtime.compile=true", "stop.enabled=false"]
 
     def args(out, *extra):
         a = ["solve", "stochastic_lqr", "--param", "d=3", "--param", "R=1.5", "--solver", "pinn",
@@ -111,7 +111,7 @@ def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):
     """Any option that changes the numbers, except ``epochs`` (a maximum, which a resumed run
     may raise: test_stopping.py)."""
     assert main(_args(tmp_path, epochs=200)) in (0, 1)
-    assert main(_args(tmp_path, "--option", "lr=0.002", "--resume", epochs=200)) == 2
+    assert main(_args(tmp_path, "--option", "optimiser.lr=0.002", "--resume", epochs=200)) == 2
     err = capsys.readouterr().err
     assert "option lr (0.003 → 0.002)" in err and "Traceback" not in err
 
@@ -123,8 +123,8 @@ def test_resume_is_refused_where_runs_are_not_checkpointed(tmp_path, capsys, pro
     assert code == 2 and "not checkpointed" in capsys.readouterr().err
 
 
-NESTED = ["--option", "nested_epochs=300", "--option", "nested_warm_epochs=100", "--option", "hidden=16,16",
-          "--option", "n_interior=200", "--option", "policy_update_every=100", "--option", "threads=1",
+NESTED = ["--option", "inner.epochs=300", "--option", "inner.warm_epochs=100", "--option", "network.hidden=16,16",
+          "--option", "collocation.n_interior=200", "--option", "loss.policy_update_every=100", "--option", "runtime.threads=1",
           "--ipopt", "max_iter=4"]
 
 

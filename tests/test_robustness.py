@@ -106,7 +106,7 @@ def test_a_corrupt_checkpoint_is_named_without_torchs_unsafe_advice(tmp_path, ca
 def test_resume_with_nothing_to_resume_is_refused_before_any_work(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "epochs=5",
-               "--option", "rho_warmup=1", "--check", "enabled=false", "--resume", "--out", str(out)])
+               "--option", "design.warmup=1", "--check", "enabled=false", "--resume", "--out", str(out)])
     assert rc == 2 and "nothing to resume" in capsys.readouterr().err and not (out / "result.json").exists()
 
 

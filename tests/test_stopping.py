@@ -60,8 +60,8 @@ def _solve(out, *options, resume=False):
     # the stop alone: no self-check and no polish (200 epochs leave ρ beyond the polish's reach)
     args = ["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--check", "enabled=false",
             "--polish", "steps=0",
-            "--option", "rho_warmup=50", "--option", "stop_window=50", "--option", "stop_cooldown=50",
-            "--option", "policy_update_every=50", "--option", "checkpoint_every=50", "--out", str(out)]
+            "--option", "design.warmup=50", "--option", "stop.window=50", "--option", "stop.cooldown=50",
+            "--option", "loss.policy_update_every=50", "--option", "runtime.checkpoint_every=50", "--out", str(out)]
     for o in options:
         args += ["--option", o]
     rc = main(args + (["--resume"] if resume else []))
@@ -69,19 +69,19 @@ def _solve(out, *options, resume=False):
 
 
 def test_a_converging_run_stops_before_its_maximum_and_says_so(tmp_path):
-    rc, rec = _solve(tmp_path, "epochs=2000", "rho_tol=1", "loss_rtol=0.99")
+    rc, rec = _solve(tmp_path, "epochs=2000", "stop.rho_tol=1", "stop.loss_rtol=0.99")
     assert rc == 0 and rec["status"] == "success"
     assert rec["stop"]["reason"] == "converged" and rec["nit"] == 200 < 2000
     assert rec["stop"]["cooldown_from"] == 150 and "converged (ρ settled at epoch 150" in rec["message"]
     assert rec["history"][-1]["stopped"] == "converged"
     # resumed with a larger maximum, a converged run has nothing left to do
-    rc2, again = _solve(tmp_path, "epochs=4000", "rho_tol=1", "loss_rtol=0.99", resume=True)
+    rc2, again = _solve(tmp_path, "epochs=4000", "stop.rho_tol=1", "stop.loss_rtol=0.99", resume=True)
     assert rc2 == 0 and again["rho"] == rec["rho"] and again["nit"] == 200
 
 
 def test_a_run_that_reaches_its_maximum_says_so_and_resumes_with_a_larger_one(tmp_path):
-    rc, rec = _solve(tmp_path, "epochs=150", "rho_tol=0")
+    rc, rec = _solve(tmp_path, "epochs=150", "stop.rho_tol=0")
     assert rc == 1 and rec["status"] == "maximum_iterations_exceeded"
     assert rec["stop"]["reason"] == "max_epochs" and "the maximum of 150 epochs was reached" in rec["message"]
-    rc2, more = _solve(tmp_path, "epochs=250", "rho_tol=0", resume=True)
+    rc2, more = _solve(tmp_path, "epochs=250", "stop.rho_tol=0", resume=True)
     assert more["nit"] == 250 and more["resumed_at_epoch"] == 150 and more["stop"]["max_epochs"] == 250

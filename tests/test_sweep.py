@@ -12,9 +12,9 @@ from codesign.cli import main
 
 #: Tiny runs of a fixed budget, whose V̂ the self-check would (rightly) not confirm: it is off
 #: here, the sweep mechanics are what is tested.
-TINY = ["--option", "epochs=600", "--option", "rho_warmup=100", "--option", "hidden=16,16",
-        "--option", "n_interior=200", "--option", "checkpoint_every=100", "--option", "history_stride=20",
-        "--option", "stop=off", "--check", "enabled=false", "--polish", "steps=0"]  # the sweep's machinery, not the polish
+TINY = ["--option", "epochs=600", "--option", "design.warmup=100", "--option", "network.hidden=16,16",
+        "--option", "collocation.n_interior=200", "--option", "runtime.checkpoint_every=100", "--option", "runtime.history_stride=20",
+        "--option", "stop.enabled=false", "--check", "enabled=false", "--polish", "steps=0"]  # the sweep's machinery, not the polish
 
 
 def _sweep(out, seeds=3, *extra):

@@ -18,12 +18,13 @@ from codesign.hjb.pinn import PINNSolver, fused
 from codesign.hjb.pinn.loop import training_threads
 from codesign.loading import load_problem
 
-SHORT = dict(epochs=120, rho_warmup=30, hidden=(32, 32), n_interior=300, n_rho=64, stop="off",
-             policy_update_every=60, progress="off", seed=5)
+SHORT = dict(epochs=120, seed=5, design={"warmup": 30}, network={"hidden": (32, 32)}, collocation={"n_interior": 300},
+             exploration={"n_rho": 64}, stop={"enabled": False}, loss={"policy_update_every": 60})
 
 
-def _run(problem, threads, **extra):
-    out = PINNSolver(**SHORT, threads=threads, **extra).train_jointly(problem, problem.rho0)
+def _run(problem, threads, fused=None):
+    out = PINNSolver(**SHORT, runtime={"threads": threads, "fused": fused, "progress": False}).train_jointly(
+        problem, problem.rho0)
     return out.rho, out.solution.integral_V, [h.L_HJB for h in out.history]
 
 
@@ -32,7 +33,7 @@ def slqr():
     return load_problem("stochastic_lqr", {"d": "5"})[0]
 
 
-@pytest.mark.parametrize("fused_pass", ["auto", "off"])
+@pytest.mark.parametrize("fused_pass", [None, False])
 def test_training_gives_the_same_bits_on_one_and_two_threads(slqr, fused_pass):
     """Algorithm 1 on the stochastic LQR (d = 5), through the fused kernel and the tensor pass."""
     one = _run(slqr, 1, fused=fused_pass)

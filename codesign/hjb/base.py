@@ -428,23 +428,3 @@ def exact_value_errors(problem: Problem, rho, V: ValueFunction, count: int = 409
     uh = problem.feedback(X, rho, V.gradient(X))
     return {"value_rel_l2_error": float(np.linalg.norm(V.value(X) - Ve) / np.linalg.norm(Ve)),
             "control_rel_l2_error": float(np.linalg.norm(uh - ue) / max(np.linalg.norm(ue), 1e-300))}
-
-
-def check_choices(settings, prefix: str) -> None:
-    """Refuse a setting of the dataclass ``settings`` annotated ``Literal[...]`` whose value is
-    not one of its choices (:class:`~codesign.errors.SettingError`, naming them): the choices
-    live in the annotation alone, and the command line's help reads them from there."""
-    import dataclasses
-    import typing
-
-    from ..errors import SettingError
-
-    hints = typing.get_type_hints(type(settings))
-    for f in dataclasses.fields(settings):
-        hint = hints.get(f.name)
-        if typing.get_origin(hint) is typing.Literal:
-            allowed = typing.get_args(hint)
-            value = getattr(settings, f.name)
-            if value not in allowed:
-                words = ", ".join(map(str, allowed[:-1])) + f" or {allowed[-1]}"
-                raise SettingError(f"{prefix}: {f.name} must be {words}, got {value!r}")

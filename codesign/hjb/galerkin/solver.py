@@ -49,7 +49,8 @@ from ...errors import SettingError, SolverNotApplicableError
 from ...heartbeat import stage
 from ...problem import Problem
 from ...vocabulary import InnerStatus
-from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, check_choices, residual_samples
+from ...settings import check_choices
+from ..base import AlgebraicSolver, HJBSolution, SimultaneousNLP, residual_samples
 from .basis import GalerkinValue, is_symmetric, monomial_exponents
 from .exact import MomentSystem
 from .lsq import (RELATIVE_RESIDUAL, LeastSquaresSystem, checked_root, lsq_points,

@@ -18,22 +18,19 @@ from . import fused
 __all__ = ["HUTCHINSON_ABOVE", "FUSED_EXACT_UP_TO", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
            "isotropic_diffusion", "fused_kernel_applies", "fused_gradient_applies", "use_compile"]
 
-#: ``laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
+#: ``loss.laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
 HUTCHINSON_ABOVE = 20
 #: ... or, where the fused kernel runs the exact pass, above this one (the fused exact
 #: step is faster than Hutchinson's 2 × 8 probes up to here).
 FUSED_EXACT_UP_TO = 100
-#: ``compile=auto`` compiles the exact derivative pass in runs of at least this many epochs
+#: ``runtime.compile`` None (automatic) compiles the exact derivative pass in runs of at least this many epochs
 #: (the compile, seconds, is paid back after some hundreds of steps).
 COMPILE_MIN_EPOCHS = 8000
 
 
-def compile_mode(value) -> Optional[str]:
-    """``auto``, ``on`` or ``off`` for a compile or fused option (a bool or a string); None if invalid."""
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    v = str(value).strip().lower()
-    return {"auto": "auto", "on": "on", "true": "on", "1": "on", "off": "off", "false": "off", "0": "off"}.get(v)
+def compile_mode(value: Optional[bool]) -> str:
+    """``auto`` (None), ``on`` (True) or ``off`` (False) for the compile or fused setting."""
+    return "auto" if value is None else ("on" if value else "off")
 
 
 class Compiled:
@@ -74,26 +71,26 @@ def fused_kernel_applies(solver, problem, iso: Optional[float], device, n_layers
     """Whether an exact pass would run through the fused CPU kernel (the ``fused`` option).
 
     It applies on the CPU to shared directions (an isotropic σ) and networks of at least two
-    hidden layers; ``compile=on`` asks for the compiled tensor pass instead. Where it would
-    apply but cannot be built, ``fused=on`` raises and ``auto`` warns (once per process, by
+    hidden layers; ``runtime.compile=True`` asks for the compiled tensor pass instead. Where it would
+    apply but cannot be built, ``runtime.fused=True`` raises and None warns (once per process, by
     Python's warning filter) and uses the tensor pass.
     """
-    mode = compile_mode(solver.fused)
-    applies = (problem.is_stochastic and solver.laplacian != "hutchinson" and iso is not None
+    mode = compile_mode(solver.runtime.fused)
+    applies = (problem.is_stochastic and solver.loss.laplacian != "hutchinson" and iso is not None
                and device.type == "cpu" and n_layers >= 3)
-    if mode == "off" or not applies or (mode == "auto" and compile_mode(solver.compile) == "on"):
+    if mode == "off" or not applies or (mode == "auto" and compile_mode(solver.runtime.compile) == "on"):
         return False
     return _kernel_built(mode, "the fused Laplacian kernel", "the tensor implementation")
 
 
 def _kernel_built(mode: str, what: str, instead: str) -> bool:
-    """Whether the fused kernel is built; where it is not, ``fused=on`` raises and ``auto``
+    """Whether the fused kernel is built; where it is not, ``runtime.fused=True`` raises and None
     warns (once per process) that ``instead`` is used."""
     if fused.library() is not None:
         return True
     if mode == "on":
-        raise UsageError(f"pinn: fused=on, but the fused kernel could not be built ({fused.build_error}); "
-                         "install a C++ compiler (g++) or use fused=auto")
+        raise UsageError(f"pinn: runtime.fused=True, but the fused kernel could not be built ({fused.build_error}); "
+                         "install a C++ compiler (g++) or leave runtime.fused automatic (None)")
     warnings.warn(f"pinn: {what} could not be built ({fused.build_error}); using {instead}", RuntimeWarning,
                   stacklevel=4)
     return False
@@ -104,7 +101,7 @@ def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) 
     (:meth:`ValueNetwork.value_and_gradient`: one forward pass of first derivatives with the
     kernel's backward, instead of torch's double backward; about half a planar θ step). The
     ``fused`` option as for :func:`fused_kernel_applies`."""
-    mode = compile_mode(solver.fused)
+    mode = compile_mode(solver.runtime.fused)
     applies = (not problem.is_stochastic and device.type == "cpu" and n_layers >= 3 and output != "ball_bubble")
     if mode == "off" or not applies:
         return False
@@ -113,7 +110,7 @@ def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) 
 
 def use_compile(solver, problem, hutchinson: bool, fused_pass: bool, device, epochs: int) -> bool:
     """Whether the exact derivative pass is compiled (``compile``, for a run of ``epochs``)."""
-    mode = compile_mode(solver.compile)
+    mode = compile_mode(solver.runtime.compile)
     exact_pass = problem.is_stochastic and not hutchinson
     if mode != "auto":
         return mode == "on" and exact_pass

@@ -8,13 +8,12 @@ for bit where the uninterrupted run ends. Files are written atomically.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from ...domains import Box
 from ...errors import UsageError
 from ...io import atomic_file
+from ...settings import flatten
 from .residual import Batch
 
 __all__ = ["fingerprint", "save_checkpoint", "load_checkpoint", "FINGERPRINT_SEED"]
@@ -23,14 +22,15 @@ __all__ = ["fingerprint", "save_checkpoint", "load_checkpoint", "FINGERPRINT_SEE
 FINGERPRINT_SEED = 7
 #: Options that do not change the numbers, left out of the fingerprint; and ``epochs``, a
 #: maximum, which a resumed run may raise to go on from where it stopped.
-_NOT_NUMERICAL = {"verbose", "progress", "threads", "checkpoint_every", "history_stride", "epochs"}
+_NOT_NUMERICAL = {"runtime.verbose", "runtime.progress", "runtime.threads", "runtime.checkpoint_every",
+                  "runtime.history_stride", "epochs"}
 
 
 def fingerprint(solver, problem, rho0) -> dict:
     """What a checkpoint must match to be resumed: every option that changes the numbers,
     and the problem's functions at fixed points."""
-    opts = {f.name: getattr(solver, f.name) for f in dataclasses.fields(solver) if f.name not in _NOT_NUMERICAL}
-    opts["hidden"] = [int(h) for h in solver.hidden]
+    opts = {k: v for k, v in flatten(solver).items() if k not in _NOT_NUMERICAL}
+    opts["network.hidden"] = [int(h) for h in solver.network.hidden]
     X = problem.sample(np.random.default_rng(FINGERPRINT_SEED), 4)
     names = ["drift", "input_matrix", "state_cost"] + (["diffusion"] if problem.is_stochastic else []) + \
         ([] if problem.is_regulator else ["terminal_cost"])

@@ -53,7 +53,7 @@ def finish(tr, rho, iterations: int, max_seconds: float) -> dict:
     if tr.hutchinson:
         return {"applied": False, "reason": "the Hutchinson diffusion estimate is random; a line search needs a fixed loss"}
     t0 = time.perf_counter()
-    count = POINTS_PER_INTERIOR * int(tr.s.n_interior)
+    count = POINTS_PER_INTERIOR * int(tr.s.collocation.n_interior)
     fit, held = (_fixed_batch(tr, rho, count, FINISH_SEED + k) for k in (0, 1))
     scale = _term_scale(tr, rho, held.X)
     before = _rms_residual(tr, held)
@@ -67,9 +67,9 @@ def finish(tr, rho, iterations: int, max_seconds: float) -> dict:
 
     def closure():
         opt.zero_grad(set_to_none=True)
-        loss = tr.s.mu_h * tr.hjb_loss(fit)
+        loss = tr.s.loss.mu_h * tr.hjb_loss(fit)
         if boundary is not None:
-            loss = loss + tr.s.mu_b * tr.boundary_loss(*boundary)
+            loss = loss + tr.s.loss.mu_b * tr.boundary_loss(*boundary)
         loss.backward()
         return loss
 

@@ -11,6 +11,7 @@ import contextlib
 import math
 import sys
 import time
+from typing import Optional
 
 from .blas import single_threaded_blas
 from ...cpus import usable_cpus
@@ -35,10 +36,10 @@ class Diverged(Exception):
 
 
 @contextlib.contextmanager
-def training_threads(count: int, torch_count: int = 1):
+def training_threads(count: Optional[int], torch_count: int = 1):
     """The threads of a training run for the block, restored after it.
 
-    The fused kernel's pool runs on ``count`` threads (0: the CPUs this process may use,
+    The fused kernel's pool runs on ``count`` threads (None: the CPUs this process may use,
     :func:`codesign.cpus.usable_cpus`). torch's own operations run on one thread: a step is
     hundreds of operations of some microseconds each, and each parallel one is an OpenMP
     region whose end waits for every thread of the team, so when another process holds a
@@ -53,7 +54,7 @@ def training_threads(count: int, torch_count: int = 1):
 
     before = torch.get_num_threads()
     # resolved once: usable_cpus() reads the cgroup files, 0.4 ms at each of a run's kernel calls
-    kernel_before = fused.set_threads(int(count) or usable_cpus())
+    kernel_before = fused.set_threads(count or usable_cpus())
     torch.set_num_threads(max(1, int(torch_count)))
     try:
         with single_threaded_blas():
@@ -67,7 +68,7 @@ def train(tr, epochs: int, update_rho: bool, start: int = 0) -> None:
     """Train epochs ``start, …, epochs − 1`` (with ρ steps when ``update_rho``); raises :class:`Diverged`."""
     s = tr.s
     tr.t_run = time.perf_counter()
-    show = s.progress == "on" or (s.progress == "auto" and (s.verbose or sys.stderr.isatty()))
+    show = s.runtime.progress if s.runtime.progress is not None else (s.runtime.verbose or sys.stderr.isatty())
     tr.bar = ProgressBar(epochs, start=start, enabled=show)
     tr.interrupted = False
     tr.stop_requested = False
@@ -104,25 +105,25 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
         return True
     for k in range(start, epochs):
         tr.epoch = k
-        if k > 0 and k % s.policy_update_every == 0 and tr.formulation == "policy_iteration":
+        if k > 0 and k % s.loss.policy_update_every == 0 and tr.formulation == "policy_iteration":
             # refresh the frozen policy (policy iteration)
             tr.target.load_state_dict(tr.net.state_dict())
             tr.policy_round += 1
             if tr.policy_round == 1 and update_rho:
                 tr.lqr = None
-        if k > 0 and k % s.policy_update_every == 0 and update_rho:
+        if k > 0 and k % s.loss.policy_update_every == 0 and update_rho:
             tr.refresh_region()  # the residual's sampling box follows ρ
         lh, lb = tr.theta_step(epochs)
         if not (math.isfinite(lh) and math.isfinite(lb)):
             raise Diverged(k, lh, lb)
-        if not update_rho and s.nested_tol > 0:
+        if not update_rho and s.inner.tol is not None:
             tr.ema = lh if k == start else 0.96 * tr.ema + 0.04 * lh
-            if k - start >= NESTED_TOL_MIN_EPOCHS and tr.ema <= s.nested_tol:
+            if k - start >= NESTED_TOL_MIN_EPOCHS and tr.ema <= s.inner.tol:
                 _record(tr, k, lh, lb, stopped="nested_tol")
                 tr.last = {"L_HJB": lh, "L_bdry": lb}
                 return done_saved
         tr.track(lh)
-        if update_rho and k >= s.rho_warmup and (k + 1) % s.rho_update_every == 0:
+        if update_rho and k >= s.design.warmup and (k + 1) % s.design.update_every == 0:
             tr.Lr = tr.rho_step(epochs)
         tr.last = {"L_HJB": lh, "L_bdry": lb}
         if tr.stop.observe(k, lh, lambda: tr.rho.detach().cpu().numpy(), epochs) == CONVERGED:
@@ -131,12 +132,12 @@ def _epochs(tr, epochs, update_rho, start) -> bool:
                     tr.rho.copy_(tr.torch.as_tensor(tr.stop.average(), dtype=tr.rho.dtype))
             _record(tr, k, lh, lb, stopped=CONVERGED)
             return done_saved
-        if k % s.history_stride == 0 or k == epochs - 1:
+        if k % s.runtime.history_stride == 0 or k == epochs - 1:
             _record(tr, k, lh, lb)
         if tr.bar.enabled:
             rho = tr.rho.detach().cpu().numpy().tolist()
-            tr.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.mu_h * lh + s.mu_b * lb:.2e}")
-        if tr.checkpoint is not None and (k + 1) % s.checkpoint_every == 0:
+            tr.bar.update(k + 1, f"rho={_short(rho)} L_PINN={s.loss.mu_h * lh + s.loss.mu_b * lb:.2e}")
+        if tr.checkpoint is not None and (k + 1) % s.runtime.checkpoint_every == 0:
             save_checkpoint(tr, tr.checkpoint, k + 1)
             done_saved = k + 1 == epochs
         if tr.stop_requested:
@@ -149,7 +150,7 @@ def _record(tr, k, lh, lb, **extra) -> None:
     """One history record: epoch, ρ, the losses and the wall time (a plain dict, checkpointable)."""
     s = tr.s
     tr.history.append({"epoch": k, "rho": tr.rho.detach().cpu().numpy().tolist(), "L_HJB": lh, "L_bdry": lb,
-                       "L_PINN": s.mu_h * lh + s.mu_b * lb, "L_r": tr.Lr, "wall_time_s": tr.elapsed(), **extra})
+                       "L_PINN": s.loss.mu_h * lh + s.loss.mu_b * lb, "L_r": tr.Lr, "wall_time_s": tr.elapsed(), **extra})
 
 
 def _short(values) -> str:

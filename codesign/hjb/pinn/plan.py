@@ -82,7 +82,7 @@ def plan_training(solver, problem, rho0, epochs: int = 0) -> TrainingPlan:
     import casadi as ca
     import torch
 
-    dtype = torch.float32 if solver.dtype == "float32" else torch.float64
+    dtype = torch.float32 if solver.runtime.dtype == "float32" else torch.float64
     device = solver.torch_device()
     n = problem.n
     xc, xs = problem.aug_domain.center_and_half_widths()
@@ -98,12 +98,12 @@ def plan_training(solver, problem, rho0, epochs: int = 0) -> TrainingPlan:
     # value_scale buffer agree exactly
     scale = float(torch.tensor(scale, dtype=dtype))
     output, riccati = _head(problem, solver, rho0, np.asarray(xs, float)[:n], scale)
-    n_layers = len(solver.hidden) + 1
+    n_layers = len(solver.network.hidden) + 1
     iso = isotropic_diffusion(problem)
     fusable = fused_kernel_applies(solver, problem, iso, device, n_layers)
     limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
     hutchinson = problem.is_stochastic and (
-        solver.laplacian == "hutchinson" or (solver.laplacian == "auto" and problem.n > limit))
+        solver.loss.laplacian == "hutchinson" or (solver.loss.laplacian == "auto" and problem.n > limit))
     fused = fusable and not hutchinson
     return TrainingPlan(
         formulation=solver.resolved_formulation(problem), dtype=dtype, device=device, x_center=xc, x_scale=xs,
@@ -131,8 +131,8 @@ def _head(problem, solver, rho0, x_scale, value_scale):
 
 
 def _output(problem, solver) -> str:
-    if solver.output != "auto":
-        return solver.output
+    if solver.network.output != "auto":
+        return solver.network.output
     if problem.is_regulator:
         # the Riccati head where the Hessian at 0 is the LQR's (deterministic, no φ), if P exists
         return "auto" if not problem.is_stochastic and not problem.p else "quadratic"

@@ -121,7 +121,7 @@ def batch_residual(tr, b: Batch):
 def _probes(tr, X, sigma):
     """Rademacher probes d = σv (N, k, n_aug) with weights 1/k: E[Σ w dᵀHd] = tr(σσᵀH)."""
     torch = tr.torch
-    k, N = int(tr.s.probes), X.shape[0]
+    k, N = int(tr.s.loss.probes), X.shape[0]
     if sigma is None:  # isotropic σσᵀ = s² I on the physical coordinates
         v = torch.randint(0, 2, (N, k, tr.pb.n), generator=tr.torch_gen, device="cpu").to(X) * 2 - 1
         d = X.new_zeros(N, k, X.shape[1])

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional, final
+from typing import Optional, final
 
 import numpy as np
 
@@ -17,7 +17,8 @@ from ..base import HJBSolution, JointTrainingOutcome, JointTrainingSolver, Journ
 from .acceleration import Compiled
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, training_threads, train
-from .options import validate_options
+from .options import (Collocation, DesignStep, Exploration, InnerSolve, Loss, Network, Optimiser, Runtime,
+                      RENAMED, Stopping, renamed, validate_options)
 from .finish import finish
 from .stopping import CONVERGED, MAX_EPOCHS, stop_rule
 from .value import PINNValue, evaluated_solution
@@ -40,159 +41,118 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     Every default is chosen to reach the accuracy of the README's tables without tuning;
     The design notes (``docs/notes/pinn-defaults.md``) give the measurement behind each one.
 
+    The settings are grouped as the method is (:mod:`codesign.hjb.pinn.options`); give a
+    group as its dataclass or as a dict of the fields that differ from its defaults. The
+    command line names a field by its dotted path (``--option stop.rho_tol=0.02``).
+
     Parameters
     ----------
-    hidden
-        Hidden-layer widths, tanh (default three of 64, as in the paper).
-    output
-        ``auto`` (default: ``riccati`` for deterministic regulators without uncertain
-        parameters whose linearisation has an LQR, ``quadratic`` for other regulators,
-        ``ball_bubble`` for exit-time problems on a ball, ``softplus`` otherwise),
-        ``softplus`` (the paper's), ``linear``, ``quadratic``, ``riccati`` or ``ball_bubble``:
-        see :class:`~codesign.hjb.pinn.network.ValueNetwork`.
-    formulation
-        ``auto`` (default: ``residual`` for stochastic exit-time problems,
-        ``policy_iteration`` otherwise), ``policy_iteration`` (the generalised HJB of a frozen
-        policy, refreshed every ``policy_update_every`` epochs and started from the LQR of the
-        linearisation: excludes the regulator HJB's spurious solutions) or ``residual`` (the
-        paper's eq. (14)). See :mod:`~codesign.hjb.pinn.residual`.
     epochs
         The most epochs of Algorithm 1 (10000); ``stop`` ends it earlier once converged.
-    stop, stop_window, rho_tol, loss_rtol, stop_cooldown
-        Algorithm 1's convergence stop (``auto``/``on``: on; ``off``: run all ``epochs``). At the
-        end of each window of ``stop_window`` epochs (250, one policy round) it tests whether
-        the window's mean ρ moved by at most ``rho_tol`` (1e-2: ρ need only be within reach of
-        the polish that follows, :mod:`~codesign.outer.polish`) relative from the last
-        window's, and whether the window's mean L_HJB is not below (1 − ``loss_rtol``) (0.2)
-        × the last window's (0.2 ≈ 1 − √0.65: per epoch, 35% per 500-epoch window). The first time both hold both rates decay over ``stop_cooldown``
-        (250) epochs, ρ becomes the mean of its cool-down iterates and the run stops,
-        converged. See :mod:`~codesign.hjb.pinn.stopping`.
-    nested_epochs, nested_warm_epochs
-        The most epochs of a nested inner solve from a fresh network (4000) and from the
-        previous design's network (1000). With ``stop`` on, an inner solve ends once its HJB
-        loss has settled (the loss test of Algorithm 1's stop, then the cool-down; its info
-        records ``stop``). A warm solve whose RMS residual ends above
-        ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh, and so is
-        (by the nested strategy) one whose closed loop realises a cost more than the
-        self-check's tolerance away from its ∫ωV̂ (:mod:`codesign.outer.callback`); its info
-        records ``warm_started``.
-    nested_tol
-        An inner solve also stops once the running mean of L_HJB falls below this (0: off).
-    finish_iterations
-        A solve at a fixed design (nested inner solves, ``evaluate``, the stochastic polish's
-        solves) whose network leaves a relative HJB residual above 0.2% on held-out points
-        ends with at most this many L-BFGS iterations on the HJB loss at 4 · ``n_interior``
-        fixed points of ω (1000; 0: off), until it meets 0.2%, for at most 3× as long as its
-        Adam epochs took (at least 10 s), kept only where it lowers the RMS residual on the
-        held-out points; its info records ``finish``. See :mod:`~codesign.hjb.pinn.finish`.
-    policy_update_every, policy_warmup
-        Epochs between refreshes of the frozen policy (250); with ``formulation=residual``,
-        epochs of policy evaluation of the LQR control before the residual takes over (0).
-    origin_weight, lr, lr_final
-        Regulators: the residual is divided by ‖ξ‖² + origin_weight (0.05; 0 turns it off).
-        θ's Adam rate, cosine-decayed (3e-3 → 1e-4).
-    n_interior, n_boundary, resample_every
-        Samples per epoch inside 𝕏 (1000) and on the boundary (100); epochs an interior
-        batch is reused (4).
-    mu_h, mu_b, grad_clip
-        Loss weights (1, 1); θ's gradient norm clipped to this multiple of its running mean (5; 0: off).
-    rho_lr, rho_lr_final, rho_lr_relative, rho_beta2
-        ρ's Adam rate, cosine-decayed (2e-3 → 5e-5), relative to |ρ_i| by default (floored
-        at 1% of the half-width of its bounds); its second-moment decay (0.99). Near the
-        optimum the rate sets how far ρ's noisy steps wander; the cool-down's mean and the
-        polish take that out.
-    rho_update_every, rho_warmup, rho_max_step, rho_track
-        N_up, epochs between ρ steps (1); θ epochs before the first ρ step (300); each ρ
-        step is clipped to rho_max_step · N_up exploration widths (0.015, about 2e-3 of |ρ|
-        per epoch; 0: off), times min(1, rho_track · L*/L̄), L̄ a 50-epoch mean of L_HJB and
-        L* its lowest (4; 0: off): ρ moves only as fast as V̂ keeps up.
-    n_rho, noise, noise_scale, noise_relative
-        N_r, samples of ω in the ρ loss (256). Exploration noise ρ_i = ρ + ε_i: ``gaussian``
-        (default), ``uniform`` or ``none``, of width noise_scale (0.15), relative to |ρ| by
-        default; the network learns ∂V̂/∂ρ from it.
-    laplacian, probes
-        The diffusion term: ``exact`` (a forward pass of first and second derivatives),
-        ``hutchinson`` (two groups of ``probes`` = 8 Rademacher probes) or ``auto`` (default:
-        exact up to n = 20, up to n = 100 where the fused kernel runs it).
-    dtype, device, seed
-        ``float32`` (default) or ``float64``; ``cpu`` (default) or ``cuda[:N]``; the seed of
-        the initialisation and of every sample (0).
-    threads, torch_threads
-        threads of the fused kernel (0, default: the CPUs this process may use; the numbers
-        do not depend on it) and of torch's own CPU operations (1; more stall when another
-        process holds a core, ``benchmarks/under_load.py``, and change the numbers).
-    compile, fused
-        ``auto`` (default), ``on`` or ``off``: compile the exact tensor pass with
-        ``torch.compile`` (auto: CPU runs of ≥ 8000 epochs without the fused kernel), and run
-        it through the fused CPU kernel (auto: where it applies and builds). See
-        :mod:`~codesign.hjb.pinn.acceleration`.
-    history_stride, checkpoint_every, progress, verbose
-        Epochs between history records (100) and checkpoints (500); a progress bar: ``auto``
-        (on a terminal), ``on`` or ``off``; ``verbose`` shows it anywhere.
+    seed
+        The seed of the initialisation and of every sample (0).
+    network
+        :class:`~codesign.hjb.pinn.options.Network`: ``hidden`` widths, tanh (three of 64, as
+        in the paper), and the ``output`` head (``auto``: ``riccati`` for deterministic
+        regulators without uncertain parameters whose linearisation has an LQR,
+        ``quadratic`` for other regulators, ``ball_bubble`` for exit-time problems on a ball,
+        ``softplus`` otherwise; see :class:`~codesign.hjb.pinn.network.ValueNetwork`).
+    loss
+        :class:`~codesign.hjb.pinn.options.Loss`: the ``formulation`` (``auto``: ``residual``
+        for stochastic exit-time problems, ``policy_iteration`` otherwise: the generalised HJB
+        of a frozen policy, refreshed every ``policy_update_every`` = 250 epochs and started
+        from the LQR of the linearisation, which excludes the regulator HJB's spurious
+        solutions; ``residual`` is the paper's eq. (14), after ``policy_warmup`` epochs of
+        policy evaluation); regulators' residual divided by ‖ξ‖² + ``origin_weight`` (0.05);
+        the weights ``mu_h``, ``mu_b`` (1, 1); the diffusion term ``laplacian`` (``auto``:
+        exact up to n = 20, up to n = 100 where the fused kernel runs it; ``hutchinson``: two
+        groups of ``probes`` = 8 Rademacher probes). See :mod:`~codesign.hjb.pinn.residual`.
+    collocation
+        :class:`~codesign.hjb.pinn.options.Collocation`: samples per epoch inside 𝕏
+        (``n_interior`` = 1000) and on the boundary (``n_boundary`` = 100); epochs an
+        interior batch is reused (``resample_every`` = 4).
+    optimiser
+        :class:`~codesign.hjb.pinn.options.Optimiser`: θ's Adam rate, cosine-decayed
+        (``lr`` 3e-3 → ``lr_final`` 1e-4); its gradient norm clipped to ``grad_clip`` (5; 0:
+        off) times its running mean.
+    design
+        :class:`~codesign.hjb.pinn.options.DesignStep`: ρ's Adam rate, cosine-decayed (``lr``
+        2e-3 → ``lr_final`` 5e-5), ``relative`` to |ρᵢ| (floored at 1% of the half-width of
+        its bounds), second-moment decay ``beta2`` (0.99); N_up = ``update_every`` (1) epochs
+        between ρ steps after ``warmup`` (300) θ epochs; each step clipped to ``max_step`` ·
+        N_up exploration widths (0.015; 0: off), times min(1, ``track`` · L*/L̄), L̄ a 50-epoch
+        mean of L_HJB and L* its lowest (4; 0: off): ρ moves only as fast as V̂ keeps up.
+    exploration
+        :class:`~codesign.hjb.pinn.options.Exploration`: N_r = ``n_rho`` samples of ω in the ρ
+        loss (256), at designs ρᵢ = ρ + εᵢ, ``noise`` ``gaussian`` (default), ``uniform`` or
+        ``none``, of width ``scale`` (0.15), ``relative`` to |ρ|; the network learns ∂V̂/∂ρ
+        from it.
+    stop
+        :class:`~codesign.hjb.pinn.options.Stopping`: Algorithm 1's convergence stop
+        (``enabled``; False runs every epoch). At the end of each ``window`` of 250 epochs
+        (one policy round) it tests whether the window's mean ρ moved by at most ``rho_tol``
+        (1e-2: ρ need only be within reach of the polish that follows,
+        :mod:`~codesign.outer.polish`) relative from the last window's, and whether the
+        window's mean L_HJB is not below (1 − ``loss_rtol``) (0.2 ≈ 1 − √0.65: per epoch,
+        35% per 500-epoch window) × the last window's. The first time both hold, both rates
+        decay over ``cooldown`` (250) epochs, ρ becomes the mean of its cool-down iterates
+        and the run stops, converged. See :mod:`~codesign.hjb.pinn.stopping`.
+    inner
+        :class:`~codesign.hjb.pinn.options.InnerSolve`: a solve at a fixed design (the nested
+        strategy's inner solves, ``evaluate``, the stochastic polish's solves) runs at most
+        ``epochs`` (4000) from a fresh network and ``warm_epochs`` (1000) from the previous
+        design's, and ends once its HJB loss has settled (the loss test of the stop, then the
+        cool-down; its info records ``stop``), or once the running mean of L_HJB falls below
+        ``tol`` (None: off). A warm solve whose RMS residual ends above
+        ``WARM_RESIDUAL_FACTOR`` (3) × its warm start's is solved again afresh, and so is (by
+        the nested strategy) one whose closed loop realises a cost more than the self-check's
+        tolerance away from its ∫ωV̂; its info records ``warm_started``. A solve whose network
+        leaves a relative HJB residual above 0.2% on held-out points ends with at most
+        ``finish_iterations`` (1000; 0: off) L-BFGS iterations on the HJB loss at 4 ·
+        ``n_interior`` fixed points, until it meets 0.2%, for at most 3× as long as its Adam
+        epochs took (at least 10 s), kept only where it lowers the held-out residual; its info
+        records ``finish``. See :mod:`~codesign.hjb.pinn.finish`.
+    runtime
+        :class:`~codesign.hjb.pinn.options.Runtime`: ``dtype`` ``float32`` (default) or
+        ``float64``; ``device`` ``cpu`` (default) or ``cuda[:N]``; ``threads`` of the fused
+        kernel (None: the CPUs this process may use; the numbers do not depend on it) and
+        ``torch_threads`` of torch's own CPU operations (1; more stall when another process
+        holds a core, ``benchmarks/under_load.py``, and change the numbers); ``compile``
+        (torch.compile of the exact tensor pass; None: CPU runs of ≥ 8000 epochs without the
+        fused kernel) and ``fused`` (the fused CPU kernel; None: where it applies and builds),
+        see :mod:`~codesign.hjb.pinn.acceleration`; epochs between history records
+        (``history_stride`` = 100) and checkpoints (``checkpoint_every`` = 500); a
+        ``progress`` bar (None: on a terminal), which ``verbose`` shows anywhere.
 
     Examples
     --------
     >>> import codesign
-    >>> solver = codesign.PINNSolver(epochs=4000, seed=1)
-    >>> solver.epochs, solver.seed
-    (4000, 1)
+    >>> solver = codesign.PINNSolver(epochs=4000, seed=1, stop={"rho_tol": 0.02})
+    >>> solver.epochs, solver.seed, solver.stop.rho_tol
+    (4000, 1, 0.02)
     >>> res = codesign.solve("planar", solver, "simultaneous")   # Algorithm 1   # doctest: +SKIP
     """
 
-    hidden: tuple[int, ...] = (64, 64, 64)
-    output: Literal["auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"] = "auto"
-    formulation: Literal["auto", "residual", "policy_iteration"] = "auto"
     epochs: int = 10000
-    stop: Literal["auto", "on", "off"] = "auto"
-    stop_window: int = 250
-    rho_tol: float = 1e-2
-    loss_rtol: float = 0.2
-    stop_cooldown: int = 250
-    nested_epochs: int = 4000
-    nested_warm_epochs: int = 1000
-    nested_tol: float = 0.0
-    finish_iterations: int = 1000
-    policy_update_every: int = 250
-    policy_warmup: int = 0
-    lr: float = 3e-3
-    lr_final: float = 1e-4
-    n_interior: int = 1000
-    resample_every: int = 4
-    n_boundary: int = 100
-    origin_weight: float = 0.05
-    mu_h: float = 1.0
-    mu_b: float = 1.0
-    grad_clip: float = 5.0
-    rho_lr: float = 2e-3
-    rho_lr_final: float = 5e-5
-    rho_lr_relative: bool = True
-    rho_beta2: float = 0.99
-    rho_update_every: int = 1
-    rho_warmup: int = 300
-    rho_max_step: float = 0.015
-    rho_track: float = 4.0
-    n_rho: int = 256
-    noise: Literal["gaussian", "uniform", "none"] = "gaussian"
-    noise_scale: float = 0.15
-    noise_relative: bool = True
-    laplacian: Literal["auto", "exact", "hutchinson"] = "auto"
-    probes: int = 8
-    dtype: Literal["float32", "float64"] = "float32"
-    device: str = "cpu"
     seed: int = 0
-    threads: int = 0
-    torch_threads: int = 1
-    compile: str = "auto"
-    fused: str = "auto"
-    history_stride: int = 100
-    checkpoint_every: int = 500
-    progress: Literal["auto", "on", "off"] = "auto"
-    verbose: bool = False
+    network: Network = field(default_factory=Network)
+    loss: Loss = field(default_factory=Loss)
+    collocation: Collocation = field(default_factory=Collocation)
+    optimiser: Optimiser = field(default_factory=Optimiser)
+    design: DesignStep = field(default_factory=DesignStep)
+    exploration: Exploration = field(default_factory=Exploration)
+    stop: Stopping = field(default_factory=Stopping)
+    inner: InnerSolve = field(default_factory=InnerSolve)
+    runtime: Runtime = field(default_factory=Runtime)
 
     name = "pinn"
+    #: version 0.5's flat option names and their dotted ones (:mod:`~codesign.hjb.pinn.options`)
+    RENAMED = RENAMED
+    renamed = staticmethod(renamed)
 
     def __post_init__(self):
-        """Check every option when the solver is built, before any solve."""
+        """Check every option when the solver is built, before any solve; a group given as a
+        dict becomes its dataclass."""
         validate_options(self)
 
     # ------------------------------------------------------------------ checks
@@ -200,26 +160,26 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         from ...domains import Ball
 
         bad = SolverNotApplicableError
-        if self.output == "ball_bubble" and (problem.is_regulator or not isinstance(problem.domain, Ball)):
+        if self.network.output == "ball_bubble" and (problem.is_regulator or not isinstance(problem.domain, Ball)):
             raise bad("pinn: the ball_bubble output is for exit-time problems on a ball")
-        if self.output == "quadratic" and not problem.is_regulator:
+        if self.network.output == "quadratic" and not problem.is_regulator:
             raise bad("pinn: the quadratic output is for regulators (V(0) = 0); use softplus or linear")
-        if self.output == "riccati" and not (problem.is_regulator and not problem.is_stochastic and not problem.p):
+        if self.network.output == "riccati" and not (problem.is_regulator and not problem.is_stochastic and not problem.p):
             raise bad("pinn: the riccati output is for deterministic regulators without uncertain parameters "
                       "(where the Hessian of V at 0 is the LQR's); use quadratic")
         self.torch_device()
 
     def resolved_formulation(self, problem: Problem) -> str:
         """The formulation ``auto`` stands for on this problem."""
-        if self.formulation != "auto":
-            return self.formulation
+        if self.loss.formulation != "auto":
+            return self.loss.formulation
         return "residual" if problem.is_stochastic and not problem.is_regulator else "policy_iteration"
 
     def torch_device(self):
         """The torch device, or a clear error where it is not there."""
         import torch
 
-        dev = str(self.device)
+        dev = str(self.runtime.device)
         if dev.startswith("cuda") and not torch.cuda.is_available():
             raise SolverNotApplicableError(
                 f"pinn: device {dev!r} was asked for, but torch sees no CUDA device on this machine "
@@ -249,14 +209,14 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
         t0 = time.perf_counter()
         net = warm_start.value_function.net if warm else None
-        with training_threads(self.threads, self.torch_threads):
-            sol = self._train_at(problem, rho, self.nested_warm_epochs if warm else self.nested_epochs, net, t0)
+        with training_threads(self.runtime.threads, self.runtime.torch_threads):
+            sol = self._train_at(problem, rho, self.inner.warm_epochs if warm else self.inner.epochs, net, t0)
             if (warm and sol.success and np.isfinite(warm_start.residual)
                     and not sol.residual <= WARM_RESIDUAL_FACTOR * warm_start.residual):
                 # The short warm-started run did not carry the network to the new design (IPOPT's
                 # trial steps can be long); a fresh network's solve is far closer, so solve afresh.
                 first = sol
-                sol = self._train_at(problem, rho, self.nested_epochs, None, t0)
+                sol = self._train_at(problem, rho, self.inner.epochs, None, t0)
                 sol = dataclasses.replace(sol, nit=first.nit + sol.nit, info={
                     **sol.info, "warm_start_retrained": {"epochs": first.nit, "residual": first.residual}})
                 warm = False
@@ -279,8 +239,8 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         except Diverged as e:
             return HJBSolution.failed(problem, rho, InnerStatus.DIVERGED, str(e), self.name, nit=e.epoch)
         finished = None
-        if self.finish_iterations > 0:
-            finished = finish(tr, rho, self.finish_iterations, max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * (time.perf_counter() - t_train)))
+        if self.inner.finish_iterations > 0:
+            finished = finish(tr, rho, self.inner.finish_iterations, max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * (time.perf_counter() - t_train)))
             if tr.interrupted:
                 raise KeyboardInterrupt
         sol = _solution(tr, time.perf_counter() - t0, rho=rho)
@@ -304,7 +264,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         self.check_applicable(problem)
         rho0 = problem.check_rho(rho0)
         t0 = time.perf_counter()
-        with training_threads(self.threads, self.torch_threads):
+        with training_threads(self.runtime.threads, self.runtime.torch_threads):
             tr = Trainer(self, problem, rho0, epochs=self.epochs)
             tr.stop = stop_rule(self, tr, update_rho=True)
             start = 0
@@ -330,7 +290,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
             sol = _solution(tr, wall)
         done = tr.epoch + 1
         stop = tr.stop.summary(done, self.epochs)
-        message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.rho_update_every}"
+        message = f"Algorithm 1 ({tr.formulation}): {done} epochs, N_up = {self.design.update_every}"
         if stop["reason"] == CONVERGED:
             message += (f", converged (ρ settled at epoch {stop['rho_settled_at']}, the HJB loss at "
                         f"{stop['loss_settled_at']}, rates decayed from {stop['cooldown_from']})")
@@ -384,7 +344,7 @@ def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
     """The solution at ρ (default: the trained ρ, which float32 training has rounded)."""
     pb = tr.pb
     rho = tr.rho.detach().cpu().numpy().astype(float) if rho is None else np.asarray(rho, float)
-    V = PINNValue(tr.net, rho, {"hidden": list(tr.s.hidden), "output": tr.net.output}, pb)
+    V = PINNValue(tr.net, rho, {"hidden": list(tr.s.network.hidden), "output": tr.net.output}, pb)
     tr.refresh_riccati(V.net, rho)  # the Hessian at 0 exactly P(ρ), in float64
     info = {"epochs": tr.epoch + 1, "L_HJB": tr.last.get("L_HJB"), "L_bdry": tr.last.get("L_bdry"),
             "formulation": tr.formulation, "wall_time_s": wall_time,

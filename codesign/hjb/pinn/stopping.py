@@ -155,6 +155,6 @@ _PROGRESS = tuple(f.name for f in fields(StopRule))[[f.name for f in fields(Stop
 def stop_rule(solver, tr, update_rho: bool) -> StopRule:
     """The convergence stop of a run (:mod:`.stopping`), from the solver's options; ρ's change
     is measured relative to max(|ρ_i|, the floor of the trainer's relative ρ step)."""
-    return StopRule(window=int(solver.stop_window), rho_tol=float(solver.rho_tol), loss_rtol=float(solver.loss_rtol),
-                    cooldown=int(solver.stop_cooldown), rho_warmup=int(solver.rho_warmup), update_rho=update_rho,
-                    floor=tr.rho_floor.detach().cpu().double().numpy().tolist(), enabled=solver.stop != "off")
+    return StopRule(window=int(solver.stop.window), rho_tol=float(solver.stop.rho_tol), loss_rtol=float(solver.stop.loss_rtol),
+                    cooldown=int(solver.stop.cooldown), rho_warmup=int(solver.design.warmup), update_rho=update_rho,
+                    floor=tr.rho_floor.detach().cpu().double().numpy().tolist(), enabled=solver.stop.enabled)

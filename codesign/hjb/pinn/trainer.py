@@ -68,7 +68,7 @@ class Trainer:
         self._x_scale = np.asarray(plan.x_scale, float)[: problem.n]
         self._build_network(rho0)
         self.rho = torch.tensor(rho0, dtype=self.dtype, device=self.device, requires_grad=True)
-        self.rho_opt = Adam([self.rho], lr=solver.rho_lr, betas=(0.9, solver.rho_beta2))
+        self.rho_opt = Adam([self.rho], lr=solver.design.lr, betas=(0.9, solver.design.beta2))
         self.lo = torch.as_tensor(problem.rho_lower, dtype=self.dtype, device=self.device)
         self.rho_floor = self._t(plan.rho_floor)
         self.hi = torch.as_tensor(problem.rho_upper, dtype=self.dtype, device=self.device)
@@ -98,7 +98,7 @@ class Trainer:
         plan, s, pb = self.plan, self.s, self.pb
         with self.torch.random.fork_rng(devices=[]):
             self.torch.manual_seed(s.seed)
-            self.net = ValueNetwork(pb.n_aug, pb.l, tuple(int(h) for h in s.hidden), x_center=plan.x_center,
+            self.net = ValueNetwork(pb.n_aug, pb.l, tuple(int(h) for h in s.network.hidden), x_center=plan.x_center,
                                     x_scale=plan.x_scale, rho_center=plan.rho_center, rho_scale=plan.rho_scale,
                                     value_scale=plan.value_scale, output=plan.output,
                                     n_quad=pb.n).to(self.device, self.dtype)
@@ -106,7 +106,7 @@ class Trainer:
             factor = plan.riccati[0]
             self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
         self.target = _frozen_copy(self.net)
-        self.opt = Adam(self.net.parameters(), s.lr)
+        self.opt = Adam(self.net.parameters(), s.optimiser.lr)
 
     def _start_state(self, rho0) -> None:
         """The counters and records of a run that has not started."""
@@ -114,7 +114,7 @@ class Trainer:
         #: the convergence stop (off unless the run sets one: :func:`.stopping.stop_rule`)
         self.stop = StopRule.off()
         self.policy_round = 0
-        self.policy_epochs = self.s.policy_warmup
+        self.policy_epochs = self.s.loss.policy_warmup
         self._cache: Optional[Batch] = None
         self.grad_norm: Optional[float] = None  # running mean of θ's gradient norm (grad_clip)
         #: an exponential mean of L_HJB (weight TRACK_WEIGHT) and its lowest value so far (rho_track)
@@ -199,10 +199,10 @@ class Trainer:
     def _sample_rho(self, count):
         s = self.s
         base = self.rho.detach()
-        scale = s.noise_scale * (np.maximum(np.abs(base.cpu().numpy()), 1e-3) if s.noise_relative else 1.0)
-        if s.noise == "gaussian":
+        scale = s.exploration.scale * (np.maximum(np.abs(base.cpu().numpy()), 1e-3) if s.exploration.relative else 1.0)
+        if s.exploration.noise == "gaussian":
             eps = self.rng.standard_normal((count, self.pb.l)) * scale
-        elif s.noise == "uniform":
+        elif s.exploration.noise == "uniform":
             eps = self.rng.uniform(-1.0, 1.0, (count, self.pb.l)) * scale
         else:
             eps = np.zeros((count, self.pb.l))
@@ -223,22 +223,22 @@ class Trainer:
     def _batch(self) -> Batch:
         """The interior batch of this epoch: the cached one, or fresh samples every ``resample_every`` epochs."""
         s = self.s
-        stale = self._cache is None or self.epoch - self._cache.epoch >= s.resample_every
+        stale = self._cache is None or self.epoch - self._cache.epoch >= s.collocation.resample_every
         uses_policy = self.formulation == "policy_iteration" or self.epoch < self.policy_epochs
         if not stale and uses_policy and self._cache.policy_round != self.policy_round:
             stale = True
         if not stale:
             return self._cache
         self.refresh_riccati(rtol=RICCATI_REFRESH_RTOL)  # the Riccati head follows ρ
-        X = self._t(self._interior(s.n_interior))
+        X = self._t(self._interior(s.collocation.n_interior))
         designs = None
         if self.net.output == "riccati":
             from .network import tile_designs
 
-            designs = self._sample_rho(-(-s.n_interior // STATES_PER_DESIGN))
-            rho_i = tile_designs(designs, s.n_interior)
+            designs = self._sample_rho(-(-s.collocation.n_interior // STATES_PER_DESIGN))
+            rho_i = tile_designs(designs, s.collocation.n_interior)
         else:
-            rho_i = self._sample_rho(s.n_interior)
+            rho_i = self._sample_rho(s.collocation.n_interior)
         self._cache = self.batch_at(X, rho_i, designs, uses_policy)
         return self._cache
 
@@ -263,22 +263,22 @@ class Trainer:
         """One Adam step on θ (epoch ``self.epoch`` of ``total``); returns (L_HJB, L_bdry)."""
         torch, s = self.torch, self.s
         for group in self.opt.param_groups:
-            group["lr"] = self.stop.rate(s.lr, s.lr_final, self.epoch, 0, total)
+            group["lr"] = self.stop.rate(s.optimiser.lr, s.optimiser.lr_final, self.epoch, 0, total)
         b = self._batch()
         loss_h = self.hjb_loss(b)
         if self.net.meets_boundary_exactly:  # V(0) = 0, or V = M on the sphere
             loss_b = torch.zeros((), dtype=self.dtype, device=self.device)
         else:
-            loss_b = self.boundary_loss(self._t(boundary_points(self.pb, self.rng, s.n_boundary)),
-                                        self._sample_rho(s.n_boundary))
-        loss = s.mu_h * loss_h + s.mu_b * loss_b
+            loss_b = self.boundary_loss(self._t(boundary_points(self.pb, self.rng, s.collocation.n_boundary)),
+                                        self._sample_rho(s.collocation.n_boundary))
+        loss = s.loss.mu_h * loss_h + s.loss.mu_b * loss_b
         params = list(self.net.parameters())
         grads = torch.autograd.grad(loss, params)
-        if s.grad_clip > 0:
+        if s.optimiser.grad_clip > 0:
             norm = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
             if self.grad_norm is None and math.isfinite(norm):
                 self.grad_norm = norm
-            limit = s.grad_clip * self.grad_norm if self.grad_norm is not None else math.inf
+            limit = s.optimiser.grad_clip * self.grad_norm if self.grad_norm is not None else math.inf
             if norm > limit:
                 grads = [g * (limit / norm) for g in grads]
             if math.isfinite(norm) and self.grad_norm is not None:
@@ -296,11 +296,11 @@ class Trainer:
         F = self._hjb_residual(b)
         if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
             return (F[0] * F[1]).mean()
-        if pb.is_regulator and s.origin_weight > 0:
+        if pb.is_regulator and s.loss.origin_weight > 0:
             # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
             # (its Hessian at 0, which every characteristic inherits) is barely fitted.
             xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
-            F = F / ((xi * xi).sum(1) + s.origin_weight)
+            F = F / ((xi * xi).sum(1) + s.loss.origin_weight)
         return (F * F).mean()
 
     def boundary_loss(self, Xb, rho_b):
@@ -318,7 +318,7 @@ class Trainer:
     def tracking_factor(self) -> float:
         """The fraction of ρ's speed limit in force: 1 while the mean L_HJB is within ``rho_track``
         times its best, falling as 1/L beyond (ρ moves only as fast as V̂ keeps up with it)."""
-        k = self.s.rho_track
+        k = self.s.design.track
         if k <= 0 or not self.loss_mean:  # off, or no epoch recorded yet (both are set together)
             return 1.0
         return min(1.0, k * self.loss_best / self.loss_mean)
@@ -331,10 +331,10 @@ class Trainer:
     def rho_step(self, total):
         """One Adam step on ρ (Algorithm 1); returns L_r."""
         torch, s, pb = self.torch, self.s, self.pb
-        warm = min(s.rho_warmup, total - 1)
+        warm = min(s.design.warmup, total - 1)
         for group in self.rho_opt.param_groups:
-            group["lr"] = self.stop.rate(s.rho_lr, s.rho_lr_final, self.epoch, warm, total)
-        Xn = pb.sample(self.rng, s.n_rho)
+            group["lr"] = self.stop.rate(s.design.lr, s.design.lr_final, self.epoch, warm, total)
+        Xn = pb.sample(self.rng, s.exploration.n_rho)
         X, h = self._t(Xn), self._t(pb.weight_density(Xn))
         Lr = self.rho_loss(self.rho, X, h)
         (grad,) = torch.autograd.grad(Lr, [self.rho])
@@ -343,12 +343,12 @@ class Trainer:
         before = self.rho.detach().clone()
         self.rho_opt.step()
         with torch.no_grad():
-            if s.rho_lr_relative:  # Adam's step is about lr per component: make it lr·|ρ_i|
+            if s.design.relative:  # Adam's step is about lr per component: make it lr·|ρ_i|
                 self.rho.copy_(before + (self.rho - before) * torch.maximum(before.abs(), self.rho_floor))
-            if s.rho_max_step > 0:
-                width = s.noise_scale * (before.abs().clamp_min(1e-3) if s.noise_relative else 1.0)
+            if s.design.max_step > 0:
+                width = s.exploration.scale * (before.abs().clamp_min(1e-3) if s.exploration.relative else 1.0)
                 # a speed limit per epoch of training, lowered while V̂ lags behind ρ
-                cap = s.rho_max_step * width * s.rho_update_every * self.tracking_factor()
+                cap = s.design.max_step * width * s.design.update_every * self.tracking_factor()
                 self.rho.copy_(before + torch.clamp(self.rho - before, -cap, cap))
             self.rho.copy_(torch.clamp(self.rho, self.lo, self.hi))
         return Lr.item()
