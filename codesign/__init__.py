@@ -41,7 +41,7 @@ _PUBLIC = {
     "SolverNotApplicableError": "errors", "UsageError": "errors", "SettingError": "errors",
 }
 __all__ = list(_PUBLIC)
-__version__ = "0.5.0"  # the one place the version is written (pyproject reads it; CHANGELOG.md)
+__version__ = "0.6.0"  # the one place the version is written (pyproject reads it; CHANGELOG.md)
 
 
 def __getattr__(name):

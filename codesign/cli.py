@@ -30,8 +30,9 @@ from .heartbeat import Heartbeat
 from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
 from .loading import load_problem_and_defaults, load_problem_file
-from .parsing import parse_assignments, parse_list, parse_value
+from .parsing import parse_assignments, parse_list
 from .registry import SOLVERS, make_solver, parse_options
+from .settings import parse_setting
 from .runs import STRATEGIES, check_writable, load_run, simulation_record
 from .outer import Polish
 from .selfcheck import SelfCheck
@@ -71,7 +72,7 @@ def _settings(cls, items, flag):
     for k, v in parse_assignments(items, flag).items():
         if k not in hints:
             raise UsageError(f"{flag} has no setting {k!r}; choose from {', '.join(hints)}")
-        values[k] = parse_value(v, hints[k], f"{flag} {k}")
+        values[k] = parse_setting(v, hints[k], f"{flag} {k}")
     return cls(**values)
 
 

@@ -19,9 +19,8 @@ from .hjb.galerkin.solver import GalerkinSolver, GalerkinValue
 from .hjb.pinn import PINNSolver, PINNValue
 from .hjb.lqr.riccati import QuadraticValue, RiccatiSolver
 from .hjb.trajopt.solver import OpenLoopValue, TrajoptSolver
-from .parsing import parse_value
 from .problem import Problem
-from .settings import dotted_fields, flatten, from_dotted
+from .settings import dotted_fields, flatten, from_dotted, parse_setting
 
 __all__ = ["SOLVERS", "value_function_from_dict", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
 
@@ -40,14 +39,7 @@ def parse_options(name: str, options: dict[str, str]) -> dict:
     cls = solver_class(name)
     _check_names(name, cls, options)
     leaves = dotted_fields(cls)
-    return {k: _parse(v, leaves[k][0], f"option {k}") for k, v in options.items()}
-
-
-def _parse(text: str, hint, what: str):
-    optional = typing.get_origin(hint) is typing.Union and type(None) in typing.get_args(hint)
-    if optional and str(text).strip().lower() in ("none", "auto"):
-        return None
-    return parse_value(text, _kind(hint), what)
+    return {k: parse_setting(v, leaves[k][0], f"option {k}") for k, v in options.items()}
 
 
 def make_solver(name: str, options: dict[str, str], seed: int | None = None,
@@ -120,19 +112,6 @@ def _build(name, cls, typed: dict) -> HJBSolver:
         raise UsageError(f"solver {name!r} has no option {e.args[0]}") from None
     except (TypeError, ValueError) as e:
         raise UsageError(f"solver {name!r}: {e}") from None
-
-
-def _kind(hint):
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        args = typing.get_args(hint)
-        return "tuple[float, ...]" if args and args[0] is float else "tuple[int, ...]"
-    if origin is typing.Union:
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        return _kind(args[0]) if args else str
-    if origin is typing.Literal:
-        return type(typing.get_args(hint)[0])
-    return hint
 
 
 def _name(hint) -> str:

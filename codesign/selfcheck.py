@@ -87,7 +87,7 @@ class SelfCheck:
         cost weights). Against 1e-6 the realised cost moved by at most 0.02% on planar,
         Nevistić–Primbs and the plant, a hundredth of the tolerance, in half the time.
     horizon
-        Final time (0: e^{−γT} = 1e-2 for discounted problems, else the simulator's default,
+        Final time (None: e^{−γT} = 1e-2 for discounted problems, else the simulator's default,
         200 for deterministic regulators).
     max_seconds
         Wall-clock budget of the check (120); a check that does not finish in it fails.
@@ -111,7 +111,7 @@ class SelfCheck:
     seed: int = 0
     dt: float = 2e-3
     rtol: float = 1e-4
-    horizon: float = 0.0
+    horizon: Optional[float] = None
     max_seconds: float = 120.0
     design_step: float = 0.05
     enabled: bool = True
@@ -126,8 +126,8 @@ class SelfCheck:
                 raise UsageError(f"self-check: {name} must be a positive finite number, got {v!r}")
         for name in ("samples", "paths"):
             check_paths(int(getattr(self, name)), f"self-check {name}")
-        if not (math.isfinite(self.horizon) and self.horizon >= 0):
-            raise UsageError(f"self-check: horizon must be ≥ 0 (0: the default), got {self.horizon!r}")
+        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise UsageError(f"self-check: horizon must be positive (None: the default), got {self.horizon!r}")
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,7 @@ def check_horizon(problem: Problem, check: SelfCheck) -> Optional[float]:
     """The check's final time: its ``horizon``, else e^{−γT} = CHECK_DISCOUNT_TAIL for a discounted
     problem (what is left after T is far below the tolerance, and is added from V̂ at the
     paths' ends), else None (the simulator's)."""
-    if check.horizon:
+    if check.horizon is not None:
         return float(check.horizon)
     if problem.discount > 0:
         return -math.log(CHECK_DISCOUNT_TAIL) / problem.discount

@@ -14,8 +14,9 @@ import typing
 from typing import Any
 
 from .errors import SettingError
+from .parsing import parse_value
 
-__all__ = ["check_choices", "is_group", "dotted_fields", "flatten", "from_dotted"]
+__all__ = ["check_choices", "is_group", "dotted_fields", "flatten", "from_dotted", "parse_setting"]
 
 
 def check_choices(settings, prefix: str) -> None:
@@ -90,3 +91,25 @@ def from_dotted(cls, values: dict[str, Any]) -> dict[str, Any]:
         except KeyError as e:
             raise KeyError(f"{head}.{e.args[0]}") from None
     return plain
+
+
+def parse_setting(text: str, hint, what: str):
+    """A command-line string as the setting of type ``hint``; ``none`` (or ``auto``) for an
+    optional one is None."""
+    optional = typing.get_origin(hint) is typing.Union and type(None) in typing.get_args(hint)
+    if optional and str(text).strip().lower() in ("none", "auto"):
+        return None
+    return parse_value(text, _kind(hint), what)
+
+
+def _kind(hint):
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        return "tuple[float, ...]" if args and args[0] is float else "tuple[int, ...]"
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _kind(args[0]) if args else str
+    if origin is typing.Literal:
+        return type(typing.get_args(hint)[0])
+    return hint

@@ -113,7 +113,7 @@ def test_resume_refuses_a_checkpoint_of_another_run(tmp_path, capsys):
     assert main(_args(tmp_path, epochs=200)) in (0, 1)
     assert main(_args(tmp_path, "--option", "optimiser.lr=0.002", "--resume", epochs=200)) == 2
     err = capsys.readouterr().err
-    assert "option lr (0.003 → 0.002)" in err and "Traceback" not in err
+    assert "option optimiser.lr (0.003 → 0.002)" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize(("problem", "solver"), [("stochastic_lqr", "lqr"), ("planar", "galerkin")])

@@ -120,10 +120,10 @@ class TrajoptSolver(AlgebraicSolver):
     Parameters
     ----------
     horizon
-        T (0: 10 for regulators, where the LQR terminal cost accounts for the rest of
+        T (None: 10 for regulators, where the LQR terminal cost accounts for the rest of
         the infinite horizon; 3 for exit-time problems).
     intervals
-        Collocation intervals, or shooting steps, K on [0, T] (0: 50 for regulators,
+        Collocation intervals, or shooting steps, K on [0, T] (None: 50 for regulators,
         150 for exit-time problems).
     grading
         The grid t_k = T (e^{βk/K} − 1)/(e^β − 1) with β = grading (0: uniform).
@@ -131,7 +131,7 @@ class TrajoptSolver(AlgebraicSolver):
         Initial states: the tensor Gauss rule of ω with this many nodes per dimension
         when the problem is deterministic and n ≤ 3.
     n_states
-        Otherwise, this many samples of ω (equal weights); 0: 64, or 16 for stochastic
+        Otherwise, this many samples of ω (equal weights); None: 64, or 16 for stochastic
         problems (each state carries ``n_scenarios`` paths).
     phi_order
         Gauss nodes per uncertain parameter φ (scenarios sharing the control).
@@ -155,11 +155,11 @@ class TrajoptSolver(AlgebraicSolver):
     >>> res = codesign.evaluate("planar", [2.0], solver)     # open-loop optimal J(2)  # doctest: +SKIP
     """
 
-    horizon: float = 0.0
-    intervals: int = 0
+    horizon: Optional[float] = None
+    intervals: Optional[int] = None
     grading: float = 3.0
     nodes_per_dim: int = 8
-    n_states: int = 0
+    n_states: Optional[int] = None
     phi_order: int = 3
     n_scenarios: int = 8
     smoothing: float = 0.01
@@ -178,15 +178,17 @@ class TrajoptSolver(AlgebraicSolver):
     def __post_init__(self):
         """Settings that no problem could make right are refused when the solver is built."""
         bad = SettingError
-        if int(self.n_states) < 0:
-            raise bad(f"trajopt: n_states must be ≥ 1 (0: automatic), got {self.n_states!r}")
+        for name in ("n_states", "intervals"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int) and value >= 1):
+                raise bad(f"trajopt: {name} must be ≥ 1 (None: automatic), got {value!r}")
         for name in ("nodes_per_dim", "phi_order", "n_scenarios", "max_iter"):
             if int(getattr(self, name)) < 1:
                 raise bad(f"trajopt: {name} must be ≥ 1, got {getattr(self, name)!r}")
-        if int(self.intervals) < 0 or (self.intervals and int(self.intervals) < 1):
-            raise bad(f"trajopt: intervals must be ≥ 1 (0: automatic), got {self.intervals!r}")
-        if not (self.horizon >= 0 and self.grading >= 0 and self.tol > 0 and self.smoothing > 0):
-            raise bad("trajopt: horizon must be ≥ 0 (0: automatic), tol and smoothing positive, grading ≥ 0")
+        if self.horizon is not None and not (0 < self.horizon < float("inf")):
+            raise bad(f"trajopt: horizon must be positive and finite (None: automatic), got {self.horizon!r}")
+        if not (self.grading >= 0 and self.tol > 0 and self.smoothing > 0):
+            raise bad("trajopt: tol and smoothing must be positive, grading ≥ 0")
 
     def check_applicable(self, problem: Problem) -> None:
         bad = SolverNotApplicableError
@@ -194,7 +196,7 @@ class TrajoptSolver(AlgebraicSolver):
         size = n_x0 * self._n_scenarios(problem) * self._K(problem) * 2 * (problem.n_aug + problem.m)
         if size > 3e6:
             raise bad(f"trajopt: {n_x0} initial states × {self._n_scenarios(problem)} scenarios × "
-                      f"{self.intervals} intervals make about {size:.2g} NLP variables (limit 3e6); "
+                      f"{self._K(problem)} intervals make about {size:.2g} NLP variables (limit 3e6); "
                       "lower nodes_per_dim, n_states, n_scenarios or intervals")
 
     def _uses_rule(self, problem):
@@ -203,13 +205,13 @@ class TrajoptSolver(AlgebraicSolver):
     def _N(self, problem) -> int:
         if len(self.states):
             return len(self.states)
-        return int(self.n_states) or (16 if problem.is_stochastic else 64)
+        return self.n_states if self.n_states is not None else (16 if problem.is_stochastic else 64)
 
     def _T(self, problem) -> float:
-        return float(self.horizon) or (10.0 if problem.is_regulator else 3.0)
+        return float(self.horizon) if self.horizon is not None else (10.0 if problem.is_regulator else 3.0)
 
     def _K(self, problem) -> int:
-        return int(self.intervals) or (50 if problem.is_regulator else 150)
+        return self.intervals if self.intervals is not None else (50 if problem.is_regulator else 150)
 
     def _n_scenarios(self, problem):
         return self.phi_order ** problem.p * (self.n_scenarios if problem.is_stochastic else 1)
