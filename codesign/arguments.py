@@ -83,7 +83,8 @@ def _run_arguments() -> argparse.ArgumentParser:
     common.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="problem parameter, e.g. d=10 (repeatable)")
     common.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
-                        help="solver setting, e.g. linearize=true (repeatable)")
+                        help="solver setting, e.g. degree=10 or stop.rho_tol=0.02 (repeatable); "
+                             "--option help lists the solver's settings")
     common.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     common.add_argument("--reference", default="", metavar="NAME",
                         help="record V's and the control's relative L2 differences at the final design from the "

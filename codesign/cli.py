@@ -31,7 +31,7 @@ from .errors import CodesignError, UsageError
 from .io import read_json, write_json_atomic
 from .loading import load_problem_and_defaults, load_problem_file
 from .parsing import parse_assignments, parse_list
-from .registry import SOLVERS, make_solver, parse_options
+from .registry import SOLVERS, describe_options, make_solver, parse_options
 from .settings import parse_setting
 from .runs import STRATEGIES, check_writable, load_run, simulation_record
 from .outer import Polish
@@ -184,6 +184,9 @@ def _run(args) -> int:
 
     loaded = load_problem_file(args.problem, parse_assignments(args.param, "--param"))
     check_reference_name(args.reference)
+    if "help" in args.option:
+        print(describe_options(args.solver))
+        return 0
     options = parse_options(args.solver, _solver_options(args.option))
     strategy = args.strategy if args.command == "solve" else "evaluate"
     out = args.out or Path("runs") / f"{loaded.problem.name}-{args.solver}-{strategy}"

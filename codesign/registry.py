@@ -22,7 +22,7 @@ from .hjb.trajopt.solver import OpenLoopValue, TrajoptSolver
 from .problem import Problem
 from .settings import dotted_fields, flatten, from_dotted, parse_setting
 
-__all__ = ["SOLVERS", "value_function_from_dict", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options"]
+__all__ = ["SOLVERS", "value_function_from_dict", "parse_options", "make_solver", "build_solver", "solver_class", "solver_from_options", "solver_options", "describe_options"]
 
 SOLVERS: dict[str, type[HJBSolver]] = {"lqr": RiccatiSolver, "galerkin": GalerkinSolver, "pinn": PINNSolver,
                                        "trajopt": TrajoptSolver}
@@ -112,6 +112,15 @@ def _build(name, cls, typed: dict) -> HJBSolver:
         raise UsageError(f"solver {name!r} has no option {e.args[0]}") from None
     except (TypeError, ValueError) as e:
         raise UsageError(f"solver {name!r}: {e}") from None
+
+
+def describe_options(name: str) -> str:
+    """Every setting of solver ``name`` by its command-line name, with its type and default,
+    one a line (``--option help``)."""
+    leaves = dotted_fields(solver_class(name))
+    width = max(map(len, leaves), default=0)
+    lines = [f"{k.ljust(width)}  {_name(h)}, default {'none' if d is None else repr(d)}" for k, (h, d) in leaves.items()]
+    return f"settings of solver {name!r} (--option NAME=VALUE; none sets an optional one automatic):\n" + "\n".join(lines)
 
 
 def _name(hint) -> str:

@@ -144,3 +144,13 @@ def test_optimiser_failure_status_goes_to_result_and_exit_code(tmp_path):
                "--ipopt", "max_iter=1", "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "maximum_iterations_exceeded" and rec["success"] is False
+
+
+def test_option_help_lists_every_setting_by_its_dotted_name(capsys):
+    """``--option help`` prints each setting with its type and default and exits 0; a flat
+    name of version 0.5 is refused with its new name."""
+    assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "help"]) == 0
+    out = capsys.readouterr().out
+    assert "stop.rho_tol" in out and "runtime.fused" in out and "bool or None, default none" in out
+    assert main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", "rho_tol=0.1"]) == 2
+    assert "rho_tol is now stop.rho_tol" in capsys.readouterr().err
