@@ -239,7 +239,7 @@ class SymbolicProblem:
         R = np.asarray(rho, dtype=float)
         R = R.reshape(-1, 1) if R.ndim == 1 else R.T
         args = [X[:, : pb.n].T, X[:, pb.n:].T, R] if self._uses_phi else [X.T, R]
-        out = np.asarray(F(*args))
+        out = dense(F(*args))
         rows = F.size1_out(0)
         cols = F.size2_out(0)
         if fname in self._SCALAR_VALUED:
@@ -247,3 +247,14 @@ class SymbolicProblem:
         if fname not in self._MATRIX_VALUED:  # vectors stay (N, rows), also for one row (n = 1, l = 1)
             return out.T.reshape(N, rows)
         return out.reshape(rows, N, cols).transpose(1, 0, 2)
+
+
+def dense(dm) -> np.ndarray:
+    """A CasADi DM as a dense float array, from its nonzeros (``np.asarray`` goes element by
+    element through Python: seconds for the (n, N·n) output of a batch at n = 1000)."""
+    dm = ca.DM(dm)
+    out = np.zeros(dm.shape)
+    if dm.nnz():
+        rows, cols = dm.sparsity().get_triplet()
+        out[np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)] = np.asarray(dm.nonzeros(), dtype=float)
+    return out
