@@ -60,7 +60,9 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
 
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
     lap = "exact" if method in ("naive", "exact+compile", "fused") else method
-    tr = _Trainer(PINNSolver(seed=0, loss={"laplacian": lap}, collocation={"n_interior": N}, runtime={"compile": method == "exact+compile", "fused": method == "fused"}), pb, np.array([1.0]))
+    runtime = {"compile": method == "exact+compile", "fused": method == "fused"}
+    tr = _Trainer(PINNSolver(seed=0, loss={"laplacian": lap}, collocation={"n_interior": N}, runtime=runtime), pb,
+                  np.array([1.0]))
     if method == "naive":
         def naive(b):
             X, rho_i = b["X"], b["rho"]

@@ -377,7 +377,8 @@ def test_rho_slows_down_while_the_hjb_loss_is_above_its_best(planar):
 
 
 def test_theta_gradient_spikes_are_clipped_to_a_multiple_of_their_running_mean(planar):
-    tr = _Trainer(PINNSolver(seed=0, optimiser={"grad_clip": 5.0}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}), planar, np.array([2.0]))
+    tr = _Trainer(PINNSolver(seed=0, optimiser={"grad_clip": 5.0}, network={"hidden": (16, 16)},
+                             collocation={"n_interior": 200}), planar, np.array([2.0]))
     for _ in range(20):
         tr.theta_step(100)
     mean = tr.grad_norm
@@ -399,10 +400,10 @@ def test_rho_learning_rate_is_relative_to_the_design(planar, relative, rho0):
 
 
 def test_nested_inner_solve_stops_at_the_residual_tolerance(planar):
-    budget = PINNSolver(inner={"epochs": 600}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, runtime={"threads": 1}).solve(planar, [2.0])
+    small = dict(network={"hidden": (16, 16)}, collocation={"n_interior": 200}, runtime={"threads": 1})
+    budget = PINNSolver(inner={"epochs": 600}, **small).solve(planar, [2.0])
     tol = 2 * budget.info["L_HJB"]  # reachable: the full budget ends at half of it
-    early = PINNSolver(inner={"epochs": 600, "tol": tol}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, runtime={"threads": 1}).solve(
-        planar, [2.0])
+    early = PINNSolver(inner={"epochs": 600, "tol": tol}, **small).solve(planar, [2.0])
     assert 100 <= early.nit < 600 and early.success
 
 
@@ -506,7 +507,8 @@ def test_a_warm_start_that_does_not_carry_over_is_solved_afresh(planar):
     """A warm-started inner solve ending far above its warm start's residual is redone from a
     fresh network with the full budget (and its info says so); one that carries over is not."""
     import dataclasses
-    s = PINNSolver(seed=0, inner={"epochs": 120, "warm_epochs": 40}, network={"hidden": (16, 16)}, collocation={"n_interior": 200}, loss={"policy_update_every": 40}, runtime={"threads": 1})
+    s = PINNSolver(seed=0, inner={"epochs": 120, "warm_epochs": 40}, network={"hidden": (16, 16)},
+                   collocation={"n_interior": 200}, loss={"policy_update_every": 40}, runtime={"threads": 1})
     first = s.solve(planar, [2.0])
     assert first.success
     fresh = s.solve(planar, [2.0])

@@ -34,7 +34,8 @@ def test_the_lqr_of_a_linearisation_is_caught_on_a_nonlinear_plant(planar):
 
 def test_an_under_trained_algorithm_1_run_is_not_a_success(planar):
     """200 epochs of a small network: the run ends, but V̂ is far from the cost its feedback realises."""
-    res = solve_simultaneous(planar, PINNSolver(epochs=200, seed=0, design={"warmup": 50}, network={"hidden": (8, 8)}, collocation={"n_interior": 100}, stop={"enabled": False}))
+    res = solve_simultaneous(planar, PINNSolver(epochs=200, seed=0, design={"warmup": 50}, network={"hidden": (8, 8)},
+                                                collocation={"n_interior": 100}, stop={"enabled": False}))
     chk = res.extra["self_check"]
     assert not res.success and res.status == "unverified" and not chk["passed"]
     assert abs(chk["relative_difference"]) > chk["tolerance"]
