@@ -100,7 +100,8 @@ def _time_grid(problem, rho, solver, vf, tolerance) -> dict:
     K, T = solver._K(problem), solver._T(problem)
     X = np.asarray(vf.nodes)[:, : problem.n]
     pick = np.unique(np.linspace(0, len(X) - 1, min(len(X), TIME_GRID_STATES)).round().astype(int))
-    fine = dataclasses.replace(solver, intervals=2 * K, horizon=1.5 * T, states=tuple(map(tuple, X[pick])))
+    fine = dataclasses.replace(solver, intervals=2 * K, horizon=1.5 * T, states=tuple(map(tuple, X[pick])),
+                               weights=())
     what = f"{len(pick)} of the run's states on {2 * K} intervals of [0, {1.5 * T:g}] (the run: {K} on [0, {T:g}])"
     sol = fine.solve(problem, rho)
     if not sol.success:

@@ -7,7 +7,7 @@ unchanged; the force that drives the load is now bounded, |u| ≤ F_max, with F_
 
     J = α·100 d_B² + β·F_max + ∫ωV,   R = 1,   saturation "tanh" (default) or "clip".
 
-Where the numbers come from (measured 2026-12-18):
+Where the numbers come from (measured 2026-12-18; the optimum's reference 2026-12-22):
 
 * The bound's range. Without a limit the optimal feedback at the anchor's design (1, 15, 10, 10, 1)
   commands up to 52 (median 24) over ω (Galerkin degree 4, 20 000 states of ω), so F_max = 60
@@ -17,11 +17,19 @@ Where the numbers come from (measured 2026-12-18):
   dips negative), so the range starts at 20, where the bound binds over much of ω.
 * β, the price of force. A motor's price grows roughly in proportion to its peak force; β is
   the cost of one unit of force in units of the running cost. With β = 1 (default) the optimum
-  lies inside the range: Galerkin degree 6 puts it at F_max = 33.98 (dJ/dF_max = −0.60 at 30,
-  +0.45 at 40), Algorithm 1 at 30.91, J being flat there. β → 0 recovers the unbounded design.
+  lies inside the range, where the bound binds over much of ω. The reference for where it lies
+  is the open-loop optimum (trajopt from the nodes of ω's tensor Gauss rule, with the rule's
+  weights, 100 intervals) at the structure (1, 15, 10, 10, 1) that every solver chooses: its
+  envelope derivative gives dJ/dF_max = −0.105, +0.046, +0.243 at F_max = 30, 31.5, 34
+  (5 nodes per dimension) and −0.0012 at 31 (6 nodes), so F_max* = 31.01. J is flat there
+  (about 0.09 per unit²): placing F_max within 1% needs ∫ωV's F_max-derivative to about 3%.
+  β → 0 recovers the unbounded design.
 * ``tanh`` by default: the smooth cost of Lyshevski and Abu-Khalaf & Lewis, whose value function
   a polynomial Galerkin basis represents better; with ``clip`` V's Hessian jumps where the bound
-  starts to bind. Galerkin needs degree 6 here (degree 4's ∫ωV is not even monotone in F_max).
+  starts to bind. Galerkin needs degree 8 here (294 functions, 15⁴ nodes, about 20 s a solve):
+  its dJ/dF_max is within 0.04 of the reference's (F_max* = 31.27 with the structure free),
+  where degree 6's is 0.24 off at F_max = 34 (F_max* = 33.98), and degree 4's ∫ωV is not even
+  monotone in F_max.
 * α as in load_positioning (0: the anchor's main script).
 """
 
@@ -29,7 +37,7 @@ import dataclasses
 
 from problems import load_positioning
 
-SOLVER_DEFAULTS = {"galerkin": {"degree": 6}}
+SOLVER_DEFAULTS = {"galerkin": {"degree": 8}}
 
 
 def problem(alpha: float = 0.0, beta: float = 1.0, saturation: str = "tanh"):

@@ -24,7 +24,8 @@ from codesign.simulation import simulate
 from codesign.vocabulary import InnerStatus
 from problems.saturated_quartic import optimum
 
-from tolerances import BOUNDED_GALERKIN_EXACT_RTOL, BOUNDED_PLANAR_J_RTOL, ROUNDOFF
+from tolerances import (BOUNDED_GALERKIN_EXACT_RTOL, BOUNDED_PLANAR_J_RTOL, ROUNDOFF, SIZING_REFERENCE_F_MAX,
+                        SIZING_SLOPE_ATOL, TRAJOPT_GRID_RTOL)
 
 KINDS = ("clip", "tanh")
 
@@ -54,7 +55,7 @@ def test_backends_agree(kind):
     act = Actuator(kind, [0.8])
     a = np.array([0.9])
     s = np.array([[-3.0], [0.2], [4.5]])
-    w = np.array([[0.3], [-0.95], [2.5]]) if kind == "tanh" else np.array([[0.3], [-0.95], [1.0]])
+    w = np.array([[0.3], [-0.95], [1.0 - act.TANH_MARGIN]]) if kind == "tanh" else np.array([[0.3], [-0.95], [1.0]])
     st, at = torch.tensor(s), torch.tensor(a)
     ss, asym, ws = ca.SX.sym("s"), ca.SX.sym("a"), ca.SX.sym("w")
     F = ca.Function("F", [ss, asym, ws], [act.law(ss, asym, CASADI), act.hamiltonian_min(ss, asym, CASADI),
@@ -225,6 +226,36 @@ def test_trajopt_against_galerkin_on_planar_saturated():
     assert traj.success and gal.success
     assert abs(gal.J / traj.J - 1) < BOUNDED_PLANAR_J_RTOL
     assert np.max(np.abs(traj.value_function.controls)) <= 1.0
+
+
+def test_trajopt_finds_the_optimum_where_the_tanh_bound_binds_for_long():
+    """load_positioning_sized at F_max = 34 from states where the motor saturates: the default
+    grid's open-loop optimum against one on four times the intervals. With u = a tanh(w) and w free, IPOPT
+    stopped deep in tanh's flat tail, where the cost's w-gradient vanishes (from (0.5, 0, 0, 0):
+    23 784 where the optimum is 100.95, reported as solved)."""
+    from codesign.hjb.trajopt.solver import TrajoptSolver
+
+    pb, _ = load_problem("load_positioning_sized")
+    rho = [1.0, 15.0, 10.0, 10.0, 1.0, 34.0]
+    states = ((0.5, 0.0, 0.0, 0.0), (1.5, 1.5, 1.5, 2.0))
+    coarse = TrajoptSolver(states=states).solve(pb, rho)
+    fine = TrajoptSolver(states=states, intervals=200).solve(pb, rho)
+    assert coarse.success and fine.success
+    assert np.allclose(coarse.value_function.values, fine.value_function.values, rtol=TRAJOPT_GRID_RTOL)
+    assert np.max(np.abs(coarse.value_function.controls)) <= 34.0
+
+
+def test_galerkin_sizes_the_actuator_where_the_open_loop_reference_does():
+    """load_positioning_sized at the structure every solver chooses (each parameter at a bound),
+    at the open-loop reference's optimal force: Galerkin at the problem's default degree has
+    dJ/dF_max within the tolerance of zero, so its F_max* is within 1% of the reference's."""
+    import codesign
+
+    rho = [1.0, 15.0, 10.0, 10.0, 1.0, SIZING_REFERENCE_F_MAX]
+    res = codesign.evaluate("load_positioning_sized", rho, "galerkin")
+    assert res.success
+    assert res.solution.info["degree"] == 8
+    assert abs(res.jac[5]) < SIZING_SLOPE_ATOL
 
 
 def test_an_infeasible_design_exits_1_with_its_status(tmp_path):

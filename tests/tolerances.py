@@ -30,6 +30,17 @@ BOUNDED_GALERKIN_EXACT_RTOL = 1e-8
 #: converges slowly (J within 0.2% at degrees 10–18); 0.3% is the required agreement.
 BOUNDED_PLANAR_J_RTOL = 3e-3
 
+#: The open-loop optimum from one state of the saturated load-positioning plant on the default
+#: grid (50 intervals of [0, 10]) against 200: Hermite–Simpson's error, measured 2e-5 (a solve
+#: that stops at a spurious stationary point is off by a factor of 200).
+TRAJOPT_GRID_RTOL = 1e-4
+
+#: load_positioning_sized: dJ/dF_max at the open-loop reference's F_max* = 31.01 (trajopt from
+#: ω's 6⁴ Gauss nodes). J's curvature in F_max is about 0.094 per unit², so 0.029 places F_max*
+#: within 1% (Galerkin-8 measured −0.028, F_max* +0.84%).
+SIZING_SLOPE_ATOL = 0.029
+SIZING_REFERENCE_F_MAX = 31.01
+
 #: Float64 round-off of one solve (relative).
 ROUNDOFF = 1e-12
 

@@ -50,10 +50,6 @@ class _Numpy:
         return np.where(x > 0, x * np.log(np.where(x > 0, x, 1.0)), 0.0)
 
     @staticmethod
-    def softplus(x):
-        return np.logaddexp(x, 0.0)
-
-    @staticmethod
     def total(v):
         return np.sum(v, axis=-1)
 
@@ -86,12 +82,6 @@ class _Torch:
         import torch
 
         return torch.xlogy(x, x)
-
-    @staticmethod
-    def softplus(x):
-        import torch
-
-        return torch.nn.functional.softplus(x)
 
     @staticmethod
     def total(v):
@@ -140,14 +130,6 @@ class _Casadi:
         import casadi as ca
 
         return ca.if_else(x > 0, x * ca.log(ca.fmax(x, 1e-300)), 0.0)
-
-    @staticmethod
-    def softplus(x):
-        # ln(1 + eˣ) with x clamped above at 30 plus the linear growth beyond: smooth at 0
-        import casadi as ca
-
-        xc = ca.fmin(x, 30.0)
-        return ca.log1p(ca.exp(xc)) + x - xc
 
     @staticmethod
     def total(v):
@@ -214,31 +196,39 @@ class Actuator:
         return ns.clip(v, -a, a) if self.kind == "clip" else a * ns.tanh(v / a)
 
     # ------------------------------------------------ a bounded variable for an optimiser
-    # An NLP (the trajopt baseline) works on a variable w with simple bounds instead of u:
-    # u = a ⊙ w, w ∈ [−1, 1] (clip), or u = a ⊙ tanh(w), w free (tanh: the cost is then smooth in w).
+    # An NLP (the trajopt baseline) works on the variable y = u / a with simple bounds, |y| ≤ 1
+    # (clip) or |y| ≤ 1 − TANH_MARGIN (tanh), in which the dynamics are linear and the control's
+    # cost is convex. (A free w with u = a tanh(w) is not: deep in tanh's flat tails the cost's
+    # w-gradient vanishes, and IPOPT stops there at a stationary point that is no optimum.)
+
+    #: tanh: |y| stays this far inside 1, where W's slope 2ra·atanh(y) is finite and a bound that
+    #: IPOPT relaxes by its bound_relax_factor (1e-8) still keeps ln(1 − |y|) defined. The optimal
+    #: control reaches |y| = 1 − 1e-7 only where |z| > 8.4, and the cut changes u by at most 1e-7·a.
+    TANH_MARGIN = 1e-7
+
     def from_variable(self, w, a, ns=NUMPY):
-        """The control u of the optimiser's variable w."""
-        return a * w if self.kind == "clip" else a * ns.tanh(w)
+        """The control u = a ⊙ w of the optimiser's variable w."""
+        return a * w
 
     def to_variable(self, v, a):
-        """The variable w of :meth:`saturate` (v, a) (NumPy): clip(v / a, −1, 1), or v / a for tanh
-        (an unbounded law's image, never deep in tanh's flat tails, where an optimiser would stall)."""
+        """The variable w of a control v (NumPy): v / a confined to the variable's bounds
+        (a tanh start a little further inside, where the cost's slope is moderate)."""
         y = np.asarray(v, float) / a
-        return np.clip(y, -1.0, 1.0) if self.kind == "clip" else y
+        bound = 1.0 if self.kind == "clip" else 0.999
+        return np.clip(y, -bound, bound)
 
     def variable_bound(self) -> float:
-        """|w| ≤ this (1 for clip, unbounded for tanh)."""
-        return 1.0 if self.kind == "clip" else np.inf
+        """|w| ≤ this: 1 for clip, 1 − :attr:`TANH_MARGIN` for tanh."""
+        return 1.0 if self.kind == "clip" else 1.0 - self.TANH_MARGIN
 
     def cost_of_variable(self, w, a, ns=NUMPY):
-        """W(u(w)) summed over the inputs; for tanh written in w, smooth for every w:
-        r a² [2 ln 2 − (1 + t) softplus(−2w) − (1 − t) softplus(2w)], t = tanh w."""
+        """W(u(w)) summed over the inputs: r a² w² (clip), or r a² [(1 + w) ln(1 + w) + (1 − w) ln(1 − w)]
+        (tanh), strictly convex in w on (−1, 1)."""
         r = ns.const(self.r, w)
         if self.kind == "clip":
             u = a * w
             return ns.total(r * u * u)
-        t = ns.tanh(w)
-        return ns.total(r * a * a * (2 * _LN2 - (1 + t) * ns.softplus(-2 * w) - (1 - t) * ns.softplus(2 * w)))
+        return ns.total(r * a * a * (ns.xlogx(1.0 + w) + ns.xlogx(1.0 - w)))
 
     def saturated(self, u, a, tol: float = 1e-9):
         """Where each input is at its limit (NumPy): |u_i| ≥ (1 − tol) a_i (``clip``), or

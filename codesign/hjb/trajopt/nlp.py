@@ -26,7 +26,7 @@ def dynamics(solver, problem: Problem):
     args = [xs[:n], xs[n:], s.rho] if p else [xs, s.rho]
     f = s.drift_function(*args)
     g = s.input_matrix_function(*args)
-    if problem.is_bounded:  # the NLP's control variable w: u = a(ρ) ⊙ w or a(ρ) ⊙ tanh(w)
+    if problem.is_bounded:  # the NLP's control variable w = u / a(ρ), simply bounded
         from ...problem.actuator import CASADI
 
         act, a = problem.actuator, s.u_max

@@ -142,9 +142,9 @@ class TrajoptSolver(AlgebraicSolver):
         domain's half-width (radius of a ball).
     seed
         Seeds the initial-state samples and the Brownian increments.
-    states
-        Initial states (N, n) to solve from, with equal weights times ω's density, in place of
-        ω's rule or samples (empty, the default: those).
+    states, weights
+        Initial states (N, n) to solve from, with their weights (empty: equal) times ω's
+        density, in place of ω's rule or samples (empty, the default: those).
     tol, max_iter
         IPOPT settings of the inner NLP.
 
@@ -166,9 +166,12 @@ class TrajoptSolver(AlgebraicSolver):
     seed: int = 0
     tol: float = 1e-10
     max_iter: int = 3000
-    #: Initial states (N, n) to solve from with equal weights (× ω's density) instead of ω's
+    #: Initial states (N, n) to solve from with ``weights`` (× ω's density) instead of ω's
     #: rule or samples (empty: those); the check of a result's time grid uses it.
     states: tuple = ()
+    #: The states' weights (N,), relative (normalised with ω's density; empty: equal): a
+    #: quadrature rule of one's own, e.g. the tensor Gauss rule of a 4-dimensional ω.
+    weights: tuple = ()
     #: The nested strategy's compiled NLP of the last problem solved (one entry).
     _nlp_cache: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
@@ -187,6 +190,9 @@ class TrajoptSolver(AlgebraicSolver):
                 raise bad(f"trajopt: {name} must be ≥ 1, got {getattr(self, name)!r}")
         if self.horizon is not None and not (0 < self.horizon < float("inf")):
             raise bad(f"trajopt: horizon must be positive and finite (None: automatic), got {self.horizon!r}")
+        w = np.asarray(self.weights, float)
+        if len(w) and not (len(self.states) and np.all(np.isfinite(w)) and np.all(w > 0)):
+            raise bad("trajopt: weights must be positive and finite, one per state of `states` (which must be given)")
         if not (self.grading >= 0 and self.tol > 0 and self.smoothing > 0):
             raise bad("trajopt: tol and smoothing must be positive, grading ≥ 0")
 
@@ -221,7 +227,10 @@ class TrajoptSolver(AlgebraicSolver):
         """Initial states (N, n) and their probability weights (N,)."""
         if len(self.states):
             X = np.asarray(self.states, float).reshape(-1, problem.n)
-            w = np.full(len(X), 1.0 / len(X))
+            w = np.asarray(self.weights, float) if len(self.weights) else np.full(len(X), 1.0 / len(X))
+            if w.shape != (len(X),):
+                raise SettingError(f"trajopt: weights has {w.size} entries for {len(X)} states; give one "
+                                   "weight per state (or none, for equal weights)")
         elif self._uses_rule(problem):
             X, w = problem.domain.quadrature(self.nodes_per_dim)
         else:
