@@ -232,7 +232,8 @@ class GalerkinSolver(AlgebraicSolver):
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
-        stage(f"galerkin: building the degree-{self.degree} system")
+        stage(f"galerkin at ρ = {np.round(rho, 6).tolist()}: the initial control" if _is_cached(self._cache, problem)
+              else f"galerkin: building the degree-{self.degree} system")
         sysm = self._system(problem)
         try:
             c, nit, rnorm = self._iterate(problem, sysm, rho, warm_start)
@@ -397,12 +398,16 @@ class GalerkinSolver(AlgebraicSolver):
                                      lambda rho: self.solve(problem, rho))
 
 
+def _is_cached(store: OrderedDict, problem: Problem) -> bool:
+    hit = store.get(id(problem))
+    return hit is not None and hit[0] is problem
+
+
 def _cached(store: OrderedDict, problem: Problem, build):
     """``build()`` for ``problem``, kept in ``store`` (the last :data:`_CACHED_SYSTEMS` problems)."""
-    hit = store.get(id(problem))
-    if hit is not None and hit[0] is problem:
+    if _is_cached(store, problem):
         store.move_to_end(id(problem))
-        return hit[1]
+        return store[id(problem)][1]
     value = build()
     store[id(problem)] = (problem, value)
     while len(store) > _CACHED_SYSTEMS:
