@@ -222,13 +222,9 @@ class Actuator:
         return 1.0 if self.kind == "clip" else 1.0 - self.TANH_MARGIN
 
     def cost_of_variable(self, w, a, ns=NUMPY):
-        """W(u(w)) summed over the inputs: r a² w² (clip), or r a² [(1 + w) ln(1 + w) + (1 − w) ln(1 − w)]
-        (tanh), strictly convex in w on (−1, 1)."""
-        r = ns.const(self.r, w)
-        if self.kind == "clip":
-            u = a * w
-            return ns.total(r * u * u)
-        return ns.total(r * a * a * (ns.xlogx(1.0 + w) + ns.xlogx(1.0 - w)))
+        """W(u(w)) summed over the inputs: :meth:`cost` of u = a ⊙ w, r a² w² (clip) or
+        r a² [(1 + w) ln(1 + w) + (1 − w) ln(1 − w)] (tanh), strictly convex in w on (−1, 1)."""
+        return self.cost(self.from_variable(w, a, ns), a, ns)
 
     def saturated(self, u, a, tol: float = 1e-9):
         """Where each input is at its limit (NumPy): |u_i| ≥ (1 − tol) a_i (``clip``), or
