@@ -78,6 +78,15 @@ class NumericNodalSystem(LastPoint):
 
     # ------------------------------------------------------------------ data at ρ
     def _data(self, rho):
+        """The problem's functions at the nodes at ρ, kept for the last ρ: a solve evaluates the
+        equations at one design many times (each Newton step, the checks, the gradient), and
+        the CasADi outputs' conversion to NumPy is most of the cost of one evaluation."""
+        key = np.asarray(rho, float).tobytes()
+        if getattr(self, "_data_key", None) != key:
+            self._data_value, self._data_key = self._tabulate(rho), key
+        return self._data_value
+
+    def _tabulate(self, rho):
         pb, n, l, N = self.problem, self.problem.n, self.problem.l, self.n_nodes
         out = [np.asarray(v) for v in self._data_fn(self.nodes, np.asarray(rho, float))]
         f, G, L, M, g = out[:5]
@@ -99,9 +108,9 @@ class NumericNodalSystem(LastPoint):
 
     def _jacobian(self, drift) -> np.ndarray:
         """Ψ_w [Σ_i drift_i ∘ ∂_iχ − γχ] (nb × nb)."""
-        A = -self.problem.discount * self.Phi
+        A = np.multiply(self.Phi, -self.problem.discount)
         for i in range(self.problem.n):
-            A = A + drift[:, i:i + 1] * self.dPhi[i]
+            A += drift[:, i:i + 1] * self.dPhi[i]
         return self.Psi_w @ A
 
     # ------------------------------------------------------------------ the equations
