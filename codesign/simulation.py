@@ -36,6 +36,7 @@ from .cpus import torch_on_one_thread
 from .errors import UsageError
 from .sizes import check_paths
 from .hjb.base import TorchValueFunction, ValueFunction
+from .problem.sparse_input import SparseInput, apply
 from .hjb.lqr.riccati import discounted_care, lqr_gain
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, replay_amplification
 from .integrators import (REGULATOR_HORIZON, Budget, Flow, Trajectories, deterministic_exit,
@@ -103,9 +104,9 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
         Xt = torch.as_tensor(np.asarray(X, float))
         dV = value_function.torch_gradient(r, Xt)[:, :n]
         with torch.no_grad():
-            f, g, L = tp.drift_input_cost(Xt, r)
+            f, g, L = tp.drift_input_cost(Xt, r, sparse_input=True)
             u = tp.feedback(g, dV, a)
-            dx = f + torch.bmm(g, u.unsqueeze(2)).squeeze(2)
+            dx = f + (apply(g, u) if isinstance(g, SparseInput) else torch.bmm(g, u.unsqueeze(2)).squeeze(2))
             cost = L + tp.control_cost(u, a)
         dx = dx.numpy()
         return Flow(np.hstack([dx, np.zeros((len(dx), p))]) if p else dx, cost.numpy(), dV.detach().numpy(),

@@ -102,3 +102,48 @@ def test_malformed_problems_get_clear_errors(over, fragment):
         Problem(**_planar_kwargs(**over))
     assert fragment in str(e.value)
     assert "'bad'" in str(e.value)
+
+
+def _banded_input_problem(n=80, m=60):
+    """g(x; ρ) with two structural nonzeros per column, depending on x and ρ: the sparse form applies."""
+    def input_matrix(x, rho, be):
+        rows = [[0.0] * m for _ in range(n)]
+        for j in range(m):
+            rows[j][j] = rho[0] * (1 + x[j] ** 2)
+            rows[j + 1][j] = be.sin(x[j + 1])
+        return be.matrix(rows)
+
+    return Problem(name="banded", n=n, m=m, domain=Box([-1.0] * n, [1.0] * n),
+                   drift=lambda x, rho, be: -x, input_matrix=input_matrix,
+                   state_cost=lambda x, rho, be: be.sum(x * x),
+                   control_weight=np.eye(m).tolist(), rho0=[1.0], rho_lower=[0.5], rho_upper=[2.0])
+
+
+@pytest.mark.parametrize("per_point", [False, True])
+def test_a_sparse_input_matrix_equals_the_dense_one(per_point):
+    """Where g is large and sparse, the torch form holds its structural nonzeros (CasADi's
+    sparsity); g, gᵀv, g u and the feedback agree with the dense form to round-off."""
+    from codesign.problem.sparse_input import SparseInput, apply, apply_transpose
+
+    pb = _banded_input_problem()
+    rng = np.random.default_rng(1)
+    X = torch.tensor(pb.sample(rng, 9))
+    rho = torch.tensor(rng.uniform(0.5, 2.0, size=(9, 1)) if per_point else [1.3])
+    tp = pb.torch(dtype=torch.float64)
+    f, g, L = tp.drift_input_cost(X, rho)
+    fs, gs, Ls = tp.drift_input_cost(X, rho, sparse_input=True)
+    assert isinstance(gs, SparseInput) and gs.values.shape == (9, 2 * pb.m)
+    assert torch.equal(f, fs) and torch.equal(L, Ls)
+    np.testing.assert_allclose(gs.dense().numpy(), g.numpy(), rtol=BACKEND_AGREEMENT, atol=BACKEND_AGREEMENT)
+    v, u = torch.randn(9, pb.n, dtype=torch.float64), torch.randn(9, pb.m, dtype=torch.float64)
+    np.testing.assert_allclose(apply_transpose(gs, v).numpy(), apply_transpose(g, v).numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(apply(gs, u).numpy(), apply(g, u).numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(tp.feedback(gs, v).numpy(), tp.feedback(g, v).numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_a_small_or_dense_input_matrix_stays_dense(planar, slqr5):
+    for pb in (planar, slqr5):
+        X = torch.tensor(pb.sample(np.random.default_rng(0), 3))
+        g = pb.torch(dtype=torch.float64).drift_input_cost(X, torch.tensor(pb.rho0, dtype=torch.float64),
+                                                           sparse_input=True)[1]
+        assert isinstance(g, torch.Tensor)

@@ -118,6 +118,20 @@ class SymbolicProblem:
         return ca.Function("exact_hess", [self.xa, self.rho], [ca.hessian(self.V_exact, self.xa)[0]])
 
     @functools.cached_property
+    def input_pattern(self):
+        """(rows, cols) of g's structural nonzeros where the sparse form pays, else None
+        (:mod:`codesign.problem.sparse_input`)."""
+        from .sparse_input import sparse_pattern
+
+        g = ca.sparsify(self.g_phys)  # a matrix written from numbers holds its zeros as entries
+        pattern = sparse_pattern(g)
+        if pattern is not None and "input_nonzeros" not in self.functions:
+            args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
+            nz = ca.vertcat(*g.nonzeros()) if g.nnz() else ca.SX.zeros(0, 1)
+            self.functions["input_nonzeros"] = ca.Function("input_nonzeros", args, [nz])
+        return pattern
+
+    @functools.cached_property
     def hamiltonian_drho_function(self) -> ca.Function:
         """∂_ρ[L̂ + pᵀ(f + g u)] at fixed (x, p, u), a function of ([x, φ,] ρ, p (n), u (m)) → (l, 1): the
         integrand of a fixed policy's design gradient (:mod:`codesign.outer.polish`)."""
@@ -253,6 +267,8 @@ def dense(dm) -> np.ndarray:
     """A CasADi DM as a dense float array, from its nonzeros (``np.asarray`` goes element by
     element through Python: seconds for the (n, N·n) output of a batch at n = 1000)."""
     dm = ca.DM(dm)
+    if dm.is_dense():  # nonzeros in column-major order
+        return np.asarray(dm.nonzeros(), dtype=float).reshape(dm.shape, order="F")
     out = np.zeros(dm.shape)
     if dm.nnz():
         rows, cols = dm.sparsity().get_triplet()

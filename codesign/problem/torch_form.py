@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..backend import TorchOps
+from .sparse_input import SparseInput, apply_transpose
 
 __all__ = ["TorchProblem"]
 
@@ -47,8 +48,14 @@ class TorchProblem:
             out = torch.cat([out, pad], dim=1)
         return out
 
-    def drift_input_cost(self, X, rho):
-        """(f, g, L̂) of the physical state in one vmapped call: (N, n), (N, n, m), (N,)."""
+    def drift_input_cost(self, X, rho, sparse_input: bool = False):
+        """(f, g, L̂) of the physical state in one vmapped call: (N, n), (N, n, m), (N,).
+
+        With ``sparse_input`` g is a :class:`~codesign.problem.sparse_input.SparseInput` where
+        the problem's g is large and sparse (its values carry no autograd graph: a batch's
+        data); use :func:`~codesign.problem.sparse_input.apply` and ``apply_transpose`` on it."""
+        if sparse_input and self.problem.symbolic.input_pattern is not None:
+            return self._drift_sparse_input_cost(X, rho)
         key = ("_fgL", rho.ndim == 2)
         if key not in self._vmapped:
             pb, ops = self.problem, self.ops
@@ -61,6 +68,23 @@ class TorchProblem:
         f, g, L = self._vmapped[key](X, rho)
         N, pb = X.shape[0], self.problem
         return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
+
+    def _drift_sparse_input_cost(self, X, rho):
+        torch, pb = self.torch, self.problem
+        key = ("_fL", rho.ndim == 2)
+        if key not in self._vmapped:
+            ops = self.ops
+
+            def point(x, r):
+                return ops._t(pb.drift(x, r, ops)), ops._t(pb.state_cost(x, r, ops))
+
+            self._vmapped[key] = torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
+        f, L = self._vmapped[key](X, rho)
+        N = X.shape[0]
+        rows, cols = (torch.as_tensor(i, device=self.device) for i in pb.symbolic.input_pattern)
+        values = pb.symbolic.evaluate("input_nonzeros", X.detach().cpu().numpy(), rho.detach().cpu().numpy())
+        values = torch.as_tensor(values.reshape(N, -1), dtype=self.dtype, device=self.device)
+        return f.reshape(N, pb.n), SparseInput(values, rows, cols, pb.n, pb.m), L.reshape(N)
 
     def drift(self, X, rho):
         """f, (N, n_aug)."""
@@ -94,7 +118,7 @@ class TorchProblem:
     def feedback(self, g, dV, u_max=None):
         """u = −½ R⁻¹ gᵀ ∂ₓV from g (N, n, m) and ∂ₓV (N, n), saturated by ``u_max`` (the
         :meth:`control_limit`) where the inputs are bounded: :meth:`Problem.feedback` in torch."""
-        gTdV = self.torch.einsum("nim,ni->nm", g, dV)
+        gTdV = apply_transpose(g, dV)
         if self.problem.actuator is not None:
             from .actuator import TORCH
 

@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Optional
 
+from ...problem.sparse_input import SparseInput, apply, apply_transpose
+
 __all__ = ["Batch", "batch_residual", "residual_from", "terminal_derivatives"]
 
 
@@ -25,7 +27,8 @@ class Batch:
     """Interior samples and everything about them that θ does not change, reused for
     ``resample_every`` epochs.
 
-    X (N, n_aug), ρ_i (N, l), f (N, n), g (N, n, m), L̂ (N,); σ (N, n_aug, w) where it is
+    X (N, n_aug), ρ_i (N, l), f (N, n), g (N, n, m) or its nonzeros
+    (:class:`~codesign.problem.sparse_input.SparseInput`), L̂ (N,); σ (N, n_aug, w) where it is
     not isotropic; M with its derivatives (the bubble head); u (N, m) the frozen policy's
     control (policy iteration); ``designs`` the distinct rows of ρ_i where they tile the batch
     (the Riccati head). ``epoch`` and ``policy_round`` say when it was drawn.
@@ -51,12 +54,16 @@ class Batch:
         """Plain values for a checkpoint."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["M"] = None if self.M is None else list(self.M)
+        if isinstance(self.g, SparseInput):
+            d["g"] = {"values": self.g.values, "rows": self.g.rows, "cols": self.g.cols, "n": self.g.n, "m": self.g.m}
         return d
 
     @classmethod
     def from_state(cls, d: dict) -> "Batch":
         d = dict(d)
         d["M"] = None if d["M"] is None else tuple(d["M"])
+        if isinstance(d["g"], dict):
+            d["g"] = SparseInput(**d["g"])
         return cls(**d)
 
 
@@ -123,13 +130,22 @@ def _probes(tr, X, sigma):
     torch = tr.torch
     k, N = int(tr.s.loss.probes), X.shape[0]
     if sigma is None:  # isotropic σσᵀ = s² I on the physical coordinates
-        v = torch.randint(0, 2, (N, k, tr.pb.n), generator=tr.torch_gen, device="cpu").to(X) * 2 - 1
+        v = _rademacher(torch, (N, k, tr.pb.n), tr.torch_gen, X)
+        if X.shape[1] == tr.pb.n:
+            return v.mul_(math.sqrt(tr.iso)), X.new_full((k,), 1.0 / k)
         d = X.new_zeros(N, k, X.shape[1])
         d[:, :, : tr.pb.n] = v * math.sqrt(tr.iso)
     else:
-        v = torch.randint(0, 2, (N, k, sigma.shape[2]), generator=tr.torch_gen, device="cpu").to(X) * 2 - 1
+        v = _rademacher(torch, (N, k, sigma.shape[2]), tr.torch_gen, X)
         d = torch.einsum("niw,nkw->nki", sigma, v)
     return d, X.new_full((k,), 1.0 / k)
+
+
+def _rademacher(torch, shape, generator, like):
+    """±1 with equal probability, drawn on the CPU (reproducible on any device) as int8, half
+    the time of the default int64 at d = 1000, then cast to ``like``'s dtype and device."""
+    v = torch.randint(0, 2, shape, generator=generator, device="cpu", dtype=torch.int8).to(like)
+    return v.mul_(2).sub_(1)
 
 
 def residual_from(tr, b: Batch, V, D, lap):
@@ -143,11 +159,11 @@ def residual_from(tr, b: Batch, V, D, lap):
     f, g, L, u = b.f, b.g, b.L, b.u
     if u is not None:
         W = tr.tp.control_cost(u, b.u_max) if pb.is_bounded else torch.einsum("nm,mk,nk->n", u, tr.R, u)
-        F = (f + torch.einsum("nim,nm->ni", g, u)).mul(dV).sum(1) + L + W
+        F = (f + apply(g, u)).mul(dV).sum(1) + L + W
     elif pb.is_bounded:  # the actuator's min_u W(u) + uᵀgᵀ∂V̂ (codesign.problem.actuator)
-        F = (f * dV).sum(1) + tr.tp.hamiltonian_min(torch.einsum("nim,ni->nm", g, dV), b.u_max) + L
+        F = (f * dV).sum(1) + tr.tp.hamiltonian_min(apply_transpose(g, dV), b.u_max) + L
     else:
-        gTdV = torch.einsum("nim,ni->nm", g, dV)
+        gTdV = apply_transpose(g, dV)
         F = (f * dV).sum(1) - 0.25 * torch.einsum("nm,mk,nk->n", gTdV, tr.R_inv, gTdV) + L
     F = F + 0.5 * lap
     if pb.discount:
