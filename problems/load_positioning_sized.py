@@ -26,10 +26,10 @@ Where the numbers come from (measured 2026-12-18; the optimum's reference 2026-1
   β → 0 recovers the unbounded design.
 * ``tanh`` by default: the smooth cost of Lyshevski and Abu-Khalaf & Lewis, whose value function
   a polynomial Galerkin basis represents better; with ``clip`` V's Hessian jumps where the bound
-  starts to bind. Galerkin needs degree 8 here (294 functions, 15⁴ nodes, about 20 s a solve):
-  its dJ/dF_max is within 0.04 of the reference's (F_max* = 31.27 with the structure free),
-  where degree 6's is 0.24 off at F_max = 34 (F_max* = 33.98), and degree 4's ∫ωV is not even
-  monotone in F_max.
+  starts to bind. Galerkin needs degree 10 here (580 functions, 18⁴ nodes, about 17 s a solve
+  and 23 s to build the system once): its dJ/dF_max at 31 is +0.004 (F_max* = 30.96 with the
+  structure free, −0.16%), where degree 8's is −0.029 (F_max* = 31.27, +0.84%), degree 6's is
+  0.24 off at F_max = 34 (F_max* = 33.98), and degree 4's ∫ωV is not even monotone in F_max.
 * α as in load_positioning (0: the anchor's main script).
 """
 
@@ -37,7 +37,7 @@ import dataclasses
 
 from problems import load_positioning
 
-SOLVER_DEFAULTS = {"galerkin": {"degree": 8}}
+SOLVER_DEFAULTS = {"galerkin": {"degree": 10}}
 
 
 def problem(alpha: float = 0.0, beta: float = 1.0, saturation: str = "tanh"):

@@ -25,7 +25,7 @@ from codesign.vocabulary import InnerStatus
 from problems.saturated_quartic import optimum
 
 from tolerances import (BOUNDED_GALERKIN_EXACT_RTOL, BOUNDED_PLANAR_J_RTOL, ROUNDOFF, SIZING_REFERENCE_F_MAX,
-                        SIZING_SLOPE_ATOL, TRAJOPT_GRID_RTOL)
+                        SIZING_AGREEMENT_RTOL, SIZING_GALERKIN_F_MAX, SIZING_SLOPE_ATOL, TRAJOPT_GRID_RTOL)
 
 KINDS = ("clip", "tanh")
 
@@ -254,7 +254,7 @@ def test_galerkin_sizes_the_actuator_where_the_open_loop_reference_does():
     rho = [1.0, 15.0, 10.0, 10.0, 1.0, SIZING_REFERENCE_F_MAX]
     res = codesign.evaluate("load_positioning_sized", rho, "galerkin")
     assert res.success
-    assert res.solution.info["degree"] == 8
+    assert res.solution.info["degree"] == 10
     assert abs(res.jac[5]) < SIZING_SLOPE_ATOL
 
 
@@ -335,3 +335,15 @@ def test_the_tanh_closed_form_linearises_like_the_clip_one():
     z = ca.SX.sym("z")
     hess = ca.Function("h", [z], [ca.hessian(CASADI.logcosh(z), z)[0]])
     assert abs(float(hess(0.0)) - 1.0) < 1e-14
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_algorithm_1_sizes_the_actuator_where_galerkin_does(seed):
+    """load_positioning_sized, Algorithm 1 with the defaults, all six parameters free: F_max
+    within 1% of nested Galerkin-10's (30.960, itself −0.16% from the open-loop reference)."""
+    import codesign
+
+    res = codesign.solve("load_positioning_sized", "pinn", "simultaneous", seed=seed)
+    assert res.success, res.message
+    assert abs(res.rho[5] / SIZING_GALERKIN_F_MAX - 1) < SIZING_AGREEMENT_RTOL

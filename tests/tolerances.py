@@ -36,10 +36,15 @@ BOUNDED_PLANAR_J_RTOL = 3e-3
 TRAJOPT_GRID_RTOL = 1e-4
 
 #: load_positioning_sized: dJ/dF_max at the open-loop reference's F_max* = 31.01 (trajopt from
-#: ω's 6⁴ Gauss nodes). J's curvature in F_max is about 0.094 per unit², so 0.029 places F_max*
-#: within 1% (Galerkin-8 measured −0.028, F_max* +0.84%).
-SIZING_SLOPE_ATOL = 0.029
+#: ω's 6⁴ Gauss nodes). J's curvature in F_max is about 0.094 per unit², so 0.0094 places F_max*
+#: within 0.3% (Galerkin-10 measured +0.0039, F_max* −0.16%; Galerkin-8's −0.029 would fail).
+SIZING_SLOPE_ATOL = 0.0094
 SIZING_REFERENCE_F_MAX = 31.01
+#: Nested Galerkin-10's F_max* on load_positioning_sized (2026-12-22, acceptable, J = 393.940,
+#: trajopt's J at that design 394.001, −0.015%), against which Algorithm 1 must agree within 1%
+#: (seeds 0-2 measured −0.15, −0.24, −0.41%).
+SIZING_GALERKIN_F_MAX = 30.960
+SIZING_AGREEMENT_RTOL = 1e-2
 
 #: Float64 round-off of one solve (relative).
 ROUNDOFF = 1e-12

@@ -385,6 +385,15 @@ class GalerkinSolver(AlgebraicSolver):
                            residual=res, status=InnerStatus.CONVERGED, message=msg, solver=self.name, nit=nit,
                            info=info)
 
+    def nested_ipopt_options(self) -> dict:
+        """J and dJ/dρ are exact for the projected equations up to round-off. Where IPOPT reaches
+        that floor before its ``tol``, its line search backtracks through designs whose J differs
+        in round-off only (load_positioning_sized at degree 10: 964 trials in one iteration, and
+        a run of over 50 minutes). So a line search takes its trial after four backtracking
+        steps (a step there moves ρ by about 1e-8), and three consecutive acceptable iterates
+        whose J changed by at most 1e-12 (relative) end the run, as solved to acceptable level."""
+        return {"acceptable_iter": 3, "acceptable_obj_change_tol": 1e-12, "accept_after_max_steps": 4}
+
     # ------------------------------------------------------------------ simultaneous
     def simultaneous_formulation(self, problem: Problem, rho0) -> SimultaneousNLP:
         """z = c (and a Lyapunov certificate); h(ρ, z) = r(c, ρ), the projected HJB
