@@ -30,7 +30,7 @@ from ...domains import Box
 from ...problem import Problem
 from ..lqr.riccati import lqr_gain
 
-__all__ = ["training_box", "boundary_points", "REACH_CAP", "REACH_QUANTILE", "REACH_SAMPLES"]
+__all__ = ["training_box", "region_applies", "boundary_points", "REACH_CAP", "REACH_QUANTILE", "REACH_SAMPLES"]
 
 #: Samples of ω whose linear closed loop sets the training box.
 REACH_SAMPLES = 256
@@ -44,11 +44,16 @@ REACH_STEPS = 2000
 REACH_SEED = 11
 
 
+def region_applies(problem: Problem) -> bool:
+    """Whether the residual may be sampled beyond ω's domain: a regulator on a box."""
+    return problem.is_regulator and isinstance(problem.domain, Box)
+
+
 def training_box(problem: Problem, rho, P: Optional[np.ndarray]) -> Optional[Box]:
     """The box on which the residual is sampled (the augmented coordinates φ keep Φ), or None
     where it is ω's own domain: not a regulator, not a box, no LQR ``P``, or every trajectory
     of the linear closed loop stays in 𝕏."""
-    if P is None or not problem.is_regulator or not isinstance(problem.domain, Box):
+    if P is None or not region_applies(problem):
         return None
     factor = reach_factors(problem, rho, P)
     if factor is None or np.all(factor <= 1.0):

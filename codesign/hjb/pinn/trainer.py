@@ -25,7 +25,7 @@ from .adam import Adam
 from .acceleration import Compiled
 from .checkpoint import fingerprint
 from .plan import VALUE_SCALE_SEED, lqr_value, plan_training, riccati_factor
-from .region import boundary_points, training_box
+from .region import boundary_points, region_applies, training_box
 from .residual import Batch, batch_residual, terminal_derivatives
 from .stopping import StopRule
 
@@ -171,7 +171,11 @@ class Trainer:
             net.set_riccati(rho.to(t), *(self.torch.as_tensor(a).to(t) for a in factor))
 
     def refresh_region(self) -> None:
-        """The residual's sampling box at the current ρ (:mod:`.region`)."""
+        """The residual's sampling box at the current ρ (:mod:`.region`): only a regulator on a
+        box has one, and only there is the LQR solved for it (a 1000-state Riccati equation
+        took a minute every ``policy_update_every`` epochs of the stochastic LQR, for nothing)."""
+        if not region_applies(self.pb):
+            return
         rho = self.rho.detach().cpu().numpy().astype(float)
         self.region = training_box(self.pb, rho, self._lqr(rho))
 
