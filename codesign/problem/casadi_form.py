@@ -118,18 +118,26 @@ class SymbolicProblem:
         return ca.Function("exact_hess", [self.xa, self.rho], [ca.hessian(self.V_exact, self.xa)[0]])
 
     @functools.cached_property
+    def _sparse_input(self):
+        """g with its constant zeros removed (a matrix written from numbers holds its zeros as
+        entries), and the (rows, cols) of its structural nonzeros where the sparse form pays."""
+        from .sparse_input import sparse_pattern
+
+        g = ca.sparsify(self.g_phys)
+        return g, sparse_pattern(g)
+
+    @property
     def input_pattern(self):
         """(rows, cols) of g's structural nonzeros where the sparse form pays, else None
         (:mod:`codesign.problem.sparse_input`)."""
-        from .sparse_input import sparse_pattern
+        return self._sparse_input[1]
 
-        g = ca.sparsify(self.g_phys)  # a matrix written from numbers holds its zeros as entries
-        pattern = sparse_pattern(g)
-        if pattern is not None and "input_nonzeros" not in self.functions:
-            args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
-            nz = ca.vertcat(*g.nonzeros()) if g.nnz() else ca.SX.zeros(0, 1)
-            self.functions["input_nonzeros"] = ca.Function("input_nonzeros", args, [nz])
-        return pattern
+    @functools.cached_property
+    def input_nonzeros_function(self) -> ca.Function:
+        """g's structural nonzeros (in :attr:`input_pattern`'s order) as a function of ([x, φ,] ρ)."""
+        g = self._sparse_input[0]
+        args = [self.x, self.phi, self.rho] if self._uses_phi else [self.x, self.rho]
+        return ca.Function("input_nonzeros", args, [ca.vertcat(*g.nonzeros()) if g.nnz() else ca.SX.zeros(0, 1)])
 
     @functools.cached_property
     def hamiltonian_drho_function(self) -> ca.Function:
@@ -247,7 +255,13 @@ class SymbolicProblem:
         pb = self.problem
         if fname not in self.functions:
             raise ValueError(f"problem {pb.name!r} has no function {fname!r}")
-        F = self.functions[fname]
+        return self.evaluate_function(self.functions[fname], X, rho)
+
+    def evaluate_function(self, F: ca.Function, X, rho):
+        """A CasADi function of ([x, φ,] ρ) at the rows of X: (N,) for a scalar, (N, rows) for a
+        vector, (N, rows, cols) for a matrix."""
+        pb = self.problem
+        fname = F.name()
         X = np.atleast_2d(np.asarray(X, dtype=float))
         N = X.shape[0]
         R = np.asarray(rho, dtype=float)

@@ -56,33 +56,28 @@ class TorchProblem:
         data); use :func:`~codesign.problem.sparse_input.apply` and ``apply_transpose`` on it."""
         if sparse_input and self.problem.symbolic.input_pattern is not None:
             return self._drift_sparse_input_cost(X, rho)
-        key = ("_fgL", rho.ndim == 2)
-        if key not in self._vmapped:
-            pb, ops = self.problem, self.ops
-
-            def point(x, r):
-                return (ops._t(pb.drift(x, r, ops)), ops._t(pb.input_matrix(x, r, ops)),
-                        ops._t(pb.state_cost(x, r, ops)))
-
-            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
-        f, g, L = self._vmapped[key](X, rho)
+        f, g, L = self._mapped_together(("drift", "input_matrix", "state_cost"), rho)(X, rho)
         N, pb = X.shape[0], self.problem
         return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
 
-    def _drift_sparse_input_cost(self, X, rho):
-        torch, pb = self.torch, self.problem
-        key = ("_fL", rho.ndim == 2)
+    def _mapped_together(self, fnames: tuple, rho):
+        """The problem's functions ``fnames`` in one vmapped call of (X, ρ)."""
+        key = (fnames, rho.ndim == 2)
         if key not in self._vmapped:
-            ops = self.ops
+            fns, ops = [getattr(self.problem, name) for name in fnames], self.ops
 
             def point(x, r):
-                return ops._t(pb.drift(x, r, ops)), ops._t(pb.state_cost(x, r, ops))
+                return tuple(ops._t(fn(x, r, ops)) for fn in fns)
 
-            self._vmapped[key] = torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
-        f, L = self._vmapped[key](X, rho)
+            self._vmapped[key] = self.torch.func.vmap(point, in_dims=(0, 0 if rho.ndim == 2 else None))
+        return self._vmapped[key]
+
+    def _drift_sparse_input_cost(self, X, rho):
+        torch, pb, s = self.torch, self.problem, self.problem.symbolic
+        f, L = self._mapped_together(("drift", "state_cost"), rho)(X, rho)
         N = X.shape[0]
-        rows, cols = (torch.as_tensor(i, device=self.device) for i in pb.symbolic.input_pattern)
-        values = pb.symbolic.evaluate("input_nonzeros", X.detach().cpu().numpy(), rho.detach().cpu().numpy())
+        rows, cols = (torch.as_tensor(i, device=self.device) for i in s.input_pattern)
+        values = s.evaluate_function(s.input_nonzeros_function, X.detach().cpu().numpy(), rho.detach().cpu().numpy())
         values = torch.as_tensor(values.reshape(N, -1), dtype=self.dtype, device=self.device)
         return f.reshape(N, pb.n), SparseInput(values, rows, cols, pb.n, pb.m), L.reshape(N)
 
