@@ -1,4 +1,4 @@
-"""PINN training-step time of the three ways to get the diffusion term.
+"""PINN training-step time of the ways to get the diffusion term.
 
 For the stochastic LQR in d ∈ {2, 5, 10, 20, 50, 100} and N ∈ {1000, 10000} samples, one
 full θ step of Algorithm 1 (residual, loss, backward, Adam) with
@@ -10,6 +10,10 @@ full θ step of Algorithm 1 (residual, loss, backward, Adam) with
   GPU or with per-point directions);
 * ``hutchinson``: ∂V̂ by reverse mode and the trace by 2 × 8 Rademacher probes, the
   product of two independent estimates being unbiased for the squared residual;
+* ``sampled``: ∂V̂ by reverse mode and the trace from 2 × 8 coordinate axes sampled without
+  replacement (SDGD's sampled dimensions), shared by the batch, through the fused kernel;
+  ``laplacian=auto`` above n = 100 (``--estimates`` times it against the other two at
+  d = 100, 300 and 1000, N = 1000: ``benchmarks/results/laplacian_estimates.md``);
 * ``naive``: the baseline, ∂V̂ by reverse mode and then one backward pass per coordinate
   for the Hessian diagonal (create_graph, so the loss can be differentiated);
 * ``exact+compile``: the tensor pass through ``torch.compile`` (``compile=on``; with
@@ -30,6 +34,7 @@ thread) on the exact and Hutchinson steps. A third is the issue's acceptance cel
 tensor pass, the compiled one and the fused kernel.
 
     python benchmarks/laplacian.py [--dims 2,5,10,20,50,100] [--samples 1000,10000]
+    python benchmarks/laplacian.py --estimates [100,300,1000]
 """
 
 from __future__ import annotations
@@ -60,7 +65,7 @@ def trainer(method: str, d: int, N: int, threads: int = 2):
 
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": "2"})[0]
     lap = "exact" if method in ("naive", "exact+compile", "fused") else method
-    runtime = {"compile": method == "exact+compile", "fused": method == "fused"}
+    runtime = {"compile": method == "exact+compile", "fused": method in ("fused", "sampled")}
     tr = _Trainer(PINNSolver(seed=0, loss={"laplacian": lap}, collocation={"n_interior": N}, runtime=runtime), pb,
                   np.array([1.0]))
     if method == "naive":
@@ -147,6 +152,25 @@ def paired(d: int = 10, N: int = 1000) -> dict:
 
 
 METHODS = ("naive", "exact", "hutchinson", "fused", "exact+compile")
+
+
+def estimates(dims, N: int = 1000) -> None:
+    """The exact fused step against the two estimates (sampled axes, Hutchinson probes) at
+    large d, interleaved as above, the ratio to the exact step taken within each round."""
+    cells = [_run("--interleaved", d, N, "fused,sampled,hutchinson") for d in dims]
+    md = ["| d | N | exact, fused kernel [s] | sampled axes (2 × 8) [s] | × faster (quartiles) | "
+          "Hutchinson (2 × 8) [s] | × faster (quartiles) |", "|---|---|---|---|---|---|---|"]
+    for c in cells:
+        if "error" in c:
+            continue
+        med, rat = c["median_s"], c["ratio"]
+        q = (lambda m: f"{rat[m]['median']:.1f} ({rat[m]['q1']:.1f}–{rat[m]['q3']:.1f})")
+        md.append(f"| {c['d']} | {c['N']} | {med['fused']:.4f} | {med['sampled']:.4f} | {q('sampled')} | "
+                  f"{med['hutchinson']:.4f} | {q('hutchinson')} |")
+    md.append("\nOne θ step of Algorithm 1 on the stochastic LQR (R = 2, network 3 × 64 tanh, bubble head), "
+              "2 threads for the fused kernel, the three methods interleaved in one process as in "
+              "`laplacian.md`. Command: `python benchmarks/laplacian.py --estimates`.")
+    write("laplacian_estimates", {"machine": machine(), "cells": cells}, "\n".join(md) + "\n")
 
 
 def thread_pair(method: str, d: int, N: int = 1000, rounds: int = 10, block: int = 3) -> dict:
@@ -241,6 +265,8 @@ if __name__ == "__main__":
         print(json.dumps(paired()))
     elif len(sys.argv) > 1 and sys.argv[1] == "--interleaved":
         print(json.dumps(interleaved(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","))))
+    elif len(sys.argv) > 1 and sys.argv[1] == "--estimates":
+        estimates([int(v) for v in (sys.argv[2] if len(sys.argv) > 2 else "100,300,1000").split(",")])
     elif len(sys.argv) > 1 and sys.argv[1] == "--threads":
         print(json.dumps(thread_pair(sys.argv[2], int(sys.argv[3]))))
     elif len(sys.argv) > 1 and sys.argv[1] == "--worker":

@@ -38,6 +38,7 @@ from typing import Optional
 
 import numpy as np
 
+from .check_step import resolved_step
 from .control_variates import controlled_mean
 from .design_gradient import INITIAL_STATES_STREAM, draw_initial_states
 from .errors import UsageError
@@ -80,7 +81,8 @@ class SelfCheck:
     seed
         Seeds the initial states and the noise (0).
     dt
-        Euler–Maruyama step of stochastic problems (2e-3).
+        Euler–Maruyama step of stochastic problems (2e-3), halved while the realised cost
+        still depends on it (:mod:`codesign.check_step`).
     rtol
         Relative tolerance of the ODE integrator of deterministic problems (1e-4, as the
         polish's; regulators run the implicit BDF, suited to the stiff closed loops of large
@@ -157,6 +159,9 @@ class CheckOutcome:
     #: Bounded regulators: the fraction of the check's trajectories that diverged or were still far
     #: from the origin when the run ended (:data:`~codesign.integrators.FAR_AT_END`).
     fraction_not_reached: Optional[float] = None
+    #: A stochastic feedback: the Euler–Maruyama step the check chose and the realised cost at
+    #: each step tried (:mod:`codesign.check_step`).
+    time_step: Optional[dict] = None
 
     @property
     def not_null_controllable(self) -> bool:
@@ -201,6 +206,7 @@ def initial_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.n
 def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     horizon = check_horizon(problem, check)
     controlled = False  # whether the paths' martingale control variate was subtracted
+    step = None  # a stochastic feedback's resolved step (codesign.check_step)
     if isinstance(value_function, OpenLoopValue) and not problem.is_stochastic:
         parts = open_loop_parts(problem, rho, value_function, check.tolerance)
         if parts is not None:
@@ -214,10 +220,15 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
     else:
         X0, w0 = initial_states(problem, check)
         count = len(X0)
-        sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt, step_check=False,
-                       horizon=horizon, rtol=check.rtol, initial_states=(X0, w0), tail_tol=CHECK_TAIL,
-                       max_seconds=check.max_seconds, method="BDF", settle_tol=CHECK_SETTLED,
+        options = dict(rtol=check.rtol, tail_tol=CHECK_TAIL, method="BDF", settle_tol=CHECK_SETTLED,
                        design_gradient=design_check_applies(problem, value_function))
+        if problem.is_stochastic:  # the step at which the realised cost no longer depends on it
+            step = resolved_step(problem, rho, value_function, check, horizon, **options)
+            sim = step.simulation
+        else:
+            sim = simulate(problem, rho, value_function, samples=count, seed=check.seed, dt=check.dt,
+                           step_check=False, horizon=horizon, initial_states=(X0, w0),
+                           max_seconds=check.max_seconds, **options)
         _, _, cost = sim.trajectories
         controlled = sim.martingale is not None  # stochastic problems only
         if controlled:
@@ -263,7 +274,7 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                         fraction_diverged=float(sim.fraction_diverged), wall_time_s=time.perf_counter() - t0,
                         method=sim.method, message=message, saturation=saturation,
                         fraction_not_reached=not_reached if problem.is_bounded and problem.is_regulator else None,
-                        **design)
+                        time_step=None if step is None else step.to_dict(), **design)
 
 
 def _open_loop_outcome(problem, rho, vf, check, parts, t0) -> CheckOutcome:

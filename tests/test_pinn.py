@@ -471,12 +471,15 @@ def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
         assert tr.fused and not tr.compiled
     assert not _Trainer(PINNSolver(runtime={"compile": False}), lqr3, rho, epochs=long_run).compiled
     tr30 = _Trainer(PINNSolver(runtime={"fused": False}), lqr30, rho, epochs=long_run)
-    assert tr30.hutchinson and not tr30.compiled  # Hutchinson above d = 20 for the tensor pass
+    assert tr30.laplacian == "sampled" and not tr30.compiled  # sampled above d = 20 for the tensor pass
     if fused.library() is not None:  # the fused exact pass up to d = 100
         tr30 = _Trainer(PINNSolver(), lqr30, rho, epochs=long_run)
-        assert tr30.fused and not tr30.hutchinson
+        assert tr30.fused and tr30.laplacian == "exact"
         lqr101 = load_problem("stochastic_lqr", {"d": "101", "R": "8"})[0]
-        assert _Trainer(PINNSolver(collocation={"n_interior": 16}), lqr101, rho).hutchinson
+        tr101 = _Trainer(PINNSolver(collocation={"n_interior": 16}), lqr101, rho)
+        assert tr101.laplacian == "sampled" and tr101.fused  # the sampled axes through the kernel
+        assert _Trainer(PINNSolver(loss={"laplacian": "hutchinson"}, collocation={"n_interior": 16}),
+                        lqr101, rho).laplacian == "hutchinson"
     assert not _Trainer(PINNSolver(), planar, np.array([2.0]), epochs=long_run).compiled  # no Laplacian
     assert _Trainer(PINNSolver(runtime={"compile": True}), lqr3, rho, epochs=10).compiled
     with pytest.raises(SolverNotApplicableError, match="compile must be true, false or None"):

@@ -141,6 +141,21 @@ def test_a_sparse_input_matrix_equals_the_dense_one(per_point):
     np.testing.assert_allclose(tp.feedback(gs, v).numpy(), tp.feedback(g, v).numpy(), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("per_point", [False, True])
+def test_the_numpy_transposed_input_by_its_nonzeros(per_point):
+    """Problem.input_transpose_times (gᵀv from g's nonzeros) and the feedback built on it agree
+    with the dense g to round-off, for a design shared by the rows and one per row."""
+    pb = _banded_input_problem()
+    rng = np.random.default_rng(2)
+    X = pb.sample(rng, 7)
+    rho = rng.uniform(0.5, 2.0, size=(7, 1)) if per_point else np.array([1.3])
+    v = rng.standard_normal((7, pb.n))
+    assert pb.symbolic.input_pattern is not None
+    dense = np.einsum("nim,ni->nm", pb.g(X, rho), v)
+    np.testing.assert_allclose(pb.input_transpose_times(X, rho, v), dense, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(pb.feedback(X, rho, v), -0.5 * dense, rtol=1e-13, atol=1e-13)
+
+
 def test_a_small_or_dense_input_matrix_stays_dense(planar, slqr5):
     for pb in (planar, slqr5):
         X = torch.tensor(pb.sample(np.random.default_rng(0), 3))

@@ -59,6 +59,12 @@ class ValueFunction(abc.ABC):
     def hessian(self, X: np.ndarray) -> np.ndarray:
         """∂²ₓV at X, shape (N, n_aug, n_aug)."""
 
+    def diffusion_term(self, X: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """tr(σσᵀ ∂²ₓV) at X, shape (N,), for σ (N, n_aug, w); by default from :meth:`hessian`,
+        the product batched through BLAS (einsum's own loop over n²w terms per point took 20 s
+        at n = 200)."""
+        return np.sum(sigma * np.matmul(self.hessian(X), sigma), axis=(1, 2))
+
     @abc.abstractmethod
     def to_dict(self) -> dict:
         """A JSON-serialisable description, enough to rebuild the function."""
@@ -109,8 +115,7 @@ def hjb_terms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> list:
     rho = np.asarray(rho, float)
     dV = V.gradient(X)
     f = problem.f(X, rho)
-    g = problem.g(X, rho)
-    gTdV = np.einsum("nim,ni->nm", g, dV)
+    gTdV = problem.input_transpose_times(X, rho, dV)
     if problem.is_bounded:  # min_u over the admissible inputs (codesign.problem.actuator)
         control = problem.hamiltonian_min(gTdV, rho)
     else:
@@ -120,10 +125,7 @@ def hjb_terms(problem: Problem, rho, V: ValueFunction, X: np.ndarray) -> list:
     if problem.discount:
         terms.append(-problem.discount * V.value(X))
     if problem.is_stochastic:
-        s = problem.sigma(X, rho)
-        # tr(σσᵀ∂²V) = Σ σ ⊙ (∂²V σ), the product batched through BLAS (einsum's own loop over
-        # n²w terms per point took 20 s at n = 200)
-        terms.append(0.5 * np.sum(s * np.matmul(V.hessian(X), s), axis=(1, 2)))
+        terms.append(0.5 * V.diffusion_term(X, problem.sigma(X, rho)))
     return terms
 
 

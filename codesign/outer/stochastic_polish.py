@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from ..check_step import resolved_gradient_step
 from ..design_gradient import DesignGradient, measure_design_gradient, paths_for
 from ..heartbeat import stage
 from ..hjb.base import HJBSolver
@@ -104,7 +105,7 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
             note = f"stopped: the budget of {polish.stochastic_max_seconds:g} s was spent"
             break
     record = {"applied": True, "kind": "stochastic", "rho_trained": [float(v) for v in result.rho],
-              "steps": steps, "stopped": note, "wall_time_s": time.perf_counter() - t0}
+              "steps": steps, "stopped": note, "dt": walk.dt, "wall_time_s": time.perf_counter() - t0}
     if sol is result.solution:
         return dataclasses.replace(result, polish=record, wall_time=result.wall_time + record["wall_time_s"])
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
@@ -133,14 +134,19 @@ class _Walk:
         self.curvature = np.full(problem.l, np.nan)
         self.last = None  # (ρ, g) of the previous design
         self.horizon = check_horizon(problem, check)
+        #: the Euler–Maruyama step, resolved at the first design (:mod:`codesign.check_step`)
+        self.dt = None
 
     def measure(self, rho, sol, paths) -> tuple[DesignGradient | None, int, str]:
         """The gradient at ρ on enough paths to say whether it is zero; (measurement, paths, why
         the polish stops there or '')."""
         pol = self.polish
+        if self.dt is None:
+            self.dt = resolved_gradient_step(self.problem, rho, sol.value_function, self.check, self.horizon,
+                                             paths, pol.stochastic_max_seconds)
         while True:
             m = measure_design_gradient(self.problem, rho, sol.value_function, paths=paths, seed=self.check.seed,
-                                        dt=self.check.dt, horizon=self.horizon, max_seconds=pol.stochastic_max_seconds)
+                                        dt=self.dt, horizon=self.horizon, max_seconds=pol.stochastic_max_seconds)
             if not np.all(np.isfinite(m.gradient)):
                 return None, paths, ""
             free = self._free(rho, m.gradient)

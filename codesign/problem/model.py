@@ -35,6 +35,7 @@ from .bounded import BoundedInputs
 from .casadi_form import SymbolicProblem
 from .validation import validate
 from .lq import LinearQuadraticData, linear_quadratic_data, linear_quadratic_defects
+from .sparse_input import transpose_times
 from .torch_form import TorchProblem
 
 __all__ = ["Problem", "UncertainParameter", "OMEGA_SAMPLES_SEED"]
@@ -313,6 +314,16 @@ class Problem(BoundedInputs):
         """The input matrix g, (N, n_aug, m)."""
         return self.symbolic.evaluate("input_matrix", X, rho)
 
+    def input_transpose_times(self, X, rho, v) -> np.ndarray:
+        """g(x; ρ)ᵀ v at the rows of X, (N, m), for v (N, n_aug): by g's structural nonzeros where
+        g is large and sparse (:mod:`codesign.problem.sparse_input`), never forming (N, n, m)."""
+        v = np.asarray(v, float)
+        pattern = self.symbolic.input_pattern
+        if pattern is None:
+            return np.einsum("nim,ni->nm", self.g(X, rho), v)
+        values = self.symbolic.evaluate_function(self.symbolic.input_nonzeros_function, X, rho)
+        return transpose_times(values.reshape(v.shape[0], -1), pattern[0], pattern[1], self.m, v)
+
     def sigma(self, X, rho) -> np.ndarray:
         """The diffusion σ, (N, n_aug, w)."""
         return self.symbolic.evaluate("diffusion", X, rho)
@@ -365,7 +376,7 @@ class Problem(BoundedInputs):
 
         ``dV`` is ∂ₓV at X, (N, n_aug). The one place the feedback law is written.
         """
-        gTdV = np.einsum("nim,ni->nm", self.g(X, rho), dV)
+        gTdV = self.input_transpose_times(X, rho, dV)
         if self.actuator is not None:  # saturated: clip or tanh (codesign.problem.actuator)
             return self.actuator.law(gTdV, self._limit_rows(rho, len(gTdV)))
         return -0.5 * gTdV @ np.linalg.inv(self.control_weight).T

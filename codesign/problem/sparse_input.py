@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SparseInput", "apply", "apply_transpose", "SPARSE_INPUT_FROM", "SPARSE_INPUT_FILL"]
+__all__ = ["SparseInput", "apply", "apply_transpose", "transpose_times", "SPARSE_INPUT_FROM", "SPARSE_INPUT_FILL"]
 
 #: The sparse form is used where g has at least this many entries (n·m) ...
 SPARSE_INPUT_FROM = 4096
@@ -66,6 +66,15 @@ def apply_transpose(g, v):
     import torch
 
     return torch.einsum("nim,ni->nm", g, v)
+
+
+def transpose_times(values: np.ndarray, rows, cols, m: int, v: np.ndarray) -> np.ndarray:
+    """gᵀ v (N, m) in NumPy from g's nonzeros ``values`` (N, k) at (``rows``, ``cols``) and v (N, n)."""
+    import scipy.sparse as sp
+
+    k = len(rows)
+    scatter = sp.csr_matrix((np.ones(k), (np.asarray(cols), np.arange(k))), shape=(m, k))  # column j → input cols[j]
+    return np.asarray(scatter @ (values * v[:, rows]).T).T
 
 
 def sparse_pattern(g_phys) -> tuple[np.ndarray, np.ndarray] | None:

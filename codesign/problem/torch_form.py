@@ -7,7 +7,11 @@ import numpy as np
 from ..backend import TorchOps
 from .sparse_input import SparseInput, apply_transpose
 
-__all__ = ["TorchProblem"]
+__all__ = ["TorchProblem", "DIAGONAL_WEIGHT_FROM"]
+
+#: A diagonal R with at least this many inputs is applied by its diagonal (N·m operations
+#: instead of N·m²); below, the full products are kept (they cost nothing there).
+DIAGONAL_WEIGHT_FROM = 16
 
 
 class TorchProblem:
@@ -27,7 +31,26 @@ class TorchProblem:
         self.ops = TorchOps(self.dtype, self.device)
         self.R = torch.as_tensor(problem.control_weight, dtype=self.dtype, device=self.device)
         self.R_inv = torch.linalg.inv(self.R)
+        diagonal = problem.m >= DIAGONAL_WEIGHT_FROM and bool(torch.all(self.R == torch.diag(torch.diagonal(self.R))))
+        #: (R's diagonal, R⁻¹'s diagonal) where R is applied by its diagonal, else None
+        self._diagonal = (torch.diagonal(self.R).clone(), 1.0 / torch.diagonal(self.R)) if diagonal else None
         self._vmapped = {}
+
+    def weighted(self, u):
+        """uᵀRu (N,) for u (N, m)."""
+        if self._diagonal is not None:
+            return (u * u * self._diagonal[0]).sum(1)
+        return ((u @ self.R) * u).sum(1)
+
+    def inverse_weighted(self, v):
+        """vᵀR⁻¹v (N,) for v (N, m)."""
+        if self._diagonal is not None:
+            return (v * v * self._diagonal[1]).sum(1)
+        return self.torch.einsum("nm,mk,nk->n", v, self.R_inv, v)
+
+    def inverse_applied(self, v):
+        """R⁻¹v as rows (N, m) for v (N, m)."""
+        return v * self._diagonal[1] if self._diagonal is not None else v @ self.R_inv.T
 
     def _mapped(self, fname, per_point_rho: bool):
         key = (fname, per_point_rho)
@@ -118,7 +141,7 @@ class TorchProblem:
             from .actuator import TORCH
 
             return self.problem.actuator.law(gTdV, u_max, TORCH)
-        return -0.5 * gTdV @ self.R_inv.T
+        return -0.5 * self.inverse_applied(gTdV)
 
     def control_limit(self, rho):
         """a(ρ): (m,) for one design (l,), (N, m) for one per row (N, l); None when unbounded."""
@@ -139,7 +162,7 @@ class TorchProblem:
         """W(u) (N,): uᵀRu, or the ``tanh`` saturation's cost."""
         pb = self.problem
         if pb.actuator is None or pb.actuator.kind == "clip":
-            return ((u @ self.R) * u).sum(1)
+            return self.weighted(u)
         from .actuator import TORCH
 
         return pb.actuator.cost(u, u_max, TORCH)
@@ -148,7 +171,7 @@ class TorchProblem:
         """min_u W(u) + uᵀgᵀ∂ₓV (N,) from gᵀ∂ₓV (N, m)."""
         pb = self.problem
         if pb.actuator is None:
-            return -0.25 * self.torch.einsum("nm,mk,nk->n", gTdV, self.R_inv, gTdV)
+            return -0.25 * self.inverse_weighted(gTdV)
         from .actuator import TORCH
 
         return pb.actuator.hamiltonian_min(gTdV, u_max, TORCH)

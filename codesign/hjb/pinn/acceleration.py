@@ -1,5 +1,6 @@
 """How the PINN's exact derivative pass runs: the fused CPU kernel, ``torch.compile``, or eager
-tensor operations, and when the Hutchinson estimator replaces the exact Laplacian.
+tensor operations, and when an estimate (sampled coordinates, or Hutchinson probes) replaces
+the exact Laplacian.
 
 The measurements behind the thresholds are in the documentation's design notes
 (``docs/notes/speed.md``: one training step by method and dimension, ``benchmarks/laplacian.py``).
@@ -15,13 +16,13 @@ import numpy as np
 from ...errors import UsageError
 from . import fused
 
-__all__ = ["HUTCHINSON_ABOVE", "FUSED_EXACT_UP_TO", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
+__all__ = ["EXACT_UP_TO", "FUSED_EXACT_UP_TO", "laplacian_pass", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
            "isotropic_diffusion", "fused_kernel_applies", "fused_gradient_applies", "use_compile"]
 
-#: ``loss.laplacian=auto`` switches to the Hutchinson estimator above this state dimension ...
-HUTCHINSON_ABOVE = 20
+#: ``loss.laplacian=auto`` switches to the sampled estimate above this state dimension ...
+EXACT_UP_TO = 20
 #: ... or, where the fused kernel runs the exact pass, above this one (the fused exact
-#: step is faster than Hutchinson's 2 × 8 probes up to here).
+#: step was faster than Hutchinson's 2 × 8 probes up to here; the exact pass has no variance).
 FUSED_EXACT_UP_TO = 100
 #: ``runtime.compile`` None (automatic) compiles the exact derivative pass in runs of at least this many epochs
 #: (the compile, seconds, is paid back after some hundreds of steps).
@@ -108,10 +109,21 @@ def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) 
     return _kernel_built(mode, "the fused kernel", "torch's double backward")
 
 
-def use_compile(solver, problem, hutchinson: bool, fused_pass: bool, device, epochs: int) -> bool:
+def laplacian_pass(solver, problem, fusable: bool) -> str:
+    """The diffusion term's pass: ``none`` (a deterministic problem), ``exact``, ``sampled`` or
+    ``hutchinson`` (the ``loss.laplacian`` setting; ``auto``: exact up to :data:`EXACT_UP_TO`
+    states, or :data:`FUSED_EXACT_UP_TO` where the fused kernel runs it, sampled above)."""
+    if not problem.is_stochastic:
+        return "none"
+    if solver.loss.laplacian != "auto":
+        return solver.loss.laplacian
+    return "exact" if problem.n <= (FUSED_EXACT_UP_TO if fusable else EXACT_UP_TO) else "sampled"
+
+
+def use_compile(solver, problem, laplacian: str, fused_pass: bool, device, epochs: int) -> bool:
     """Whether the exact derivative pass is compiled (``compile``, for a run of ``epochs``)."""
     mode = compile_mode(solver.runtime.compile)
-    exact_pass = problem.is_stochastic and not hutchinson
+    exact_pass = laplacian == "exact"
     if mode != "auto":
         return mode == "on" and exact_pass
     return exact_pass and not fused_pass and device.type == "cpu" and epochs >= COMPILE_MIN_EPOCHS

@@ -58,6 +58,7 @@ def _state_dict(tr, next_epoch: int) -> dict:
         "cache": None if tr._cache is None else tr._cache.state(), "history": list(tr.history),
         "last": dict(tr.last), "Lr": tr.Lr, "grad_norm": tr.grad_norm, "elapsed": tr.elapsed(),
         "stop": tr.stop.state(), "track": [tr.loss_mean, tr.loss_best],
+        "estimate_noise": tr.estimate_noise,
     }
 
 
@@ -108,6 +109,7 @@ def load_checkpoint(tr, path) -> int:
     tr.history, tr.last, tr.Lr = list(st["history"]), dict(st["last"]), float(st["Lr"])
     tr.grad_norm = st.get("grad_norm")
     tr.loss_mean, tr.loss_best = st.get("track", [None, None])
+    tr.estimate_noise = st.get("estimate_noise")
     tr.stop = tr.stop.resumed(st["stop"])  # this run's settings, the checkpoint's progress
     tr.elapsed_before = float(st["elapsed"])
     tr.epoch = int(st["next_epoch"]) - 1

@@ -50,8 +50,10 @@ def finish(tr, rho, iterations: int, max_seconds: float) -> dict:
     the target. ``tr.net`` ends with the iterate, Adam's included, of lowest RMS residual on
     the held-out points."""
     torch = tr.torch
-    if tr.hutchinson:
-        return {"applied": False, "reason": "the Hutchinson diffusion estimate is random; a line search needs a fixed loss"}
+    if tr.estimated:
+        return {"applied": False, "reason": f"the diffusion term is a random estimate ({tr.laplacian}: "
+                                            f"{'sampled coordinates' if tr.laplacian == 'sampled' else 'Hutchinson probes'}); "
+                                            "a line search needs a fixed loss"}
     t0 = time.perf_counter()
     count = POINTS_PER_INTERIOR * int(tr.s.collocation.n_interior)
     fit, held = (_fixed_batch(tr, rho, count, FINISH_SEED + k) for k in (0, 1))

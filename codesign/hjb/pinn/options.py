@@ -79,9 +79,11 @@ class Loss:
     #: weights of the interior and the boundary loss
     mu_h: float = 1.0
     mu_b: float = 1.0
-    #: the diffusion term: ``exact``, ``hutchinson`` (two groups of ``probes`` Rademacher
-    #: probes) or ``auto`` (exact up to n = 20, up to n = 100 where the fused kernel runs it)
-    laplacian: Literal["auto", "exact", "hutchinson"] = "auto"
+    #: the diffusion term: ``exact``, ``sampled`` (two groups of ``probes`` of σ's columns, the
+    #: coordinate axes for an isotropic σ, drawn without replacement: SDGD's sampled dimensions),
+    #: ``hutchinson`` (two groups of ``probes`` Rademacher probes σv) or ``auto`` (exact up to
+    #: n = 20, up to n = 100 where the fused kernel runs it; sampled above)
+    laplacian: Literal["auto", "exact", "sampled", "hutchinson"] = "auto"
     probes: int = 8
 
     def __post_init__(self):

@@ -13,8 +13,8 @@ import numpy as np
 from ...errors import SolverNotApplicableError
 from ..lqr.riccati import lqr_of_linearisation
 from ..lqr.sensitivity import cholesky_sensitivity, riccati_sensitivity
-from .acceleration import (FUSED_EXACT_UP_TO, HUTCHINSON_ABOVE, fused_gradient_applies, fused_kernel_applies,
-                           isotropic_diffusion, use_compile)
+from .acceleration import (fused_gradient_applies, fused_kernel_applies, isotropic_diffusion, laplacian_pass,
+                           use_compile)
 
 __all__ = ["TrainingPlan", "plan_training", "lqr_value", "riccati_factor", "VALUE_SCALE_SEED"]
 
@@ -50,9 +50,13 @@ class TrainingPlan:
         The Riccati head's factor at ρ0 and the P it came from, where the head is ``riccati``.
     iso
         s² where σσᵀ = s² I is constant (one set of directions serves ∂V and ΔV), else None.
-    hutchinson, fused, fused_gradient, compiled
-        The derivative pass: Hutchinson probes for the Laplacian, the fused CPU kernel for the
-        exact pass, the kernel's V̂ and ∂ₓV̂ for a deterministic residual, torch.compile.
+    laplacian
+        The diffusion term's pass: ``none`` (deterministic), ``exact``, or an unbiased estimate
+        (``sampled``: σ's columns sampled; ``hutchinson``: Rademacher probes).
+    fused, fused_gradient, compiled
+        The derivative pass: the fused CPU kernel for the pass along shared directions (the
+        exact one, or sampled coordinate axes), the kernel's V̂ and ∂ₓV̂ for a deterministic
+        residual, torch.compile.
     M_depends_on_x
         Whether the Dirichlet data M depends on the state (the bubble head adds it).
     """
@@ -70,11 +74,16 @@ class TrainingPlan:
     output: str
     riccati: Optional[tuple]
     iso: Optional[float]
-    hutchinson: bool
+    laplacian: str
     fused: bool
     fused_gradient: bool
     compiled: bool
     M_depends_on_x: bool
+
+    @property
+    def estimated(self) -> bool:
+        """Whether the diffusion term is a random (unbiased) estimate, not the exact one."""
+        return self.laplacian in ("sampled", "hutchinson")
 
 
 def plan_training(solver, problem, rho0, epochs: int = 0) -> TrainingPlan:
@@ -101,18 +110,16 @@ def plan_training(solver, problem, rho0, epochs: int = 0) -> TrainingPlan:
     n_layers = len(solver.network.hidden) + 1
     iso = isotropic_diffusion(problem)
     fusable = fused_kernel_applies(solver, problem, iso, device, n_layers)
-    limit = FUSED_EXACT_UP_TO if fusable else HUTCHINSON_ABOVE
-    hutchinson = problem.is_stochastic and (
-        solver.loss.laplacian == "hutchinson" or (solver.loss.laplacian == "auto" and problem.n > limit))
-    fused = fusable and not hutchinson
+    laplacian = laplacian_pass(solver, problem, fusable)
+    fused = fusable and laplacian != "hutchinson"
     return TrainingPlan(
         formulation=solver.resolved_formulation(problem), dtype=dtype, device=device, x_center=xc, x_scale=xs,
         rho_center=rc, rho_scale=rs, rho_floor=np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3),
-        lqr=lqr, value_scale=scale, output=output, riccati=riccati, iso=iso, hutchinson=hutchinson, fused=fused,
+        lqr=lqr, value_scale=scale, output=output, riccati=riccati, iso=iso, laplacian=laplacian, fused=fused,
         fused_gradient=fused_gradient_applies(solver, problem, device, n_layers, output),
         # compiled: the derivative pass as one compiled graph (compiling the whole residual
         # measured no faster)
-        compiled=use_compile(solver, problem, hutchinson, fused, device, epochs),
+        compiled=use_compile(solver, problem, laplacian, fused, device, epochs),
         M_depends_on_x=problem.terminal_cost is not None and bool(ca.depends_on(problem.symbolic.M,
                                                                                 problem.symbolic.x)))
 

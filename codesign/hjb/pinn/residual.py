@@ -7,8 +7,13 @@
   with bounded inputs the control terms are the actuator's W(u) and min_u W(u) + uᵀgᵀ∂V̂.
 
 The diffusion term comes from the exact forward pass (along the coordinate axes for an
-isotropic σ, else along the axes and σ's columns) or from Hutchinson probes σv in two
-independent groups, whose two residual estimates multiply to an unbiased F².
+isotropic σ, else along the axes and σ's columns) or from an unbiased estimate in two
+independent groups, whose two residual estimates multiply to an unbiased F²: k of σ's w
+columns drawn without replacement and weighted w/k (``sampled``, SDGD's sampled dimensions:
+Hu, Shukla, Karniadakis & Kawaguchi, Neural Networks 2024; for an isotropic σ they are k
+coordinate axes shared by the batch, which the fused kernel runs), or k Rademacher probes σv
+weighted 1/k (``hutchinson``). For an isotropic σ the sampled estimate is exact where the
+Hessian's diagonal is constant; Hutchinson's where it is diagonal.
 """
 
 from __future__ import annotations
@@ -96,15 +101,13 @@ def batch_residual(tr, b: Batch):
     torch, pb = tr.torch, tr.pb
     n = pb.n
     X, rho_i = b.X, b.rho
-    if tr.hutchinson:
+    if tr.estimated:
         Xg = X.detach().requires_grad_(True)
         V = tr.net(rho_i, Xg)
         D = torch.autograd.grad(V.sum(), Xg, create_graph=True)[0]
-        laps = []
-        for _ in range(2):
-            dirs, w = _probes(tr, X, b.sigma)
-            laps.append(tr._derivatives(rho_i, X, dirs, w)[2])
-        return tuple(residual_from(tr, b, V, D, lap) for lap in laps)
+        draw = _sampled if tr.laplacian == "sampled" else _probes
+        F0 = residual_from(tr, b, V, D, 0.0)  # F is affine in the Laplacian term: F0 + ½ lap
+        return tuple(F0 + 0.5 * tr._derivatives(rho_i, X, *draw(tr, X, b.sigma))[2] for _ in range(2))
     if not pb.is_stochastic and tr.fused_gradient:
         # first derivatives only, from the fused kernel: its forward pass and hand-written backward
         V, D = tr.net.value_and_gradient(rho_i, X, b.designs)
@@ -141,6 +144,20 @@ def _probes(tr, X, sigma):
     return d, X.new_full((k,), 1.0 / k)
 
 
+def _sampled(tr, X, sigma):
+    """k = ``probes`` of σ's w columns, drawn without replacement, with the weight w/k:
+    E[(w/k) Σ_S σ_jᵀ H σ_j] = tr(σσᵀH). For an isotropic σ the columns are the coordinate axes
+    (k, n_aug), shared by the batch; else (N, k, n_aug)."""
+    torch = tr.torch
+    n = tr.pb.n
+    width = n if sigma is None else sigma.shape[2]
+    k = min(int(tr.s.loss.probes), width)
+    S = torch.randperm(width, generator=tr.torch_gen, device="cpu")[:k].to(X.device)
+    if sigma is None:  # isotropic σσᵀ = s² I on the physical coordinates
+        return tr.eye.index_select(0, S), float(tr.iso) * width / k
+    return sigma[:, :, S].transpose(1, 2), float(width) / k
+
+
 def _rademacher(torch, shape, generator, like):
     """±1 with equal probability, drawn on the CPU (reproducible on any device) as int8, half
     the time of the default int64 at d = 1000, then cast to ``like``'s dtype and device."""
@@ -150,7 +167,7 @@ def _rademacher(torch, shape, generator, like):
 
 def residual_from(tr, b: Batch, V, D, lap):
     """F from V̂, its gradient D and its Laplacian term at the batch (either formulation)."""
-    torch, pb = tr.torch, tr.pb
+    pb = tr.pb
     n = pb.n
     dV = D[:, :n]
     if b.M is not None:
@@ -158,13 +175,13 @@ def residual_from(tr, b: Batch, V, D, lap):
         V, dV, lap = V + M, dV + dM, lap + lapM
     f, g, L, u = b.f, b.g, b.L, b.u
     if u is not None:
-        W = tr.tp.control_cost(u, b.u_max) if pb.is_bounded else torch.einsum("nm,mk,nk->n", u, tr.R, u)
+        W = tr.tp.control_cost(u, b.u_max) if pb.is_bounded else tr.tp.weighted(u)
         F = (f + apply(g, u)).mul(dV).sum(1) + L + W
     elif pb.is_bounded:  # the actuator's min_u W(u) + uᵀgᵀ∂V̂ (codesign.problem.actuator)
         F = (f * dV).sum(1) + tr.tp.hamiltonian_min(apply_transpose(g, dV), b.u_max) + L
     else:
         gTdV = apply_transpose(g, dV)
-        F = (f * dV).sum(1) - 0.25 * torch.einsum("nm,mk,nk->n", gTdV, tr.R_inv, gTdV) + L
+        F = (f * dV).sum(1) - 0.25 * tr.tp.inverse_weighted(gTdV) + L
     F = F + 0.5 * lap
     if pb.discount:
         F = F - pb.discount * V

@@ -65,8 +65,11 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         solutions; ``residual`` is the paper's eq. (14), after ``policy_warmup`` epochs of
         policy evaluation); regulators' residual divided by ‖ξ‖² + ``origin_weight`` (0.05);
         the weights ``mu_h``, ``mu_b`` (1, 1); the diffusion term ``laplacian`` (``auto``:
-        exact up to n = 20, up to n = 100 where the fused kernel runs it; ``hutchinson``: two
-        groups of ``probes`` = 8 Rademacher probes). See :mod:`~codesign.hjb.pinn.residual`.
+        exact up to n = 20, up to n = 100 where the fused kernel runs it, ``sampled`` above:
+        two groups of ``probes`` = 8 of σ's columns (the coordinate axes for an isotropic σ)
+        drawn without replacement; ``hutchinson``: two groups of ``probes`` Rademacher
+        probes; the estimate's variance is recorded in the solution's info). See
+        :mod:`~codesign.hjb.pinn.residual`.
     collocation
         :class:`~codesign.hjb.pinn.options.Collocation`: samples per epoch inside 𝕏
         (``n_interior`` = 1000) and on the boundary (``n_boundary`` = 100); epochs an
@@ -348,8 +351,14 @@ def _solution(tr, wall_time: float, rho=None) -> HJBSolution:
     tr.refresh_riccati(V.net, rho)  # the Hessian at 0 exactly P(ρ), in float64
     info = {"epochs": tr.epoch + 1, "L_HJB": tr.last.get("L_HJB"), "L_bdry": tr.last.get("L_bdry"),
             "formulation": tr.formulation, "wall_time_s": wall_time,
-            "laplacian": ("hutchinson" if tr.hutchinson else "exact") if pb.is_stochastic else "none",
+            "laplacian": tr.laplacian,
             "compiled": bool(tr.compiled and not (isinstance(tr._derivatives, Compiled) and tr._derivatives.failed)),
             "fused": bool(tr.fused or tr.fused_gradient)}
+    if tr.estimate_noise is not None:
+        # the estimate's variance in F (mean over the batch, an exponential mean over about 50
+        # epochs) and that variance relative to L_HJB
+        variance, loss = tr.estimate_noise
+        info["laplacian_estimate"] = {"probes": int(tr.s.loss.probes), "variance": variance,
+                                      "relative_variance": variance / loss if loss > 0 else None}
     what = f"trained {tr.epoch + 1} epochs ({tr.formulation}); final L_HJB {tr.last.get('L_HJB', 0):.3g}"
     return evaluated_solution(pb, V, rho, info, what, tr.s.name, tr.epoch + 1)

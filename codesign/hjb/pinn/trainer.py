@@ -84,7 +84,8 @@ class Trainer:
     device = property(lambda self: self.plan.device)
     value_scale = property(lambda self: self.plan.value_scale)
     iso = property(lambda self: self.plan.iso)
-    hutchinson = property(lambda self: self.plan.hutchinson)
+    laplacian = property(lambda self: self.plan.laplacian)
+    estimated = property(lambda self: self.plan.estimated)
     fused = property(lambda self: self.plan.fused)
     fused_gradient = property(lambda self: self.plan.fused_gradient)
     compiled = property(lambda self: self.plan.compiled)
@@ -120,6 +121,9 @@ class Trainer:
         #: an exponential mean of L_HJB (weight TRACK_WEIGHT) and its lowest value so far (rho_track)
         self.loss_mean: Optional[float] = None
         self.loss_best: Optional[float] = None
+        #: with an estimated Laplacian, exponential means (weight TRACK_WEIGHT) of the estimate's
+        #: variance in F, mean((F1 − F2)²)/2, and of L_HJB = mean(F1 F2)
+        self.estimate_noise: Optional[list] = None
         self.history: list[dict] = []
         self.last = {}
         self.Lr = float("nan")
@@ -298,14 +302,24 @@ class Trainer:
         """L_HJB at the batch: the mean of F², F weighted near a regulator's origin."""
         s, pb = self.s, self.pb
         F = self._hjb_residual(b)
-        if isinstance(F, tuple):  # Hutchinson: E[F1 F2] = F² for independent estimates
-            return (F[0] * F[1]).mean()
+        if isinstance(F, tuple):  # an estimated Laplacian: E[F1 F2] = F² for independent estimates
+            loss = (F[0] * F[1]).mean()
+            self._record_noise(float(((F[0] - F[1]) ** 2).mean().detach()) / 2, float(loss.detach()))
+            return loss
         if pb.is_regulator and s.loss.origin_weight > 0:
             # Near the origin F = O(‖x‖²): without this weight the local behaviour of V̂
             # (its Hessian at 0, which every characteristic inherits) is barely fitted.
             xi = b.X[:, : pb.n] / self.net.x_scale[: pb.n]
             F = F / ((xi * xi).sum(1) + s.loss.origin_weight)
         return (F * F).mean()
+
+    def _record_noise(self, variance: float, loss: float) -> None:
+        """Fold one step's estimate variance and L_HJB into :attr:`estimate_noise`."""
+        if self.estimate_noise is None:
+            self.estimate_noise = [variance, loss]
+        else:
+            self.estimate_noise = [(1 - TRACK_WEIGHT) * m + TRACK_WEIGHT * v
+                                   for m, v in zip(self.estimate_noise, (variance, loss))]
 
     def boundary_loss(self, Xb, rho_b):
         """L_bdry: the mean square of V̂ − M on ∂𝕏 (of V̂ at 0 for a regulator)."""

@@ -96,6 +96,22 @@ class PINNValue(TorchValueFunction):
             rows = [torch.autograd.grad(g[:, i].sum(), x, retain_graph=True)[0] for i in range(self.n_in)]
         return torch.stack(rows, dim=1).detach().numpy()
 
+    def diffusion_term(self, X, sigma):
+        """tr(σσᵀ ∂²ₓV̂) by the network's forward pass along σ's columns (exact, without the
+        (N, n, n) Hessian; shared by the rows where σ is the same at every point); the Hessian's
+        way for the quadratic heads and a Dirichlet data M that depends on x."""
+        import torch
+
+        from .network import QUADRATIC_HEADS
+
+        sigma = np.asarray(sigma, float)
+        if self.net.output in QUADRATIC_HEADS or self._M_moves:
+            return super().diffusion_term(X, sigma)
+        shared = bool(np.all(sigma == sigma[:1]))
+        dirs = torch.as_tensor(sigma[0].T if shared else sigma.transpose(0, 2, 1))
+        with torch.no_grad():
+            return self.net.derivatives(self.rho, self._x(X), dirs, 1.0)[2].numpy()
+
     def to_dict(self):
         return {"kind": self.KIND, "rho": self.rho.tolist(), "config": self.config, "network": self.net.config(),
                 "weights_file": "model.pt"}
