@@ -26,6 +26,7 @@ LAYERS = [
     ("codesign.hjb", 3),
     ("codesign.integrators", 4), ("codesign.simulation", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
     ("codesign.openloop_check", 4), ("codesign.control_variates", 4), ("codesign.design_gradient", 4),
+    ("codesign.check_step", 4),
     ("codesign.outer", 5),
     ("codesign.registry", 6),
     ("codesign.diagnostics", 7),
@@ -38,7 +39,7 @@ LAYERS = [
 
 #: What the solvers and the problem model must never import.
 UPPER = ("codesign.outer", "codesign.cli", "codesign.compare", "codesign.sweep", "codesign.simulation",
-         "codesign.selfcheck", "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
+         "codesign.selfcheck", "codesign.check_step", "codesign.runs", "codesign.registry", "codesign.diagnostics", "codesign.plots")
 LOWER = ("codesign.hjb", "codesign.problem", "codesign.domains", "codesign.backend")
 
 
