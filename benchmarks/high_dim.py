@@ -1,16 +1,17 @@
 """Stochastic LQR co-design in high dimension with the PINN's Algorithm 1.
 
-For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8) one run of Algorithm 1 with the default
-options (seed 0), against the closed form ρ*(d, R) solved in the same run (Riccati, the
-baseline, nested: the simultaneous Riccati NLP, with the n(n+1)/2 entries of P as
-unknowns, takes minutes to build at d = 50), reporting ρ, |ρ/ρ* − 1|, the relative L²
-error of V̂ and of its control on 4096 samples of ω, the wall time, the mean training-step time, the Laplacian estimator that
+For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8), and d = 1000 (R = 8) where ``--dims`` names
+it, one run of Algorithm 1 with the default options (seed 0), against the closed form
+ρ*(d, R) of J(ρ) = ρ + k(ρ)dR²/(d + 2) (``problems/stochastic_lqr.optimum``), reporting ρ,
+|ρ/ρ* − 1|, the relative L² error of V̂ and of its control on 4096 samples of ω, the wall
+time, the mean training-step time, the peak memory, the Laplacian estimator that
 ``laplacian=auto`` chose and how its pass ran (the fused kernel, compiled or tensor
-operations), and ρ against epochs. Each case runs in its own process, one at
-a time (so the timings are not shared), and writes its own record, so an interrupted
-benchmark resumes where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
+operations), and ρ against epochs; the nested closed-form Riccati solver is timed beside it
+up to d = 100 as the baseline. Each case runs in its own process, one at a time (so the
+timings are not shared), and writes its own record, so an interrupted benchmark resumes
+where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
 
-    python benchmarks/high_dim.py [--dims 5,10,20,50,100] [--threads 2]
+    python benchmarks/high_dim.py [--dims 5,10,20,50,100,1000] [--threads 2]
 """
 
 from __future__ import annotations
@@ -28,26 +29,32 @@ from _common import RESULTS, machine, save_figure, write  # noqa: E402
 
 from codesign.io import read_json, write_json_atomic  # noqa: E402
 
-RADIUS = {5: 2.0, 10: 4.0, 20: 4.0, 50: 6.0, 100: 8.0}
+RADIUS = {5: 2.0, 10: 4.0, 20: 4.0, 50: 6.0, 100: 8.0, 1000: 8.0}
+#: The nested Riccati baseline is timed up to this dimension (a 1000-state Riccati equation takes
+#: about a minute here, and the nested run solves dozens); ρ* comes from the closed form at any d.
+RICCATI_UP_TO = 100
 FOLDER = RESULTS / "high_dim"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def case(d: int, threads: int) -> dict:
+    import resource
+
     import numpy as np
 
-    from codesign.hjb import RiccatiSolver
     from codesign.hjb.pinn import PINNSolver
     from codesign.loading import load_problem
-    from codesign.outer import solve_nested, solve_simultaneous
+    from codesign.outer import solve_simultaneous
 
     R = RADIUS.get(d, 4.0)
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
-    exact = solve_nested(pb, RiccatiSolver())
+    rho_star, J_star = _closed_form(d, R)
     solver = PINNSolver(seed=0, runtime={"threads": threads, "progress": True})
     res = solve_simultaneous(pb, solver)
-    rho, rho_star = float(res.rho[0]), float(exact.rho[0])
+    rho = float(res.rho[0])
     return {"d": d, "R": R, "rho": rho, "rho_star": rho_star, "rho_rel_error": abs(rho / rho_star - 1),
-            "J": float(res.fun), "J_star": float(exact.fun),
+            "J": float(res.fun), "J_star": J_star,
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
             "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
             "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
             "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
@@ -60,8 +67,21 @@ def case(d: int, threads: int) -> dict:
             "finite": bool(np.isfinite(res.fun))}
 
 
-def riccati_time(d: int) -> float:
-    """The baseline: nested co-design with the closed-form Riccati solver, timed here."""
+def _closed_form(d: int, R: float) -> tuple[float, float]:
+    """(ρ*, J*) from the problem's closed form (``problems/stochastic_lqr.optimum``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("stochastic_lqr", ROOT / "problems" / "stochastic_lqr.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.optimum(d, R)
+
+
+def riccati_time(d: int):
+    """The baseline: nested co-design with the closed-form Riccati solver, timed here (None above
+    :data:`RICCATI_UP_TO`)."""
+    if d > RICCATI_UP_TO:
+        return None
     from codesign.hjb import RiccatiSolver
     from codesign.loading import load_problem
     from codesign.outer import solve_nested
@@ -88,14 +108,18 @@ def main(dims, threads):
         print(f"d = {d:3d}: ρ = {r['rho']:.4f} (ρ* = {r['rho_star']:.4f}, {r['rho_rel_error']:.2%}), "
               f"V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s", flush=True)
     md = ["| d | R | ρ | closed-form ρ* | |ρ/ρ* − 1| | V̂ rel. L² error | control rel. L² error | Laplacian | pass | "
-          "wall time [s] | per epoch [ms] | × Riccati |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "wall time [s] | per epoch [ms] | × Riccati | peak memory [GB] |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        ratio = "–" if not r.get("riccati_s") else f"{r['wall_s'] / r['riccati_s']:.2g}"
+        peak = "–" if r.get("peak_rss_gb") is None else f"{r['peak_rss_gb']:.1f}"
         md.append(f"| {r['d']} | {r['R']:g} | {r['rho']:.4f} | {r['rho_star']:.4f} | {r['rho_rel_error']:.2%} | "
                   f"{r['value_rel_l2_error']:.3%} | {r['control_rel_l2_error']:.2%} | {r['laplacian']} | "
                   f"{'fused' if r.get('fused') else 'compiled' if r.get('compiled') else 'tensor'} | {r['wall_s']:.0f} | "
-                  f"{1e3 * r['step_s']:.1f} | {r['wall_s'] / r['riccati_s']:.2g} |")
+                  f"{1e3 * r['step_s']:.1f} | {ratio} | {peak} |")
     md.append(f"\nAlgorithm 1 with the default options (seed 0, {threads} torch threads, one case at a time); "
-              "ρ* and the baseline time from the closed-form Riccati solver (nested) in the same run. "
+              "ρ* from the closed form (J(ρ) = ρ + k(ρ)dR²/(d + 2)); the baseline time from the closed-form "
+              f"Riccati solver (nested) in the same run, up to d = {RICCATI_UP_TO}; peak memory of the case's process. "
               "Command: `python benchmarks/high_dim.py`. Plot: `high_dim.png`.")
     write("high_dim", {"machine": machine(), "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]},
           "\n".join(md) + "\n")

@@ -15,7 +15,38 @@ d = 10, R = 4: ρ* = 3.08770998709517, J* = 6.76289922497045.
 J has a local maximum at small ρ (about 0.2 for d = 5), hence ρ0 = 1.
 """
 
+import math
+
 from codesign import Ball, Problem
+
+
+def value_coefficient(rho: float, p: float = 1.0, q: float = 1.0, gamma: float = 1.0) -> float:
+    """k(ρ) in V = k‖x‖²."""
+    return (math.sqrt(q**2 * gamma**2 + 4 * p * q * rho**2) - gamma * q) / (2 * rho**2)
+
+
+def optimum(d: int = 5, R: float = 2.0, p: float = 1.0, q: float = 1.0, gamma: float = 1.0) -> tuple[float, float]:
+    """(ρ*, J*) of J(ρ) = ρ + k(ρ) dR²/(d + 2) on the design bounds [0.05, 20], from the closed
+    form: the least of a log-spaced grid, refined by a root of J'(ρ) = 1 + k'(ρ) dR²/(d + 2)
+    between its neighbours (J has a local maximum at small ρ)."""
+    import numpy as np
+    from scipy.optimize import brentq
+
+    c = d * R**2 / (d + 2)
+
+    def J(r):
+        return r + value_coefficient(r, p, q, gamma) * c
+
+    def dJ(r):
+        S = math.sqrt(q**2 * gamma**2 + 4 * p * q * r**2)
+        return 1 + c * (2 * p * q / (S * r) - (S - gamma * q) / r**3)
+
+    grid = np.geomspace(0.05, 20.0, 4001)
+    i = int(np.argmin([J(r) for r in grid]))
+    if i in (0, len(grid) - 1):
+        return float(grid[i]), float(J(grid[i]))
+    rho = brentq(dJ, grid[i - 1], grid[i + 1], xtol=1e-15, rtol=4 * np.finfo(float).eps)
+    return float(rho), float(J(rho))
 
 
 def problem(d: int = 5, R: float = 2.0, p: float = 1.0, q: float = 1.0, gamma: float = 1.0) -> Problem:

@@ -1,6 +1,9 @@
 """The self-check's Euler–Maruyama step (codesign.check_step), against the closed form of the
 stochastic LQR: with the exact value function's own feedback the realised cost must equal V."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,8 +12,20 @@ from codesign.diagnostics import ExactValue
 from codesign.loading import load_problem
 from codesign.selfcheck import SelfCheck, check_solution
 
+_spec = importlib.util.spec_from_file_location("stochastic_lqr", Path(__file__).parents[1] / "problems" / "stochastic_lqr.py")
+slqr = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(slqr)
+
 #: The closed form's optimum at d = 1000, R = 8 (J(ρ) = ρ + k(ρ) dR²/(d + 2), p = q = γ = 1).
-RHO_1000 = 7.46635
+RHO_1000 = slqr.optimum(1000, 8.0)[0]
+
+
+def test_the_closed_form_optimum_matches_the_published_ones():
+    """problems/stochastic_lqr.optimum against Zhou, Han & Lu's optima (d = 5, R = 2; d = 10, R = 4)."""
+    for (d, R), (rho, J) in {(5, 2.0): (0.97324755131957, 2.76549088673297),
+                             (10, 4.0): (3.08770998709517, 6.76289922497045)}.items():
+        got = slqr.optimum(d, R)
+        assert got[0] == pytest.approx(rho, rel=1e-12) and got[1] == pytest.approx(J, rel=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +52,7 @@ def test_a_step_fine_enough_is_kept():
     """d = 5 (R = 2): the realised costs at 4e-3 and 2e-3 agree within their noise, so the check
     runs at its own step, and its exact feedback passes."""
     pb = load_problem("stochastic_lqr", {"d": "5", "R": "2"})[0]
-    rho = [0.97324755131957]
+    rho = [slqr.optimum(5, 2.0)[0]]
     out = check_solution(pb, rho, ExactValue(pb, rho), SelfCheck())
     assert out.time_step["dt"] == SelfCheck().dt and len(out.time_step["trials"]) == 2
     assert out.passed and np.isfinite(out.realised)

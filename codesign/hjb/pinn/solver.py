@@ -312,7 +312,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         status = RunStatus.INTERRUPTED if tr.interrupted else (RunStatus.SUCCESS if sol.success else sol.status)
         if status == RunStatus.SUCCESS and tr.stop.enabled and stop["reason"] != CONVERGED:
             status = RunStatus.MAXIMUM_ITERATIONS_EXCEEDED
-        extra = {k: v for k, v in sol.info.items() if k.endswith("_error") or k in ("laplacian", "compiled")}
+        extra = {k: v for k, v in sol.info.items() if k.endswith("_error") or k in ("laplacian", "compiled", "laplacian_estimate")}
         return JointTrainingOutcome(rho=sol.rho, solution=sol, status=status, message=message, epochs=done,
                                     history=_records(tr), wall_time=wall,
                                     extra={**extra, "resumed_at_epoch": start, "stop": stop})
