@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
-
 import numpy as np
 
 from .design_gradient import draw_initial_states, measure_design_gradient
@@ -118,8 +116,3 @@ def _agree(coarse, fine, tolerance: float) -> bool:
         return not math.isfinite(Jf)  # a diverging finer step is the check's to report
     diff = abs(Jc - Jf)
     return diff <= STEP_BIAS * tolerance * abs(Jf) or diff <= STEP_BIAS_SIGMAS * math.hypot(sc, sf)
-
-
-def step_record(choice: Optional[StepChoice]) -> Optional[dict]:
-    """What a check records of its step (None where no step was chosen)."""
-    return None if choice is None else choice.to_dict()

@@ -111,15 +111,14 @@ def plan_training(solver, problem, rho0, epochs: int = 0) -> TrainingPlan:
     iso = isotropic_diffusion(problem)
     fusable = fused_kernel_applies(solver, problem, iso, device, n_layers)
     laplacian = laplacian_pass(solver, problem, fusable)
-    fused = fusable and laplacian != "hutchinson"
     return TrainingPlan(
         formulation=solver.resolved_formulation(problem), dtype=dtype, device=device, x_center=xc, x_scale=xs,
         rho_center=rc, rho_scale=rs, rho_floor=np.where(np.isfinite(half), np.maximum(0.01 * half, 1e-3), 1e-3),
-        lqr=lqr, value_scale=scale, output=output, riccati=riccati, iso=iso, laplacian=laplacian, fused=fused,
+        lqr=lqr, value_scale=scale, output=output, riccati=riccati, iso=iso, laplacian=laplacian, fused=fusable,
         fused_gradient=fused_gradient_applies(solver, problem, device, n_layers, output),
         # compiled: the derivative pass as one compiled graph (compiling the whole residual
         # measured no faster)
-        compiled=use_compile(solver, problem, laplacian, fused, device, epochs),
+        compiled=use_compile(solver, problem, laplacian, fusable, device, epochs),
         M_depends_on_x=problem.terminal_cost is not None and bool(ca.depends_on(problem.symbolic.M,
                                                                                 problem.symbolic.x)))
 
