@@ -74,13 +74,15 @@ def resolved_step(problem, rho, value_function, check, horizon, **simulate_optio
     raise AssertionError("unreachable")
 
 
-def resolved_gradient_step(problem, rho, value_function, check, horizon, paths: int, max_seconds) -> float:
-    """The step for measuring dJ/dρ (the stochastic polish): from :func:`resolved_step`'s, halved
-    while the gradients measured at 2h and h on ``paths`` paths differ in a component by more than
+def resolved_gradient_step(problem, rho, value_function, check, horizon, paths: int, max_seconds):
+    """(h, the gradient measured at h on ``paths`` paths, or None where the last halving was not
+    measured): the step for measuring dJ/dρ (the stochastic polish), from :func:`resolved_step`'s,
+    halved while the gradients measured at 2h and h differ in a component by more than
     :data:`STEP_BIAS_SIGMAS` standard errors of their difference, at most :data:`STEP_REFINEMENTS`
     more times. The cost's own bias can be within the check's budget while the gradient's is not
     (the stochastic LQR at d = 1000: at 2.5e-4 the realised cost was 0.13% below V and the
-    measured dJ/dρ +0.0016 ± 0.0002 where it is zero)."""
+    measured dJ/dρ +0.0016 ± 0.0002 where it is zero). The measurement at h is the polish's
+    first, so it is returned rather than repeated (at d = 100 it is 155 s)."""
     def measure(h):
         return measure_design_gradient(problem, rho, value_function, paths=paths, seed=check.seed, dt=h,
                                        horizon=horizon, max_seconds=max_seconds)
@@ -90,12 +92,12 @@ def resolved_gradient_step(problem, rho, value_function, check, horizon, paths: 
     for _ in range(STEP_REFINEMENTS):
         fine = measure(h)
         if not (np.all(np.isfinite(coarse.gradient)) and np.all(np.isfinite(fine.gradient))):
-            return h
+            return h, fine
         spread = STEP_BIAS_SIGMAS * np.hypot(coarse.standard_error, fine.standard_error)
         if np.all(np.abs(coarse.gradient - fine.gradient) <= spread):
-            return h
+            return h, fine
         coarse, h = fine, h / 2
-    return h
+    return h, None
 
 
 def _realised(sim, w0, predicted) -> tuple[float, float]:

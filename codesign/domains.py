@@ -228,6 +228,15 @@ class Ball:
         r = self.radius * rng.random((count, 1)) ** (1.0 / self.dim)
         return np.array(self.center) + r * d
 
+    def sample_radial(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Samples with a uniform direction and a radius uniform on [0, R]: every distance
+        from the centre is drawn as often. Uniform samples put a fraction 2⁻ⁿ of their mass
+        within R/2 of the centre (none of a batch of 1000 at n = 100); these do not thin out
+        with n. In one dimension they are uniform samples."""
+        d = rng.standard_normal((count, self.dim))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return np.array(self.center) + self.radius * rng.random((count, 1)) * d
+
     def sample_boundary(self, rng: np.random.Generator, count: int) -> np.ndarray:
         d = rng.standard_normal((count, self.dim))
         d /= np.linalg.norm(d, axis=1, keepdims=True)

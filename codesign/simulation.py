@@ -86,7 +86,7 @@ def feedback_closed_loop(problem: Problem, rho, value_function: ValueFunction):
 
 
 def _flow(problem, rho, X, U) -> Flow:
-    dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
+    dx = problem.f(X, rho) + problem.input_times(X, rho, U)
     return Flow(dx, problem.L(X, rho) + problem.control_cost(U, rho), control=U)
 
 

@@ -23,6 +23,20 @@ def test_ball_moments_match_closed_form(d):
     np.testing.assert_allclose(np.trace(ball.second_moment()), d * 4.0 / (d + 2))
 
 
+@pytest.mark.parametrize("d", [1, 3, 100])
+def test_radial_ball_samples_have_a_uniform_radius_and_direction(d):
+    """Ball.sample_radial: ‖x − c‖/R ~ U(0, 1) in every dimension (mean ½, variance 1/12), and a
+    direction whose mean is zero."""
+    ball = Ball(dim=d, radius=3.0, center=tuple(np.arange(d, dtype=float)))
+    X = ball.sample_radial(np.random.default_rng(3), 50_000)
+    r = np.linalg.norm(X - np.array(ball.center), axis=1) / 3.0
+    assert np.all(r <= 1 + 1e-12)
+    assert abs(r.mean() - 0.5) < 4 * np.sqrt(1 / 12 / len(r))
+    assert abs(r.var() - 1 / 12) < 0.003
+    u = (X - np.array(ball.center)) / (3.0 * r[:, None])
+    assert np.abs(u.mean(0)).max() < 5 / np.sqrt(len(r))
+
+
 def test_boundary_samples_lie_on_the_boundary():
     rng = np.random.default_rng(2)
     box = Box((-1.0, -2.0), (1.0, 2.0))

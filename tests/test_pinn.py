@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from codesign import SolverNotApplicableError
+from codesign import SettingError, SolverNotApplicableError
 from codesign.cli import main
 from codesign.hjb import GalerkinSolver, PINNSolver, PINNValue
 from codesign.hjb.pinn.network import ValueNetwork
@@ -520,3 +520,22 @@ def test_a_warm_start_that_does_not_carry_over_is_solved_afresh(planar):
     redone = s.solve(planar, [2.0], warm_start=dataclasses.replace(first, residual=1e-12))
     assert redone.info["warm_start_retrained"]["epochs"] == 40 and redone.nit == 160
     assert redone.integral_V == fresh.integral_V  # the fresh solve, bit for bit
+
+
+def test_collocation_reaches_inside_a_ball_of_any_dimension(planar):
+    """On a ball, half of each interior batch has a radius uniform on [0, R]: at d = 100 about a
+    quarter of the batch lies within R/2 (uniform samples put 2⁻¹⁰⁰ of their mass there, and the
+    residual was never met inside: the d = 100 stochastic LQR settled on a network whose control
+    was 154% off). ``radial=0`` gives ω's own samples, and a box is never changed."""
+    lqr100 = load_problem("stochastic_lqr", {"d": "100", "R": "8"})[0]
+    rho = np.array([7.0])
+    tr = _Trainer(PINNSolver(collocation={"n_interior": 4000}), lqr100, rho)
+    r = np.linalg.norm(tr.collocation_points(np.random.default_rng(0), 4000), axis=1) / 8.0
+    assert np.all(r <= 1 + 1e-12) and abs(np.mean(r < 0.5) - 0.25) < 0.03
+    off = _Trainer(PINNSolver(collocation={"radial": 0.0}), lqr100, rho)
+    assert np.linalg.norm(off.collocation_points(np.random.default_rng(0), 4000), axis=1).min() > 0.9 * 8.0
+    box = _Trainer(PINNSolver(), planar, np.array([2.0]))
+    np.testing.assert_array_equal(box.collocation_points(np.random.default_rng(1), 50),
+                                  planar.sample(np.random.default_rng(1), 50))
+    with pytest.raises(SettingError, match="radial"):
+        PINNSolver(collocation={"radial": 1.5})

@@ -156,6 +156,50 @@ def test_the_numpy_transposed_input_by_its_nonzeros(per_point):
     np.testing.assert_allclose(pb.feedback(X, rho, v), -0.5 * dense, rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.parametrize("per_point", [False, True])
+def test_the_numpy_input_product_by_its_nonzeros(per_point):
+    """Problem.input_times (g u from g's nonzeros) equals the dense product to round-off."""
+    pb = _banded_input_problem()
+    rng = np.random.default_rng(3)
+    X = pb.sample(rng, 9)
+    rho = rng.uniform(0.5, 2.0, size=(9, 1)) if per_point else np.array([0.8])
+    U = rng.standard_normal((9, pb.m))
+    assert pb.symbolic.input_pattern is not None
+    np.testing.assert_allclose(pb.input_times(X, rho, U), np.einsum("nim,nm->ni", pb.g(X, rho), U),
+                               rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("count", [1, 5, 16, 17, 100])
+def test_batched_evaluation_is_a_plain_casadi_call(count):
+    """The buffered, mapped evaluation of the problem's CasADi functions (codesign.problem.batched)
+    returns the very numbers of a plain call, for scalar, vector, sparse matrix and design-gradient
+    outputs, with φ in the state, at batch sizes on and between its padded sizes."""
+    import casadi as ca
+
+    pb = Problem(**_planar_kwargs(
+        drift=lambda x, rho, be: be.vector([-x[2] * x[0] ** 3 - x[1], x[0] + rho[0] * x[1]]),
+        uncertain=(UncertainParameter("a", 0.5, 1.5),)))
+    s = pb.symbolic
+    rng = np.random.default_rng(count)
+    X, rho = pb.sample(rng, count), np.array([1.7])
+    plain = [X[:, : pb.n].T, X[:, pb.n:].T, rho.reshape(-1, 1)]
+    for name in ("drift", "input_matrix", "state_cost"):
+        F = s.functions[name]
+        want = np.array(ca.DM(F(*plain)).full()).reshape(F.size1_out(0), count, F.size2_out(0)).transpose(1, 0, 2)
+        got = s.evaluate(name, X, rho).reshape(count, F.size1_out(0), F.size2_out(0))
+        np.testing.assert_array_equal(got, want)
+    dV, U = rng.standard_normal((count, pb.n)), rng.standard_normal((count, pb.m))
+    want = np.array(ca.DM(s.hamiltonian_drho_function(*plain, dV.T, U.T)).full()).T
+    np.testing.assert_array_equal(pb.hamiltonian_drho(X, rho, dV, U), want)
+    lqr = load_problem("stochastic_lqr", {"d": "4", "R": "2"})[0]  # structurally sparse g and σ
+    X = lqr.sample(rng, count)
+    for name in ("input_matrix", "diffusion"):
+        F = lqr.symbolic.functions[name]
+        assert not F.sparsity_out(0).is_dense()
+        want = np.array(ca.DM(F(X.T, rho.reshape(-1, 1))).full()).reshape(4, count, -1).transpose(1, 0, 2)
+        np.testing.assert_array_equal(lqr.symbolic.evaluate(name, X, rho), want)
+
+
 def test_a_small_or_dense_input_matrix_stays_dense(planar, slqr5):
     for pb in (planar, slqr5):
         X = torch.tensor(pb.sample(np.random.default_rng(0), 3))

@@ -141,12 +141,15 @@ class _Walk:
         """The gradient at ρ on enough paths to say whether it is zero; (measurement, paths, why
         the polish stops there or '')."""
         pol = self.polish
-        if self.dt is None:
-            self.dt = resolved_gradient_step(self.problem, rho, sol.value_function, self.check, self.horizon,
-                                             paths, pol.stochastic_max_seconds)
+        first = None
+        if self.dt is None:  # the step's own measurement at the step is this design's first
+            self.dt, first = resolved_gradient_step(self.problem, rho, sol.value_function, self.check, self.horizon,
+                                                    paths, pol.stochastic_max_seconds)
         while True:
-            m = measure_design_gradient(self.problem, rho, sol.value_function, paths=paths, seed=self.check.seed,
-                                        dt=self.dt, horizon=self.horizon, max_seconds=pol.stochastic_max_seconds)
+            m, first = first, None
+            if m is None:
+                m = measure_design_gradient(self.problem, rho, sol.value_function, paths=paths, seed=self.check.seed,
+                                            dt=self.dt, horizon=self.horizon, max_seconds=pol.stochastic_max_seconds)
             if not np.all(np.isfinite(m.gradient)):
                 return None, paths, ""
             free = self._free(rho, m.gradient)

@@ -48,12 +48,12 @@ class BoundedInputs:
         """The running cost of the control, (N,): uᵀRu, or W(u) of a ``tanh`` saturation."""
         U = np.atleast_2d(np.asarray(U, float))
         if self.actuator is None or self.actuator.kind == "clip":
-            return np.einsum("nm,mk,nk->n", U, self.control_weight, U)
+            return ((U @ self.control_weight) * U).sum(1)
         return self.actuator.cost(U, self._limit_rows(rho, len(U)))
 
     def hamiltonian_min(self, gTdV, rho) -> np.ndarray:
         """min_u W(u) + uᵀ(gᵀ∂ₓV) over the admissible inputs, from gᵀ∂ₓV (N, m): (N,)."""
         gTdV = np.atleast_2d(np.asarray(gTdV, float))
         if self.actuator is None:
-            return -0.25 * np.einsum("nm,mk,nk->n", gTdV, np.linalg.inv(self.control_weight), gTdV)
+            return -0.25 * ((gTdV @ np.linalg.inv(self.control_weight)) * gTdV).sum(1)
         return self.actuator.hamiltonian_min(gTdV, self._limit_rows(rho, len(gTdV)))

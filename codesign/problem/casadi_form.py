@@ -9,6 +9,7 @@ import numpy as np
 
 from ..backend import CasadiOps
 from ..errors import ProblemDefinitionError
+from .batched import batched_call
 
 __all__ = ["SymbolicProblem"]
 
@@ -265,26 +266,10 @@ class SymbolicProblem:
         X = np.atleast_2d(np.asarray(X, dtype=float))
         N = X.shape[0]
         R = np.asarray(rho, dtype=float)
-        R = R.reshape(-1, 1) if R.ndim == 1 else R.T
-        args = [X[:, : pb.n].T, X[:, pb.n:].T, R] if self._uses_phi else [X.T, R]
-        out = dense(F(*args))
-        rows = F.size1_out(0)
-        cols = F.size2_out(0)
+        args = [X[:, : pb.n], X[:, pb.n:], R] if self._uses_phi else [X, R]
+        out = batched_call(F, args, N)[0]  # (N, rows, cols)
         if fname in self._SCALAR_VALUED:
             return out.reshape(N)
         if fname not in self._MATRIX_VALUED:  # vectors stay (N, rows), also for one row (n = 1, l = 1)
-            return out.T.reshape(N, rows)
-        return out.reshape(rows, N, cols).transpose(1, 0, 2)
-
-
-def dense(dm) -> np.ndarray:
-    """A CasADi DM as a dense float array, from its nonzeros (``np.asarray`` goes element by
-    element through Python: seconds for the (n, N·n) output of a batch at n = 1000)."""
-    dm = ca.DM(dm)
-    if dm.is_dense():  # nonzeros in column-major order
-        return np.asarray(dm.nonzeros(), dtype=float).reshape(dm.shape, order="F")
-    out = np.zeros(dm.shape)
-    if dm.nnz():
-        rows, cols = dm.sparsity().get_triplet()
-        out[np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)] = np.asarray(dm.nonzeros(), dtype=float)
-    return out
+            return out.reshape(N, F.size1_out(0))
+        return out

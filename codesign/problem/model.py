@@ -32,10 +32,11 @@ import numpy as np
 from ..domains import Ball, Box
 from ..errors import ProblemDefinitionError, UsageError
 from .bounded import BoundedInputs
+from .batched import batched_call
 from .casadi_form import SymbolicProblem
 from .validation import validate
 from .lq import LinearQuadraticData, linear_quadratic_data, linear_quadratic_defects
-from .sparse_input import transpose_times
+from .sparse_input import times, transpose_times
 from .torch_form import TorchProblem
 
 __all__ = ["Problem", "UncertainParameter", "OMEGA_SAMPLES_SEED"]
@@ -324,6 +325,17 @@ class Problem(BoundedInputs):
         values = self.symbolic.evaluate_function(self.symbolic.input_nonzeros_function, X, rho)
         return transpose_times(values.reshape(v.shape[0], -1), pattern[0], pattern[1], self.m, v)
 
+    def input_times(self, X, rho, U) -> np.ndarray:
+        """g(x; ρ) u at the rows of X, (N, n_aug), for U (N, m): by g's structural nonzeros where
+        g is large and sparse, as :meth:`input_transpose_times`."""
+        U = np.atleast_2d(np.asarray(U, float))
+        pattern = self.symbolic.input_pattern
+        if pattern is None:
+            return np.einsum("nim,nm->ni", self.g(X, rho), U)
+        values = self.symbolic.evaluate_function(self.symbolic.input_nonzeros_function, X, rho)
+        out = times(values.reshape(U.shape[0], -1), pattern[0], pattern[1], self.n, U)
+        return np.hstack([out, np.zeros((len(out), self.p))]) if self.p else out
+
     def sigma(self, X, rho) -> np.ndarray:
         """The diffusion σ, (N, n_aug, w)."""
         return self.symbolic.evaluate("diffusion", X, rho)
@@ -348,13 +360,13 @@ class Problem(BoundedInputs):
         is then not used."""
         s = self.symbolic
         X = np.atleast_2d(np.asarray(X, float))
-        R = np.asarray(rho, float).reshape(-1, 1)
-        args = [X[:, : self.n].T, X[:, self.n:].T, R] if self.p else [X.T, R]
+        R = np.asarray(rho, float).ravel()
+        args = [X[:, : self.n], X[:, self.n:], R] if self.p else [X, R]
         if self.actuator is not None:  # ∂_ρ of min_u H at ∂ₓV held fixed: the bound's own ρ-dependence too
-            out = s.bounded_hamiltonian_drho_function(*args, np.asarray(dV, float).T)
+            F, args = s.bounded_hamiltonian_drho_function, args + [dV]
         else:
-            out = s.hamiltonian_drho_function(*args, np.asarray(dV, float).T, np.asarray(U, float).T)
-        return np.asarray(out).T.reshape(len(X), self.l)
+            F, args = s.hamiltonian_drho_function, args + [dV, U]
+        return batched_call(F, args, len(X))[0].reshape(len(X), self.l)
 
     def V_exact(self, X, rho) -> np.ndarray:
         """The exact value function, where the problem gives one, (N,)."""
@@ -363,13 +375,14 @@ class Problem(BoundedInputs):
     def dV_exact(self, X, rho) -> np.ndarray:
         """∂ₓ of the exact value function, (N, n_aug)."""
         X = np.atleast_2d(np.asarray(X, float))
-        return np.asarray(self.symbolic.exact_gradient_function(X.T, np.asarray(rho, float))).T
+        F = self.symbolic.exact_gradient_function
+        return batched_call(F, [X, np.asarray(rho, float).ravel()], len(X))[0].reshape(len(X), -1)
 
     def d2V_exact(self, X, rho) -> np.ndarray:
         """∂²ₓ of the exact value function, (N, n_aug, n_aug)."""
         X = np.atleast_2d(np.asarray(X, float))
         F = self.symbolic.exact_hessian_function
-        return np.stack([np.asarray(F(x, np.asarray(rho, float))) for x in X])
+        return batched_call(F, [X, np.asarray(rho, float).ravel()], len(X))[0]
 
     def feedback(self, X, rho, dV) -> np.ndarray:
         """The minimising control u* = −½ R⁻¹ g(x; ρ)ᵀ ∂ₓV, (N, m) (paper eq. (16)).

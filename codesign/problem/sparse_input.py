@@ -77,6 +77,15 @@ def transpose_times(values: np.ndarray, rows, cols, m: int, v: np.ndarray) -> np
     return np.asarray(scatter @ (values * v[:, rows]).T).T
 
 
+def times(values: np.ndarray, rows, cols, n: int, u: np.ndarray) -> np.ndarray:
+    """g u (N, n) in NumPy from g's nonzeros ``values`` (N, k) at (``rows``, ``cols``) and u (N, m)."""
+    import scipy.sparse as sp
+
+    k = len(rows)
+    gather = sp.csr_matrix((np.ones(k), (np.asarray(rows), np.arange(k))), shape=(n, k))  # entry j → state rows[j]
+    return np.asarray(gather @ (values * u[:, cols]).T).T
+
+
 def sparse_pattern(g_phys) -> tuple[np.ndarray, np.ndarray] | None:
     """(rows, cols) of the structural nonzeros of g (a CasADi SX with its constant zeros
     removed, ``casadi.sparsify``) where the sparse form pays, else None."""

@@ -5,7 +5,8 @@ residual that is left is smooth and of one sign, and V̂ carries its solution (t
 image under the inverse of the linearised HJB operator), which no further epoch removes. A
 curvature-aware method on a fixed set of points crosses such a valley in tens of iterations,
 as is common practice for PINNs (Adam, then L-BFGS). The finish is made at the solve's design
-alone (no exploration over ρ), on ``4 · n_interior`` points of ω, and it is judged on as many
+alone (no exploration over ρ), on ``4 · n_interior`` points drawn as the epochs' are
+(:meth:`.trainer.Trainer.collocation_points`), and it is judged on as many
 fresh points: it is made only where Adam's network leaves a relative residual above
 :data:`TARGET` there, it stops once that target is met or once :data:`PATIENCE` chunks in a
 row have not lowered the held-out residual, and the network kept is the iterate (Adam's
@@ -119,7 +120,7 @@ def _fixed_batch(tr, rho, count: int, seed: int):
     from .network import tile_designs
 
     rng = np.random.default_rng(seed)
-    X = tr._t((tr.pb if tr.region is None else tr.region).sample(rng, count))
+    X = tr._t(tr.collocation_points(rng, count))
     design = tr._t(np.asarray(rho, float)).reshape(1, -1)
     rho_i = tile_designs(design, count)
     return tr.batch_at(X, rho_i, design if tr.net.output == "riccati" else None)

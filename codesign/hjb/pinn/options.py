@@ -103,9 +103,15 @@ class Collocation:
     n_boundary: int = 100
     #: epochs an interior batch is reused
     resample_every: int = 4
+    #: on a ball, the fraction of interior samples drawn at a radius uniform on [0, R] (the
+    #: rest uniform on the ball): uniform samples leave the inside of a ball in many
+    #: dimensions empty, and the residual is then never met there
+    radial: float = 0.5
 
     def __post_init__(self):
         _at_least(self, 1, "n_interior", "n_boundary", "resample_every")
+        if not (isinstance(self.radial, (int, float)) and 0.0 <= self.radial <= 1.0):
+            raise SettingError(f"pinn: collocation.radial must lie in [0, 1], got {self.radial!r}")
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
     collocation
         :class:`~codesign.hjb.pinn.options.Collocation`: samples per epoch inside 𝕏
         (``n_interior`` = 1000) and on the boundary (``n_boundary`` = 100); epochs an
-        interior batch is reused (``resample_every`` = 4).
+        interior batch is reused (``resample_every`` = 4); on a ball, the fraction drawn at a
+        radius uniform on [0, R] (``radial`` = 0.5), so that a ball in many dimensions is
+        sampled inside as well as near its surface.
     optimiser
         :class:`~codesign.hjb.pinn.options.Optimiser`: θ's Adam rate, cosine-decayed
         (``lr`` 3e-3 → ``lr_final`` 1e-4); its gradient norm clipped to ``grad_clip`` (5; 0:

@@ -21,6 +21,7 @@ from typing import Optional
 
 import numpy as np
 
+from ...domains import Ball
 from .adam import Adam
 from .acceleration import Compiled
 from .checkpoint import fingerprint
@@ -184,8 +185,19 @@ class Trainer:
         self.region = training_box(self.pb, rho, self._lqr(rho))
 
     def _interior(self, count) -> np.ndarray:
-        """Interior collocation points: uniform on ω's domain, or on the widened box."""
-        return (self.pb if self.region is None else self.region).sample(self.rng, count)
+        return self.collocation_points(self.rng, count)
+
+    def collocation_points(self, rng, count) -> np.ndarray:
+        """Interior collocation points: uniform on ω's domain or on the widened box; on a
+        ball, a fraction ``collocation.radial`` of them at a radius uniform on [0, R]
+        (:meth:`codesign.domains.Ball.sample_radial`), so that the residual is sampled inside
+        a ball of any dimension."""
+        domain = self.pb.aug_domain if self.region is None else self.region
+        radial = int(round(self.s.collocation.radial * count)) if isinstance(domain, Ball) else 0
+        if radial == 0:
+            return domain.sample(rng, count)
+        X = np.vstack([domain.sample(rng, count - radial), domain.sample_radial(rng, radial)])
+        return X[rng.permutation(count)]
 
     def load_network(self, net):
         self.net.load_state_dict({k: v.to(self.device, self.dtype) for k, v in net.state_dict().items()})
