@@ -4,7 +4,8 @@ For d = 5, 10, 20, 50, 100 (R = 2, 4, 4, 6, 8), and d = 1000 (R = 8) where ``--d
 it, one run of Algorithm 1 with the default options (seed 0), against the closed form
 ρ*(d, R) of J(ρ) = ρ + k(ρ)dR²/(d + 2) (``problems/stochastic_lqr.optimum``), reporting ρ,
 |ρ/ρ* − 1|, the relative L² error of V̂ and of its control on 4096 samples of ω, the wall
-time, the mean training-step time, the peak memory, the Laplacian estimator that
+time, the mean training-step time (the polish's seconds taken out), the seconds and the
+Euler–Maruyama step of the stochastic polish and of the self-check, the peak memory, the Laplacian estimator that
 ``laplacian=auto`` chose and how its pass ran (the fused kernel, compiled or tensor
 operations), and ρ against epochs; the nested closed-form Riccati solver is timed beside it
 up to d = 100 as the baseline. Each case runs in its own process, one at a time (so the
@@ -57,7 +58,11 @@ def case(d: int, threads: int) -> dict:
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
             "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
             "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
-            "wall_s": res.wall_time, "step_s": res.wall_time / res.nit, "epochs": res.nit,
+            "wall_s": res.wall_time, "epochs": res.nit,
+            "step_s": (res.wall_time - ((res.polish or {}).get("wall_time_s") or 0.0)) / res.nit,
+            "polish_s": (res.polish or {}).get("wall_time_s"), "polish_dt": (res.polish or {}).get("dt"),
+            "check_s": getattr(res.self_check, "wall_time_s", None),
+            "check_dt": (getattr(res.self_check, "time_step", None) or {}).get("dt"),
             "status": res.status,
             "laplacian": res.solution.info["laplacian"], "compiled": res.solution.info["compiled"],
             "fused": res.solution.info.get("fused", False),

@@ -443,16 +443,18 @@ def test_reference_solver_differences_are_reported(planar, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize(("d", "R"), [(20, 4.0), (50, 6.0), (100, 8.0)])
 def test_stochastic_lqr_high_dimension_algorithm_1(d, R):
-    """Ρ within 2% of the closed form and V̂ within 3% (relative L²), defaults
-    (benchmarks/results/high_dim.md has the measured rows: ρ within 0.04%, 0.02% and 0.01% of ρ*
-    at d = 20, 50 and 100, all with the exact Laplacian through the fused kernel; under pytest
-    102, 228 and 542 s)."""
+    """Ρ within 2% of the closed form, V̂ within 3% and its control within 5% (relative L² on ω),
+    defaults (benchmarks/results/high_dim.md has the measured rows, all with the exact Laplacian
+    through the fused kernel). The control's bound catches a network that fits the HJB on the
+    shell where uniform samples of a ball lie and not inside (d = 100 without radial collocation:
+    V̂ 4.4% off, its control 154%)."""
     from codesign.outer import solve_nested
     pb = load_problem("stochastic_lqr", {"d": str(d), "R": str(R)})[0]
     exact = solve_nested(pb, __import__("codesign").hjb.RiccatiSolver())
     res = solve_simultaneous(pb, PINNSolver(seed=0))
     assert abs(res.rho[0] / exact.rho[0] - 1) <= 0.02
     assert res.extra["value_rel_l2_error"] <= 0.03
+    assert res.extra["control_rel_l2_error"] <= 0.05
 
 
 def test_compile_auto_is_for_long_exact_runs_on_the_cpu(planar):
