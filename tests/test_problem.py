@@ -191,6 +191,7 @@ def test_batched_evaluation_is_a_plain_casadi_call(count):
     dV, U = rng.standard_normal((count, pb.n)), rng.standard_normal((count, pb.m))
     want = np.array(ca.DM(s.hamiltonian_drho_function(*plain, dV.T, U.T)).full()).T
     np.testing.assert_array_equal(pb.hamiltonian_drho(X, rho, dV, U), want)
+    assert s.evaluate("drift", X[:0], rho).shape == (0, pb.n_aug)
     lqr = load_problem("stochastic_lqr", {"d": "4", "R": "2"})[0]  # structurally sparse g and σ
     X = lqr.sample(rng, count)
     for name in ("input_matrix", "diffusion"):

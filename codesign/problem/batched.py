@@ -30,6 +30,8 @@ def batched_call(F: ca.Function, args, count: int) -> list[np.ndarray]:
     """F's outputs at ``count`` points: ``args`` are (count, size_in(i)) arrays, one point a row,
     or 1-D arrays shared by every point; returns one (count, rows, cols) array per output
     (each point's output as a dense matrix)."""
+    if count == 0:
+        return [np.zeros((0, F.size1_out(j), F.size2_out(j))) for j in range(F.n_out())]
     size = max(SMALLEST_BATCH, 1 << max(0, count - 1).bit_length())
     mapped, buffer, evaluate = _mapped(F, size)
     keep = []
