@@ -142,31 +142,21 @@ def test_a_sparse_input_matrix_equals_the_dense_one(per_point):
 
 
 @pytest.mark.parametrize("per_point", [False, True])
-def test_the_numpy_transposed_input_by_its_nonzeros(per_point):
-    """Problem.input_transpose_times (gᵀv from g's nonzeros) and the feedback built on it agree
-    with the dense g to round-off, for a design shared by the rows and one per row."""
+def test_the_numpy_input_products_by_its_nonzeros(per_point):
+    """Problem.input_transpose_times (gᵀv), the feedback built on it and Problem.input_times (g u),
+    all from g's nonzeros, agree with the dense g to round-off, for a design shared by the rows
+    and one per row."""
     pb = _banded_input_problem()
     rng = np.random.default_rng(2)
     X = pb.sample(rng, 7)
     rho = rng.uniform(0.5, 2.0, size=(7, 1)) if per_point else np.array([1.3])
-    v = rng.standard_normal((7, pb.n))
+    v, U = rng.standard_normal((7, pb.n)), rng.standard_normal((7, pb.m))
     assert pb.symbolic.input_pattern is not None
-    dense = np.einsum("nim,ni->nm", pb.g(X, rho), v)
+    g = pb.g(X, rho)
+    dense = np.einsum("nim,ni->nm", g, v)
     np.testing.assert_allclose(pb.input_transpose_times(X, rho, v), dense, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(pb.feedback(X, rho, v), -0.5 * dense, rtol=1e-13, atol=1e-13)
-
-
-@pytest.mark.parametrize("per_point", [False, True])
-def test_the_numpy_input_product_by_its_nonzeros(per_point):
-    """Problem.input_times (g u from g's nonzeros) equals the dense product to round-off."""
-    pb = _banded_input_problem()
-    rng = np.random.default_rng(3)
-    X = pb.sample(rng, 9)
-    rho = rng.uniform(0.5, 2.0, size=(9, 1)) if per_point else np.array([0.8])
-    U = rng.standard_normal((9, pb.m))
-    assert pb.symbolic.input_pattern is not None
-    np.testing.assert_allclose(pb.input_times(X, rho, U), np.einsum("nim,nm->ni", pb.g(X, rho), U),
-                               rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(pb.input_times(X, rho, U), np.einsum("nim,nm->ni", g, U), rtol=1e-13, atol=1e-13)
 
 
 @pytest.mark.parametrize("count", [1, 5, 16, 17, 100])

@@ -33,17 +33,17 @@ def batched_call(F: ca.Function, args, count: int) -> list[np.ndarray]:
     if count == 0:
         return [np.zeros((0, F.size1_out(j), F.size2_out(j))) for j in range(F.n_out())]
     size = max(SMALLEST_BATCH, 1 << max(0, count - 1).bit_length())
-    mapped, buffer, evaluate = _mapped(F, size)
-    keep = []
+    buffer, evaluate = _mapped(F, size)
+    keep = []  # the arrays whose memory the buffer points into, alive until the evaluation
     for i, a in enumerate(args):
         a = np.asarray(a, dtype=float)
         rows = a.reshape(1, -1) if a.ndim == 1 else a.reshape(len(a), -1)
-        if rows.shape[1] != F.numel_in(i):
-            raise ValueError(f"{F.name()}: argument {i} has {rows.shape[1]} entries a point, expected {F.numel_in(i)}")
+        if rows.shape[1] != F.numel_in(i) or (a.ndim > 1 and len(rows) != count):
+            raise ValueError(f"{F.name()}: argument {i} has shape {a.shape}; expected {count} rows (or one "
+                             f"shared row) of {F.numel_in(i)} entries")
         padded = np.empty((size, rows.shape[1]))
-        padded[: len(rows) if a.ndim > 1 else size] = rows if a.ndim > 1 else rows[0]
-        if a.ndim > 1 and len(rows) < size:
-            padded[len(rows):] = rows[-1] if len(rows) else 0.0
+        padded[: len(rows)] = rows
+        padded[len(rows):] = rows[-1]  # a shared row fills the batch; a batch is padded by its last point
         keep.append(padded)
         buffer.set_arg(i, memoryview(padded))
     outs = []
@@ -58,7 +58,7 @@ def batched_call(F: ca.Function, args, count: int) -> list[np.ndarray]:
 
 
 def _mapped(F: ca.Function, size: int):
-    """(the map of F's dense form over ``size`` points, its buffer, its evaluation), cached per thread."""
+    """(the buffer of the map of F's dense form over ``size`` points, its evaluation), cached per thread."""
     cache = getattr(_local, "cache", None)
     if cache is None:
         cache = _local.cache = {}
@@ -71,6 +71,5 @@ def _mapped(F: ca.Function, size: int):
             ins = F.sx_in() if F.is_a("SXFunction") else F.mx_in()
             dense = ca.Function(F.name(), ins, [ca.densify(o) for o in F.call(ins)])
         mapped = dense.map(size)
-        buffer, evaluate = mapped.buffer()
-        hit = cache[key] = (F, mapped, buffer, evaluate)
-    return hit[1:]
+        hit = cache[key] = (F, mapped, *mapped.buffer())  # the map is kept with its buffer
+    return hit[2:]
