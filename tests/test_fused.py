@@ -175,3 +175,23 @@ def test_trainer_uses_the_fused_pass_by_default_and_it_trains_like_the_tensor_pa
     tr = _Trainer(PINNSolver(seed=0, collocation={"n_interior": 64}), pb, np.array([1.0]), epochs=10_000)
     assert tr.fused and not tr.compiled  # the fused pass needs no compile
     assert not _Trainer(PINNSolver(collocation={"n_interior": 64}, runtime={"compile": True}), pb, np.array([1.0])).fused
+
+
+def test_a_deterministic_residual_takes_the_gradient_pass_that_is_cheaper():
+    """A deterministic residual's ∂ₓV̂ comes from the fused forward pass up to
+    FUSED_GRADIENT_UP_TO inputs (planar) and from torch's double backward above it (a
+    6-state mixed_quartic), unless ``runtime.fused`` says otherwise; 20 θ steps from the same
+    seed give the same losses either way, to float32 rounding."""
+    from codesign.hjb.pinn.acceleration import FUSED_GRADIENT_UP_TO
+
+    planar = load_problem("planar")[0]
+    assert planar.n_aug <= FUSED_GRADIENT_UP_TO
+    assert _Trainer(PINNSolver(seed=0, collocation={"n_interior": 64}), planar, planar.rho0).fused_gradient
+    pb = load_problem("mixed_quartic", {"d": "6"})[0]
+    losses = {}
+    for mode in (None, True):
+        tr = _Trainer(PINNSolver(seed=0, collocation={"n_interior": 256}, runtime={"fused": mode}), pb, pb.rho0)
+        assert tr.fused_gradient == bool(mode)
+        losses[mode] = [tr.theta_step(20)[0] for _ in range(20)]
+    np.testing.assert_allclose(losses[None], losses[True], rtol=2e-3)
+    assert losses[None][-1] < losses[None][0]

@@ -17,13 +17,19 @@ from ...errors import UsageError
 from . import fused
 
 __all__ = ["EXACT_UP_TO", "FUSED_EXACT_UP_TO", "laplacian_pass", "COMPILE_MIN_EPOCHS", "compile_mode", "Compiled",
-           "isotropic_diffusion", "fused_kernel_applies", "fused_gradient_applies", "use_compile"]
+           "isotropic_diffusion", "fused_kernel_applies", "fused_gradient_applies",
+           "FUSED_GRADIENT_UP_TO", "use_compile"]
 
 #: ``loss.laplacian=auto`` switches to the sampled estimate above this state dimension ...
 EXACT_UP_TO = 20
 #: ... or, where the fused kernel runs the exact pass, above this one (the fused exact
 #: step was faster than Hutchinson's 2 × 8 probes up to here; the exact pass has no variance).
 FUSED_EXACT_UP_TO = 100
+#: A deterministic residual takes ∂ₓV̂ from the fused kernel's forward pass up to this many
+#: network inputs, and from torch's double backward above: the forward pass carries one
+#: derivative per input through every layer, the reverse pass a fixed few (at d = 20 the
+#: Riccati head's step took 161 ms forward against 15 ms reverse).
+FUSED_GRADIENT_UP_TO = 2
 #: ``runtime.compile`` None (automatic) compiles the exact derivative pass in runs of at least this many epochs
 #: (the compile, seconds, is paid back after some hundreds of steps).
 COMPILE_MIN_EPOCHS = 8000
@@ -100,11 +106,13 @@ def _kernel_built(mode: str, what: str, instead: str) -> bool:
 def fused_gradient_applies(solver, problem, device, n_layers: int, output: str) -> bool:
     """Whether a deterministic problem's residual takes V̂ and ∂ₓV̂ from the fused kernel
     (:meth:`ValueNetwork.value_and_gradient`: one forward pass of first derivatives with the
-    kernel's backward, instead of torch's double backward; about half a planar θ step). The
-    ``fused`` option as for :func:`fused_kernel_applies`."""
+    kernel's backward) instead of torch's double backward. The forward pass costs in
+    proportion to the number of inputs (and, for the quadratic heads, to the n² outputs), so
+    it is used up to :data:`FUSED_GRADIENT_UP_TO` inputs; ``runtime.fused=True`` asks for it
+    in any dimension, ``False`` never, and otherwise as for :func:`fused_kernel_applies`."""
     mode = compile_mode(solver.runtime.fused)
     applies = (not problem.is_stochastic and device.type == "cpu" and n_layers >= 3 and output != "ball_bubble")
-    if mode == "off" or not applies:
+    if mode == "off" or not applies or (mode == "auto" and problem.n_aug > FUSED_GRADIENT_UP_TO):
         return False
     return _kernel_built(mode, "the fused kernel", "torch's double backward")
 
