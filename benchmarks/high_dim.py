@@ -12,7 +12,11 @@ up to d = 100 as the baseline. Each case runs in its own process, one at a time 
 timings are not shared), and writes its own record, so an interrupted benchmark resumes
 where it stopped (delete ``benchmarks/results/high_dim/`` to start over).
 
-    python benchmarks/high_dim.py [--dims 5,10,20,50,100,1000] [--threads 2]
+Beside it, mixed_quartic (a nonlinear regulator whose V* = W(Qx)/ρ is quartic and couples
+every state) at d = 10, 20 and 50 (``--quartic-dims``), Algorithm 1 with the defaults against
+its closed-form ρ*, with the polish's seconds and states.
+
+    python benchmarks/high_dim.py [--dims 5,10,20,50,100,1000] [--quartic-dims 10,20,50] [--threads 2]
 """
 
 from __future__ import annotations
@@ -72,14 +76,42 @@ def case(d: int, threads: int) -> dict:
             "finite": bool(np.isfinite(res.fun))}
 
 
-def _closed_form(d: int, R: float) -> tuple[float, float]:
-    """(ρ*, J*) from the problem's closed form (``problems/stochastic_lqr.optimum``)."""
+def quartic_case(d: int, threads: int) -> dict:
+    """mixed_quartic (a nonlinear regulator with a coupled quartic V*) in d states: Algorithm 1
+    with the defaults against the closed form ρ* = (C/w_p)^{1/2}."""
+    import resource
+
+    from codesign.hjb.pinn import PINNSolver
+    from codesign.loading import load_problem
+    from codesign.outer import solve_simultaneous
+
+    pb = load_problem("mixed_quartic", {"d": str(d)})[0]
+    rho_star, J_star = _module("mixed_quartic").optimum(d)
+    res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"threads": threads, "progress": True}))
+    rho, polish = float(res.rho[0]), res.polish or {}
+    return {"d": d, "rho": rho, "rho_star": rho_star, "rho_rel_error": abs(rho / rho_star - 1),
+            "rho_trained": (polish.get("rho_trained") or [rho])[0], "J": float(res.fun), "J_star": J_star,
+            "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
+            "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
+            "wall_s": res.wall_time, "epochs": res.nit,
+            "step_s": (res.wall_time - (polish.get("wall_time_s") or 0.0)) / res.nit,
+            "polish_s": polish.get("wall_time_s"), "polish_states": polish.get("states"),
+            "check_s": getattr(res.self_check, "wall_time_s", None), "status": res.status,
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, "threads": threads}
+
+
+def _module(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("stochastic_lqr", ROOT / "problems" / "stochastic_lqr.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "problems" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.optimum(d, R)
+    return module
+
+
+def _closed_form(d: int, R: float) -> tuple[float, float]:
+    """(ρ*, J*) from the problem's closed form (``problems/stochastic_lqr.optimum``)."""
+    return _module("stochastic_lqr").optimum(d, R)
 
 
 def riccati_time(d: int):
@@ -97,17 +129,40 @@ def riccati_time(d: int):
     return time.perf_counter() - t0
 
 
-def main(dims, threads):
+def _record(name: str, flag: str, d: int, threads: int) -> dict:
+    """The case's record, run in its own process where it is not yet on disk."""
+    path = FOLDER / f"{name}.json"
+    if not path.exists():
+        cmd = [sys.executable, __file__, flag, str(d), "--threads", str(threads)]
+        with open(FOLDER / f"{name}.log", "w") as log:  # the progress lines
+            out = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=log, text=True, check=True).stdout
+        write_json_atomic(path, json.loads(out.strip().splitlines()[-1]))
+    return read_json(path)
+
+
+def quartic_table(dims, threads) -> list[str]:
+    md = ["", "| mixed_quartic d | ρ | closed-form ρ* | |ρ/ρ* − 1| | trained ρ (before the polish) | V̂ rel. L² error | "
+          "control rel. L² error | J/J* − 1 | epochs | wall time [s] | per epoch [ms] | polish [s] (states) | "
+          "peak memory [GB] |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for d in dims:
+        r = _record(f"quartic_d{d}", "--worker-quartic", d, threads)
+        print(f"mixed_quartic d = {d:3d}: ρ {r['rho_rel_error']:.2%}, V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s",
+              flush=True)
+        md.append(f"| {d} | {r['rho']:.5f} | {r['rho_star']:.5f} | {r['rho_rel_error']:.2%} | {r['rho_trained']:.5f} | "
+                  f"{r['value_rel_l2_error']:.2%} | {r['control_rel_l2_error']:.2%} | {r['J'] / r['J_star'] - 1:+.2%} | "
+                  f"{r['epochs']} | {r['wall_s']:.0f} | {1e3 * r['step_s']:.1f} | {r['polish_s'] or 0:.0f} "
+                  f"({r['polish_states']}) | {r['peak_rss_gb']:.1f} |")
+    md.append("\nmixed_quartic (`problems/mixed_quartic.py`, a nonlinear regulator whose V* = W(Qx)/ρ is quartic and "
+              "couples every state): Algorithm 1 with the default options (seed 0), errors on 4096 samples of ω at "
+              "the run's design against the closed form; the wall time includes the polish.")
+    return md
+
+
+def main(dims, threads, quartic_dims=()):
     FOLDER.mkdir(parents=True, exist_ok=True)
     rows = []
     for d in dims:
-        path = FOLDER / f"d{d}.json"
-        if not path.exists():
-            cmd = [sys.executable, __file__, "--worker", str(d), "--threads", str(threads)]
-            with open(FOLDER / f"d{d}.log", "w") as log:  # the progress lines
-                out = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=log, text=True, check=True).stdout
-            write_json_atomic(path, json.loads(out.strip().splitlines()[-1]))
-        rows.append(read_json(path))
+        rows.append(_record(f"d{d}", "--worker", d, threads))
         r = rows[-1]
         r["riccati_s"] = riccati_time(d)
         print(f"d = {d:3d}: ρ = {r['rho']:.4f} (ρ* = {r['rho_star']:.4f}, {r['rho_rel_error']:.2%}), "
@@ -126,7 +181,10 @@ def main(dims, threads):
               "ρ* from the closed form (J(ρ) = ρ + k(ρ)dR²/(d + 2)); the baseline time from the closed-form "
               f"Riccati solver (nested) in the same run, up to d = {RICCATI_UP_TO}; peak memory of the case's process. "
               "Command: `python benchmarks/high_dim.py`. Plot: `high_dim.png`.")
-    write("high_dim", {"machine": machine(), "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows]},
+    md += quartic_table(quartic_dims, threads)
+    quartic = [read_json(FOLDER / f"quartic_d{d}.json") for d in quartic_dims]
+    write("high_dim", {"machine": machine(), "rows": [{k: v for k, v in r.items() if k != "history"} for r in rows],
+                       "mixed_quartic": quartic},
           "\n".join(md) + "\n")
     plot(rows, RESULTS / "high_dim.png")
 
@@ -163,9 +221,13 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--dims", default="5,10,20,50,100")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--quartic-dims", default="10,20,50")
     ap.add_argument("--worker", type=int)
+    ap.add_argument("--worker-quartic", type=int)
     a = ap.parse_args()
     if a.worker:
         print(json.dumps(case(a.worker, a.threads)))
+    elif a.worker_quartic:
+        print(json.dumps(quartic_case(a.worker_quartic, a.threads)))
     else:
-        main([int(v) for v in a.dims.split(",")], a.threads)
+        main([int(v) for v in a.dims.split(",")], a.threads, [int(v) for v in a.quartic_dims.split(",") if v])

@@ -66,7 +66,7 @@ def test_the_closed_loop_gradient_is_exact_whatever_the_networks_rho_derivative(
     pb, rho = nevistic, 1.8
     vf = WrongInRho(rho, k)
     X0, w0 = polish_states(pb, SelfCheck())  # the 8 × 8 Gauss rule of ω
-    g_sim, g_net, H, _ = _gradients(pb, vf, np.array([rho]), X0, w0, 200.0, Polish(), Budget(None))
+    g_sim, g_net, H, _, se = _gradients(pb, vf, np.array([rho]), X0, w0, 200.0, Polish(), Budget(None))
     exact = _exact_dJ(pb, rho)
     assert g_sim[0] == pytest.approx(exact, abs=1e-4)
     if k != 1.0:
@@ -198,3 +198,59 @@ def test_the_polish_is_skipped_where_it_does_not_apply():
 def test_bad_polish_settings_are_refused(bad):
     with pytest.raises(UsageError, match="polish"):
         Polish(**bad)
+
+
+class ExactPlusSpread(TorchValueFunction):
+    """mixed_quartic's V* = W(Qx)/ρ plus (ρ − ρ_a)·a(|x|² − n/3): exact in x at ρ_a, and a ∂V/∂ρ
+    off by a(|x|² − n/3), whose mean over ω is zero and whose spread the states must average out."""
+
+    def __init__(self, Q, rho_a, a, rho=None):
+        import torch
+        self.Q, self.rho_a, self.a = torch.as_tensor(Q), float(rho_a), float(a)
+        self.rho = np.array([float(rho_a if rho is None else rho)])
+
+    def torch_value(self, rho, x):
+        z = x @ self.Q.T
+        h = self.a * ((x * x).sum(1) - x.shape[1] / 3)
+        return (z * z / 2 + z ** 4 / 4).sum(1) / rho[..., 0] + (rho[..., 0] - self.rho_a) * h
+
+    def value(self, X):
+        import torch
+        return self.torch_value(torch.as_tensor(self.rho), torch.as_tensor(np.atleast_2d(X))).numpy()
+
+    def gradient(self, X):
+        import torch
+        return self.torch_gradient(torch.as_tensor(self.rho), torch.as_tensor(np.atleast_2d(X))).numpy()
+
+    def hessian(self, X):  # pragma: no cover - not used by the polish
+        raise NotImplementedError
+
+    def to_dict(self):
+        return {"kind": "test"}
+
+
+def test_sampled_states_are_raised_until_the_design_is_known_to_the_precision():
+    """mixed_quartic in 5 states (its polish starts at samples of ω) from 3% above ρ*, with a
+    value exact in x at ρ* whose ∂V/∂ρ is off by a zero-mean a(|x|² − 5/3): its 64 states leave
+    a standard error that would move ρ by about 0.13%, so near ρ* they are raised to what
+    ``precision`` = 1e-3 asks (about 450), and the design ends within 2e-3 of the closed form
+    (three standard errors), with two standard errors within the curvature times the precision."""
+    from codesign.outer.polish import _newton_steps
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "problems" / "mixed_quartic.py"
+    spec = importlib.util.spec_from_file_location("mixed_quartic_module", path)
+    mq = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mq)
+    pb = load_problem("mixed_quartic", {"d": "5"})[0]
+    rho_star = mq.optimum(5)[0]
+    vf = ExactPlusSpread(mq.mixing_matrix(5), rho_star, 0.02)
+    polish = Polish(steps=8)
+    rho, steps, note, states = _newton_steps(pb, vf, np.array([1.03 * rho_star]), polish, SelfCheck())
+    assert steps[0]["states"] == 64 and states > 300, (steps, states)
+    assert rho[0] == pytest.approx(rho_star, rel=2e-3), steps
+    last = steps[-1]
+    curvature = 2 * pb.w_p / rho_star  # J = w_p ρ + C/ρ, C = w_p ρ*²
+    assert 2 * last["standard_error"][0] <= 1.2 * curvature * polish.precision * rho_star
+    assert note == "converged"

@@ -51,7 +51,9 @@ from ..hjb.base import JointTrainingSolver, TorchValueFunction
 from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
 from ..vocabulary import RunStatus
-from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon, initial_states
+from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon
+from .polish_states import (curvature_points, network_integral_gradient, polish_states, standard_error,
+                            states_are_sampled, states_needed, values_and_rho_derivatives)
 from .result import CoDesignResult
 from .stochastic_polish import stochastic_applies, stochastic_polished
 
@@ -79,7 +81,13 @@ class Polish:
     rtol
         Relative tolerance of the BDF integration of the gradient (1e-4).
     max_seconds
-        Wall-clock budget of all steps (120); where it runs out the last accepted design stays.
+        Wall-clock budget of all steps (240); where it runs out the last accepted design stays.
+    precision
+        Beyond four states, where the trajectories start at samples of ω: once the gradient is
+        no longer clearly nonzero, the samples are raised until two standard errors of it are
+        below the curvature times this, relative as ``trust`` (1e-3; :mod:`.polish_states`) ...
+    max_states
+        ... up to this many (1024).
     stochastic_steps
         Stochastic problems (:mod:`.stochastic_polish`): measurements of dJ/dρ at most (8).
     stochastic_trust
@@ -104,7 +112,9 @@ class Polish:
     reach: float = 0.15
     xtol: float = 1e-4
     rtol: float = 1e-4
-    max_seconds: float = 120.0
+    max_seconds: float = 240.0
+    precision: float = 1e-3
+    max_states: int = 1024
     stochastic_steps: int = 8
     stochastic_trust: float = 0.25
     design_tol: float = 0.0025
@@ -114,10 +124,10 @@ class Polish:
     def __post_init__(self):
         if int(self.steps) < 0:
             raise UsageError(f"polish: steps must be ≥ 0 (0: off), got {self.steps!r}")
-        for name in ("stochastic_steps", "max_paths"):
+        for name in ("stochastic_steps", "max_paths", "max_states"):
             if int(getattr(self, name)) < 1:
                 raise UsageError(f"polish: {name} must be ≥ 1, got {getattr(self, name)!r}")
-        for name in ("trust", "reach", "xtol", "rtol", "max_seconds", "stochastic_trust", "design_tol",
+        for name in ("trust", "reach", "xtol", "rtol", "max_seconds", "precision", "stochastic_trust", "design_tol",
                      "stochastic_max_seconds"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -140,47 +150,16 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     if why:
         return dataclasses.replace(result, polish={"applied": False, "reason": why})
     t0 = time.perf_counter()
-    check = check or SelfCheck()
-    X0, w0 = polish_states(problem, check)
-    horizon = check_horizon(problem, check) or REGULATOR_HORIZON
-    half = 0.5 * (problem.rho_upper - problem.rho_lower)
-    floor = np.where(np.isfinite(half), 0.01 * half, 1e-3)
-    rho = np.asarray(result.rho, float)
-    trained = rho.copy()
-    reach_scale = np.maximum(np.abs(trained), floor)
-    steps, note = [], "converged"
-    budget = Budget(polish.max_seconds)
-    last = None  # (ρ, closed-loop gradient, curvature) of the previous step
-    for _ in range(int(polish.steps)):
-        try:
-            g_sim, g_net, H, _ = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
-        except SimulationBudgetError as e:
-            note = f"stopped: {e}"
-            break
-        if not (np.all(np.isfinite(g_sim)) and np.all(np.isfinite(H))):
-            note = "stopped: the closed loop's design gradient is not finite"
-            break
-        if last is not None:  # the curvature the closed loop's gradients show along the last step
-            H = _secant(last[2], rho - last[0], g_sim - last[1])
-        last = (rho.copy(), g_sim, H)
-        scale = np.maximum(np.abs(rho), floor)
-        lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
-        hi = np.minimum(problem.rho_upper, trained + polish.reach * reach_scale)
-        step = _newton_step(g_sim, H, rho, lo, hi, polish.trust * scale)
-        steps.append({"rho": rho.tolist(), "gradient_closed_loop": g_sim.tolist(), "gradient_network": g_net.tolist(),
-                      "step": step.tolist()})
-        rho = problem.clip_rho(rho + step)
-        if np.max(np.abs(step) / scale) <= polish.xtol:
-            break
-    else:
-        note = f"the maximum of {polish.steps} steps was reached"
+    rho, steps, note, states = _newton_steps(problem, vf, np.asarray(result.rho, float), polish, check or SelfCheck())
+    trained = np.asarray(result.rho, float)
+    reach_scale = np.maximum(np.abs(trained), _floor(problem))
     # a design the steps left on the reach (not on a bound) is where they were cut off, not an optimum
     inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
     at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
     if at_reach:
         note += f"; ρ is at the polish's reach ({polish.reach:.0%} of |ρ| from the trained design)"
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
-              "wall_time_s": time.perf_counter() - t0}
+              "states": states, "wall_time_s": time.perf_counter() - t0}
     if np.array_equal(rho, result.rho):
         return dataclasses.replace(result, polish=record)
     inner = solver.solution_at(sol, rho)
@@ -198,6 +177,58 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
         message=message, polish=record, **status)
+
+
+def _floor(problem: Problem) -> np.ndarray:
+    """1% of the half-width of each parameter's bounds (1e-3 where unbounded): the floor of the
+    scale the steps are relative to."""
+    half = 0.5 * (problem.rho_upper - problem.rho_lower)
+    return np.where(np.isfinite(half), 0.01 * half, 1e-3)
+
+
+def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
+    """The polish's Newton steps from the trained design ``rho`` (module docstring): (the last
+    design, the steps' records, why they stopped, the number of states). Where the states are
+    samples of ω and the gradient is not clearly nonzero, they are raised as
+    :func:`~codesign.outer.polish_states.states_needed` asks and the gradient measured again
+    at the same design (the secant then starts afresh: its two gradients must share states)."""
+    X0, w0 = polish_states(problem, check)
+    horizon = check_horizon(problem, check) or REGULATOR_HORIZON
+    floor = _floor(problem)
+    trained = rho.copy()
+    reach_scale = np.maximum(np.abs(trained), floor)
+    steps, note = [], f"the maximum of {polish.steps} steps was reached"
+    budget = Budget(polish.max_seconds)
+    last = None  # (ρ, closed-loop gradient, curvature) of the previous step
+    while len(steps) < int(polish.steps):
+        try:
+            g_sim, g_net, H, _, se = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
+        except SimulationBudgetError as e:
+            note = f"stopped: {e}"
+            break
+        if not (np.all(np.isfinite(g_sim)) and np.all(np.isfinite(H))):
+            note = "stopped: the closed loop's design gradient is not finite"
+            break
+        if last is not None:  # the curvature the closed loop's gradients show along the last step
+            H = _secant(last[2], rho - last[0], g_sim - last[1])
+        scale = np.maximum(np.abs(rho), floor)
+        need = states_needed(g_sim, se, np.diag(H), scale, polish.precision, len(X0), polish.max_states)
+        if states_are_sampled(problem) and need > len(X0):
+            more = polish_states(problem, check, need)
+            if len(more[0]) > len(X0):
+                (X0, w0), last = more, None
+                continue
+        last = (rho.copy(), g_sim, H)
+        lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
+        hi = np.minimum(problem.rho_upper, trained + polish.reach * reach_scale)
+        step = _newton_step(g_sim, H, rho, lo, hi, polish.trust * scale)
+        steps.append({"rho": rho.tolist(), "gradient_closed_loop": g_sim.tolist(), "gradient_network": g_net.tolist(),
+                      "standard_error": se.tolist(), "states": len(X0), "step": step.tolist()})
+        rho = problem.clip_rho(rho + step)
+        if np.max(np.abs(step) / scale) <= polish.xtol:
+            note = "converged"
+            break
+    return rho, steps, note, len(X0)
 
 
 def applies(problem: Problem, solution) -> Optional[str]:
@@ -240,7 +271,7 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
     horizon = check_horizon(problem, check) or REGULATOR_HORIZON
-    g, _, _, (realised, predicted) = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
+    g, _, _, (realised, predicted), _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
                                                 X0, w0, horizon, polish, Budget(polish.max_seconds), hessian=False)
     dI = (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c if problem.w_c \
         else np.zeros(problem.l)
@@ -252,7 +283,7 @@ def network_hessian(problem: Problem, solution) -> np.ndarray:
     import torch
 
     tp = problem.torch(dtype=torch.float64)
-    Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
+    Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
     vf = solution.value_function
 
     def J(r):
@@ -263,34 +294,10 @@ def network_hessian(problem: Problem, solution) -> np.ndarray:
     return 0.5 * (H + H.T)
 
 
-def polish_states(problem: Problem, check: SelfCheck) -> tuple[np.ndarray, np.ndarray]:
-    """Where the trajectories start: up to n_aug = 4 the tensor Gauss rule of ω of order
-    max(3, samples^(1/n_aug)) (8² = 64 nodes in 2-d, 4³ in 3-d, 3⁴ = 81 in 4-d: the
-    integrand is smooth, and 64 samples of ω would leave a Monte Carlo error of about 8% of
-    the network's own error in ∂V̂/∂ρ), beyond it the self-check's samples of ω."""
-    na = problem.n_aug
-    if na > 4:
-        return initial_states(problem, check)
-    return problem.omega_quadrature(max(3, int(round(int(check.samples) ** (1.0 / na)))))
-
-
-#: Nodes of the rule on which the network's ∫ω∂_ρV̂ and its ρ-Hessian are taken (the full
-#: ω rule, 2·10⁵ nodes in 4-d, made the Hessian cost as much as the simulation).
-CURVATURE_NODES = 4096
-
-
-def _curvature_points(problem):
-    na = problem.n_aug
-    if na <= 4:
-        return problem.omega_quadrature(max(3, int(CURVATURE_NODES ** (1.0 / na))))
-    X = problem.sample(np.random.default_rng(0), CURVATURE_NODES)
-    h = problem.weight_density(X)
-    return X, h / h.sum()
-
-
 def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool = True):
     """dJ/dρ from the closed loop (control variate on V̂'s own ∂_ρV̂), the network's dJ/dρ, its
-    Hessian in ρ, and (realised, predicted): Σ w_i cost_i of the loop and Σ w_i V̂(x_i), at ρ."""
+    Hessian in ρ, (realised, predicted): Σ w_i cost_i of the loop and Σ w_i V̂(x_i), and the
+    standard error (l,) of the gradient where the states are samples of ω (zeros for a rule), at ρ."""
     import torch
 
     l = problem.l
@@ -299,27 +306,33 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
                                    method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
     cost, diverged, info = traj.cost, traj.diverged, traj.info
     tp = problem.torch(dtype=torch.float64)
-    X0t, w0t = torch.as_tensor(X0), torch.as_tensor(w0)
-    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64, requires_grad=True)
-    with torch.enable_grad():
-        V_states = (w0t * vf.torch_value(r, X0t)).sum()  # Σ w_i V̂(x_i): the prediction, and its ∂_ρ
-    predicted = float(V_states.detach())
+    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64)
+    V_i, dV_i = values_and_rho_derivatives(vf, r, torch.as_tensor(X0))  # V̂(x_i) (N,), ∂_ρV̂(x_i) (N, l)
+    predicted = float(np.asarray(w0) @ V_i)
     if np.any(diverged):
-        return np.full(l, np.nan), np.full(l, np.nan), np.full((l, l), np.nan), (float("inf"), predicted)
+        nan = np.full(l, np.nan)
+        return nan, nan, np.full((l, l), np.nan), (float("inf"), predicted), nan
     W = info["channels"]  # (N, l): W(x_i)
-    Xq, wq = (torch.as_tensor(a) for a in _curvature_points(problem))
+    Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
+    r.requires_grad_(True)
     with torch.enable_grad():
-        (dV_states,) = torch.autograd.grad(V_states, [r])
         I_net = (wq * vf.torch_value(r, Xq)).sum()
         J_net = problem.w_p * tp.design_cost(r) + problem.w_c * I_net
-        (dI_net,) = torch.autograd.grad(I_net, [r], retain_graph=True)
         (g_net,) = torch.autograd.grad(J_net, [r], create_graph=hessian)
         H = torch.stack([torch.autograd.grad(g_net[i], [r], retain_graph=True)[0] for i in range(l)]) \
             if hessian else torch.full((l, l), float("nan"))
-    dI = dI_net.numpy() + (np.asarray(w0) @ W - dV_states.numpy())
-    H = H.detach().numpy()
+    H = 0.5 * (H + H.T).detach().numpy()
+    r = r.detach()
+    if states_are_sampled(problem):  # ∫ω∂_ρV̂ on as many samples as the precision asks
+        scale = np.maximum(np.abs(rho), _floor(problem))
+        dI_net = network_integral_gradient(problem, vf, r, np.diag(H), scale, polish.precision)
+        se = problem.w_c * standard_error(W - dV_i, w0)
+    else:
+        dI_net, se = (wq.numpy() @ values_and_rho_derivatives(vf, r, Xq)[1]), np.zeros(l)
+    dI = dI_net + np.asarray(w0) @ (W - dV_i)
+    g_net = problem.objective_gradient(rho, dI_net)
     realised = float(np.asarray(w0) @ np.asarray(cost, float))
-    return problem.objective_gradient(rho, dI), g_net.detach().numpy(), 0.5 * (H + H.T), (realised, predicted)
+    return problem.objective_gradient(rho, dI), g_net, H, (realised, predicted), se
 
 
 def _loop_with_design_gradient(problem, rho, vf):
