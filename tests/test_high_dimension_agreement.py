@@ -66,3 +66,22 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
     pinn = solve_simultaneous(d6, PINNSolver(runtime={"progress": False}), check=None)
     assert pinn.success, pinn.message
     _check(d6, galerkin_d6, pinn, DEFAULT_RHO_RTOL, DEFAULT_V_RTOL)
+
+
+#: mixed_quartic d = 20 with the defaults (seed 0, 2026-12-23): ρ +0.08% after the polish on sized
+#: samples of ω (−0.45% with 64), V̂ relative L² error 6.0%.
+D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.08
+
+
+@pytest.mark.slow
+def test_algorithm_1_designs_the_twenty_state_quartic_regulator():
+    """d = 20: the design within 0.3% of the closed form (the acceptance's bound, which the polish
+    on samples of ω sized by the design's precision meets), V̂ within what it was measured to
+    reach, and the run verified."""
+    pb = load_problem("problems/mixed_quartic.py", {"d": "20"})[0]
+    res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
+    assert res.success, res.message
+    assert abs(res.rho[0] / mq.optimum(20)[0] - 1) < D20_RHO_RTOL
+    X = pb.sample(np.random.default_rng(2024), 4096)
+    assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < D20_V_RTOL
+    assert res.polish["states"] > 64

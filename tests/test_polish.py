@@ -254,3 +254,19 @@ def test_sampled_states_are_raised_until_the_design_is_known_to_the_precision():
     curvature = 2 * pb.w_p / rho_star  # J = w_p ρ + C/ρ, C = w_p ρ*²
     assert 2 * last["standard_error"][0] <= 1.2 * curvature * polish.precision * rho_star
     assert note == "converged"
+
+
+def test_the_standard_error_and_the_states_it_asks_for():
+    """Equal weights: the standard error is the sample's standard deviation over √N; the states
+    stay while the gradient is beyond two standard errors, else (spread/target)² within the
+    bounds, with target = |c|·precision·scale/2."""
+    from codesign.outer.polish_states import standard_error, states_needed
+
+    c = np.random.default_rng(3).normal(size=(400, 2)) * [1.0, 3.0]
+    w = np.full(400, 1 / 400)
+    np.testing.assert_allclose(standard_error(c, w), c.std(0, ddof=1) / 20, rtol=1e-12)
+    se = np.array([0.01, 0.02])
+    assert states_needed([0.05, -0.05], se, [2.0, 2.0], [1.0, 1.0], 1e-3, 64, 1024) == 64
+    # the second component is within 2 se: spread 0.16 (0.02·√64) against 0.5·2·1e-3 = 1e-3
+    assert states_needed([0.05, 0.01], se, [2.0, 2.0], [1.0, 1.0], 1e-3, 64, 10 ** 6) == round((0.16 / 1e-3) ** 2)
+    assert states_needed([0.05, 0.01], se, [2.0, 2.0], [1.0, 1.0], 1e-3, 64, 1024) == 1024

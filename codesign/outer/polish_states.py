@@ -1,18 +1,20 @@
-"""Where the polish's closed-loop trajectories start, and how many it needs.
+"""The polish's samples of ω: where its closed-loop trajectories start, how many it needs,
+and on how many the network's own ∫ω∂_ρV̂ is taken.
 
 Up to n_aug = :data:`GAUSS_UP_TO` the states are a tensor Gauss rule of ω, whose error on
 the smooth integrand is far below the integrator's. Beyond it they are samples of ω (the
-self-check's), and the closed loop's d∫ωV/dρ carries a Monte Carlo error: the control variate
-∂_ρV̂ leaves the spread of W(x_i) − ∂_ρV̂(x_i), which is the network's own error in ∂V̂/∂ρ.
-Where the design is near its optimum that error sets how well the design is known:
-δρ_k ≈ se_k / c_k with c_k the curvature of J. :func:`states_needed` sizes the sample so that
-two standard errors are within c_k · ``precision`` · scale_k (``Polish.precision``), the
-paths rule of the stochastic polish (:func:`~codesign.design_gradient.paths_for`) applied
-to states.
+self-check's), and the closed loop's d∫ωV/dρ = ∫ω∂_ρV̂ + Σ_i w_i (W(x_i) − ∂_ρV̂(x_i))
+carries two Monte Carlo errors: the states' (the spread of W − ∂_ρV̂, the network's own error
+in ∂V̂/∂ρ) and the integral's (the spread of ∂_ρV̂ itself). Near the optimum they set how well
+the design is known: δρ_k ≈ se_k / c_k with c_k the curvature of J. :func:`states_needed`
+sizes the states so that two standard errors are within c_k · ``precision`` · scale_k
+(``Polish.precision``), the paths rule of the stochastic polish
+(:func:`~codesign.design_gradient.paths_for`) applied to states, and
+:func:`network_integral_gradient` the integral's samples to half of that.
 
-Measured on mixed_quartic at d = 20 (the design notes, "The deterministic polish on
-sampled states"): 64 states left the polished design 0.45% from the optimum, 512 states 0.14%.
-"""
+Measured on mixed_quartic at d = 20 (the design notes, "The polish on samples of ω"): 64
+states and 4096 integral samples left the polished design 0.45% below the optimum, the
+sized samples 0.08% above it."""
 
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ CURVATURE_NODES = 4096
 #: chunk evaluated at once.
 INTEGRAL_NODES = 2 ** 18
 INTEGRAL_SEED = 21
-INTEGRAL_CHUNK = 16384
+INTEGRAL_CHUNK = 4096
 
 
 def states_are_sampled(problem: Problem) -> bool:
@@ -95,7 +97,8 @@ def network_integral_gradient(problem: Problem, vf, r, curvature, scale, precisi
     a quarter of |c_k| · ``precision`` · scale_k / w_c (half what the states are held to; at
     least :data:`CURVATURE_NODES`, at most :data:`INTEGRAL_NODES`), in chunks. Its Monte Carlo
     error is the spread of ∂_ρV̂ itself, not of the network's error in it: at mixed_quartic
-    d = 20, 4096 samples left 1% of d∫ωV/dρ."""
+    d = 20, 4096 samples left 1% of d∫ωV/dρ. Without a curvature (NaN: the nested strategy's
+    gradient, which takes no Hessian) the sample is not sized."""
     import torch
 
     rng = np.random.default_rng(INTEGRAL_SEED)
@@ -109,7 +112,7 @@ def network_integral_gradient(problem: Problem, vf, r, curvature, scale, precisi
         dV = values_and_rho_derivatives(vf, r, torch.as_tensor(X))[1]
         s0, s2, count = s0 + h.sum(), s2 + (h * h).sum(), count + len(X)
         a0, a1, a2 = a0 + h @ dV, a1 + (h * h) @ dV, a2 + (h * h) @ dV ** 2
-        if count >= need:  # the spread so far sizes the sample (self-normalised weights)
+        if count >= need and np.all(np.isfinite(target)):  # the spread so far sizes the sample
             mean = a0 / s0
             se = np.sqrt(np.maximum(a2 - 2 * mean * a1 + mean ** 2 * s2, 0.0)) / s0
             need = paths_for(se * np.sqrt(count), target, count, INTEGRAL_NODES)
