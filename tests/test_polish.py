@@ -231,10 +231,11 @@ class ExactPlusSpread(TorchValueFunction):
 
 def test_sampled_states_are_raised_until_the_design_is_known_to_the_precision():
     """mixed_quartic in 5 states (its polish starts at samples of ω) from 3% above ρ*, with a
-    value exact in x at ρ* whose ∂V/∂ρ is off by a zero-mean a(|x|² − 5/3): its 64 states leave
-    a standard error that would move ρ by about 0.13%, so near ρ* they are raised to what
-    ``precision`` = 1e-3 asks (about 450), and the design ends within 2e-3 of the closed form
-    (three standard errors), with two standard errors within the curvature times the precision."""
+    value exact in x at ρ* whose ∂V/∂ρ is off by a zero-mean a(|x|² − 5/3), a = 0.04: its 64
+    states leave a standard error that would move ρ by about 0.25%, so near ρ* they are raised
+    to what ``precision`` = 2e-3 asks (about 450), and the design ends within 3e-3 of the closed
+    form (about three standard errors), with two standard errors within the curvature times the
+    precision."""
     from codesign.outer.polish import _newton_steps
     import importlib.util
     from pathlib import Path
@@ -245,11 +246,11 @@ def test_sampled_states_are_raised_until_the_design_is_known_to_the_precision():
     spec.loader.exec_module(mq)
     pb = load_problem("mixed_quartic", {"d": "5"})[0]
     rho_star = mq.optimum(5)[0]
-    vf = ExactPlusSpread(mq.mixing_matrix(5), rho_star, 0.02)
+    vf = ExactPlusSpread(mq.mixing_matrix(5), rho_star, 0.04)
     polish = Polish(steps=8)
     rho, steps, note, states = _newton_steps(pb, vf, np.array([1.03 * rho_star]), polish, SelfCheck())
     assert steps[0]["states"] == 64 and states > 300, (steps, states)
-    assert rho[0] == pytest.approx(rho_star, rel=2e-3), steps
+    assert rho[0] == pytest.approx(rho_star, rel=3e-3), steps
     last = steps[-1]
     curvature = 2 * pb.w_p / rho_star  # J = w_p ρ + C/ρ, C = w_p ρ*²
     assert 2 * last["standard_error"][0] <= 1.2 * curvature * polish.precision * rho_star

@@ -85,7 +85,8 @@ class Polish:
     precision
         Beyond four states, where the trajectories start at samples of ω: once the gradient is
         no longer clearly nonzero, the samples are raised until two standard errors of it are
-        below the curvature times this, relative as ``trust`` (1e-3; :mod:`.polish_states`) ...
+        below the curvature times this, relative as ``trust`` (2e-3; :mod:`.polish_states`), and
+        a step below it then ends the steps ...
     max_states
         ... up to this many (1024).
     stochastic_steps
@@ -113,7 +114,7 @@ class Polish:
     xtol: float = 1e-4
     rtol: float = 1e-4
     max_seconds: float = 240.0
-    precision: float = 1e-3
+    precision: float = 2e-3
     max_states: int = 1024
     stochastic_steps: int = 8
     stochastic_trust: float = 0.25
@@ -225,10 +226,17 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
         steps.append({"rho": rho.tolist(), "gradient_closed_loop": g_sim.tolist(), "gradient_network": g_net.tolist(),
                       "standard_error": se.tolist(), "states": len(X0), "step": step.tolist()})
         rho = problem.clip_rho(rho + step)
-        if np.max(np.abs(step) / scale) <= polish.xtol:
+        moved = np.max(np.abs(step) / scale)
+        if moved <= polish.xtol or (moved <= polish.precision and _precise(se, H, scale, polish.precision)):
             note = "converged"
             break
     return rho, steps, note, len(X0)
+
+
+def _precise(se, H, scale, precision: float) -> bool:
+    """Whether a sampled gradient knows the design to ``precision`` (two standard errors within
+    the curvature times it): a step below that is within its noise, and the steps stop there."""
+    return bool(np.all(se > 0) and np.all(2 * se <= np.abs(np.diag(H)) * precision * scale))
 
 
 def applies(problem: Problem, solution) -> Optional[str]:
