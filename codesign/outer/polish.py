@@ -326,6 +326,7 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
     with torch.enable_grad():
         I_net = (wq * vf.torch_value(r, Xq)).sum()
         J_net = problem.w_p * tp.design_cost(r) + problem.w_c * I_net
+        (dI_rule,) = torch.autograd.grad(I_net, [r], retain_graph=True)
         (g_net,) = torch.autograd.grad(J_net, [r], create_graph=hessian)
         H = torch.stack([torch.autograd.grad(g_net[i], [r], retain_graph=True)[0] for i in range(l)]) \
             if hessian else torch.full((l, l), float("nan"))
@@ -336,7 +337,7 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
         dI_net = network_integral_gradient(problem, vf, r, np.diag(H), scale, polish.precision)
         se = problem.w_c * standard_error(W - dV_i, w0)
     else:
-        dI_net, se = (wq.numpy() @ values_and_rho_derivatives(vf, r, Xq)[1]), np.zeros(l)
+        dI_net, se = dI_rule.numpy(), np.zeros(l)
     dI = dI_net + np.asarray(w0) @ (W - dV_i)
     g_net = problem.objective_gradient(rho, dI_net)
     realised = float(np.asarray(w0) @ np.asarray(cost, float))

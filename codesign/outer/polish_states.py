@@ -103,20 +103,18 @@ def network_integral_gradient(problem: Problem, vf, r, curvature, scale, precisi
 
     rng = np.random.default_rng(INTEGRAL_SEED)
     target = 0.25 * np.abs(np.asarray(curvature, float)) * precision * np.asarray(scale, float) / max(problem.w_c, 1e-300)
-    s0 = s2 = 0.0
-    a0 = a1 = a2 = 0.0  # Σ h ∂V, Σ h² ∂V, Σ h² ∂V²
-    count, need = 0, CURVATURE_NODES
+    hs, dVs, count, need = [], [], 0, CURVATURE_NODES
     while count < need:
         X = problem.sample(rng, min(INTEGRAL_CHUNK, need - count))
-        h = problem.weight_density(X)
-        dV = values_and_rho_derivatives(vf, r, torch.as_tensor(X))[1]
-        s0, s2, count = s0 + h.sum(), s2 + (h * h).sum(), count + len(X)
-        a0, a1, a2 = a0 + h @ dV, a1 + (h * h) @ dV, a2 + (h * h) @ dV ** 2
+        hs.append(problem.weight_density(X))
+        dVs.append(values_and_rho_derivatives(vf, r, torch.as_tensor(X))[1])
+        count += len(X)
         if count >= need and np.all(np.isfinite(target)):  # the spread so far sizes the sample
-            mean = a0 / s0
-            se = np.sqrt(np.maximum(a2 - 2 * mean * a1 + mean ** 2 * s2, 0.0)) / s0
+            h = np.concatenate(hs)
+            se = standard_error(np.concatenate(dVs), h / h.sum())
             need = paths_for(se * np.sqrt(count), target, count, INTEGRAL_NODES)
-    return a0 / s0
+    h = np.concatenate(hs)
+    return (h / h.sum()) @ np.concatenate(dVs)
 
 
 def values_and_rho_derivatives(vf, r, X):
