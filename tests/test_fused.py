@@ -195,3 +195,36 @@ def test_a_deterministic_residual_takes_the_gradient_pass_that_is_cheaper():
         losses[mode] = [tr.theta_step(20)[0] for _ in range(20)]
     np.testing.assert_allclose(losses[None], losses[True], rtol=2e-3)
     assert losses[None][-1] < losses[None][0]
+
+
+@pytest.mark.parametrize("output,quartic,rank", [("quadratic", 0, 0), ("riccati", 0, 0), ("quadratic", 3, 0),
+                                                 ("riccati", 4, 0), ("riccati", 0, 5), ("quadratic", 2, 3)])
+def test_the_fused_value_and_gradient_equal_autograd(output, quartic, rank):
+    """V̂ and ∂ₓV̂ from the fused kernel's forward pass (deterministic residuals on two inputs),
+    against autograd of the forward pass, for the quadratic heads with and without quartic terms
+    (of full size, not their small start) and a low-rank correction, and their θ-gradients of an
+    arbitrary function."""
+    torch.manual_seed(4)
+    net = ValueNetwork(2, 1, (12, 16, 8), x_center=[0.1, -0.2], x_scale=[2.0, 0.5], rho_center=[1.0],
+                       rho_scale=[0.5], value_scale=1.3, output=output, n_quad=2, quartic=quartic,
+                       rank=rank).double()
+    with torch.no_grad():
+        for p in net.layers[-1].parameters():
+            p.normal_(0, 0.3)
+        if quartic:
+            net.quartic_right.normal_(0, 0.7)
+    if output == "riccati":
+        net.set_riccati(torch.tensor([0.9]), torch.randn(2, 2), torch.randn(1, 2, 2))
+    gen = torch.Generator().manual_seed(5)
+    x = torch.randn(97, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    rho = 1 + 0.1 * torch.randn(97, 1, generator=gen, dtype=torch.float64)
+    V = net(rho, x)
+    (g,) = torch.autograd.grad(V.sum(), x, create_graph=True)
+    V2, g2 = net.value_and_gradient(rho, x.detach())
+    torch.testing.assert_close(V2, V, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(g2, g, rtol=1e-12, atol=1e-12)
+    params = list(net.parameters())
+    c = torch.randn(97, 2, generator=gen, dtype=torch.float64)
+    for a, b in zip(torch.autograd.grad((V * V).sum() + (c * g * g).sum(), params),
+                    torch.autograd.grad((V2 * V2).sum() + (c * g2 * g2).sum(), params)):
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10 * float(a.abs().max() + 1))

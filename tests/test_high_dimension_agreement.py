@@ -70,7 +70,7 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
 
 #: mixed_quartic d = 20 with the defaults (seed 0, 2026-12-23): ρ +0.08% after the polish on sized
 #: samples of ω (−0.45% with 64), V̂ relative L² error 6.0%.
-D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.08
+D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.025
 
 
 @pytest.mark.slow

@@ -69,8 +69,10 @@ def test_a_stalled_nested_pinn_run_without_the_polish_is_not_converged(tmp_path,
     # every warm solve kept, so that this tiny run's line search backtracks (re-solving the
     # unverified ones afresh let it converge)
     monkeypatch.setattr(WarmStart, "unverified", lambda self, sol: False)
+    # and a tiny network without the quartic terms, whose inner solves are noisy enough to stall
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "nested", *TINY[:-4], "--ipopt", "max_iter=20",
-               "--check", "enabled=false", "--polish", "steps=0", "--out", str(tmp_path)])
+               "--option", "network.quartic=0", "--check", "enabled=false", "--polish", "steps=0",
+               "--out", str(tmp_path)])
     rec = json.loads((tmp_path / "result.json").read_text())
     assert rc == 1 and rec["status"] == "not_converged" and not rec["success"]
     assert "stalled" in rec["message"] and "no polish took it on" in rec["message"]

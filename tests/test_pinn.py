@@ -60,19 +60,26 @@ def test_network_derivatives_are_exact(output, hidden):
 
 
 @pytest.mark.parametrize("hidden", [(16,), (8, 12, 16)])
-@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic", "riccati", "ball_bubble"])
+@pytest.mark.parametrize("output", ["softplus", "linear", "quadratic", "riccati", "ball_bubble",
+                                    "quadratic+quartic", "riccati+quartic", "quadratic+rank", "riccati+quartic+rank"])
 @pytest.mark.parametrize("per_point_rho", [False, True])
 def test_written_out_input_gradient_equals_autograd(output, hidden, per_point_rho):
     """The reverse pass that closed-loop simulations use, V̂ and ∂ₓV̂ without autograd, against
     autograd of the forward pass, for every head (the Riccati head with a fixed part and a
-    trained correction; the bubble with its Dirichlet data's own x-dependence added by the
-    value function)."""
+    trained correction; the quadratic heads with four quartic terms of full size and with a
+    rank-5 correction; the bubble with its Dirichlet data's own x-dependence added by the value
+    function)."""
     torch.manual_seed(0)
+    output, *extras = output.split("+")
+    quartic = "quartic" in extras
     net = ValueNetwork(3, 2, hidden, x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
-                       rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3).double()
+                       rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3,
+                       quartic=4 if quartic else 0, rank=5 if "rank" in extras else 0).double()
     with torch.no_grad():
         for p in net.layers[-1].parameters():
             p.normal_(0, 0.3)
+        if quartic:
+            net.quartic_right.normal_(0, 0.5)
     if output == "riccati":
         net.set_riccati(torch.tensor([0.5, 0.2]), torch.randn(3, 3), torch.randn(2, 3, 3))
     x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
@@ -123,7 +130,8 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     """The Riccati head (the default for deterministic regulators): with any weights, V̂ ≥ 0,
     V̂(0) = 0 and ∂²V̂(0) = 2P(ρ), P the Riccati solution of the linearisation: exactly at the
     expansion point, to first order (an O(Δρ²) error) beside it, and ∂/∂ρ of ∫V̂'s quadratic
-    part is the Lyapunov sensitivity. The correction starts at zero: V̂ = xᵀPx at first."""
+    part is the Lyapunov sensitivity, with the quartic terms as large as any. The correction
+    starts at zero and the quartic terms near it: V̂ = xᵀPx at first (exactly, with d_k = 0)."""
     import copy
 
     from codesign.hjb.lqr.sensitivity import riccati_sensitivity
@@ -138,11 +146,17 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     tr.refresh_riccati(net, rho0 * 1.0000001)  # a float64 expansion point of its own
     r = torch.as_tensor(rho0 * 1.0000001)
     Vq = torch.einsum("ni,ij,nj->n", x, torch.as_tensor(riccati_sensitivity(pb, r.numpy())[0]), x)
+    assert net.quartic == pb.n  # the quartic terms start at QUARTIC_START² of their scale, not at zero
+    torch.testing.assert_close(net(r, x), Vq, rtol=1e-3, atol=0)
+    with torch.no_grad():
+        net.quartic_right.zero_()
     torch.testing.assert_close(net(r, x), Vq, rtol=1e-10, atol=0)
     torch.manual_seed(1)
     with torch.no_grad():
         net.layers[-1].weight.normal_(0, 0.1)
         net.layers[-1].bias.normal_(0, 0.1)
+        net.quartic_left.normal_(0, 0.5)
+        net.quartic_right.normal_(0, 0.5)
 
     def hessian_at_0(rho):
         z = torch.zeros(1, pb.n, dtype=torch.float64, requires_grad=True)
@@ -541,3 +555,53 @@ def test_collocation_reaches_inside_a_ball_of_any_dimension(planar):
                                   planar.sample(np.random.default_rng(1), 50))
     with pytest.raises(SettingError, match="radial"):
         PINNSolver(collocation={"radial": 1.5})
+
+
+def test_the_quartic_terms_and_the_rank_follow_the_head_and_refuse_bad_counts(planar):
+    """``network.quartic``: ``auto`` gives the quadratic heads one term per state and the other
+    heads none. ``network.rank``: ``auto`` keeps the full correction while it has fewer weights
+    (planar, 9 states) and takes the last hidden width above (10 states). A count from the
+    command line is read as a number; anything else is refused."""
+    net = _Trainer(PINNSolver(seed=0), planar, np.array([2.0])).net
+    assert (net.quartic, net.rank) == (planar.n, 0)
+    assert _Trainer(PINNSolver(seed=0, network={"quartic": "0"}), planar, np.array([2.0])).net.quartic == 0
+    for d, rank in ((9, 0), (10, 64)):
+        pb = load_problem("mixed_quartic", {"d": str(d)})[0]
+        assert _Trainer(PINNSolver(seed=0), pb, np.asarray(pb.rho0, float)).net.rank == rank
+    ball = load_problem("stochastic_lqr", {"d": "3", "R": "1.5"})[0]
+    net = _Trainer(PINNSolver(seed=0), ball, np.asarray(ball.rho0, float)).net
+    assert (net.quartic, net.rank) == (0, 0)
+    for key in ("quartic", "rank"):
+        for bad in (-1, 1.5, True, "some"):
+            with pytest.raises(SettingError, match=f"network.{key}"):
+                PINNSolver(network={key: bad})
+    with pytest.raises(ValueError, match="belong to the quadratic heads"):
+        ValueNetwork(2, 1, (4,), x_center=[0, 0], x_scale=[1, 1], rho_center=[1], rho_scale=[1],
+                     output="softplus", quartic=2)
+
+
+@pytest.mark.parametrize("output,quartic,rank", [("riccati", 0, 0), ("riccati", 4, 0), ("riccati", 3, 5),
+                                                 ("quadratic", 2, 4)])
+def test_the_casadi_expression_of_a_quadratic_head_equals_the_network(output, quartic, rank):
+    """The CasADi expression that export and CasADi-side evaluation use, against the network's
+    forward pass in float64, with quartic terms and a low-rank correction of full size."""
+    import casadi as ca
+
+    from codesign.hjb.pinn.symbolic import network_expression
+
+    torch.manual_seed(2)
+    net = ValueNetwork(3, 2, (8, 12), x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
+                       rho_scale=[2.0, 1.0], value_scale=1.7, output=output, n_quad=3, quartic=quartic,
+                       rank=rank).double()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    if output == "riccati":
+        net.set_riccati(torch.tensor([0.5, 0.2]), torch.randn(3, 3), torch.randn(2, 3, 3))
+    rho = np.array([0.7, 0.1])
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("V", [x], [network_expression(net, rho, x)])
+    X = np.random.default_rng(3).normal(size=(9, 3))
+    want = net(torch.as_tensor(rho), torch.as_tensor(X)).detach().numpy()
+    got = np.array([float(f(row)) for row in X])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -20,12 +20,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from . import fused
+from . import fused, quadratic_head
 
 __all__ = ["ValueNetwork", "QUADRATIC_HEADS", "tile_designs"]
 
-#: Heads whose output is an (n × n) matrix A_θ with V̂ = s‖A ξ‖².
+#: Heads whose output is an (n × n) matrix A_θ with V̂ = s‖A ξ‖² (plus the quartic terms).
 QUADRATIC_HEADS = ("quadratic", "riccati")
+#: The quartic terms' d_k start at this fraction of c_k's scale (their terms at its square).
+QUARTIC_START = 1e-3
 
 
 def tile_designs(designs, count: int):
@@ -70,17 +72,38 @@ class ValueNetwork(nn.Module):
         sphere; the caller adds the Dirichlet data M, so V̂ = M + C meets V = M exactly.
     n_quad
         Physical state dimension, for the quadratic and bubble heads.
+    quartic
+        K quartic terms added to the quadratic heads, V̂ += value_scale·‖t‖² with
+        t_k = μ_k (c_kᵀξ)(d_kᵀξ), μ = 1 + K more trunk outputs (:mod:`.quadratic_head`); d_k
+        starts at :data:`QUARTIC_START` of c_k's scale. 0: none.
+    rank
+        The quadratic heads' correction: 0 for the full (q × q) matrix of trunk outputs, r > 0
+        for U diag(f) Vᵀ with r trunk outputs f and U, V learned (q × r).
     """
 
     def __init__(self, n_in: int, l: int, hidden=(64, 64, 64), *, x_center, x_scale, rho_center, rho_scale,
-                 value_scale: float = 1.0, output: str = "softplus", n_quad: int = 0):
+                 value_scale: float = 1.0, output: str = "softplus", n_quad: int = 0, quartic: int = 0,
+                 rank: int = 0):
         super().__init__()
-        self.n_in, self.l, self.output, self.n_quad = n_in, l, output, n_quad
+        if (quartic or rank) and output not in QUADRATIC_HEADS:
+            raise ValueError(f"ValueNetwork: quartic terms and a low-rank correction belong to the quadratic heads, "
+                             f"not {output!r}")
+        self.n_in, self.l, self.output, self.n_quad, self.quartic = n_in, l, output, n_quad, int(quartic)
+        self.rank = int(rank)
         #: run :meth:`derivatives` with shared directions through the fused CPU kernel
         #: (codesign.hjb.fused) where it applies; set by the PINN solver's ``fused`` option
         self.fused = False
-        widths = [l + n_in, *hidden, n_quad * n_quad if output in QUADRATIC_HEADS else 1]
+        outputs = quadratic_head.correction_outputs(n_quad, self.rank) + self.quartic
+        widths = [l + n_in, *hidden, outputs if output in QUADRATIC_HEADS else 1]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        if self.rank:  # U and V of the low-rank correction U diag(f) Vᵀ
+            dt = torch.get_default_dtype()
+            self.rank_left = nn.Parameter(torch.randn(n_quad, self.rank, dtype=dt) / n_quad ** 0.5)
+            self.rank_right = nn.Parameter(torch.randn(n_quad, self.rank, dtype=dt) / n_quad ** 0.5)
+        if self.quartic:  # c_k and d_k of the quartic terms; d_k starts small, so V̂ starts near the quadratic head's
+            dt = torch.get_default_dtype()
+            self.quartic_left = nn.Parameter(torch.randn(self.quartic, n_quad, dtype=dt) / n_quad ** 0.5)
+            self.quartic_right = nn.Parameter(QUARTIC_START * torch.randn(self.quartic, n_quad, dtype=dt) / n_quad ** 0.5)
         if output == "riccati":
             with torch.no_grad():
                 self.layers[-1].weight.zero_()
@@ -98,7 +121,7 @@ class ValueNetwork(nn.Module):
     def config(self) -> dict:
         """Constructor arguments, to rebuild the network from a saved state dict."""
         return {"n_in": self.n_in, "l": self.l, "hidden": [layer.out_features for layer in self.layers[:-1]],
-                "x_center": self.x_center.tolist(), "x_scale": self.x_scale.tolist(),
+                "quartic": self.quartic, "rank": self.rank, "x_center": self.x_center.tolist(), "x_scale": self.x_scale.tolist(),
                 "rho_center": self.rho_center.tolist(), "rho_scale": self.rho_scale.tolist(),
                 "value_scale": float(self.value_scale), "output": self.output, "n_quad": self.n_quad}
 
@@ -131,28 +154,15 @@ class ValueNetwork(nn.Module):
             z = torch.tanh(layer(z))
         return last(z)
 
-    def _quadratic_factor(self, o, rho, x, designs):
-        """The quadratic heads' A (N, q, q) from the trunk's output o, ξ = x/s and y = Aξ, with
-        V̂ = value_scale·‖y‖² (the Riccati head adds its fixed part and subtracts the pass at 0)."""
-        q = self.n_quad
-        xi = x[:, :q] / self.x_scale[:q]
-        A = o.reshape(-1, q, q)
-        if self.output == "riccati":
-            A = self._riccati_hessian_root(rho) + (A - self._riccati_origin(rho, x, designs))
-        return A, xi, torch.einsum("nkj,nj->nk", A, xi)
-
-    def _riccati_origin(self, rho, x, designs):
-        """The trunk's output at x = 0 as (N or 1, q, q): a separate pass with no path to x
-        (n_in = n_quad for the Riccati head), so that ∂ₓV̂ does not differentiate through it."""
-        q = self.n_quad
+    def _trunk_at_origin(self, rho, x, designs):
+        """The trunk's output at x = 0 (N, U or 1 rows, as ``rho`` and ``designs`` ask): a separate
+        pass with no path to x, so that ∂ₓV̂ does not differentiate through it."""
         if rho.ndim == 1 or rho.shape[0] == 1:  # one design for every point: one row
-            o0 = self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
-        elif designs is not None:  # U designs tiled over the N points: U rows
-            o0 = tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))),
-                              x.shape[0])
-        else:
-            o0 = self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
-        return o0.reshape(-1, q, q)
+            return self._trunk(self._inputs(rho.reshape(1, -1), x.new_zeros(1, self.n_in)))
+        if designs is not None:  # U designs tiled over the N points: U rows
+            return tile_designs(self._trunk(self._inputs(designs, x.new_zeros(designs.shape[0], self.n_in))),
+                                x.shape[0])
+        return self._trunk(self._inputs(rho, x.new_zeros(x.shape[0], self.n_in)))
 
     def _riccati_hessian_root(self, rho):
         """Lᵀ(ρ) = lt + Σ_k (ρ − ρ₀)_k dlt_k, the Riccati head's fixed part (:meth:`set_riccati`)."""
@@ -166,8 +176,7 @@ class ValueNetwork(nn.Module):
         on these U rows instead of N."""
         o = self._trunk(self._inputs(rho, x))
         if self.output in QUADRATIC_HEADS:
-            _, _, y = self._quadratic_factor(o, rho, x, designs)
-            return self.value_scale * (y * y).sum(1)
+            return self.value_scale * quadratic_head.quadratic_value(self, o, rho, x, designs)
         o = o.squeeze(-1)
         if self.output == "softplus":
             return self.value_scale * nn.functional.softplus(o)
@@ -188,11 +197,8 @@ class ValueNetwork(nn.Module):
         o, Do, _ = fused.trunk(self, z0, dx, None)
         vs = self.value_scale
         if self.output in QUADRATIC_HEADS:
-            q = self.n_quad
-            A, xi, y = self._quadratic_factor(o, rho, x, designs)
-            dy = torch.einsum("nakj,nj->nak", Do.view(N, n, q, q), xi)  # ∂_a of A, times ξ
-            dy = dy + torch.cat([(A / self.x_scale[:q]).transpose(1, 2), A.new_zeros(N, n - q, q)], 1)  # A ∂_a ξ
-            return vs * (y * y).sum(1), 2 * vs * torch.einsum("nk,nak->na", y, dy)
+            V, DV = quadratic_head.value_and_gradient(self, o, Do, rho, x, designs)
+            return vs * V, vs * DV
         if self.output == "softplus":
             return vs * nn.functional.softplus(o), vs * torch.sigmoid(o).unsqueeze(1) * Do
         if self.output == "ball_bubble":
@@ -215,10 +221,8 @@ class ValueNetwork(nn.Module):
         direct = None  # ∂V̂/∂x through the head's own use of x (N, n_quad)
         if self.output in QUADRATIC_HEADS:
             q = self.n_quad
-            A, xi, y = self._quadratic_factor(o, rho, x, designs)
-            V = vs * (y * y).sum(1)
-            dVdo = (2 * vs) * (y.unsqueeze(2) * xi.unsqueeze(1)).reshape(N, q * q)
-            direct = (2 * vs) * torch.einsum("nkj,nk->nj", A, y) / self.x_scale[:q]
+            V, dVdo, direct = quadratic_head.reverse_parts(self, o, rho, x, designs)
+            V, dVdo, direct = vs * V, vs * dVdo, vs * direct
         else:
             o = o.squeeze(-1)
             if self.output == "softplus":

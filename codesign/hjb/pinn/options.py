@@ -53,6 +53,12 @@ class Network:
     #: LQR and no uncertain parameters, ``quadratic`` for other regulators, ``ball_bubble`` for
     #: exit-time problems on a ball, ``softplus`` otherwise), or one of them by name
     output: Literal["auto", "softplus", "linear", "quadratic", "riccati", "ball_bubble"] = "auto"
+    #: the quadratic heads' quartic terms, V̂ += s‖μ ⊙ (Cξ) ⊙ (Dξ)‖² (μ = 1 + K of the trunk's outputs):
+    #: ``auto`` (K = n, the state dimension), or K by number (0: none)
+    quartic: object = "auto"
+    #: the quadratic heads' correction: ``auto`` (low rank where it has fewer weights than the
+    #: full (q × q) one: rank = the last hidden width H where q² − 2q > H), 0 (full), or the rank r
+    rank: object = "auto"
 
     def __post_init__(self):
         check_choices(self, "pinn: network")
@@ -60,6 +66,28 @@ class Network:
             object.__setattr__(self, "hidden", tuple(self.hidden))
         if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
             raise SettingError(f"pinn: network.hidden must be positive whole widths, got {self.hidden!r}")
+        for key, zero in (("quartic", "no quartic terms"), ("rank", "the full correction")):
+            value = getattr(self, key)
+            if isinstance(value, str) and value.strip().isdigit():  # from the command line
+                object.__setattr__(self, key, value := int(value))
+            if value != "auto" and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise SettingError(f"pinn: network.{key} must be 'auto' or a whole number ≥ 0 (0: {zero}), "
+                                   f"got {value!r}")
+
+    def quartic_terms(self, output: str, n: int) -> int:
+        """K for a network with head ``output`` on n states (0 for heads other than the quadratic ones)."""
+        if output not in ("quadratic", "riccati"):
+            return 0
+        return n if self.quartic == "auto" else int(self.quartic)
+
+    def correction_rank(self, output: str, n: int) -> int:
+        """r for a network with head ``output`` on n states (0: the full correction)."""
+        if output not in ("quadratic", "riccati"):
+            return 0
+        if self.rank != "auto":
+            return int(self.rank)
+        H = self.hidden[-1]
+        return H if n * n - 2 * n > H else 0
 
 
 @dataclass(frozen=True)

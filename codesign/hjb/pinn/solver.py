@@ -56,7 +56,9 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         in the paper), and the ``output`` head (``auto``: ``riccati`` for deterministic
         regulators without uncertain parameters whose linearisation has an LQR,
         ``quadratic`` for other regulators, ``ball_bubble`` for exit-time problems on a ball,
-        ``softplus`` otherwise; see :class:`~codesign.hjb.pinn.network.ValueNetwork`).
+        ``softplus`` otherwise; see :class:`~codesign.hjb.pinn.network.ValueNetwork`); the
+        quadratic heads' ``quartic`` terms (``auto``: one per state) and the ``rank`` of their
+        correction (``auto``: low rank where it has fewer weights than the full one).
     loss
         :class:`~codesign.hjb.pinn.options.Loss`: the ``formulation`` (``auto``: ``residual``
         for stochastic exit-time problems, ``policy_iteration`` otherwise: the generalised HJB

@@ -2,7 +2,7 @@
 
 The same graph as :meth:`ValueNetwork.forward` at one design ρ: the input normalisation,
 the tanh trunk and every head (softplus with torch's threshold, linear, the quadratic and
-Riccati heads, the bubble), so that CasADi's code generator and ``Function.save`` carry the
+Riccati heads with their quartic terms, the bubble), so that CasADi's code generator and ``Function.save`` carry the
 network out of the library with nothing re-implemented by hand.
 """
 
@@ -43,15 +43,29 @@ def network_expression(net, rho, x) -> ca.SX:
     o = _trunk(net, _inputs(net, rho, x))
     vs = float(net.value_scale)
     if net.output in QUADRATIC_HEADS:
-        q = net.n_quad
-        A = ca.reshape(o, q, q).T  # torch's reshape(-1, q, q) is row-major
+        q, r = net.n_quad, net.rank
+        xi = x[:q] / _dm(net.x_scale)[:q]
+        c = r if r else q * q
+        lt = None
         if net.output == "riccati":
-            lt = net.riccati_lt.double().numpy() + np.tensordot(
-                rho - net.riccati_rho.double().numpy(), net.riccati_dlt.double().numpy(), axes=1)
+            lt = ca.DM(net.riccati_lt.double().numpy() + np.tensordot(
+                rho - net.riccati_rho.double().numpy(), net.riccati_dlt.double().numpy(), axes=1))
             o0 = _trunk(net, _inputs(net, rho, ca.DM.zeros(net.n_in)))
-            A = ca.DM(lt) + (A - ca.reshape(o0, q, q).T)
-        y = ca.mtimes(A, x[:q] / _dm(net.x_scale)[:q])
-        return vs * ca.dot(y, y)
+        if not r:
+            A = ca.reshape(o[:c], q, q).T  # torch's reshape(-1, q, q) is row-major
+            if lt is not None:
+                A = lt + (A - ca.reshape(o0[:c], q, q).T)
+            y = ca.mtimes(A, xi)
+        else:  # Lᵀξ + U((f − f(0)) ⊙ Vᵀξ)
+            phi = o[:c] - o0[:c] if lt is not None else o[:c]
+            y = ca.mtimes(_dm(net.rank_left), phi * ca.mtimes(_dm(net.rank_right).T, xi))
+            if lt is not None:
+                y = y + ca.mtimes(lt, xi)
+        value = ca.dot(y, y)
+        if net.quartic:  # t = (1 + o_K) ⊙ (Cξ) ⊙ (Dξ)
+            t = (1 + o[c:]) * ca.mtimes(_dm(net.quartic_left), xi) * ca.mtimes(_dm(net.quartic_right), xi)
+            value = value + ca.dot(t, t)
+        return vs * value
     if net.output == "softplus":
         return vs * ca.if_else(o > SOFTPLUS_THRESHOLD, o, ca.log1p(ca.exp(o)))
     if net.output == "ball_bubble":

@@ -103,7 +103,8 @@ class Trainer:
             self.net = ValueNetwork(pb.n_aug, pb.l, tuple(int(h) for h in s.network.hidden), x_center=plan.x_center,
                                     x_scale=plan.x_scale, rho_center=plan.rho_center, rho_scale=plan.rho_scale,
                                     value_scale=plan.value_scale, output=plan.output,
-                                    n_quad=pb.n).to(self.device, self.dtype)
+                                    n_quad=pb.n, quartic=s.network.quartic_terms(plan.output, pb.n),
+                                    rank=s.network.correction_rank(plan.output, pb.n)).to(self.device, self.dtype)
         if plan.riccati is not None:
             factor = plan.riccati[0]
             self.net.set_riccati(self._t(rho0), self._t(factor[0]), self._t(factor[1]))
