@@ -68,9 +68,11 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
     _check(d6, galerkin_d6, pinn, DEFAULT_RHO_RTOL, DEFAULT_V_RTOL)
 
 
-#: mixed_quartic d = 20 with the defaults (seed 0, 2026-12-23): ρ +0.08% after the polish on sized
-#: samples of ω (−0.45% with 64), V̂ relative L² error 6.0%.
+#: mixed_quartic d = 20 with the defaults (seed 0, 2026-12-24): ρ −0.07% after the polish on sized
+#: samples of ω, V̂ relative L² error 1.58% (6.0% before the quadratic head's quartic terms).
 D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.025
+#: d = 50 (seed 0, 2026-12-24): ρ +0.10% (the acceptance's bound is 1%), V̂ 3.26%, 395 s.
+D50_RHO_RTOL, D50_V_RTOL = 0.01, 0.045
 
 
 @pytest.mark.slow
@@ -85,3 +87,16 @@ def test_algorithm_1_designs_the_twenty_state_quartic_regulator():
     X = pb.sample(np.random.default_rng(2024), 4096)
     assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < D20_V_RTOL
     assert res.polish["states"] > 64
+
+
+@pytest.mark.slow
+def test_algorithm_1_designs_the_fifty_state_quartic_regulator():
+    """d = 50: the design within 1% of the closed form and the run verified (the low-rank
+    correction and the quartic terms; before them ρ was 1.45% off and the self-check failed),
+    V̂ within what it was measured to reach. About 7 minutes."""
+    pb = load_problem("problems/mixed_quartic.py", {"d": "50"})[0]
+    res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
+    assert res.success, res.message
+    assert abs(res.rho[0] / mq.optimum(50)[0] - 1) < D50_RHO_RTOL
+    X = pb.sample(np.random.default_rng(2024), 4096)
+    assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < D50_V_RTOL
