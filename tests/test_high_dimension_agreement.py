@@ -68,35 +68,25 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
     _check(d6, galerkin_d6, pinn, DEFAULT_RHO_RTOL, DEFAULT_V_RTOL)
 
 
-#: mixed_quartic d = 20 with the defaults (seed 0, 2026-12-24): ρ −0.07% after the polish on sized
-#: samples of ω, V̂ relative L² error 1.58% (6.0% before the quadratic head's quartic terms).
+#: mixed_quartic with the defaults (seed 0, 2026-12-24): d = 20 ρ −0.07% after the polish on sized
+#: samples of ω, V̂ relative L² error 1.58% (6.0% before the quadratic head's quartic terms);
+#: d = 50 ρ +0.10% (the acceptance's bound is 1%; 1.45% off and unverified before the quartic
+#: terms and the low-rank correction), V̂ 3.26%, 395 s.
 D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.025
-#: d = 50 (seed 0, 2026-12-24): ρ +0.10% (the acceptance's bound is 1%), V̂ 3.26%, 395 s.
 D50_RHO_RTOL, D50_V_RTOL = 0.01, 0.045
 
 
 @pytest.mark.slow
-def test_algorithm_1_designs_the_twenty_state_quartic_regulator():
-    """d = 20: the design within 0.3% of the closed form (the acceptance's bound, which the polish
-    on samples of ω sized by the design's precision meets), V̂ within what it was measured to
-    reach, and the run verified."""
-    pb = load_problem("problems/mixed_quartic.py", {"d": "20"})[0]
+@pytest.mark.parametrize("d,rho_rtol,v_rtol", [(20, D20_RHO_RTOL, D20_V_RTOL), (50, D50_RHO_RTOL, D50_V_RTOL)])
+def test_algorithm_1_designs_the_quartic_regulator_in_high_dimension(d, rho_rtol, v_rtol):
+    """d = 20 and 50: the design within the acceptance's bound of the closed form (0.3% and 1%, which
+    the polish on samples of ω sized by the design's precision meets), V̂ within what it was
+    measured to reach, the run verified and the polish's states raised beyond its first 64.
+    About 2 and 7 minutes."""
+    pb = load_problem("problems/mixed_quartic.py", {"d": str(d)})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
     assert res.success, res.message
-    assert abs(res.rho[0] / mq.optimum(20)[0] - 1) < D20_RHO_RTOL
+    assert abs(res.rho[0] / mq.optimum(d)[0] - 1) < rho_rtol
     X = pb.sample(np.random.default_rng(2024), 4096)
-    assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < D20_V_RTOL
+    assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < v_rtol
     assert res.polish["states"] > 64
-
-
-@pytest.mark.slow
-def test_algorithm_1_designs_the_fifty_state_quartic_regulator():
-    """d = 50: the design within 1% of the closed form and the run verified (the low-rank
-    correction and the quartic terms; before them ρ was 1.45% off and the self-check failed),
-    V̂ within what it was measured to reach. About 7 minutes."""
-    pb = load_problem("problems/mixed_quartic.py", {"d": "50"})[0]
-    res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
-    assert res.success, res.message
-    assert abs(res.rho[0] / mq.optimum(50)[0] - 1) < D50_RHO_RTOL
-    X = pb.sample(np.random.default_rng(2024), 4096)
-    assert _rel_l2(res.solution.value(X), pb.V_exact(X, res.rho)) < D50_V_RTOL

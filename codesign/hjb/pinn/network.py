@@ -96,19 +96,17 @@ class ValueNetwork(nn.Module):
         outputs = quadratic_head.correction_outputs(n_quad, self.rank) + self.quartic
         widths = [l + n_in, *hidden, outputs if output in QUADRATIC_HEADS else 1]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        dt = torch.get_default_dtype()
         if self.rank:  # U and V of the low-rank correction U diag(f) Vᵀ
-            dt = torch.get_default_dtype()
             self.rank_left = nn.Parameter(torch.randn(n_quad, self.rank, dtype=dt) / n_quad ** 0.5)
             self.rank_right = nn.Parameter(torch.randn(n_quad, self.rank, dtype=dt) / n_quad ** 0.5)
         if self.quartic:  # c_k and d_k of the quartic terms; d_k starts small, so V̂ starts near the quadratic head's
-            dt = torch.get_default_dtype()
             self.quartic_left = nn.Parameter(torch.randn(self.quartic, n_quad, dtype=dt) / n_quad ** 0.5)
             self.quartic_right = nn.Parameter(QUARTIC_START * torch.randn(self.quartic, n_quad, dtype=dt) / n_quad ** 0.5)
         if output == "riccati":
             with torch.no_grad():
                 self.layers[-1].weight.zero_()
                 self.layers[-1].bias.zero_()
-            dt = torch.get_default_dtype()
             self.register_buffer("riccati_rho", torch.zeros(l, dtype=dt))
             self.register_buffer("riccati_lt", torch.zeros(n_quad, n_quad, dtype=dt))
             self.register_buffer("riccati_dlt", torch.zeros(l, n_quad, n_quad, dtype=dt))

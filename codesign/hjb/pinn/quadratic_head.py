@@ -48,8 +48,8 @@ def _parts(net, o, rho, x, designs):
     phi = o[:, :r] - _origin(net, rho, x, designs) if base is not None else o[:, :r]
     w = xi @ net.rank_right
     y = (phi * w) @ net.rank_left.t()
-    if base is not None:
-        y = y + (torch.einsum("kj,nj->nk", base, xi) if base.ndim == 2 else torch.einsum("nkj,nj->nk", base, xi))
+    if base is not None:  # Lᵀξ, with Lᵀ (q, q) or (N, q, q)
+        y = y + (base @ xi.unsqueeze(-1)).squeeze(-1)
     return xi, y, {"base": base, "phi": phi, "w": w}
 
 
@@ -70,11 +70,6 @@ def quadratic_value(net, o, rho, x, designs):
     return V
 
 
-def _transposed_base(base, q, s):
-    """∂_a(Lᵀξ) = Lᵀ e_a / s_a as (N or 1, q, q) indexed [a, k]."""
-    return (base / s).transpose(-1, -2).expand(1, q, q) if base.ndim == 2 else (base / s).transpose(1, 2)
-
-
 def value_and_gradient(net, o, Do, rho, x, designs):
     """‖y‖² + ‖t‖² and its x-gradient (N, n), from the trunk's output o and its derivatives Do
     (N, n, outputs) along the axes."""
@@ -91,7 +86,7 @@ def value_and_gradient(net, o, Do, rho, x, designs):
             [p["phi"].unsqueeze(1) * net.rank_right / s[:, None], p["phi"].new_zeros(N, n - q, r)], 1)
         dy = lead @ net.rank_left.t()
         if p["base"] is not None:
-            dy = dy + torch.cat([_transposed_base(p["base"], q, s).expand(N, q, q), pad], 1)
+            dy = dy + torch.cat([(p["base"] / s).transpose(-1, -2).expand(N, q, q), pad], 1)  # ∂_a(Lᵀξ)
     V, DV = (y * y).sum(1), torch.einsum("nk,nak->na", y, dy)
     if net.quartic:
         K = net.quartic
@@ -117,9 +112,8 @@ def reverse_parts(net, o, rho, x, designs):
         Uty = y @ net.rank_left
         dVdo = 2 * Uty * p["w"]
         direct = 2 * (Uty * p["phi"]) @ net.rank_right.t()
-        if p["base"] is not None:
-            base = p["base"]
-            direct = direct + 2 * (y @ base if base.ndim == 2 else torch.einsum("nkj,nk->nj", base, y))
+        if p["base"] is not None:  # L y, with Lᵀ (q, q) or (N, q, q)
+            direct = direct + 2 * (y.unsqueeze(1) @ p["base"]).squeeze(1)
     if net.quartic:
         t, mu, a, b = _quartic(net, o, xi)
         V = V + (t * t).sum(1)

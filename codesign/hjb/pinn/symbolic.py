@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 
 from .network import QUADRATIC_HEADS
+from .quadratic_head import correction_outputs
 
 __all__ = ["network_expression"]
 
@@ -45,7 +46,7 @@ def network_expression(net, rho, x) -> ca.SX:
     if net.output in QUADRATIC_HEADS:
         q, r = net.n_quad, net.rank
         xi = x[:q] / _dm(net.x_scale)[:q]
-        c = r if r else q * q
+        c = correction_outputs(q, r)
         lt = None
         if net.output == "riccati":
             lt = ca.DM(net.riccati_lt.double().numpy() + np.tensordot(
