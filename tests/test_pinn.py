@@ -180,6 +180,27 @@ def test_riccati_head_has_the_lqr_hessian_at_the_origin():
     np.testing.assert_allclose(dV.numpy(), want, rtol=1e-3)
 
 
+def test_a_riccati_network_loaded_at_another_design_keeps_the_lqr_hessian():
+    """A trained network moved to another design (a warm start, the finish of Algorithm 1's
+    design) keeps the output scale its own run chose; the Riccati factor re-expanded there must
+    use that scale, so that ∂²V̂(0) = 2P at the new design and not P scaled by the ratio of the
+    two runs' scales (mixed_quartic: P = I/(2ρ), the scale ∝ 1/ρ, a 30% error at ρ 1 → 1.3)."""
+    from codesign.hjb.lqr.sensitivity import riccati_sensitivity
+
+    pb, _ = load_problem("mixed_quartic", {"d": "3"})
+    first = _Trainer(PINNSolver(seed=0), pb, np.array([1.0]))
+    moved = np.array([1.3])
+    tr = _Trainer(PINNSolver(seed=0), pb, moved)
+    assert float(tr.net.value_scale) != pytest.approx(float(first.net.value_scale), rel=0.1)
+    tr.load_network(first.net)
+    net = tr.net.double()
+    z = torch.zeros(1, pb.n, dtype=torch.float64, requires_grad=True)
+    r = torch.as_tensor(moved)
+    g = torch.autograd.grad(net(r, z).sum(), z, create_graph=True)[0]
+    H = torch.stack([torch.autograd.grad(g[0, i], z, retain_graph=True)[0][0] for i in range(pb.n)])
+    np.testing.assert_allclose(H.detach().numpy(), 2 * riccati_sensitivity(pb, moved)[0], rtol=1e-5, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def planar_pinn_at_2(planar):
     return PINNSolver(seed=0, inner={"epochs": 3000}).solve(planar, [2.0])

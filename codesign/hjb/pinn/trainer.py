@@ -151,9 +151,13 @@ class Trainer:
         """P of the LQR of the linearisation at 0 (at the mid-point of Φ), or None."""
         return lqr_value(self.pb, rho)
 
-    def riccati_factor(self, rho):
-        """Lᵀ and ∂Lᵀ/∂ρ (l, n, n) of the Riccati head at ρ, or None (:func:`.plan.riccati_factor`)."""
-        factor, self._riccati_P = riccati_factor(self.pb, rho, self._x_scale, self.value_scale, guess=self._riccati_P)
+    def riccati_factor(self, rho, net=None):
+        """Lᵀ and ∂Lᵀ/∂ρ (l, n, n) of the Riccati head of ``net`` (default: the trained one) at ρ,
+        or None (:func:`.plan.riccati_factor`). The factor is scaled by the network's own output
+        scale: a network loaded from a run at another design (a warm start, a finish) keeps the
+        scale that run chose, and s·LLᵀ = D P D must hold with that s."""
+        scale = float((self.net if net is None else net).value_scale)
+        factor, self._riccati_P = riccati_factor(self.pb, rho, self._x_scale, scale, guess=self._riccati_P)
         return factor
 
     def refresh_riccati(self, net=None, rho=None, rtol: float = 0.0) -> None:
@@ -171,7 +175,7 @@ class Trainer:
             scale = self.torch.maximum(at.abs(), self.rho_floor.to(at))
             if float(((rho.to(at) - at).abs() / scale).max()) <= rtol:
                 return
-        factor = self.riccati_factor(rho.cpu().numpy())
+        factor = self.riccati_factor(rho.cpu().numpy(), net)
         if factor is not None:
             t = net.riccati_rho
             net.set_riccati(rho.to(t), *(self.torch.as_tensor(a).to(t) for a in factor))
