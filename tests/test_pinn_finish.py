@@ -7,7 +7,7 @@ from codesign.hjb import PINNSolver
 from codesign.hjb.pinn.finish import TARGET
 from codesign.loading import load_problem
 
-from tolerances import FINISHED_VALUE_RTOL, NOISY_OSCILLATOR_J_069, NOISY_OSCILLATOR_J_RTOL
+from tolerances import FINISHED_VALUE_RTOL, NOISY_OSCILLATOR_J_069, NOISY_OSCILLATOR_J_RTOL, REFINED_VALUE_RTOL
 
 
 @pytest.fixture(scope="module")
@@ -57,3 +57,57 @@ def test_the_noisy_oscillator_near_its_optimum():
     sol = PINNSolver(seed=0).solve(pb, [0.69])
     J = sol.integral_V + 0.3 * 0.69 ** 2
     assert abs(J / NOISY_OSCILLATOR_J_069 - 1) <= NOISY_OSCILLATOR_J_RTOL, (J, sol.info["finish"])
+
+
+def test_the_finish_points_outnumber_the_weights_within_their_memory():
+    """On fewer points than weights L-BFGS fits the points' own noise: the finish takes as many
+    points as the network has weights, at least 4 · n_interior, at most MAX_ENTRIES' worth."""
+    from codesign.hjb.pinn import finish as F
+    from codesign.hjb.pinn.trainer import Trainer
+
+    for d, hidden in ((3, (16, 16)), (20, (64, 64, 64))):
+        pb = load_problem("mixed_quartic", {"d": str(d)})[0]
+        tr = Trainer(PINNSolver(seed=0, network={"hidden": hidden}), pb, [1.0])
+        weights = sum(p.numel() for p in tr.net.parameters())
+        assert F.finish_points(tr) == max(weights, 4 * 1000)
+    cap = int(F.MAX_ENTRIES // (pb.n_aug * 3 * 64))
+    assert F.finish_points(Trainer(PINNSolver(seed=0, collocation={"n_interior": 10 ** 6}), pb, [1.0])) == cap
+
+
+@pytest.fixture(scope="module")
+def quartic3():
+    return load_problem("mixed_quartic", {"d": "3"})[0]
+
+
+def test_a_network_moved_to_another_design_is_refined_there(quartic3):
+    """A network trained at ρ = 1 and evaluated at 1.05 (as the polish does) is fitted there by
+    the finish: its held-out residual reaches the finish's target and its error against the
+    closed form V* = W(Qx)/ρ is at most half what it was and within REFINED_VALUE_RTOL; the
+    solution given is not changed, and a second refinement does nothing."""
+    solver = PINNSolver(seed=0, inner={"epochs": 600, "finish_iterations": 0})
+    moved = solver.solution_at(solver.solve(quartic3, [1.0]), [1.05])
+    before = moved.info["value_rel_l2_error"]
+    done = PINNSolver(seed=0).refined(moved)
+    rec = done.info["finish"]
+    assert rec["applied"] and rec["kept"] and rec["rho"] == [1.05], rec
+    assert rec["held_out_relative_after"] <= TARGET < rec["held_out_relative_before"], rec
+    assert done.info["value_rel_l2_error"] <= min(REFINED_VALUE_RTOL, before / 2), (before, done.info)
+    assert moved.value_function.net is not done.value_function.net
+    assert moved.info["value_rel_l2_error"] == before
+    assert PINNSolver(seed=0).refined(done) is done
+    assert PINNSolver(seed=0, inner={"finish_iterations": 0}).refined(moved) is moved
+
+
+def test_algorithm_1_reports_the_network_refined_at_its_final_design(quartic3):
+    """A short Algorithm 1 run leaves a residual above the refinement's start; the result's
+    network is refined at its final (polished) design, its J and ∫ωV̂ are that network's, and
+    the errors it reports are those of that network against the closed form."""
+    from codesign.outer import solve_simultaneous
+
+    res = solve_simultaneous(quartic3, PINNSolver(seed=0, epochs=500, stop={"enabled": False}))
+    rec = res.solution.info["finish"]
+    assert rec["kept"] and rec["rho"] == list(res.rho), rec
+    assert rec["held_out_relative_after"] <= TARGET < rec["held_out_relative_before"], rec
+    assert "refined at the design" in res.message
+    assert res.integral_V == res.solution.integral_V and res.fun == res.solution.J
+    assert res.extra["value_rel_l2_error"] == res.solution.info["value_rel_l2_error"] <= REFINED_VALUE_RTOL

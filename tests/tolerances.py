@@ -53,6 +53,10 @@ ROUNDOFF = 1e-12
 #: finish stops at a relative HJB residual of 0.2%; measured 0.045% (V̂) and 0.08% (control)
 #: after 300 Adam epochs and 25 L-BFGS iterations, 2026-12-21.
 FINISHED_VALUE_RTOL = 2e-3
+#: A network refined by the finish at a design it was not trained at (mixed_quartic d = 3,
+#: trained 600 epochs at ρ = 1, refined at 1.05): the finish stops at a relative HJB residual of
+#: 0.2%; V̂'s error against the closed form measured 0.97% before, 0.34% after, 2026-12-24.
+REFINED_VALUE_RTOL = 5e-3
 
 #: The noisy oscillator's J at ρ = 0.69 from the finite-difference reference (Kushner's upwind
 #: scheme with policy iteration): grid means 2.29069, 2.27748, 2.26995 at h = 0.04, 0.02, 0.01,

@@ -24,7 +24,7 @@ from ..problem import Problem
 from ..vocabulary import SOLVED, HistoryRecord, InnerStatus, Status
 
 __all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "NoisySolver",
-           "JointTrainingOutcome",
+           "RefiningSolver", "JointTrainingOutcome",
            "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual", "exact_value_errors",
            "residual_samples", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
 
@@ -400,6 +400,16 @@ class JointTrainingSolver(HJBSolver):
     def solution_at(self, solution: HJBSolution, rho) -> HJBSolution:
         """The trained V̂(ρ', ·) of ``solution`` at another design ρ' (V̂ is parametric in ρ),
         with its ∫ωV̂, gradient and residual there (:mod:`codesign.outer.polish`)."""
+
+
+class RefiningSolver(HJBSolver):
+    """A solver whose solution can be refined at its design once the outer loop has settled it
+    (the PINN: its L-BFGS finish, at the design Algorithm 1 and the polish chose)."""
+
+    @abc.abstractmethod
+    def refined(self, solution: HJBSolution) -> HJBSolution:
+        """``solution`` refined at its own design, its info recording what was done, or
+        ``solution`` itself where there is nothing to do."""
 
 
 #: The residual's samples hold at most about this many entries of g, σ and ∂²V together:

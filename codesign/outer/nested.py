@@ -29,6 +29,7 @@ from ..design_gradient import measure_design_gradient
 from ..selfcheck import SelfCheck, check_horizon
 from .checked import self_checked
 from .ipopt import check_ipopt_options, ipopt_settings, ipopt_status
+from .refined import refined
 from .result import CoDesignResult
 
 __all__ = ["solve_nested"]
@@ -104,8 +105,8 @@ def solve_nested(problem: Problem, solver: HJBSolver, rho0=None, *, tol: float =
     # that crawl along a direction where J is flat within the noise); or the run is not converged
     limited = polishes and ipopt_status(stats)[1] == RunStatus.MAXIMUM_ITERATIONS_EXCEEDED
     result = _result(problem, solver, cb, rho_found, stats, stalled, limited, floor, journal, t0)
-    if polishes:
-        result = _polished_rounds(problem, solver, cb, result, polish, check, t0)
+    if polishes:  # and the network, evaluated at the polished design, refined there
+        result = refined(solver, _polished_rounds(problem, solver, cb, result, polish, check, t0))
     if (stalled or limited) and not (result.polish or {}).get("applied"):
         result = dataclasses.replace(
             result, success=None, status=RunStatus.NOT_CONVERGED if stalled else RunStatus.MAXIMUM_ITERATIONS_EXCEEDED,

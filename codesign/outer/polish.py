@@ -54,6 +54,7 @@ from ..vocabulary import RunStatus
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon
 from .polish_states import (curvature_points, network_integral_gradient, polish_states, standard_error,
                             states_are_sampled, states_needed, values_and_rho_derivatives)
+from .refined import errors_of
 from .result import CoDesignResult
 from .stochastic_polish import stochastic_applies, stochastic_polished
 
@@ -177,7 +178,7 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     return dataclasses.replace(
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
-        message=message, polish=record, **status)
+        message=message, polish=record, details=errors_of(result.details, inner), **status)
 
 
 def _floor(problem: Problem) -> np.ndarray:

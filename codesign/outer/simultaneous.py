@@ -28,6 +28,7 @@ from ..vocabulary import SUCCEEDED, HistoryRecord, RunStatus
 from ..selfcheck import SelfCheck
 from ..interrupts import SignalStop
 from .polish import Polish, polished
+from .refined import refined
 from .checked import self_checked
 from .ipopt import check_ipopt_options, ipopt_settings, ipopt_status
 from .result import CoDesignResult
@@ -56,7 +57,7 @@ def solve_simultaneous(problem: Problem, solver: HJBSolver, rho0=None, *, tol: f
     if isinstance(solver, JointTrainingSolver):
         out = solver.train_jointly(problem, rho0, checkpoint=checkpoint, resume=resume)
         result = polished(problem, solver, _from_training(problem, solver, out), polish, check)
-        return self_checked(problem, result, check)
+        return self_checked(problem, refined(solver, result), check)
     if not isinstance(solver, AlgebraicSolver):
         raise SolverNotApplicableError(f"the {solver.name} solver has no simultaneous formulation")
     t0 = time.perf_counter()

@@ -13,7 +13,8 @@ import numpy as np
 from ...errors import SolverNotApplicableError, UsageError
 from ...problem import Problem
 from ...vocabulary import HistoryRecord, InnerStatus, RunStatus
-from ..base import HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, NoisySolver
+from ..base import (HJBSolution, JointTrainingOutcome, JointTrainingSolver, JournalledSolver, NoisySolver,
+                    RefiningSolver)
 from .acceleration import Compiled
 from .checkpoint import fingerprint, load_checkpoint
 from .loop import Diverged, training_threads, train
@@ -32,10 +33,16 @@ WARM_RESIDUAL_FACTOR = 3.0
 #: at least FINISH_MIN_SECONDS.
 FINISH_TIME_FACTOR = 3.0
 FINISH_MIN_SECONDS = 10.0
+#: The refinement at a settled design (:meth:`PINNSolver.refined`) starts where the held-out
+#: relative HJB residual is above this, and then goes to the finish's target (0.2%). V̂'s error
+#: is of the order of that residual: planar's Algorithm 1 network, at 0.31%, gained nothing
+#: from it (J +0.07% → −0.05% of Galerkin's) for a fifth more time; mixed_quartic d = 20's, at
+#: 1.2%, went from V̂ 1.6% to 0.17%.
+REFINE_ABOVE = 5e-3
 
 @final
 @dataclass(frozen=True)
-class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
+class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSolver):
     """Physics-informed network V̂(ρ, x; θ) for the HJB equation, parametric in ρ.
 
     Every default is chosen to reach the accuracy of the README's tables without tuning;
@@ -333,6 +340,46 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver):
         what = (f"the network trained at ρ = {np.round(solution.rho, 6).tolist()} ({solution.nit} epochs), "
                 f"evaluated at ρ = {np.round(rho, 6).tolist()}")
         return evaluated_solution(pb, V, rho, info, what, self.name, solution.nit)
+
+    # ------------------------------------------------------------------ the final design
+    def refined(self, solution: HJBSolution) -> HJBSolution:
+        """``solution``'s network refined at its design by the L-BFGS finish
+        (:mod:`~codesign.hjb.pinn.finish`): Algorithm 1's network once the polish has chosen
+        the design, or a network evaluated away from the design it was trained at. Adam's
+        epochs over the explored designs leave a residual that the finish at the one design
+        removes (mixed_quartic d = 20: V̂ 1.6% → 0.17%). It starts where the held-out relative
+        residual is above :data:`REFINE_ABOVE`. The finish takes at most
+        ``FINISH_TIME_FACTOR`` times the training's seconds; where it does not lower the
+        held-out residual, or does not apply, the solution is returned as it was, its info
+        saying why. The network of ``solution`` is not changed."""
+        from .trainer import Trainer
+
+        V, rho = solution.value_function, np.asarray(solution.rho, float)
+        if (not isinstance(V, PINNValue) or self.inner.finish_iterations == 0 or not solution.success
+                or np.array_equal(solution.info.get("finish", {}).get("rho", ()), rho)):
+            return solution  # nothing to refine, or finished at this design already
+        if solution.info.get("laplacian") in ("sampled", "hutchinson"):
+            return dataclasses.replace(solution, info={**solution.info, "finish": {
+                "applied": False, "reason": "the diffusion term is a random estimate; a line search needs a fixed loss"}})
+        pb, t0 = solution.problem, time.perf_counter()
+        with training_threads(self.runtime.threads, self.runtime.torch_threads):
+            tr = Trainer(self, pb, rho)
+            if tr.net.output != V.net.output:
+                return dataclasses.replace(solution, info={**solution.info, "finish": {
+                    "applied": False, "reason": f"the head at this design would be {tr.net.output}, not {V.net.output}"}})
+            tr.load_network(V.net)
+            tr.refresh_region()
+            seconds = max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * float(solution.info.get("wall_time_s") or 0.0))
+            record = finish(tr, rho, self.inner.finish_iterations, seconds, above=REFINE_ABOVE)
+        record["seconds_total"] = time.perf_counter() - t0
+        info = {**solution.info, "finish": record}
+        if not record.get("kept"):
+            return dataclasses.replace(solution, info=info)
+        W = PINNValue(tr.net, rho, V.config, pb)
+        tr.refresh_riccati(W.net, rho)
+        what = (f"the network of {solution.nit} epochs, refined at ρ = {np.round(rho, 6).tolist()} by "
+                f"{record['iterations']} L-BFGS iterations")
+        return evaluated_solution(pb, W, rho, info, what, self.name, solution.nit)
 
 
 #: What an inner solve's info records about its stop.
