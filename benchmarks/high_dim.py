@@ -89,13 +89,16 @@ def quartic_case(d: int, threads: int) -> dict:
     rho_star, J_star = _module("mixed_quartic").optimum(d)
     res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"threads": threads, "progress": True}))
     rho, polish = float(res.rho[0]), res.polish or {}
+    finish = res.solution.info.get("finish") or {}
+    refine_s = float(finish.get("seconds_total") or 0.0)
     return {"d": d, "rho": rho, "rho_star": rho_star, "rho_rel_error": abs(rho / rho_star - 1),
             "rho_trained": (polish.get("rho_trained") or [rho])[0], "J": float(res.fun), "J_star": J_star,
             "value_rel_l2_error": res.extra.get("value_rel_l2_error"),
             "control_rel_l2_error": res.extra.get("control_rel_l2_error"),
             "wall_s": res.wall_time, "epochs": res.nit,
-            "step_s": (res.wall_time - (polish.get("wall_time_s") or 0.0)) / res.nit,
+            "step_s": (res.wall_time - (polish.get("wall_time_s") or 0.0) - refine_s) / res.nit,
             "polish_s": polish.get("wall_time_s"), "polish_states": polish.get("states"),
+            "refine_s": refine_s, "refine_iterations": finish.get("iterations") if finish.get("kept") else 0,
             "check_s": getattr(res.self_check, "wall_time_s", None), "status": res.status,
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, "threads": threads}
 
@@ -143,7 +146,7 @@ def _record(name: str, flag: str, d: int, threads: int) -> dict:
 def quartic_table(dims, threads) -> list[str]:
     md = ["", "| mixed_quartic d | ρ | closed-form ρ* | |ρ/ρ* − 1| | trained ρ (before the polish) | V̂ rel. L² error | "
           "control rel. L² error | J/J* − 1 | epochs | wall time [s] | per epoch [ms] | polish [s] (states) | "
-          "peak memory [GB] |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "refinement [s] (L-BFGS iterations) | peak memory [GB] |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in dims:
         r = _record(f"quartic_d{d}", "--worker-quartic", d, threads)
         print(f"mixed_quartic d = {d:3d}: ρ {r['rho_rel_error']:.2%}, V̂ {r['value_rel_l2_error']:.2%}, {r['wall_s']:.0f} s",
@@ -151,10 +154,12 @@ def quartic_table(dims, threads) -> list[str]:
         md.append(f"| {d} | {r['rho']:.5f} | {r['rho_star']:.5f} | {r['rho_rel_error']:.2%} | {r['rho_trained']:.5f} | "
                   f"{r['value_rel_l2_error']:.2%} | {r['control_rel_l2_error']:.2%} | {r['J'] / r['J_star'] - 1:+.2%} | "
                   f"{r['epochs']} | {r['wall_s']:.0f} | {1e3 * r['step_s']:.1f} | {r['polish_s'] or 0:.0f} "
-                  f"({r['polish_states']}) | {r['peak_rss_gb']:.1f} |")
+                  f"({r['polish_states']}) | {r.get('refine_s', 0):.0f} ({r.get('refine_iterations', 0)}) | "
+                  f"{r['peak_rss_gb']:.1f} |")
     md.append("\nmixed_quartic (`problems/mixed_quartic.py`, a nonlinear regulator whose V* = W(Qx)/ρ is quartic and "
               "couples every state): Algorithm 1 with the default options (seed 0), errors on 4096 samples of ω at "
-              "the run's design against the closed form; the wall time includes the polish.")
+              "the run's design against the closed form; the wall time includes the polish and the refinement of "
+              "the network at the final design (the L-BFGS finish).")
     return md
 
 

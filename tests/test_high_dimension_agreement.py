@@ -69,9 +69,9 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
 
 
 #: mixed_quartic with the defaults (seed 0, 2026-12-24): d = 20 ρ −0.07% after the polish on sized
-#: samples of ω, V̂ relative L² error 0.17% once refined at the design by the L-BFGS finish (1.58%
-#: before it; the acceptance's bound is 0.5%), 186 s; d = 50 ρ +0.10% (the acceptance's bound is
-#: 1%), V̂ 1.67% refined (3.26% before; the acceptance asks 1.5%), 863 s.
+#: samples of ω, V̂ relative L² error 0.17–0.18% once refined at the design by the L-BFGS finish (1.58%
+#: before it; the acceptance's bound is 0.5%), 186–196 s; d = 50 ρ +0.10% (the acceptance's bound is
+#: 1%), V̂ 1.67% refined (3.26% before; the acceptance asks 1.5%), 853–863 s.
 D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.005
 D50_RHO_RTOL, D50_V_RTOL = 0.01, 0.025
 

@@ -26,7 +26,7 @@ from ..vocabulary import SOLVED, HistoryRecord, InnerStatus, Status
 __all__ = ["HJBSolver", "TorchValueFunction", "AlgebraicSolver", "JournalledSolver", "JointTrainingSolver", "NoisySolver",
            "RefiningSolver", "JointTrainingOutcome",
            "HJBSolution", "SimultaneousNLP", "ValueFunction", "hjb_residual", "exact_value_errors",
-           "residual_samples", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
+           "residual_samples", "residual_sample_count", "RESIDUAL_SAMPLES_SEED", "ERROR_SAMPLES_SEED"]
 
 #: Seed of the fixed samples of ω on which every solver's RMS HJB residual is reported.
 RESIDUAL_SAMPLES_SEED = 12345
@@ -418,13 +418,17 @@ class RefiningSolver(HJBSolver):
 RESIDUAL_ENTRIES = 4e6
 
 
+def residual_sample_count(problem: Problem, count: int = 1024) -> int:
+    """``count``, or fewer (at least 64) where the problem's matrices per point are large."""
+    n = problem.n_aug
+    per_point = n * (problem.m + (problem.noise_dim + n if problem.is_stochastic else 0) + 2)
+    return int(min(count, max(64, RESIDUAL_ENTRIES // per_point)))
+
+
 def residual_samples(problem: Problem, count: int = 1024, seed: int = RESIDUAL_SAMPLES_SEED) -> np.ndarray:
     """Fixed samples of ω on which residuals are reported, the same for every solver: ``count``
     of them, fewer (at least 64) where the problem's matrices per point are large."""
-    n = problem.n_aug
-    per_point = n * (problem.m + (problem.noise_dim + n if problem.is_stochastic else 0) + 2)
-    count = int(min(count, max(64, RESIDUAL_ENTRIES // per_point)))
-    return problem.sample(np.random.default_rng(seed), count)
+    return problem.sample(np.random.default_rng(seed), residual_sample_count(problem, count))
 
 
 def exact_value_errors(problem: Problem, rho, V: ValueFunction, count: int = 4096) -> dict:

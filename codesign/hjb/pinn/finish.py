@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from ...heartbeat import stage
+from ..base import residual_sample_count
 from . import fused
 from .loop import deferred_interrupts
 
@@ -50,7 +51,8 @@ POINTS_PER_INTERIOR = 4
 #: numbers (at d = 50 with three layers of 64, 32 000 points are 3e8 of them).
 MAX_ENTRIES = 4e8
 #: The points the relative residual's scale is taken on, at most (its terms are evaluated
-#: point by point, with the problem's dense matrices).
+#: point by point, with the problem's dense matrices: fewer where they are large,
+#: :func:`codesign.hjb.base.residual_sample_count`).
 SCALE_POINTS = 1024
 
 
@@ -68,7 +70,7 @@ def finish(tr, rho, iterations: int, max_seconds: float, above: float = TARGET) 
     t0 = time.perf_counter()
     count = finish_points(tr)
     held = _fixed_batch(tr, rho, count, FINISH_SEED + 1)
-    scale = _term_scale(tr, rho, held.X[:SCALE_POINTS])
+    scale = _term_scale(tr, rho, held.X[:residual_sample_count(tr.pb, SCALE_POINTS)])
     before = _rms_residual(tr, held)
     record = {"applied": False, "rho": [float(v) for v in np.asarray(rho, float)], "target": TARGET, "points": count,
               "held_out_relative_before": before / scale}

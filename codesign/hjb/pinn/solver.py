@@ -37,7 +37,7 @@ FINISH_MIN_SECONDS = 10.0
 #: relative HJB residual is above this, and then goes to the finish's target (0.2%). V̂'s error
 #: is of the order of that residual: planar's Algorithm 1 network, at 0.31%, gained nothing
 #: from it (J +0.07% → −0.05% of Galerkin's) for a fifth more time; mixed_quartic d = 20's, at
-#: 1.2%, went from V̂ 1.6% to 0.17%.
+#: 1.2%, went from V̂ 1.6% to 0.18%.
 REFINE_ABOVE = 5e-3
 
 @final
@@ -122,10 +122,12 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
         the nested strategy) one whose closed loop realises a cost more than the self-check's
         tolerance away from its ∫ωV̂; its info records ``warm_started``. A solve whose network
         leaves a relative HJB residual above 0.2% on held-out points ends with at most
-        ``finish_iterations`` (1000; 0: off) L-BFGS iterations on the HJB loss at 4 ·
-        ``n_interior`` fixed points, until it meets 0.2%, for at most 3× as long as its Adam
-        epochs took (at least 10 s), kept only where it lowers the held-out residual; its info
-        records ``finish``. See :mod:`~codesign.hjb.pinn.finish`.
+        ``finish_iterations`` (1000; 0: off) L-BFGS iterations on the HJB loss at as many
+        fixed points as the network has weights (at least 4 · ``n_interior``), until it meets
+        0.2%, for at most 3× as long as its Adam epochs took (at least 10 s), kept only where it
+        lowers the held-out residual; its info records ``finish``. The same finish refines a
+        network at the design the outer loop settles on (:meth:`refined`). See
+        :mod:`~codesign.hjb.pinn.finish`.
     runtime
         :class:`~codesign.hjb.pinn.options.Runtime`: ``dtype`` ``float32`` (default) or
         ``float64``; ``device`` ``cpu`` (default) or ``cuda[:N]``; ``threads`` of the fused
@@ -347,7 +349,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
         (:mod:`~codesign.hjb.pinn.finish`): Algorithm 1's network once the polish has chosen
         the design, or a network evaluated away from the design it was trained at. Adam's
         epochs over the explored designs leave a residual that the finish at the one design
-        removes (mixed_quartic d = 20: V̂ 1.6% → 0.17%). It starts where the held-out relative
+        removes (mixed_quartic d = 20: V̂ 1.6% → 0.18%). It starts where the held-out relative
         residual is above :data:`REFINE_ABOVE`. The finish takes at most
         ``FINISH_TIME_FACTOR`` times the training's seconds; where it does not lower the
         held-out residual, or does not apply, the solution is returned as it was, its info
