@@ -83,7 +83,7 @@ def test_algorithm_1_designs_the_quartic_regulator_in_high_dimension(d, rho_rtol
     the polish on samples of ω sized by the design's precision meets), V̂ refined at the design
     and within what it was measured to reach (d = 20: the acceptance's 0.5%), the errors the
     result reports those of its final network, the run verified and the polish's states
-    raised beyond its first 64. About 3 and 15 minutes."""
+    raised beyond its first 64. About 4 and 17 minutes (228 s and 1024 s, 2026-12-24)."""
     pb = load_problem("problems/mixed_quartic.py", {"d": str(d)})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
     assert res.success, res.message
