@@ -54,8 +54,7 @@ from ..vocabulary import RunStatus
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon
 from .polish_states import (curvature_points, network_integral_gradient, polish_states, standard_error,
                             states_are_sampled, states_needed, values_and_rho_derivatives)
-from .refined import errors_of
-from .result import CoDesignResult
+from .result import CoDesignResult, errors_of
 from .stochastic_polish import stochastic_applies, stochastic_polished
 
 __all__ = ["Polish", "polished", "polish_states", "applies", "ClosedLoopGradient", "closed_loop_integral_gradient",

@@ -12,9 +12,9 @@ from __future__ import annotations
 import dataclasses
 
 from ..hjb.base import HJBSolver, RefiningSolver
-from .result import CoDesignResult
+from .result import CoDesignResult, errors_of
 
-__all__ = ["refined", "errors_of"]
+__all__ = ["refined"]
 
 
 def refined(solver: HJBSolver, result: CoDesignResult) -> CoDesignResult:
@@ -38,8 +38,3 @@ def refined(solver: HJBSolver, result: CoDesignResult) -> CoDesignResult:
     return dataclasses.replace(result, fun=new.J, integral_V=new.integral_V, jac=new.grad_J, solution=new,
                                wall_time=result.wall_time + seconds, message=f"{result.message}; {note}",
                                details=errors_of(result.details, new))
-
-
-def errors_of(details, solution) -> dict:
-    """``details`` with the errors against an exact value (``*_error``) those of ``solution``."""
-    return {**details, **{k: v for k, v in solution.info.items() if k.endswith("_error")}}

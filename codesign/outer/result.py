@@ -12,7 +12,7 @@ from ..hjb.base import HJBSolution
 from ..selfcheck import CheckOutcome
 from ..vocabulary import SUCCEEDED, RunStatus, Status
 
-__all__ = ["CoDesignResult"]
+__all__ = ["CoDesignResult", "errors_of"]
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -169,3 +169,9 @@ class CoDesignResult:
         if self.solution is not None and not self.solution.exact:
             lines.append(f"  inner: {self.solution.message}")
         return "\n".join(lines)
+
+
+def errors_of(details, solution: HJBSolution) -> dict:
+    """``details`` with the errors against an exact value (``*_error``) those of ``solution``:
+    a result whose solution is replaced (the polish, the refinement) reports its new one's."""
+    return {**details, **{k: v for k, v in solution.info.items() if k.endswith("_error")}}

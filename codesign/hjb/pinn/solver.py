@@ -360,7 +360,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
         if (not isinstance(V, PINNValue) or self.inner.finish_iterations == 0 or not solution.success
                 or np.array_equal(solution.info.get("finish", {}).get("rho", ()), rho)):
             return solution  # nothing to refine, or finished at this design already
-        if solution.info.get("laplacian") in ("sampled", "hutchinson"):
+        if solution.info.get("laplacian") in ("sampled", "hutchinson"):  # before a trainer's LQR is solved
             return dataclasses.replace(solution, info={**solution.info, "finish": {
                 "applied": False, "reason": "the diffusion term is a random estimate; a line search needs a fixed loss"}})
         pb, t0 = solution.problem, time.perf_counter()
