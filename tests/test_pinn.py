@@ -92,6 +92,39 @@ def test_written_out_input_gradient_equals_autograd(output, hidden, per_point_rh
     torch.testing.assert_close(g2, g, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("rank", [0, 5])
+@pytest.mark.parametrize("designs_count", [1, 3, 11])
+def test_the_riccati_head_at_tiled_designs_equals_its_per_point_pass(rank, designs_count):
+    """A batch whose points cycle through a few designs (the Riccati head's training batches)
+    is passed with those designs, so that Lᵀ(ρ) is formed once per design, not once per point:
+    V̂, ∂ₓV̂ (autograd and the written-out reverse pass) and the θ-gradient of a function of both
+    against the same batch passed point by point (11 points, so 3 designs do not divide them)."""
+    from codesign.hjb.pinn.network import tile_designs
+
+    torch.manual_seed(2)
+    net = ValueNetwork(3, 2, (8, 12, 16), x_center=[0, 0, 0.5], x_scale=[1, 2, 1], rho_center=[1.0, 0.0],
+                       rho_scale=[2.0, 1.0], value_scale=1.7, output="riccati", n_quad=3, quartic=2,
+                       rank=rank).double()
+    with torch.no_grad():
+        for p in net.layers[-1].parameters():
+            p.normal_(0, 0.3)
+    net.set_riccati(torch.tensor([0.5, 0.2]), torch.randn(3, 3), torch.randn(2, 3, 3))
+    designs = torch.rand(designs_count, 2, dtype=torch.float64)
+    rho = tile_designs(designs, 11)
+    x = torch.randn(11, 3, dtype=torch.float64, requires_grad=True)
+    c = torch.randn(11, 3, dtype=torch.float64)
+    out = []
+    for d in (None, designs):
+        V = net(rho, x, d)
+        (g,) = torch.autograd.grad(V.sum(), x, create_graph=True)
+        grads = torch.autograd.grad((V * V).sum() + (c * g * g).sum(), list(net.parameters()))
+        with torch.no_grad():
+            out.append((V, g, net.value_and_input_gradient(rho, x.detach(), d), grads))
+    (V1, g1, (V1r, g1r), p1), (V2, g2, (V2r, g2r), p2) = out
+    for a, b in [(V1, V2), (g1, g2), (V1r, V2r), (g1r, g2r), (V1, V2r), (g1, g2r), *zip(p1, p2)]:
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)
+
+
 def test_pinn_value_gradient_adds_the_dirichlet_datas_own():
     """A ball problem whose M depends on x: PINNValue's ∂ₓV̂ (written-out network pass + autograd
     of M) against autograd of the whole V̂ = M + C."""

@@ -34,22 +34,47 @@ def _origin(net, rho, x, designs):
     return net._trunk_at_origin(rho, x, designs)[:, : correction_outputs(net.n_quad, net.rank)]
 
 
+def _base(net, rho, designs):
+    """The Riccati head's Lᵀ(ρ): (q, q) where every point has one design, (U, q, q) at the U
+    ``designs`` that tile the points, else (N, q, q) (one per point)."""
+    if rho.ndim == 1 or rho.shape[0] == 1:
+        return net._riccati_hessian_root(rho.reshape(-1))
+    return net._riccati_hessian_root(rho if designs is None else designs)
+
+
+def _times(A, v, transpose: bool = False):
+    """Row i of v (N, q) times A (q, q), A[i % U] (U, q, q: tiled designs) or A[i] (N, q, q), or
+    times Aᵀ with ``transpose``: one (q × q) matrix per design, never one per point where the
+    points share a few designs (at d = 50, 30 000 points would hold 75 million entries)."""
+    if A.ndim == 2:
+        return v @ (A if transpose else A.t())
+    eq = "ujk,ruj->ruk" if transpose else "ukj,ruj->ruk"
+    N, U = v.shape[0], A.shape[0]
+    if U == N:
+        return torch.einsum(eq, A, v.unsqueeze(0)).squeeze(0)
+    R = -(-N // U)
+    padded = torch.cat([v, v.new_zeros(R * U - N, v.shape[1])]) if R * U > N else v
+    return torch.einsum(eq, A, padded.view(R, U, -1)).reshape(R * U, -1)[:N]
+
+
 def _parts(net, o, rho, x, designs):
-    """ξ, y and what the derivatives need: the full B (N, q, q), or Lᵀ (None, (q, q) or (N, q, q)),
-    φ = f(x) (− f(0)) and w = Vᵀξ for the low-rank correction."""
+    """ξ, y and what the derivatives need: the full B (N, q, q), or Lᵀ (None, or as
+    :func:`_base`), φ = f(x) (− f(0)) and w = Vᵀξ for the low-rank correction."""
     q, r = net.n_quad, net.rank
     xi = x[:, :q] / net.x_scale[:q]
-    base = net._riccati_hessian_root(rho) if net.output == "riccati" else None
+    base = _base(net, rho, designs) if net.output == "riccati" else None
     if not r:
         B = o[:, : q * q].reshape(-1, q, q)
         if base is not None:
+            if base.ndim == 3 and base.shape[0] != B.shape[0]:  # U designs tiled over the points
+                base = base.repeat(-(-B.shape[0] // base.shape[0]), 1, 1)[: B.shape[0]]
             B = base + (B - _origin(net, rho, x, designs).reshape(-1, q, q))
         return xi, torch.einsum("nkj,nj->nk", B, xi), {"B": B}
     phi = o[:, :r] - _origin(net, rho, x, designs) if base is not None else o[:, :r]
     w = xi @ net.rank_right
     y = (phi * w) @ net.rank_left.t()
-    if base is not None:  # Lᵀξ, with Lᵀ (q, q) or (N, q, q)
-        y = y + (base @ xi.unsqueeze(-1)).squeeze(-1)
+    if base is not None:  # Lᵀξ
+        y = y + _times(base, xi)
     return xi, y, {"base": base, "phi": phi, "w": w}
 
 
@@ -72,30 +97,11 @@ def quadratic_value(net, o, rho, x, designs):
 
 def value_and_gradient(net, o, Do, rho, x, designs):
     """‖y‖² + ‖t‖² and its x-gradient (N, n), from the trunk's output o and its derivatives Do
-    (N, n, outputs) along the axes."""
-    N, n = x.shape
-    q, r = net.n_quad, net.rank
-    s = net.x_scale[:q]
-    xi, y, p = _parts(net, o, rho, x, designs)
-    pad = y.new_zeros(N, n - q, q)
-    if not r:  # ∂_a B, times ξ, plus B ∂_a ξ
-        dy = torch.einsum("nakj,nj->nak", Do[..., : q * q].reshape(N, n, q, q), xi)
-        dy = dy + torch.cat([(p["B"] / s).transpose(1, 2), pad], 1)
-    else:  # U(∂_a f ⊙ w) + U(φ ⊙ V_a)/s_a + Lᵀe_a/s_a
-        lead = Do[..., :r] * p["w"].unsqueeze(1) + torch.cat(
-            [p["phi"].unsqueeze(1) * net.rank_right / s[:, None], p["phi"].new_zeros(N, n - q, r)], 1)
-        dy = lead @ net.rank_left.t()
-        if p["base"] is not None:
-            dy = dy + torch.cat([(p["base"] / s).transpose(-1, -2).expand(N, q, q), pad], 1)  # ∂_a(Lᵀξ)
-    V, DV = (y * y).sum(1), torch.einsum("nk,nak->na", y, dy)
-    if net.quartic:
-        K = net.quartic
-        t, mu, a, b = _quartic(net, o, xi)
-        dt = Do[..., correction_outputs(q, r):] * (a * b).unsqueeze(1)  # ∂_a μ, times ab
-        dt = dt + torch.cat([((mu * b).unsqueeze(1) * net.quartic_left.t() + (mu * a).unsqueeze(1)
-                              * net.quartic_right.t()) / s[:, None], t.new_zeros(N, n - q, K)], 1)
-        V, DV = V + (t * t).sum(1), DV + torch.einsum("nk,nak->na", t, dt)
-    return V, 2 * DV
+    (N, n, outputs) along the axes: the chain rule through :func:`reverse_parts`'s
+    ∂V/∂o, contracted with Do, plus the head's own use of ξ."""
+    V, dVdo, direct = reverse_parts(net, o, rho, x, designs)
+    DV = torch.einsum("nao,no->na", Do, dVdo)
+    return V, torch.cat([DV[:, : net.n_quad] + direct, DV[:, net.n_quad:]], 1)
 
 
 def reverse_parts(net, o, rho, x, designs):
@@ -112,8 +118,8 @@ def reverse_parts(net, o, rho, x, designs):
         Uty = y @ net.rank_left
         dVdo = 2 * Uty * p["w"]
         direct = 2 * (Uty * p["phi"]) @ net.rank_right.t()
-        if p["base"] is not None:  # L y, with Lᵀ (q, q) or (N, q, q)
-            direct = direct + 2 * (y.unsqueeze(1) @ p["base"]).squeeze(1)
+        if p["base"] is not None:  # L y
+            direct = direct + 2 * _times(p["base"], y, transpose=True)
     if net.quartic:
         t, mu, a, b = _quartic(net, o, xi)
         V = V + (t * t).sum(1)
