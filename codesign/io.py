@@ -15,7 +15,7 @@ import numpy as np
 
 from . import signals
 
-__all__ = ["atomic_file", "write_json_atomic", "write_text_atomic", "read_json", "to_jsonable"]
+__all__ = ["atomic_file", "write_json_atomic", "write_text_atomic", "read_json", "to_jsonable", "cache_dir"]
 
 
 def to_jsonable(obj):
@@ -36,6 +36,16 @@ def to_jsonable(obj):
         v = float(obj)
         return v if math.isfinite(v) else None
     return obj
+
+
+def cache_dir() -> Path:
+    """Where compiled code is cached: ``$CODESIGN_CACHE``, else ``$XDG_CACHE_HOME/codesign``
+    (default ``~/.cache/codesign``)."""
+    root = os.environ.get("CODESIGN_CACHE")
+    if root:
+        return Path(root)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "codesign"
 
 
 def _umask() -> int:

@@ -197,3 +197,39 @@ def test_a_small_or_dense_input_matrix_stays_dense(planar, slqr5):
         g = pb.torch(dtype=torch.float64).drift_input_cost(X, torch.tensor(pb.rho0, dtype=torch.float64),
                                                            sparse_input=True)[1]
         assert isinstance(g, torch.Tensor)
+
+
+def test_a_large_function_is_evaluated_in_native_code_with_the_same_numbers(tmp_path, monkeypatch):
+    """A problem's CasADi function of more than COMPILE_FROM instructions (mixed_quartic at d = 30:
+    dense mixing in every state) is compiled to a shared library (cached under CODESIGN_CACHE)
+    and evaluated there: the batched drift, state cost and ∂_ρH equal the interpreted ones to
+    rounding, a second problem built the same way loads the cached library, and a missing
+    compiler leaves the interpreted function with the reason recorded."""
+    import casadi as ca
+
+    from codesign.problem import native
+
+    monkeypatch.setenv("CODESIGN_CACHE", str(tmp_path))
+    pb = load_problem("mixed_quartic", {"d": "30"})[0]
+    s = pb.symbolic
+    assert s.functions["drift"].n_instructions() >= native.COMPILE_FROM
+    rng = np.random.default_rng(0)
+    X, rho = pb.sample(rng, 40), np.array([1.3])
+    for name in ("drift", "state_cost"):
+        F = s.functions[name]
+        want = np.array(ca.DM(F(X.T, rho.reshape(-1, 1))).full()).reshape(F.size1_out(0), 40).T
+        got = s.evaluate(name, X, rho).reshape(40, -1)
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+        assert native.native(F).is_a("External"), native.build_errors
+    dV, U = rng.standard_normal((40, pb.n)), rng.standard_normal((40, pb.m))
+    want = np.array(ca.DM(s.hamiltonian_drho_function(X.T, rho.reshape(-1, 1), dV.T, U.T)).full()).T
+    np.testing.assert_allclose(pb.hamiltonian_drho(X, rho, dV, U), want, rtol=1e-14, atol=1e-14)
+    built = sorted(p.name for p in (tmp_path / "casadi").glob("*.so"))
+    assert len(built) >= 2 and not list((tmp_path / "casadi").glob("*.c"))
+    again = load_problem("mixed_quartic", {"d": "30"})[0]
+    np.testing.assert_array_equal(again.symbolic.evaluate("drift", X, rho), s.evaluate("drift", X, rho))
+    assert sorted(p.name for p in (tmp_path / "casadi").glob("*.so")) == built
+    monkeypatch.setenv("CC", "no-such-compiler")
+    monkeypatch.setenv("CODESIGN_CACHE", str(tmp_path / "empty"))
+    other = load_problem("mixed_quartic", {"d": "31"})[0].symbolic.functions["drift"]
+    assert native.native(other) is other and "no-such-compiler" in native.build_errors["drift"]

@@ -8,7 +8,8 @@ the function is mapped over the batch (``Function.map``) and called through its 
 (k, N) argument is a row-major (N, k) array, one point per row. The batch is padded to the
 next power of two (at least :data:`SMALLEST_BATCH`) so that a shrinking set of paths reuses a
 few mapped functions; each thread keeps its own, as a buffer holds pointers between calls.
-Results are the same numbers as a plain call (the same compiled expression graph).
+Results are the same numbers as a plain call (the same compiled expression graph). A large
+function is mapped in native code (:mod:`.native`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import threading
 
 import casadi as ca
 import numpy as np
+
+from .native import native
 
 __all__ = ["batched_call", "SMALLEST_BATCH"]
 
@@ -70,6 +73,6 @@ def _mapped(F: ca.Function, size: int):
                 not all(F.sparsity_in(i).is_dense() for i in range(F.n_in())):
             ins = F.sx_in() if F.is_a("SXFunction") else F.mx_in()
             dense = ca.Function(F.name(), ins, [ca.densify(o) for o in F.call(ins)])
-        mapped = dense.map(size)
+        mapped = native(dense).map(size)
         hit = cache[key] = (F, mapped, *mapped.buffer())  # the map is kept with its buffer
     return hit[2:]

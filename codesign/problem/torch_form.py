@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..backend import TorchOps
+from .native import native
 from .sparse_input import SparseInput, apply_transpose
 
 __all__ = ["TorchProblem", "DIAGONAL_WEIGHT_FROM"]
@@ -77,11 +78,39 @@ class TorchProblem:
         With ``sparse_input`` g is a :class:`~codesign.problem.sparse_input.SparseInput` where
         the problem's g is large and sparse (its values carry no autograd graph: a batch's
         data); use :func:`~codesign.problem.sparse_input.apply` and ``apply_transpose`` on it."""
+        data = self._native_data(X, rho, sparse_input)
+        if data is not None:
+            return data
         if sparse_input and self.problem.symbolic.input_pattern is not None:
             return self._drift_sparse_input_cost(X, rho)
         f, g, L = self._mapped_together(("drift", "input_matrix", "state_cost"), rho)(X, rho)
         N, pb = X.shape[0], self.problem
         return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
+
+    def _native_data(self, X, rho, sparse_input: bool):
+        """(f, g, L̂) from the problem's CasADi functions where one of them runs in native code
+        (:mod:`.native`: large per-point code) and no autograd graph is asked for; else None.
+        At d = 50, mixed_quartic's took 6 ms for 1000 points where the vmap of its per-point
+        torch code took 190 ms (2026-12-24): vmap runs every scalar operation of the per-point
+        code as one batched torch call."""
+        torch, pb, s = self.torch, self.problem, self.problem.symbolic
+        if torch.is_grad_enabled() and (X.requires_grad or rho.requires_grad):
+            return None
+        if all(native(s.functions[k]) is s.functions[k] for k in ("drift", "input_matrix", "state_cost")):
+            return None
+        n, Xn, rn = pb.n, X.detach().cpu().double().numpy(), rho.detach().cpu().double().numpy()
+        f, L = (torch.as_tensor(a, dtype=self.dtype, device=self.device) for a in (pb.f(Xn, rn)[:, :n], pb.L(Xn, rn)))
+        if sparse_input and s.input_pattern is not None:
+            return f, self._sparse_input(Xn, rn), L
+        return f, torch.as_tensor(pb.g(Xn, rn)[:, :n], dtype=self.dtype, device=self.device), L
+
+    def _sparse_input(self, Xn, rn):
+        """g's structural nonzeros at the rows of Xn, as a :class:`SparseInput`."""
+        torch, pb, s = self.torch, self.problem, self.problem.symbolic
+        rows, cols = (torch.as_tensor(i, device=self.device) for i in s.input_pattern)
+        values = s.evaluate_function(s.input_nonzeros_function, Xn, rn)
+        values = torch.as_tensor(values.reshape(len(Xn), -1), dtype=self.dtype, device=self.device)
+        return SparseInput(values, rows, cols, pb.n, pb.m)
 
     def _mapped_together(self, fnames: tuple, rho):
         """The problem's functions ``fnames`` in one vmapped call of (X, ρ)."""
@@ -96,13 +125,11 @@ class TorchProblem:
         return self._vmapped[key]
 
     def _drift_sparse_input_cost(self, X, rho):
-        torch, pb, s = self.torch, self.problem, self.problem.symbolic
+        pb = self.problem
         f, L = self._mapped_together(("drift", "state_cost"), rho)(X, rho)
         N = X.shape[0]
-        rows, cols = (torch.as_tensor(i, device=self.device) for i in s.input_pattern)
-        values = s.evaluate_function(s.input_nonzeros_function, X.detach().cpu().numpy(), rho.detach().cpu().numpy())
-        values = torch.as_tensor(values.reshape(N, -1), dtype=self.dtype, device=self.device)
-        return f.reshape(N, pb.n), SparseInput(values, rows, cols, pb.n, pb.m), L.reshape(N)
+        g = self._sparse_input(X.detach().cpu().numpy(), rho.detach().cpu().numpy())
+        return f.reshape(N, pb.n), g, L.reshape(N)
 
     def drift(self, X, rho):
         """f, (N, n_aug)."""

@@ -36,7 +36,7 @@ from typing import Optional
 import torch
 
 from ...cpus import usable_cpus
-from ...io import atomic_file
+from ...io import atomic_file, cache_dir
 
 __all__ = ["library", "build_error", "applies", "trunk", "threads", "set_threads"]
 
@@ -62,14 +62,6 @@ def set_threads(count: int) -> int:
     global _threads
     before, _threads = _threads, max(0, int(count))
     return before
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("CODESIGN_CACHE")
-    if root:
-        return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "codesign"
 
 
 def _cpu_flags() -> str:
@@ -113,7 +105,7 @@ def _load() -> ctypes.CDLL:
     source = "\0".join(p.read_text() for p in [_SOURCE, *_HEADERS])
     key = hashlib.sha256("\0".join([source, torch.__version__, " ".join(_command(cxx, Path("s"), Path("o"))),
                                     _cpu_flags()]).encode()).hexdigest()[:20]
-    cache = _cache_dir()
+    cache = cache_dir()
     path = cache / f"forward_laplacian-{key}.so"
     if not path.exists():
         with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file

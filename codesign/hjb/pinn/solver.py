@@ -33,6 +33,11 @@ WARM_RESIDUAL_FACTOR = 3.0
 #: at least FINISH_MIN_SECONDS.
 FINISH_TIME_FACTOR = 3.0
 FINISH_MIN_SECONDS = 10.0
+#: The refinement at a settled design may take this multiple of the training's time (at least
+#: FINISH_MIN_SECONDS). Its iterations are on as many points as the network has weights, tens
+#: of times an epoch's: at mixed_quartic d = 50 its 1000 iterations took 314 s against 35 s of
+#: epochs (2026-12-24). A ratio of times, so that a machine shared with other work slows both.
+REFINE_TIME_FACTOR = 10.0
 #: The refinement at a settled design (:meth:`PINNSolver.refined`) starts where the held-out
 #: relative HJB residual is above this, and then goes to the finish's target (0.2%). V̂'s error
 #: is of the order of that residual: planar's Algorithm 1 network, at 0.31%, gained nothing
@@ -351,7 +356,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
         epochs over the explored designs leave a residual that the finish at the one design
         removes (mixed_quartic d = 20: V̂ 1.6% → 0.18%). It starts where the held-out relative
         residual is above :data:`REFINE_ABOVE`. The finish takes at most
-        ``FINISH_TIME_FACTOR`` times the training's seconds; where it does not lower the
+        :data:`REFINE_TIME_FACTOR` times the training's seconds; where it does not lower the
         held-out residual, or does not apply, the solution is returned as it was, its info
         saying why. The network of ``solution`` is not changed."""
         from .trainer import Trainer
@@ -371,7 +376,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
                     "applied": False, "reason": f"the head at this design would be {tr.net.output}, not {V.net.output}"}})
             tr.load_network(V.net)
             tr.refresh_region()
-            seconds = max(FINISH_MIN_SECONDS, FINISH_TIME_FACTOR * float(solution.info.get("wall_time_s") or 0.0))
+            seconds = max(FINISH_MIN_SECONDS, REFINE_TIME_FACTOR * float(solution.info.get("wall_time_s") or 0.0))
             record = finish(tr, rho, self.inner.finish_iterations, seconds, above=REFINE_ABOVE)
         record["seconds_total"] = time.perf_counter() - t0
         info = {**solution.info, "finish": record}

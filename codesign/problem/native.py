@@ -1,0 +1,92 @@
+"""Native code for a problem's large CasADi functions.
+
+CasADi runs an ``SX`` function in its virtual machine at a few nanoseconds an instruction. A
+problem written per point in many states builds large ones: at d = 50, mixed_quartic's drift,
+state cost and ∂_ρH have some 10 000 instructions each, and the closed-loop simulations of the
+polish spent two thirds of their time in them. A function of at least :data:`COMPILE_FROM`
+instructions is written out as C by CasADi's code generator, compiled once with the system's
+C compiler (``$CC``, else ``gcc``; :func:`_command`) and cached in
+:func:`codesign.io.cache_dir` under a name that hashes the source and the command; the shared
+library is loaded as a CasADi ``external``, which takes and returns the same arguments and
+evaluates the same operations in the same order. Where that fails (no compiler, a failed
+build), the function is evaluated as before and :data:`build_errors` says why.
+``CODESIGN_NATIVE=0`` turns the compilation off.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import casadi as ca
+
+from ..io import atomic_file, cache_dir
+
+__all__ = ["native", "COMPILE_FROM", "build_errors"]
+
+#: Functions with at least this many instructions are compiled (below, CasADi's virtual
+#: machine costs microseconds a point, and a compile a second or more).
+COMPILE_FROM = 1000
+#: Seconds a compile may take before the interpreted function is kept.
+COMPILE_TIMEOUT = 300
+#: function name → why it could not be compiled
+build_errors: dict[str, str] = {}
+
+_lock = threading.Lock()
+_done: dict[int, tuple[ca.Function, ca.Function]] = {}  # id(F) → (F, its native form or F)
+
+
+def native(F: ca.Function) -> ca.Function:
+    """F compiled to native code where it is large and a C compiler is at hand, else F itself."""
+    with _lock:
+        hit = _done.get(id(F))
+        if hit is not None and hit[0] is F:
+            return hit[1]
+        out = F
+        if _wanted(F):
+            try:
+                out = _compiled(F)
+            except Exception as e:  # no compiler, a failed build, an unloadable library
+                build_errors[F.name()] = f"{type(e).__name__}: {str(e).strip()[-400:]}"
+        _done[id(F)] = (F, out)
+        return out
+
+
+def _wanted(F: ca.Function) -> bool:
+    if os.environ.get("CODESIGN_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    return F.is_a("SXFunction") and F.n_instructions() >= COMPILE_FROM
+
+
+def _command(cc: str, src: Path, out: Path) -> list[str]:
+    # -O1: most of -O2's speed on straight-line code, in a fraction of its compile time; no
+    # -march or -ffast-math, so that the operations and their rounding stay CasADi's
+    return [cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(out), "-lm"]
+
+
+def _compiled(F: ca.Function) -> ca.Function:
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise RuntimeError(f"no C compiler {cc!r} on PATH (set CC)")
+    name = F.name()
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"})
+    gen.add(F)
+    source = gen.dump()
+    key = hashlib.sha256("\0".join([source, " ".join(_command(cc, Path("s"), Path("o")))]).encode()).hexdigest()[:20]
+    folder = cache_dir() / "casadi"
+    path = folder / f"{name}-{key}.so"
+    if not path.exists():
+        src = folder / f"{name}-{key}.c"
+        with atomic_file(src) as tmp:
+            Path(tmp).write_text(source)
+        with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file
+            proc = subprocess.run(_command(cc, src, Path(tmp)), capture_output=True, text=True,
+                                  timeout=COMPILE_TIMEOUT)
+            if proc.returncode != 0:
+                raise RuntimeError(f"{cc} failed: {proc.stderr.strip()[-400:]}")
+        src.unlink(missing_ok=True)
+    return ca.external(name, str(path))
