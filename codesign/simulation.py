@@ -104,7 +104,7 @@ def torch_closed_loop(problem: Problem, rho, value_function: TorchValueFunction)
         Xt = torch.as_tensor(np.asarray(X, float))
         dV = value_function.torch_gradient(r, Xt)[:, :n]
         with torch.no_grad():
-            f, g, L = tp.drift_input_cost(Xt, r, sparse_input=True)
+            f, g, L = tp.batch_data(Xt, r, sparse_input=True)
             u = tp.feedback(g, dV, a)
             dx = f + (apply(g, u) if isinstance(g, SparseInput) else torch.bmm(g, u.unsqueeze(2)).squeeze(2))
             cost = L + tp.control_cost(u, a)

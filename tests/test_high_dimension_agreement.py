@@ -69,11 +69,11 @@ def test_galerkin_and_pinn_agree_in_six_dimensions_with_the_defaults(d6, galerki
 
 
 #: mixed_quartic with the defaults (seed 0, 2026-12-24): d = 20 ρ −0.07% after the polish on sized
-#: samples of ω, V̂ relative L² error 0.17–0.18% once refined at the design by the L-BFGS finish (1.58%
-#: before it; the acceptance's bound is 0.5%), 186–196 s; d = 50 ρ +0.10% (the acceptance's bound is
-#: 1%), V̂ 1.67% refined (3.26% before; the acceptance asks 1.5%), 853–863 s.
+#: samples of ω, V̂ relative L² error 0.16% once refined at the design by the L-BFGS finish (1.58%
+#: before it), 137 s; d = 50 ρ +0.04%, V̂ 0.94% refined (3.26% before), 443 s. The bounds are the
+#: acceptance's: ρ within 0.3% and V̂ within 0.5% at d = 20, ρ within 1% and V̂ within 1.5% at d = 50.
 D20_RHO_RTOL, D20_V_RTOL = 0.003, 0.005
-D50_RHO_RTOL, D50_V_RTOL = 0.01, 0.025
+D50_RHO_RTOL, D50_V_RTOL = 0.01, 0.015
 
 
 @pytest.mark.slow
@@ -83,7 +83,8 @@ def test_algorithm_1_designs_the_quartic_regulator_in_high_dimension(d, rho_rtol
     the polish on samples of ω sized by the design's precision meets), V̂ refined at the design
     and within what it was measured to reach (d = 20: the acceptance's 0.5%), the errors the
     result reports those of its final network, the run verified and the polish's states
-    raised beyond its first 64. About 4 and 17 minutes (228 s and 1024 s, 2026-12-24)."""
+    raised beyond its first 64. About 2.5 and 8 minutes (the benchmark's runs: 137 s and 443 s,
+    2026-12-24)."""
     pb = load_problem("problems/mixed_quartic.py", {"d": str(d)})[0]
     res = solve_simultaneous(pb, PINNSolver(seed=0, runtime={"progress": False}))
     assert res.success, res.message

@@ -203,7 +203,7 @@ def test_a_large_function_is_evaluated_in_native_code_with_the_same_numbers(tmp_
     """A problem's CasADi function of more than COMPILE_FROM instructions (mixed_quartic at d = 30:
     dense mixing in every state) is compiled to a shared library (cached under CODESIGN_CACHE)
     and evaluated there: the batched drift, state cost and ∂_ρH equal the interpreted ones to
-    rounding, a second problem built the same way loads the cached library, and a missing
+    rounding, a torch batch's data (per-point designs) equals the vmap of the torch code, a second problem built the same way loads the cached library, and a missing
     compiler leaves the interpreted function with the reason recorded."""
     import casadi as ca
 
@@ -224,6 +224,10 @@ def test_a_large_function_is_evaluated_in_native_code_with_the_same_numbers(tmp_
     dV, U = rng.standard_normal((40, pb.n)), rng.standard_normal((40, pb.m))
     want = np.array(ca.DM(s.hamiltonian_drho_function(X.T, rho.reshape(-1, 1), dV.T, U.T)).full()).T
     np.testing.assert_allclose(pb.hamiltonian_drho(X, rho, dV, U), want, rtol=1e-14, atol=1e-14)
+    tp = pb.torch(dtype=torch.float64)
+    Xt, rt = torch.as_tensor(X), torch.as_tensor(1.3 + 0.1 * rng.random((40, 1)))
+    for got, want in zip(tp.batch_data(Xt, rt), tp.drift_input_cost(Xt, rt)):  # native, and vmap of the torch code
+        torch.testing.assert_close(got, want.detach(), rtol=1e-12, atol=1e-12)
     built = sorted(p.name for p in (tmp_path / "casadi").glob("*.so"))
     assert len(built) >= 2 and not list((tmp_path / "casadi").glob("*.c"))
     again = load_problem("mixed_quartic", {"d": "30"})[0]

@@ -4,7 +4,7 @@ CasADi runs an ``SX`` function in its virtual machine at a few nanoseconds an in
 problem written per point in many states builds large ones: at d = 50, mixed_quartic's drift,
 state cost and ∂_ρH have some 10 000 instructions each, and the closed-loop simulations of the
 polish spent two thirds of their time in them. A function of at least :data:`COMPILE_FROM`
-instructions is written out as C by CasADi's code generator, compiled once with the system's
+instructions (and at most :data:`COMPILE_UP_TO`) is written out as C by CasADi's code generator, compiled once with the system's
 C compiler (``$CC``, else ``gcc``; :func:`_command`) and cached in
 :func:`codesign.io.cache_dir` under a name that hashes the source and the command; the shared
 library is loaded as a CasADi ``external``, which takes and returns the same arguments and
@@ -26,11 +26,15 @@ import casadi as ca
 
 from ..io import atomic_file, cache_dir
 
-__all__ = ["native", "COMPILE_FROM", "build_errors"]
+__all__ = ["native", "COMPILE_FROM", "COMPILE_UP_TO", "build_errors"]
 
 #: Functions with at least this many instructions are compiled (below, CasADi's virtual
 #: machine costs microseconds a point, and a compile a second or more).
 COMPILE_FROM = 1000
+#: ... and at most this many: the compile grows faster than the code (-O1: 4 s for 30 000
+#: instructions of a dense cubic, 30 s for 120 000, 2026-12-24), and beyond it a run's first
+#: minute could go to the compiler; such a function stays in CasADi's virtual machine.
+COMPILE_UP_TO = 100_000
 #: Seconds a compile may take before the interpreted function is kept.
 COMPILE_TIMEOUT = 300
 #: function name → why it could not be compiled
@@ -59,7 +63,7 @@ def native(F: ca.Function) -> ca.Function:
 def _wanted(F: ca.Function) -> bool:
     if os.environ.get("CODESIGN_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return False
-    return F.is_a("SXFunction") and F.n_instructions() >= COMPILE_FROM
+    return F.is_a("SXFunction") and COMPILE_FROM <= F.n_instructions() <= COMPILE_UP_TO
 
 
 def _command(cc: str, src: Path, out: Path) -> list[str]:

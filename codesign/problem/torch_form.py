@@ -78,26 +78,24 @@ class TorchProblem:
         With ``sparse_input`` g is a :class:`~codesign.problem.sparse_input.SparseInput` where
         the problem's g is large and sparse (its values carry no autograd graph: a batch's
         data); use :func:`~codesign.problem.sparse_input.apply` and ``apply_transpose`` on it."""
-        data = self._native_data(X, rho, sparse_input)
-        if data is not None:
-            return data
         if sparse_input and self.problem.symbolic.input_pattern is not None:
             return self._drift_sparse_input_cost(X, rho)
         f, g, L = self._mapped_together(("drift", "input_matrix", "state_cost"), rho)(X, rho)
         N, pb = X.shape[0], self.problem
         return f.reshape(N, pb.n), g.reshape(N, pb.n, pb.m), L.reshape(N)
 
-    def _native_data(self, X, rho, sparse_input: bool):
-        """(f, g, L̂) from the problem's CasADi functions where one of them runs in native code
-        (:mod:`.native`: large per-point code) and no autograd graph is asked for; else None.
-        At d = 50, mixed_quartic's took 6 ms for 1000 points where the vmap of its per-point
-        torch code took 190 ms (2026-12-24): vmap runs every scalar operation of the per-point
-        code as one batched torch call."""
+    def batch_data(self, X, rho, sparse_input: bool = False):
+        """(f, g, L̂) as :meth:`drift_input_cost` returns them, as data: values with no autograd
+        graph (a training batch's, a simulation step's). Where one of the three runs in native
+        code (:mod:`.native`: large per-point code) they come from the problem's CasADi
+        functions: at d = 50, mixed_quartic's took 6 ms for 1000 points where the vmap of its
+        per-point torch code, every scalar operation one batched torch call, took 190 ms
+        (2026-12-24). Not for a traced or transformed computation (an export): the values are
+        taken out of torch."""
         torch, pb, s = self.torch, self.problem, self.problem.symbolic
-        if torch.is_grad_enabled() and (X.requires_grad or rho.requires_grad):
-            return None
         if all(native(s.functions[k]) is s.functions[k] for k in ("drift", "input_matrix", "state_cost")):
-            return None
+            with torch.no_grad():
+                return self.drift_input_cost(X, rho, sparse_input)
         n, Xn, rn = pb.n, X.detach().cpu().double().numpy(), rho.detach().cpu().double().numpy()
         f, L = (torch.as_tensor(a, dtype=self.dtype, device=self.device) for a in (pb.f(Xn, rn)[:, :n], pb.L(Xn, rn)))
         if sparse_input and s.input_pattern is not None:

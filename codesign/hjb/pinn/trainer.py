@@ -271,7 +271,7 @@ class Trainer:
         """The batch at the points X and designs ρ_i (with the frozen policy's control where
         ``uses_policy``; else the HJB itself)."""
         pb, tp = self.pb, self.tp
-        f, g, L = tp.drift_input_cost(X, rho_i, sparse_input=True)
+        f, g, L = tp.batch_data(X, rho_i, sparse_input=True)
         sigma = tp.diffusion(X, rho_i) if pb.is_stochastic and self.iso is None else None
         M = terminal_derivatives(self, X, rho_i, sigma) if self.net.output == "ball_bubble" else None
         u, u_max = None, tp.control_limit(rho_i)
