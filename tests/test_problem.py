@@ -203,7 +203,8 @@ def test_a_large_function_is_evaluated_in_native_code_with_the_same_numbers(tmp_
     """A problem's CasADi function of more than COMPILE_FROM instructions (mixed_quartic at d = 30:
     dense mixing in every state) is compiled to a shared library (cached under CODESIGN_CACHE)
     and evaluated there: the batched drift, state cost and ∂_ρH equal the interpreted ones to
-    rounding, a torch batch's data (per-point designs) equals the vmap of the torch code, a second problem built the same way loads the cached library, and a missing
+    rounding, a torch batch's data (per-point designs) equals the vmap of the torch code, a
+    function with a structurally sparse output is left interpreted, a second problem built the same way loads the cached library, and a missing
     compiler leaves the interpreted function with the reason recorded."""
     import casadi as ca
 
@@ -233,6 +234,9 @@ def test_a_large_function_is_evaluated_in_native_code_with_the_same_numbers(tmp_
     again = load_problem("mixed_quartic", {"d": "30"})[0]
     np.testing.assert_array_equal(again.symbolic.evaluate("drift", X, rho), s.evaluate("drift", X, rho))
     assert sorted(p.name for p in (tmp_path / "casadi").glob("*.so")) == built
+    x = ca.SX.sym("x", 600)  # large, but its output is structurally sparse: densified, mostly zeros
+    sparse = ca.Function("sparse_out", [x], [ca.diag(ca.sin(x) * ca.cos(x) + x ** 3)])
+    assert sparse.n_instructions() >= native.COMPILE_FROM and native.native(sparse) is sparse
     monkeypatch.setenv("CC", "no-such-compiler")
     monkeypatch.setenv("CODESIGN_CACHE", str(tmp_path / "empty"))
     other = load_problem("mixed_quartic", {"d": "31"})[0].symbolic.functions["drift"]

@@ -68,11 +68,12 @@ def _mapped(F: ca.Function, size: int):
     key = (id(F), size)
     hit = cache.get(key)
     if hit is None or hit[0] is not F:
-        dense = F
         if not all(F.sparsity_out(j).is_dense() for j in range(F.n_out())) or \
                 not all(F.sparsity_in(i).is_dense() for i in range(F.n_in())):
             ins = F.sx_in() if F.is_a("SXFunction") else F.mx_in()
             dense = ca.Function(F.name(), ins, [ca.densify(o) for o in F.call(ins)])
-        mapped = native(dense).map(size)
+        else:  # only a dense function is compiled: a densified one is mostly stores of zeros
+            dense = native(F)
+        mapped = dense.map(size)
         hit = cache[key] = (F, mapped, *mapped.buffer())  # the map is kept with its buffer
     return hit[2:]

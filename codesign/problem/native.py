@@ -4,7 +4,7 @@ CasADi runs an ``SX`` function in its virtual machine at a few nanoseconds an in
 problem written per point in many states builds large ones: at d = 50, mixed_quartic's drift,
 state cost and ∂_ρH have some 10 000 instructions each, and the closed-loop simulations of the
 polish spent two thirds of their time in them. A function of at least :data:`COMPILE_FROM`
-instructions (and at most :data:`COMPILE_UP_TO`) is written out as C by CasADi's code generator, compiled once with the system's
+instructions (at most :data:`COMPILE_UP_TO`), with dense outputs, is written out as C by CasADi's code generator, compiled once with the system's
 C compiler (``$CC``, else ``gcc``; :func:`_command`) and cached in
 :func:`codesign.io.cache_dir` under a name that hashes the source and the command; the shared
 library is loaded as a CasADi ``external``, which takes and returns the same arguments and
@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import threading
 from pathlib import Path
@@ -34,9 +35,10 @@ COMPILE_FROM = 1000
 #: ... and at most this many: the compile grows faster than the code (-O1: 4 s for 30 000
 #: instructions of a dense cubic, 30 s for 120 000, 2026-12-24), and beyond it a run's first
 #: minute could go to the compiler; such a function stays in CasADi's virtual machine.
-COMPILE_UP_TO = 100_000
-#: Seconds a compile may take before the interpreted function is kept.
-COMPILE_TIMEOUT = 300
+COMPILE_UP_TO = 50_000
+#: Seconds a compile may take before the interpreted function is kept (the compiler's whole
+#: process group is ended then).
+COMPILE_TIMEOUT = 60
 #: function name → why it could not be compiled
 build_errors: dict[str, str] = {}
 
@@ -61,9 +63,13 @@ def native(F: ca.Function) -> ca.Function:
 
 
 def _wanted(F: ca.Function) -> bool:
+    """Large, and with dense outputs: a structurally sparse output (the stochastic LQR's g and
+    σ at d = 300, 300 nonzeros of 90 000) densified is mostly stores of zeros, which make the
+    source large and the compile slow (minutes) for no gain."""
     if os.environ.get("CODESIGN_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return False
-    return F.is_a("SXFunction") and COMPILE_FROM <= F.n_instructions() <= COMPILE_UP_TO
+    dense = all(F.nnz_out(j) == F.numel_out(j) for j in range(F.n_out()))
+    return F.is_a("SXFunction") and dense and COMPILE_FROM <= F.n_instructions() <= COMPILE_UP_TO
 
 
 def _command(cc: str, src: Path, out: Path) -> list[str]:
@@ -87,10 +93,24 @@ def _compiled(F: ca.Function) -> ca.Function:
         src = folder / f"{name}-{key}.c"
         with atomic_file(src) as tmp:
             Path(tmp).write_text(source)
-        with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file
-            proc = subprocess.run(_command(cc, src, Path(tmp)), capture_output=True, text=True,
-                                  timeout=COMPILE_TIMEOUT)
-            if proc.returncode != 0:
-                raise RuntimeError(f"{cc} failed: {proc.stderr.strip()[-400:]}")
-        src.unlink(missing_ok=True)
+        try:
+            with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file
+                _run(_command(cc, src, Path(tmp)))
+        finally:
+            src.unlink(missing_ok=True)
     return ca.external(name, str(path))
+
+
+def _run(command: list[str]) -> None:
+    """The compiler, in its own process group, all of which is ended if it runs past
+    :data:`COMPILE_TIMEOUT` (ending the driver alone leaves its ``cc1`` running)."""
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=COMPILE_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise RuntimeError(f"{command[0]} ran past {COMPILE_TIMEOUT} s") from None
+    if proc.returncode != 0:
+        raise RuntimeError(f"{command[0]} failed: {err.strip()[-400:]}")
