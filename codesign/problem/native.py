@@ -4,11 +4,12 @@ CasADi runs an ``SX`` function in its virtual machine at a few nanoseconds an in
 problem written per point in many states builds large ones: at d = 50, mixed_quartic's drift,
 state cost and ∂_ρH have some 10 000 instructions each, and the closed-loop simulations of the
 polish spent two thirds of their time in them. A function of at least :data:`COMPILE_FROM`
-instructions (at most :data:`COMPILE_UP_TO`), with dense outputs, is written out as C by CasADi's code generator, compiled once with the system's
-C compiler (``$CC``, else ``gcc``; :func:`_command`) and cached in
-:func:`codesign.io.cache_dir` under a name that hashes the source and the command; the shared
-library is loaded as a CasADi ``external``, which takes and returns the same arguments and
-evaluates the same operations in the same order. Where that fails (no compiler, a failed
+instructions (at most :data:`COMPILE_UP_TO`), with dense outputs, is written out as C by
+CasADi's code generator, compiled once with the system's C compiler (``$CC``, else ``gcc``;
+:func:`_command`) and cached in :func:`codesign.io.cache_dir` under a name that hashes the
+source, the command and CasADi's version; the shared library is loaded as a CasADi
+``external``, which takes and returns the same arguments and evaluates the same operations in
+the same order. Where that fails (no compiler, a failed
 build), the function is evaluated as before and :data:`build_errors` says why.
 ``CODESIGN_NATIVE=0`` turns the compilation off.
 """
@@ -20,6 +21,7 @@ import os
 import shutil
 import signal
 import subprocess
+import tempfile
 import threading
 from pathlib import Path
 
@@ -86,18 +88,18 @@ def _compiled(F: ca.Function) -> ca.Function:
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"})
     gen.add(F)
     source = gen.dump()
-    key = hashlib.sha256("\0".join([source, " ".join(_command(cc, Path("s"), Path("o")))]).encode()).hexdigest()[:20]
+    command = " ".join(_command(cc, Path("s"), Path("o")))
+    key = hashlib.sha256("\0".join([source, command, ca.__version__]).encode()).hexdigest()[:20]
     folder = cache_dir() / "casadi"
     path = folder / f"{name}-{key}.so"
     if not path.exists():
-        src = folder / f"{name}-{key}.c"
-        with atomic_file(src) as tmp:
-            Path(tmp).write_text(source)
-        try:
-            with atomic_file(path) as tmp:  # a concurrent build writes its own temporary file
-                _run(_command(cc, src, Path(tmp)))
-        finally:
-            src.unlink(missing_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        # the source in a folder of this build's own: concurrent builds (a sweep's workers) never
+        # share or remove each other's files, and the library appears whole (atomic_file)
+        with tempfile.TemporaryDirectory(dir=folder) as work, atomic_file(path) as tmp:
+            src = Path(work) / f"{name}.c"
+            src.write_text(source)
+            _run(_command(cc, src, Path(tmp)))
     return ca.external(name, str(path))
 
 
