@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -25,7 +26,8 @@ from .control_variates import controlled_mean
 from .problem import Problem
 from .simulation import simulate
 
-__all__ = ["DesignGradient", "measure_design_gradient", "paths_for", "draw_initial_states", "INITIAL_STATES_STREAM"]
+__all__ = ["DesignGradient", "measure_design_gradient", "paths_for", "draw_initial_states", "INITIAL_STATES_STREAM",
+           "paired_difference"]
 
 #: Entropy that keeps the initial states' random stream apart from the noise's (the self-check's).
 INITIAL_STATES_STREAM = 20
@@ -48,6 +50,10 @@ class DesignGradient:
     realised: float
     predicted: float
     wall_time_s: float
+    #: each path's cost (less its martingale) and its probability weight: a paired comparison of
+    #: J at two designs measured with the same seed and paths (common random numbers)
+    costs: Optional[np.ndarray] = None
+    weights: Optional[np.ndarray] = None
 
     @property
     def spread(self) -> np.ndarray:
@@ -93,9 +99,9 @@ def measure_design_gradient(problem: Problem, rho, value_function, *, paths: int
                               time.perf_counter() - t0)
     dI, se, plain = controlled_mean(G, w0, F, var)
     g = problem.objective_gradient(rho, dI)
-    realised = float(w0 @ (cost - sim.martingale)) if sim.martingale is not None else float(w0 @ cost)
-    return DesignGradient(rho, g, problem.w_c * se, dI, problem.w_c * plain, int(paths), realised,
-                          float(w0 @ value_function.value(X0)), time.perf_counter() - t0)
+    controlled = cost - sim.martingale if sim.martingale is not None else np.asarray(cost, float)
+    return DesignGradient(rho, g, problem.w_c * se, dI, problem.w_c * plain, int(paths), float(w0 @ controlled),
+                          float(w0 @ value_function.value(X0)), time.perf_counter() - t0, controlled, w0)
 
 
 def paths_for(spread: np.ndarray, target: np.ndarray, least: int, most: int) -> int:
@@ -107,3 +113,17 @@ def paths_for(spread: np.ndarray, target: np.ndarray, least: int, most: int) -> 
     if not math.isfinite(n):
         return int(most)
     return int(min(max(math.ceil(n), least), most))
+
+
+def paired_difference(problem: Problem, a: DesignGradient, b: DesignGradient) -> tuple[float, float]:
+    """J(b.ρ) − J(a.ρ) and its standard error, from two measurements on the same paths (the same
+    seed and count: common random numbers, so the paths' noise largely cancels in the
+    difference of their costs)."""
+    if a.costs is None or b.costs is None or a.paths != b.paths:
+        raise ValueError("a paired comparison needs two measurements on the same paths")
+    w = np.asarray(a.weights, float)
+    d = problem.w_c * (np.asarray(b.costs) - np.asarray(a.costs))
+    N = len(d)
+    diff = float(w @ d) + problem.w_p * (problem.evaluate_design_cost(b.rho) - problem.evaluate_design_cost(a.rho))
+    se = float(np.std(N * w * d, ddof=1) / math.sqrt(N)) if N > 1 else math.inf
+    return diff, se

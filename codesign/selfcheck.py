@@ -47,6 +47,7 @@ from .hjb.base import TorchValueFunction, ValueFunction
 from .hjb.trajopt.solver import OpenLoopValue
 from .problem import Problem
 from .integrators import SimulationBudgetError
+from .optimality_check import optimality_check
 from .openloop_check import REPLAY_AMPLIFICATION_LIMIT, open_loop_parts, replay_amplification
 from .simulation import simulate
 
@@ -95,6 +96,10 @@ class SelfCheck:
         Wall-clock budget of the check (120); a check that does not finish in it fails.
     design_step
         The design check's step, a fraction of each parameter's range (0.05).
+    optimality
+        Deterministic problems: the feedback's realised cost from this many of the check's
+        states against the open-loop optimum from the same states (8; 0: off;
+        :mod:`codesign.optimality_check`). A feedback more than ``tolerance`` above it fails.
     enabled
         False skips the check (the result is then reported as its strategy found it).
 
@@ -116,6 +121,7 @@ class SelfCheck:
     horizon: Optional[float] = None
     max_seconds: float = 120.0
     design_step: float = 0.05
+    optimality: int = 8
     enabled: bool = True
 
     def __post_init__(self):
@@ -126,6 +132,8 @@ class SelfCheck:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UsageError(f"self-check: {name} must be a positive finite number, got {v!r}")
+        if int(self.optimality) < 0:
+            raise UsageError(f"self-check: optimality must be ≥ 0 (0: off), got {self.optimality!r}")
         for name in ("samples", "paths"):
             check_paths(int(getattr(self, name)), f"self-check {name}")
         if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
@@ -162,6 +170,9 @@ class CheckOutcome:
     #: A stochastic feedback: the Euler–Maruyama step the check chose and the realised cost at
     #: each step tried (:mod:`codesign.check_step`).
     time_step: Optional[dict] = None
+    #: A deterministic feedback: its realised cost from a few states against the open-loop
+    #: optimum from them (:mod:`codesign.optimality_check`).
+    optimality: Optional[dict] = None
 
     @property
     def not_null_controllable(self) -> bool:
@@ -255,6 +266,17 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                    + (", martingale control variate" if controlled else "")
                    + ")")
     design = {}
+    if not problem.is_stochastic and not isinstance(value_function, OpenLoopValue):
+        optimal = optimality_check(problem, rho, X0, cost, int(check.optimality), check.tolerance)
+        design["optimality"] = optimal
+        if optimal["passed"] is False:
+            passed = False
+            message += (f"; the feedback is not optimal: from {optimal['states']} of those states it realises "
+                        f"{optimal['suboptimality']:+.2%} more than the open-loop optimum (tolerance "
+                        f"{check.tolerance:.1%})")
+        elif optimal["passed"]:
+            message += (f"; optimality: {optimal['suboptimality']:+.3%} against the open-loop optimum from "
+                        f"{optimal['states']} states")
     if finite and sim.design_gradient is not None:
         ok, design, note = _design_check(problem, rho, sim, w0, predicted, check)
         passed = passed and ok

@@ -46,6 +46,7 @@ from typing import Optional
 import numpy as np
 
 from ..cpus import torch_on_one_thread
+from ..heartbeat import stage
 from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction
 from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
@@ -53,7 +54,8 @@ from ..problem import Problem
 from ..vocabulary import RunStatus
 from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon
 from .polish_states import (curvature_points, network_integral_gradient, polish_states, standard_error,
-                            states_are_sampled, states_needed, values_and_rho_derivatives)
+                            states_are_sampled, states_needed, values_and_rho_derivatives, network_design_derivatives)
+from .design_interval import design_interval
 from .result import CoDesignResult, errors_of
 from .stochastic_polish import stochastic_applies, stochastic_polished
 
@@ -73,9 +75,11 @@ class Polish:
         Largest step, relative to max(|ρ_i|, 1% of the half-width of its bounds) (0.05).
     reach
         Farthest the steps together move ρ from the trained design, relative as ``trust``
-        (0.15: the width of Algorithm 1's exploration noise, the region V̂ was trained on;
-        a polish cut off there, inside the bounds, leaves the run ``not_converged``: the trained
-        design was too far from optimal).
+        (0.15: the width of Algorithm 1's exploration noise, the region V̂ was trained on).
+    recentre
+        Where the steps stop at the reach inside the bounds, the network is solved again there
+        (warm-started) and the steps go on around it, this many times at most (3); a polish
+        still cut off at its reach leaves the run ``not_converged``.
     xtol
         The polish stops after a step below this, relative as ``trust`` (1e-4).
     rtol
@@ -94,8 +98,10 @@ class Polish:
     stochastic_trust
         ... the largest step, a fraction of each parameter's range (0.25).
     design_tol
-        ... the precision to which the design is pinned, a fraction of its range (0.0025): the
-        paths are raised until two standard errors of dJ/dρ are below the curvature times it.
+        ... the precision to which the design is pinned, relative to |ρ_i| (floored at 0.5% of
+        its range) (0.02): the paths are raised until two standard errors of dJ/dρ are below
+        the curvature times it. What the design is known to in the end is the result's
+        ``rho_interval`` (:mod:`.design_interval`).
     max_paths
         ... the most paths of one measurement (8192).
     stochastic_max_seconds
@@ -111,6 +117,7 @@ class Polish:
     steps: int = 5
     trust: float = 0.05
     reach: float = 0.15
+    recentre: int = 3
     xtol: float = 1e-4
     rtol: float = 1e-4
     max_seconds: float = 240.0
@@ -118,13 +125,15 @@ class Polish:
     max_states: int = 1024
     stochastic_steps: int = 8
     stochastic_trust: float = 0.25
-    design_tol: float = 0.0025
+    design_tol: float = 0.02
     max_paths: int = 8192
     stochastic_max_seconds: float = 900.0
 
     def __post_init__(self):
         if int(self.steps) < 0:
             raise UsageError(f"polish: steps must be ≥ 0 (0: off), got {self.steps!r}")
+        if int(self.recentre) < 0:
+            raise UsageError(f"polish: recentre must be ≥ 0 (0: stop at the reach), got {self.recentre!r}")
         for name in ("stochastic_steps", "max_paths", "max_states"):
             if int(getattr(self, name)) < 1:
                 raise UsageError(f"polish: {name} must be ≥ 1, got {getattr(self, name)!r}")
@@ -146,38 +155,85 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     why = stochastic_applies(problem, sol) if problem.is_stochastic else applies(problem, sol)
     if problem.is_stochastic and why is None:
         return stochastic_polished(problem, solver, result, polish, check,
-                                   curvature=np.diag(network_hessian(problem, sol)))
-    vf = sol.value_function
+                                   network=network_design_derivatives(problem, sol))
     if why:
         return dataclasses.replace(result, polish={"applied": False, "reason": why})
     t0 = time.perf_counter()
-    rho, steps, note, states = _newton_steps(problem, vf, np.asarray(result.rho, float), polish, check or SelfCheck())
     trained = np.asarray(result.rho, float)
-    reach_scale = np.maximum(np.abs(trained), _floor(problem))
-    # a design the steps left on the reach (not on a bound) is where they were cut off, not an optimum
-    inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
-    at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
+    sol, rho, steps, note, states, at_reach, recentred, last = _rounds(problem, solver, sol, trained, polish, check)
     if at_reach:
-        note += f"; ρ is at the polish's reach ({polish.reach:.0%} of |ρ| from the trained design)"
+        note += f"; ρ is at the polish's reach ({polish.reach:.0%} of |ρ| from the design the network was trained at)"
+    interval = _interval(problem, rho, last, polish)
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
-              "states": states, "wall_time_s": time.perf_counter() - t0}
+              "states": states, "recentred": recentred, "wall_time_s": time.perf_counter() - t0}
+    if interval is not None:
+        record["interval"] = interval.to_dict()
     if np.array_equal(rho, result.rho):
-        return dataclasses.replace(result, polish=record)
+        return dataclasses.replace(result, polish=record, rho_interval=interval)
     inner = solver.solution_at(sol, rho)
     if not inner.success:
         record["rejected"] = f"the solution at the polished design failed: {inner.message}"
         return dataclasses.replace(result, polish=record)
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     message = f"{result.message}; polished on the closed loop's design gradient in {len(steps)} step(s): ρ {moved}"
+    if recentred:
+        message += f" (the network solved again at {len(recentred)} design(s) on the way)"
     status = {}
     if at_reach:  # Algorithm 1's design was too far from the optimum for the polish to finish
         status = {"success": None, "status": RunStatus.NOT_CONVERGED}
         message = (f"not converged: the polish stopped at its reach ({polish.reach:.0%} of |ρ| from the trained "
                    f"design), so ρ is not an optimum; train longer (raise epochs, or leave stop on); {message}")
+    elif interval is not None and not interval.contains(rho):
+        status = {"success": None, "status": RunStatus.NOT_CONVERGED}
+        message = (f"not converged: ρ lies outside the interval its own closed-loop gradient allows "
+                   f"({interval.describe(problem.rho_names)}); {message}")
     return dataclasses.replace(
         result, rho=rho, fun=inner.J, integral_V=inner.integral_V, design_cost=problem.evaluate_design_cost(rho),
         jac=inner.grad_J, solution=inner, wall_time=result.wall_time + record["wall_time_s"],
-        message=message, polish=record, details=errors_of(result.details, inner), **status)
+        message=message, polish=record, rho_interval=interval, details=errors_of(result.details, inner), **status)
+
+
+def _rounds(problem, solver, sol, trained, polish: Polish, check):
+    """The Newton steps from the trained design, and where they stop at the reach inside the
+    bounds (V̂ is trained only that far), the network solved again there, warm-started, and the
+    steps resumed around it, ``recentre`` times at most: (the last solution, the design, the
+    steps' records, why they stopped, the states, whether at the reach, the designs re-solved
+    at, the last measurement)."""
+    check = check or SelfCheck()
+    steps, recentred, curvature, rho = [], [], None, trained.copy()
+    while True:
+        rho, more, note, states, last = _newton_steps(problem, sol.value_function, rho, polish, check, curvature)
+        steps += more
+        reach_scale = np.maximum(np.abs(trained), _floor(problem))
+        inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
+        at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
+        if not at_reach or len(recentred) >= int(polish.recentre):
+            return sol, rho, steps, note, states, at_reach, recentred, last
+        stage(f"polish: solving the HJB again at ρ = {np.round(rho, 6).tolist()}, the polish's reach (warm-started)")
+        inner = solver.solve(problem, rho, warm_start=sol)
+        if not inner.success:
+            return sol, rho, steps, note + f"; the solve at the reach failed ({inner.message})", states, True, \
+                recentred, last
+        recentred.append([float(v) for v in rho])
+        sol, trained = inner, rho.copy()
+        curvature = None if last is None else np.diag(last["H"])
+
+
+def _interval(problem, rho, last, polish: Polish):
+    """The design's interval (:mod:`.design_interval`) from the last gradient the polish measured:
+    its noise (sampled states) and, as its bias, the closed loop's own disagreement with V̂
+    on the same states, |realised − predicted|/|predicted|, plus the integrator's tolerance,
+    as a fraction of the closed loop's w_c·d∫ωV/dρ (a feedback that realises its V̂ to 0.1%
+    is taken to know ∂_ρV to 0.1%)."""
+    if last is None:
+        return None
+    g, se, H = last["gradient"], last["se"], last["H"]
+    rel = abs(last["realised"] - last["predicted"]) / max(abs(last["predicted"]), 1e-300)
+    integral = np.abs(g - problem.objective_gradient(last["rho"], np.zeros(problem.l)))
+    bias = (rel + polish.rtol) * integral
+    return design_interval(last["rho"], g, se, bias, np.diag(H), problem.rho_lower, problem.rho_upper,
+                           source="the closed loop's dJ/dρ, its consistency with V̂ as its bias, and the curvature "
+                                  "of J (the secant of the closed loop's gradients where a step was made)")
 
 
 def _floor(problem: Problem) -> np.ndarray:
@@ -187,7 +243,7 @@ def _floor(problem: Problem) -> np.ndarray:
     return np.where(np.isfinite(half), 0.01 * half, 1e-3)
 
 
-def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
+def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck, curvature=None):
     """The polish's Newton steps from the trained design ``rho`` (module docstring): (the last
     design, the steps' records, why they stopped, the number of states). Where the states are
     samples of ω and the gradient is not clearly nonzero, they are raised as
@@ -201,9 +257,10 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
     steps, note = [], f"the maximum of {polish.steps} steps was reached"
     budget = Budget(polish.max_seconds)
     last = None  # (ρ, closed-loop gradient, curvature) of the previous step
+    measured = None  # the last measurement: the result's interval rests on it
     while len(steps) < int(polish.steps):
         try:
-            g_sim, g_net, H, _, se = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
+            g_sim, g_net, H, (realised, predicted), se = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
         except SimulationBudgetError as e:
             note = f"stopped: {e}"
             break
@@ -212,6 +269,8 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
             break
         if last is not None:  # the curvature the closed loop's gradients show along the last step
             H = _secant(last[2], rho - last[0], g_sim - last[1])
+        elif curvature is not None:  # an earlier round's secants: J's curvature, not this network's
+            H = np.diag(np.where(np.isfinite(curvature) & (curvature > 0), curvature, np.diag(H)))
         scale = np.maximum(np.abs(rho), floor)
         need = states_needed(g_sim, se, np.diag(H), scale, polish.precision, len(X0), polish.max_states)
         if states_are_sampled(problem) and need > len(X0):
@@ -220,6 +279,8 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
                 (X0, w0), last = more, None
                 continue
         last = (rho.copy(), g_sim, H)
+        measured = {"rho": rho.copy(), "gradient": g_sim, "se": se, "H": H, "realised": realised,
+                    "predicted": predicted}
         lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
         hi = np.minimum(problem.rho_upper, trained + polish.reach * reach_scale)
         step = _newton_step(g_sim, H, rho, lo, hi, polish.trust * scale)
@@ -230,7 +291,7 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck):
         if moved <= polish.xtol or (moved <= polish.precision and _precise(se, H, scale, polish.precision)):
             note = "converged"
             break
-    return rho, steps, note, len(X0)
+    return rho, steps, note, len(X0), measured
 
 
 def _precise(se, H, scale, precision: float) -> bool:
@@ -288,18 +349,7 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
 
 def network_hessian(problem: Problem, solution) -> np.ndarray:
     """The Hessian in ρ of J = w_p J_p + w_c ∫ωV̂ of a parametric value function at its design."""
-    import torch
-
-    tp = problem.torch(dtype=torch.float64)
-    Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
-    vf = solution.value_function
-
-    def J(r):
-        return problem.w_p * tp.design_cost(r) + problem.w_c * (wq * vf.torch_value(r, Xq)).sum()
-
-    r = torch.tensor(np.asarray(solution.rho, float), dtype=torch.float64)
-    H = torch.autograd.functional.hessian(J, r).detach().numpy()
-    return 0.5 * (H + H.T)
+    return network_design_derivatives(problem, solution)[1]
 
 
 def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool = True):

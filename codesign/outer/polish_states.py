@@ -28,7 +28,7 @@ from ..selfcheck import SelfCheck, initial_states
 
 __all__ = ["GAUSS_UP_TO", "CURVATURE_NODES", "INTEGRAL_NODES", "polish_states", "states_are_sampled",
            "standard_error", "states_needed", "curvature_points", "network_integral_gradient",
-           "values_and_rho_derivatives"]
+           "values_and_rho_derivatives", "network_design_derivatives"]
 
 #: The polish starts its trajectories at the Gauss rule of ω up to this many augmented states.
 GAUSS_UP_TO = 4
@@ -128,3 +128,22 @@ def values_and_rho_derivatives(vf, r, X):
     columns = [torch.func.jvp(value, (r,), (e,)) for e in torch.eye(len(r), dtype=r.dtype)]
     V = columns[0][0].detach().numpy()
     return V, np.stack([c[1].detach().numpy() for c in columns], axis=1)
+
+
+def network_design_derivatives(problem: Problem, solution) -> tuple[np.ndarray, np.ndarray]:
+    """The gradient (l,) and Hessian (l, l) in ρ of J = w_p J_p + w_c ∫ωV̂ of a parametric value
+    function at its design: what the network itself says of the design."""
+    import torch
+
+    tp = problem.torch(dtype=torch.float64)
+    Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
+    vf = solution.value_function
+
+    def J(r):
+        return problem.w_p * tp.design_cost(r) + problem.w_c * (wq * vf.torch_value(r, Xq)).sum()
+
+    r = torch.tensor(np.asarray(solution.rho, float), dtype=torch.float64)
+    with torch.enable_grad():
+        g = torch.func.grad(J)(r).detach().numpy()
+    H = torch.autograd.functional.hessian(J, r).detach().numpy()
+    return g, 0.5 * (H + H.T)

@@ -11,6 +11,7 @@ import numpy as np
 from ..hjb.base import HJBSolution
 from ..selfcheck import CheckOutcome
 from ..vocabulary import SUCCEEDED, RunStatus, Status
+from .design_interval import DesignInterval
 
 __all__ = ["CoDesignResult", "errors_of"]
 
@@ -54,6 +55,10 @@ class CoDesignResult:
         The polish of a trained network's design: what it measured and did (None: not tried).
     polish_rounds
         A nested run's rounds of polish, one record each.
+    rho_interval
+        The designs the run's own closed-loop evidence cannot tell from the optimum, per
+        parameter (:class:`~codesign.outer.design_interval.DesignInterval`; None where no
+        such evidence was measured).
     noise_floor
         A nested run's measured noise of ∫ωV̂ and the IPOPT settings it led to.
     replayed_inner_solves
@@ -102,6 +107,7 @@ class CoDesignResult:
     self_check: Optional[Union[CheckOutcome, str]] = None
     polish: Optional[Mapping] = None
     polish_rounds: Optional[tuple] = None
+    rho_interval: Optional[DesignInterval] = None
     noise_floor: Optional[Mapping] = None
     replayed_inner_solves: Optional[int] = None
     reference: Optional[Mapping] = None
@@ -109,7 +115,8 @@ class CoDesignResult:
     details: Mapping = field(default_factory=dict)
 
     #: The typed fields that ``result.json`` records under their own names (where set).
-    RECORDED = ("self_check", "polish", "polish_rounds", "noise_floor", "replayed_inner_solves", "outside_bounds")
+    RECORDED = ("self_check", "polish", "polish_rounds", "rho_interval", "noise_floor", "replayed_inner_solves",
+                "outside_bounds")
 
     def __post_init__(self):
         object.__setattr__(self, "details", MappingProxyType(dict(self.details)))
@@ -127,7 +134,7 @@ class CoDesignResult:
         for key in self.RECORDED:
             value = getattr(self, key)
             if value is not None:
-                out[key] = value.to_dict() if isinstance(value, CheckOutcome) else value
+                out[key] = value.to_dict() if isinstance(value, (CheckOutcome, DesignInterval)) else value
         out.update(self.reference or {})
         return out
 
@@ -160,6 +167,9 @@ class CoDesignResult:
         pb = self.solution.problem if self.solution is not None else None
         names = pb.rho_names if pb is not None else [f"rho{i + 1}" for i in range(len(self.rho))]
         rho = ", ".join(f"{k} = {v:.10g}" for k, v in zip(names, self.rho))
+        if self.rho_interval is not None:
+            rho += "   (" + ", ".join(f"± {h:.2g}" for h in self.rho_interval.half_width) + ": " + \
+                self.rho_interval.describe(names) + ")"
         lines = [
             f"{self.strategy} / {self.solver}: {self.status} ({self.message})",
             f"  {rho}",
