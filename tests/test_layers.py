@@ -26,7 +26,7 @@ LAYERS = [
     ("codesign.hjb", 3),
     ("codesign.integrators", 4), ("codesign.simulation", 4), ("codesign.simulation_result", 4), ("codesign.selfcheck", 4),
     ("codesign.openloop_check", 4), ("codesign.control_variates", 4), ("codesign.design_gradient", 4),
-    ("codesign.check_step", 4),
+    ("codesign.check_step", 4), ("codesign.optimality_check", 4),
     ("codesign.outer", 5),
     ("codesign.registry", 6),
     ("codesign.diagnostics", 7),

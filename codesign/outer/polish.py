@@ -48,7 +48,7 @@ import numpy as np
 from ..cpus import torch_on_one_thread
 from ..heartbeat import stage
 from ..errors import UsageError
-from ..hjb.base import JointTrainingSolver, TorchValueFunction
+from ..hjb.base import JointTrainingSolver, TorchValueFunction, relative_hjb_residual
 from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
 from ..problem import Problem
 from ..vocabulary import RunStatus
@@ -207,9 +207,11 @@ def _rounds(problem, solver, sol, trained, polish: Polish, check):
         reach_scale = np.maximum(np.abs(trained), _floor(problem))
         inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
         at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
-        if not at_reach or len(recentred) >= int(polish.recentre):
+        if not at_reach or len(recentred) >= int(polish.recentre) or last is None:
             return sol, rho, steps, note, states, at_reach, recentred, last
-        stage(f"polish: solving the HJB again at ρ = {np.round(rho, 6).tolist()}, the polish's reach (warm-started)")
+        rho = _recentre_target(problem, last, rho, polish.reach * reach_scale)
+        stage(f"polish: solving the HJB again at ρ = {np.round(rho, 6).tolist()}, beyond the polish's reach "
+              "(warm-started)")
         inner = solver.solve(problem, rho, warm_start=sol)
         if not inner.success:
             return sol, rho, steps, note + f"; the solve at the reach failed ({inner.message})", states, True, \
@@ -219,21 +221,40 @@ def _rounds(problem, solver, sol, trained, polish: Polish, check):
         curvature = None if last is None else np.diag(last["H"])
 
 
+def _recentre_target(problem, last, rho, reach) -> np.ndarray:
+    """Where the network is solved again once the steps reach their reach at ``rho``: the
+    Newton point of the last closed-loop gradient (the steps' own target), at most
+    :data:`RECENTRE_REACHES` reaches from ``rho`` and inside the bounds. The network is trained
+    afresh there, so the jump leaves nothing to extrapolate; a parameter whose optimum is
+    near 0 (a damper) is not walked there in steps of 15% of itself."""
+    c = np.abs(np.diag(last["H"]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        newton = np.where(c > 0, last["rho"] - last["gradient"] / np.where(c > 0, c, 1.0), rho)
+    far = RECENTRE_REACHES * reach
+    return problem.clip_rho(np.clip(newton, rho - far, rho + far))
+
+
 def _interval(problem, rho, last, polish: Polish):
     """The design's interval (:mod:`.design_interval`) from the last gradient the polish measured:
-    its noise (sampled states) and, as its bias, the closed loop's own disagreement with V̂
-    on the same states, |realised − predicted|/|predicted|, plus the integrator's tolerance,
-    as a fraction of the closed loop's w_c·d∫ωV/dρ (a feedback that realises its V̂ to 0.1%
-    is taken to know ∂_ρV to 0.1%)."""
+    its noise (sampled states) and, as its bias, the larger of the closed loop's disagreement
+    with V̂ on the same states, |realised − predicted|/|predicted|, and V̂'s relative HJB
+    residual there (which, unlike the first, no cancellation along the trajectories hides),
+    plus the integrator's tolerance, as a fraction of w_c Σ_i w_i |∂_ρV(x_i)| (a feedback
+    whose HJB is met to 0.1% is taken to know each state's ∂_ρV to 0.1% of its size; the sum of sizes, not of values, so that a
+    component whose states cancel, a damper's near its optimum, is not held to nothing)."""
     if last is None:
         return None
     g, se, H = last["gradient"], last["se"], last["H"]
     rel = abs(last["realised"] - last["predicted"]) / max(abs(last["predicted"]), 1e-300)
-    integral = np.abs(g - problem.objective_gradient(last["rho"], np.zeros(problem.l)))
-    bias = (rel + polish.rtol) * integral
+    residual = relative_hjb_residual(problem, last["rho"], last["value_function"], last["states"])
+    bias = (max(rel, residual) + polish.rtol) * last["size"]
     return design_interval(last["rho"], g, se, bias, np.diag(H), problem.rho_lower, problem.rho_upper,
                            source="the closed loop's dJ/dρ, its consistency with V̂ as its bias, and the curvature "
                                   "of J (the secant of the closed loop's gradients where a step was made)")
+
+
+#: A solve at the reach goes to the steps' Newton point, at most this many reaches away.
+RECENTRE_REACHES = 4.0
 
 
 def _floor(problem: Problem) -> np.ndarray:
@@ -260,7 +281,8 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck, c
     measured = None  # the last measurement: the result's interval rests on it
     while len(steps) < int(polish.steps):
         try:
-            g_sim, g_net, H, (realised, predicted), se = _gradients(problem, vf, rho, X0, w0, horizon, polish, budget)
+            g_sim, g_net, H, (realised, predicted, size), se = _gradients(problem, vf, rho, X0, w0, horizon, polish,
+                                                                           budget)
         except SimulationBudgetError as e:
             note = f"stopped: {e}"
             break
@@ -280,7 +302,7 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck, c
                 continue
         last = (rho.copy(), g_sim, H)
         measured = {"rho": rho.copy(), "gradient": g_sim, "se": se, "H": H, "realised": realised,
-                    "predicted": predicted}
+                    "predicted": predicted, "size": size, "states": X0, "value_function": vf}
         lo = np.maximum(problem.rho_lower, trained - polish.reach * reach_scale)
         hi = np.minimum(problem.rho_upper, trained + polish.reach * reach_scale)
         step = _newton_step(g_sim, H, rho, lo, hi, polish.trust * scale)
@@ -340,7 +362,7 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
     check = check or SelfCheck()
     X0, w0 = polish_states(problem, check)
     horizon = check_horizon(problem, check) or REGULATOR_HORIZON
-    g, _, _, (realised, predicted), _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
+    g, _, _, (realised, predicted, _), _ = _gradients(problem, solution.value_function, np.asarray(solution.rho, float),
                                                 X0, w0, horizon, polish, Budget(polish.max_seconds), hessian=False)
     dI = (g - problem.objective_gradient(solution.rho, np.zeros(problem.l))) / problem.w_c if problem.w_c \
         else np.zeros(problem.l)
@@ -369,7 +391,7 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
     predicted = float(np.asarray(w0) @ V_i)
     if np.any(diverged):
         nan = np.full(l, np.nan)
-        return nan, nan, np.full((l, l), np.nan), (float("inf"), predicted), nan
+        return nan, nan, np.full((l, l), np.nan), (float("inf"), predicted, nan), nan
     W = info["channels"]  # (N, l): W(x_i)
     Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
     r.requires_grad_(True)
@@ -391,7 +413,8 @@ def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool 
     dI = dI_net + np.asarray(w0) @ (W - dV_i)
     g_net = problem.objective_gradient(rho, dI_net)
     realised = float(np.asarray(w0) @ np.asarray(cost, float))
-    return problem.objective_gradient(rho, dI), g_net, H, (realised, predicted), se
+    magnitude = problem.w_c * (np.asarray(w0) @ np.abs(W))  # the per-state ∂_ρV's size: the bias's scale
+    return problem.objective_gradient(rho, dI), g_net, H, (realised, predicted, magnitude), se
 
 
 def _loop_with_design_gradient(problem, rho, vf):

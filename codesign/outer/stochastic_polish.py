@@ -89,7 +89,11 @@ def stochastic_polished(problem: Problem, solver: HJBSolver, result: CoDesignRes
 
     def judge(first, m):  # the first step, where the two gradients disagreed: kept only on J's evidence
         verdicts.append(_verdict(problem, result, first, m, g_net, walk, record))
-        return verdicts[-1] is not None and verdicts[-1][0] == "reverted"
+        reverted = verdicts[-1] is not None and verdicts[-1][0] == "reverted"
+        if reverted:  # the closed loop's own curvature along the step not taken, for the interval
+            walk.moved(first.rho, first)
+            walk.secant(m.rho, m.gradient)
+        return reverted
 
     sol, rho, steps, note, first, last = _walk(problem, solver, result, polish, walk, judge)
     record.update(steps=[m.to_dict() | extra for m, extra in steps], stopped=note, dt=walk.dt)
@@ -322,6 +326,15 @@ class _Walk:
         radius = self.polish.stochastic_trust * self.span
         step = np.clip(step, -radius, radius)
         return np.clip(rho + step, self.lo, self.hi) - rho
+
+    def secant(self, rho, g) -> None:
+        """The curvature along each coordinate from the last design's gradient to ``g`` at ρ,
+        where it is positive."""
+        s, y = np.asarray(rho, float) - self.last[0], np.asarray(g, float) - self.last[1]
+        moved = np.abs(s) > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sec = np.where(moved, y / np.where(moved, s, 1.0), np.nan)
+        self.curvature = np.where(moved & (sec > 0), sec, self.curvature)
 
     def moved(self, rho, m: DesignGradient) -> None:
         """Remember the design a step left and its gradient (for the next secant)."""
