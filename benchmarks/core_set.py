@@ -96,7 +96,7 @@ def main() -> None:
 
 
 def table(rows, baseline) -> str:
-    out = [f"| case | code | status | ρ | ρ error | interval ± | J | run s | command s |",
+    out = ["| case | code | status | ρ | ρ error | interval ± | J | run s | command s |",
            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rho = ", ".join(f"{v:.5g}" for v in r.get("rho", [])) or "—"

@@ -267,16 +267,9 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                    + ")")
     design = {}
     if not problem.is_stochastic and not isinstance(value_function, OpenLoopValue):
-        optimal = optimality_check(problem, rho, X0, cost, int(check.optimality), check.tolerance)
-        design["optimality"] = optimal
-        if optimal["passed"] is False:
-            passed = False
-            message += (f"; the feedback is not optimal: from {optimal['states']} of those states it realises "
-                        f"{optimal['suboptimality']:+.2%} more than the open-loop optimum (tolerance "
-                        f"{check.tolerance:.1%})")
-        elif optimal["passed"]:
-            message += (f"; optimality: {optimal['suboptimality']:+.3%} against the open-loop optimum from "
-                        f"{optimal['states']} states")
+        design["optimality"] = optimal = optimality_check(problem, rho, X0, cost, int(check.optimality),
+                                                          check.tolerance)
+        passed, message = _optimality_verdict(optimal, passed, message, check)
     if finite and sim.design_gradient is not None:
         ok, design, note = _design_check(problem, rho, sim, w0, predicted, check)
         passed = passed and ok
@@ -297,6 +290,18 @@ def _check(problem, rho, value_function, check, t0) -> CheckOutcome:
                         method=sim.method, message=message, saturation=saturation,
                         fraction_not_reached=not_reached if problem.is_bounded and problem.is_regulator else None,
                         time_step=None if step is None else step.to_dict(), **design)
+
+
+def _optimality_verdict(optimal: dict, passed: bool, message: str, check: SelfCheck) -> tuple[bool, str]:
+    """The check's verdict and message with the open-loop comparison's (:mod:`codesign.optimality_check`)."""
+    if optimal["passed"] is False:
+        return False, (f"{message}; the feedback is not optimal: from {optimal['states']} of those states it "
+                       f"realises {optimal['suboptimality']:+.2%} more than the open-loop optimum (tolerance "
+                       f"{check.tolerance:.1%})")
+    if optimal["passed"]:
+        return passed, (f"{message}; optimality: {optimal['suboptimality']:+.3%} against the open-loop optimum "
+                        f"from {optimal['states']} states")
+    return passed, message
 
 
 def _open_loop_outcome(problem, rho, vf, check, parts, t0) -> CheckOutcome:

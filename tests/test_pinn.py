@@ -320,13 +320,18 @@ def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
         assert (tmp_path / f).is_file()
 
 
-def test_a_polish_cut_off_at_its_reach_is_not_a_success(tmp_path):
-    # 300 epochs leave ρ near 1.2 of ρ* = 2.127: V̂ is good there (the self-check passes), but
-    # the polish's Newton steps run into their reach (15%), so the design is no optimum
+def test_a_short_training_is_solved_again_beyond_the_reach_or_not_a_success(tmp_path):
+    # 300 epochs leave ρ near 1.2, far from ρ* = 2.12823 (Galerkin-14 and trajopt agree): V̂ is
+    # good there, but the polish's Newton steps run into their reach (15%). The network is then
+    # solved again at the steps' target; the run may succeed only where its interval covers ρ*.
     rc, rec = _short_run(300, tmp_path)
-    assert rc == 1 and rec["status"] == "not_converged" and "reach" in rec["polish"]["stopped"]
-    assert rec["rho"][0] == pytest.approx(1.15 * rec["polish"]["rho_trained"][0], rel=1e-9)
-    assert rec["rho"][0] < 2.0
+    assert rec["polish"]["rho_trained"][0] < 1.5
+    if rec["status"] == "success":
+        iv = rec["rho_interval"]
+        assert rec["polish"]["recentred"] and abs(rec["rho"][0] - 2.12823) < 2e-3
+        assert iv["lower"][0] <= 2.12823 <= iv["upper"][0]
+    else:
+        assert rc == 1 and rec["status"] == "not_converged"
 
 
 @pytest.mark.slow

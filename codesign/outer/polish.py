@@ -49,12 +49,12 @@ from ..cpus import torch_on_one_thread
 from ..heartbeat import stage
 from ..errors import UsageError
 from ..hjb.base import JointTrainingSolver, TorchValueFunction, relative_hjb_residual
-from ..integrators import REGULATOR_HORIZON, Budget, Flow, SimulationBudgetError, deterministic_regulator
+from ..integrators import REGULATOR_HORIZON, Budget, SimulationBudgetError
 from ..problem import Problem
 from ..vocabulary import RunStatus
-from ..selfcheck import CHECK_SETTLED, CHECK_TAIL, SelfCheck, check_horizon
-from .polish_states import (curvature_points, network_integral_gradient, polish_states, standard_error,
-                            states_are_sampled, states_needed, values_and_rho_derivatives, network_design_derivatives)
+from ..selfcheck import SelfCheck, check_horizon
+from .closed_loop_gradient import ClosedLoopGradient, scale_floor, _gradients
+from .polish_states import (polish_states, states_are_sampled, states_needed, network_design_derivatives)
 from .design_interval import design_interval
 from .result import CoDesignResult, errors_of
 from .stochastic_polish import stochastic_applies, stochastic_polished
@@ -166,8 +166,6 @@ def polished(problem: Problem, solver: JointTrainingSolver, result: CoDesignResu
     interval = _interval(problem, rho, last, polish)
     record = {"applied": True, "rho_trained": [float(v) for v in result.rho], "steps": steps, "stopped": note,
               "states": states, "recentred": recentred, "wall_time_s": time.perf_counter() - t0}
-    if interval is not None:
-        record["interval"] = interval.to_dict()
     if np.array_equal(rho, result.rho):
         return dataclasses.replace(result, polish=record, rho_interval=interval)
     inner = solver.solution_at(sol, rho)
@@ -204,7 +202,7 @@ def _rounds(problem, solver, sol, trained, polish: Polish, check):
     while True:
         rho, more, note, states, last = _newton_steps(problem, sol.value_function, rho, polish, check, curvature)
         steps += more
-        reach_scale = np.maximum(np.abs(trained), _floor(problem))
+        reach_scale = np.maximum(np.abs(trained), scale_floor(problem))
         inside = (rho > problem.rho_lower) & (rho < problem.rho_upper)
         at_reach = bool(np.any(inside & (np.abs(rho - trained) >= polish.reach * reach_scale * (1 - 1e-9))))
         if not at_reach or len(recentred) >= int(polish.recentre) or last is None:
@@ -257,13 +255,6 @@ def _interval(problem, rho, last, polish: Polish):
 RECENTRE_REACHES = 4.0
 
 
-def _floor(problem: Problem) -> np.ndarray:
-    """1% of the half-width of each parameter's bounds (1e-3 where unbounded): the floor of the
-    scale the steps are relative to."""
-    half = 0.5 * (problem.rho_upper - problem.rho_lower)
-    return np.where(np.isfinite(half), 0.01 * half, 1e-3)
-
-
 def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck, curvature=None):
     """The polish's Newton steps from the trained design ``rho`` (module docstring): (the last
     design, the steps' records, why they stopped, the number of states). Where the states are
@@ -272,7 +263,7 @@ def _newton_steps(problem: Problem, vf, rho, polish: Polish, check: SelfCheck, c
     at the same design (the secant then starts afresh: its two gradients must share states)."""
     X0, w0 = polish_states(problem, check)
     horizon = check_horizon(problem, check) or REGULATOR_HORIZON
-    floor = _floor(problem)
+    floor = scale_floor(problem)
     trained = rho.copy()
     reach_scale = np.maximum(np.abs(trained), floor)
     steps, note = [], f"the maximum of {polish.steps} steps was reached"
@@ -331,28 +322,6 @@ def applies(problem: Problem, solution) -> Optional[str]:
     return None
 
 
-@dataclass(frozen=True)
-class ClosedLoopGradient:
-    """d∫ωV/dρ from the closed loop, and what the loop realised on the way.
-
-    ``realised`` = Σ w_i cost_i and ``predicted`` = Σ w_i V̂(x_i) on the same nodes of ω: the
-    self-check's comparison (:mod:`codesign.selfcheck`) at no extra cost, since the costs are
-    integrated beside the gradient."""
-
-    gradient: np.ndarray
-    realised: float
-    predicted: float
-
-    @property
-    def relative_difference(self) -> float:
-        """(realised − predicted)/|predicted|; NaN where the loop diverged."""
-        return (self.realised - self.predicted) / abs(self.predicted) if self.predicted else float("nan")
-
-    def to_dict(self) -> dict:
-        return {"realised": float(self.realised), "predicted": float(self.predicted),
-                "relative_difference": float(self.relative_difference)}
-
-
 @torch_on_one_thread()
 def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[SelfCheck] = None,
                                   polish: Polish = Polish()) -> ClosedLoopGradient:
@@ -372,68 +341,6 @@ def closed_loop_integral_gradient(problem: Problem, solution, check: Optional[Se
 def network_hessian(problem: Problem, solution) -> np.ndarray:
     """The Hessian in ρ of J = w_p J_p + w_c ∫ωV̂ of a parametric value function at its design."""
     return network_design_derivatives(problem, solution)[1]
-
-
-def _gradients(problem, vf, rho, X0, w0, horizon, polish, budget, hessian: bool = True):
-    """dJ/dρ from the closed loop (control variate on V̂'s own ∂_ρV̂), the network's dJ/dρ, its
-    Hessian in ρ, (realised, predicted): Σ w_i cost_i of the loop and Σ w_i V̂(x_i), and the
-    standard error (l,) of the gradient where the states are samples of ω (zeros for a rule), at ρ."""
-    import torch
-
-    l = problem.l
-    loop = _loop_with_design_gradient(problem, rho, vf)
-    traj = deterministic_regulator(problem, rho, loop, X0, horizon, polish.rtol, vf.value, CHECK_TAIL, budget=budget,
-                                   method="BDF", settle_tol=CHECK_SETTLED, channels=1 + l)
-    cost, diverged, info = traj.cost, traj.diverged, traj.info
-    tp = problem.torch(dtype=torch.float64)
-    r = torch.tensor(np.asarray(rho, float), dtype=torch.float64)
-    V_i, dV_i = values_and_rho_derivatives(vf, r, torch.as_tensor(X0))  # V̂(x_i) (N,), ∂_ρV̂(x_i) (N, l)
-    predicted = float(np.asarray(w0) @ V_i)
-    if np.any(diverged):
-        nan = np.full(l, np.nan)
-        return nan, nan, np.full((l, l), np.nan), (float("inf"), predicted, nan), nan
-    W = info["channels"]  # (N, l): W(x_i)
-    Xq, wq = (torch.as_tensor(a) for a in curvature_points(problem))
-    r.requires_grad_(True)
-    with torch.enable_grad():
-        I_net = (wq * vf.torch_value(r, Xq)).sum()
-        J_net = problem.w_p * tp.design_cost(r) + problem.w_c * I_net
-        (dI_rule,) = torch.autograd.grad(I_net, [r], retain_graph=True)
-        (g_net,) = torch.autograd.grad(J_net, [r], create_graph=hessian)
-        H = torch.stack([torch.autograd.grad(g_net[i], [r], retain_graph=True)[0] for i in range(l)]) \
-            if hessian else torch.full((l, l), float("nan"))
-    H = 0.5 * (H + H.T).detach().numpy()
-    r = r.detach()
-    if states_are_sampled(problem):  # ∫ω∂_ρV̂ on as many samples as the precision asks
-        scale = np.maximum(np.abs(rho), _floor(problem))
-        dI_net = network_integral_gradient(problem, vf, r, np.diag(H), scale, polish.precision)
-        se = problem.w_c * standard_error(W - dV_i, w0)
-    else:
-        dI_net, se = dI_rule.numpy(), np.zeros(l)
-    dI = dI_net + np.asarray(w0) @ (W - dV_i)
-    g_net = problem.objective_gradient(rho, dI_net)
-    realised = float(np.asarray(w0) @ np.asarray(cost, float))
-    magnitude = problem.w_c * (np.asarray(w0) @ np.abs(W))  # the per-state ∂_ρV's size: the bias's scale
-    return problem.objective_gradient(rho, dI), g_net, H, (realised, predicted, magnitude), se
-
-
-def _loop_with_design_gradient(problem, rho, vf):
-    """The closed loop of V̂'s feedback with, beside the running cost, ∂_ρ[L̂ + ∂ₓV̂ᵀ(f + g u)] at
-    u held fixed (the integrand of W): ∂ₓV̂ in one batched torch call, the rest from the
-    problem's compiled CasADi functions."""
-    import torch
-
-    r = torch.as_tensor(np.asarray(rho, float), dtype=torch.float64)
-    n, p = problem.n, problem.p
-
-    def dynamics(X, t, rows):
-        dV = vf.torch_gradient(r, torch.as_tensor(np.asarray(X, float)))[:, :n].numpy()
-        U = problem.feedback(X, rho, np.hstack([dV, np.zeros((len(X), p))]) if p else dV)
-        dx = problem.f(X, rho) + np.einsum("nim,nm->ni", problem.g(X, rho), U)
-        cost = problem.L(X, rho) + problem.control_cost(U, rho)
-        return Flow(dx, np.hstack([cost[:, None], problem.hamiltonian_drho(X, rho, dV, U)]), dV, U)
-
-    return dynamics
 
 
 def _secant(H, s, y):

@@ -209,8 +209,6 @@ def _polished_result(problem, result, sol, rho, record, note, settled, interval,
     """The result the polish leaves: its design, solution, record and interval, and a status that
     is not a success where the steps did not settle or ρ lies outside its own interval."""
     wall = result.wall_time + record["wall_time_s"]
-    if interval is not None:
-        record["interval"] = interval.to_dict()
     comparison = record.get("comparison")
     if sol is result.solution:
         why = ""
