@@ -304,15 +304,16 @@ def test_unavailable_device_is_refused(planar):
         PINNSolver(runtime={"device": "cuda"}).solve(planar, [2.0])
 
 
-def _short_run(epochs, folder):
+def _short_run(epochs, folder, *extra):
     rc = main(["solve", "planar", "--solver", "pinn", "--strategy", "simultaneous", "--option", f"epochs={epochs}",
-               "--option", "design.warmup=100", "--option", "stop.enabled=false", "--seed", "1", "--out", str(folder)])
+               "--option", "design.warmup=100", "--option", "stop.enabled=false", "--seed", "1", "--out", str(folder),
+               *extra])
     return rc, json.loads((folder / "result.json").read_text())
 
 
 def test_cli_simultaneous_writes_result_model_and_figures(tmp_path):
-    rc, rec = _short_run(150, tmp_path)
-    # 150 epochs do not train V̂: the self-check says so, with exit status 1
+    rc, rec = _short_run(150, tmp_path, "--polish", "recentre=0")
+    # 150 epochs do not train V̂ (and the polish is not let train it on): the self-check says so, exit status 1
     assert rc == 1 and rec["status"] == "unverified" and not rec["self_check"]["passed"]
     assert rec["seed"] == 1 and rec["options"]["seed"] == 1 and rec["strategy"] == "simultaneous"
     assert rec["history"][0]["epoch"] == 0 and "L_HJB" in rec["history"][-1]

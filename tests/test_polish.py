@@ -248,7 +248,7 @@ def test_sampled_states_are_raised_until_the_design_is_known_to_the_precision():
     rho_star = mq.optimum(5)[0]
     vf = ExactPlusSpread(mq.mixing_matrix(5), rho_star, 0.04)
     polish = Polish(steps=8)
-    rho, steps, note, states = _newton_steps(pb, vf, np.array([1.03 * rho_star]), polish, SelfCheck())
+    rho, steps, note, states, _ = _newton_steps(pb, vf, np.array([1.03 * rho_star]), polish, SelfCheck())
     assert steps[0]["states"] == 64 and states > 300, (steps, states)
     assert rho[0] == pytest.approx(rho_star, rel=3e-3), steps
     last = steps[-1]

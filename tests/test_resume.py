@@ -31,6 +31,9 @@ def _strip(record):
     for key in ("self_check", "polish"):
         if isinstance(rec.get(key), dict):
             rec[key] = {k: v for k, v in rec[key].items() if k != "wall_time_s"}
+    if isinstance((rec.get("self_check") or {}).get("optimality"), dict):  # the open-loop check's seconds
+        rec["self_check"]["optimality"] = {k: v for k, v in rec["self_check"]["optimality"].items()
+                                           if k != "wall_time_s"}
     return rec
 
 

@@ -6,6 +6,8 @@ import json
 import numpy as np
 import pytest
 
+from codesign.outer.polish import Polish
+
 from codesign.cli import main
 from codesign.errors import UsageError
 from codesign.hjb import GalerkinSolver, PINNSolver, RiccatiSolver
@@ -33,9 +35,11 @@ def test_the_lqr_of_a_linearisation_is_caught_on_a_nonlinear_plant(planar):
 
 
 def test_an_under_trained_algorithm_1_run_is_not_a_success(planar):
-    """200 epochs of a small network: the run ends, but V̂ is far from the cost its feedback realises."""
+    """200 epochs of a small network: the run ends, but V̂ is far from the cost its feedback realises
+    (the polish is not let solve the network again beyond its reach, which would train it on)."""
     res = solve_simultaneous(planar, PINNSolver(epochs=200, seed=0, design={"warmup": 50}, network={"hidden": (8, 8)},
-                                                collocation={"n_interior": 100}, stop={"enabled": False}))
+                                                collocation={"n_interior": 100}, stop={"enabled": False}),
+                             polish=Polish(recentre=0))
     chk = res.extra["self_check"]
     assert not res.success and res.status == "unverified" and not chk["passed"]
     assert abs(chk["relative_difference"]) > chk["tolerance"]
