@@ -26,8 +26,9 @@ from .problem import Problem
 
 __all__ = ["optimality_check", "OPTIMALITY_MAX_STATES_DIM"]
 
-#: The check runs for problems of at most this many states (the open-loop NLP grows with n).
-OPTIMALITY_MAX_STATES_DIM = 10
+#: The check runs for problems of at most this many states: the open-loop NLP grows with n, and
+#: on the load-positioning plant (n = 4) the 8 solves took 37 s beside a 26 s run (2026-12-25).
+OPTIMALITY_MAX_STATES_DIM = 3
 
 
 def optimality_unavailable(problem: Problem, count: int) -> Optional[str]:
@@ -39,7 +40,8 @@ def optimality_unavailable(problem: Problem, count: int) -> Optional[str]:
     if problem.p:
         return "uncertain parameters: the open-loop optimum would share one control across scenarios"
     if problem.n > OPTIMALITY_MAX_STATES_DIM:
-        return f"n = {problem.n} states, above {OPTIMALITY_MAX_STATES_DIM}: the open-loop solves would cost more than the run"
+        return (f"n = {problem.n} states, above {OPTIMALITY_MAX_STATES_DIM}: the open-loop solves can cost more than the "
+                "run")
     return None
 
 
