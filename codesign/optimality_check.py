@@ -27,7 +27,7 @@ from .problem import Problem
 __all__ = ["optimality_check", "OPTIMALITY_MAX_STATES_DIM"]
 
 #: The check runs for problems of at most this many states: the open-loop NLP grows with n, and
-#: on the load-positioning plant (n = 4) the 8 solves took 37 s beside a 26 s run (2026-12-25).
+#: on the load-positioning plant (n = 4) the command took 74 s with them against 37 s without (2026-12-25).
 OPTIMALITY_MAX_STATES_DIM = 3
 
 
