@@ -61,8 +61,6 @@ def optimality_check(problem: Problem, rho, X0: np.ndarray, cost: np.ndarray, co
     solver = TrajoptSolver(states=tuple(map(tuple, states)))
     try:
         sol = solver.solve(problem, rho)
-    except KeyboardInterrupt:
-        raise
     except Exception as e:  # noqa: BLE001 - an open-loop solve that cannot be made is reported, not raised
         return {"passed": None, "skipped": f"the open-loop solve failed: {e}", "wall_time_s": time.perf_counter() - t0}
     if not sol.success:

@@ -57,7 +57,7 @@ class DesignInterval:
         return bool(np.all((r >= self.lower - pad) & (r <= self.upper + pad)))
 
     def describe(self, names: Iterable[str]) -> str:
-        """``name = centre ± half-width`` per parameter."""
+        """``name ∈ [lower, upper]`` per parameter."""
         return ", ".join(f"{k} ∈ [{lo:.6g}, {hi:.6g}]" for k, lo, hi in zip(names, self.lower, self.upper))
 
     def to_dict(self) -> dict:

@@ -210,7 +210,14 @@ def _polished_result(problem, result, sol, rho, record, note, settled, interval,
     is not a success where the steps did not settle or ρ lies outside its own interval."""
     wall = result.wall_time + record["wall_time_s"]
     comparison = record.get("comparison")
+    outside = interval is not None and not interval.contains(rho)
     if sol is result.solution:
+        if outside:  # the gradient at the trained design is significant, and no step was kept
+            return dataclasses.replace(
+                result, polish=record, wall_time=wall, rho_interval=interval, success=None,
+                status=RunStatus.NOT_CONVERGED,
+                message=(f"not converged: ρ lies outside the interval its own measurements allow "
+                         f"({interval.describe(problem.rho_names)}; {note}); {result.message}"))
         why = ""
         if comparison is not None and not comparison["kept"]:
             why = (f"; the step to ρ = {np.round(record['steps'][-1]['rho'], 6).tolist()} was not taken: the network's "
@@ -220,7 +227,6 @@ def _polished_result(problem, result, sol, rho, record, note, settled, interval,
                                    message=result.message + why)
     moved = ", ".join(f"{a:.6g} → {b:.6g}" for a, b in zip(result.rho, rho))
     status = {}
-    outside = interval is not None and not interval.contains(rho)
     if not settled or outside:
         status = {"success": None, "status": RunStatus.NOT_CONVERGED}
         if outside and settled:
@@ -305,14 +311,8 @@ class _Walk:
         first = self.check.design_step * self.span
         last_len = first
         if self.last is not None:
-            s = rho - self.last[0]
-            y = g - self.last[1]
-            last_len = np.maximum(np.abs(s), first / 4)
-            moved = np.abs(s) > 0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sec = np.where(moved, y / np.where(moved, s, 1.0), np.nan)
-            self.curvature = np.where(moved & (sec > 0), sec, self.curvature)
-            concave = moved & ~(sec > 0)
+            last_len = np.maximum(np.abs(rho - self.last[0]), first / 4)
+            concave = self.secant(rho, g)
         else:
             concave = np.zeros(len(g), bool)
         c = self.curvature
@@ -325,14 +325,16 @@ class _Walk:
         step = np.clip(step, -radius, radius)
         return np.clip(rho + step, self.lo, self.hi) - rho
 
-    def secant(self, rho, g) -> None:
-        """The curvature along each coordinate from the last design's gradient to ``g`` at ρ,
-        where it is positive."""
+    def secant(self, rho, g) -> np.ndarray:
+        """Take the curvature along each coordinate from the last design's gradient to ``g`` at
+        ρ, where it is positive; returns where it is not (the coordinates that moved into a
+        concave stretch)."""
         s, y = np.asarray(rho, float) - self.last[0], np.asarray(g, float) - self.last[1]
         moved = np.abs(s) > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             sec = np.where(moved, y / np.where(moved, s, 1.0), np.nan)
         self.curvature = np.where(moved & (sec > 0), sec, self.curvature)
+        return moved & ~(sec > 0)
 
     def moved(self, rho, m: DesignGradient) -> None:
         """Remember the design a step left and its gradient (for the next secant)."""

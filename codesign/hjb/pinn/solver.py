@@ -204,7 +204,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
         if dev.startswith("cuda") and not torch.cuda.is_available():
             raise SolverNotApplicableError(
                 f"pinn: device {dev!r} was asked for, but torch sees no CUDA device on this machine "
-                "(torch.cuda.is_available() is False); set the option device='cpu'")
+                "(torch.cuda.is_available() is False); set the option runtime.device=cpu")
         return torch.device(dev)
 
     def nested_ipopt_options(self) -> dict:
@@ -224,7 +224,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
 
     # ------------------------------------------------------------------ nested: one design
     def solve(self, problem: Problem, rho, warm_start: Optional[HJBSolution] = None) -> HJBSolution:
-        """Train V̂ around the fixed design ρ (``nested_epochs`` epochs) and report ∫ωV̂."""
+        """Train V̂ around the fixed design ρ (``inner.epochs`` epochs, ``inner.warm_epochs`` from a warm start) and report ∫ωV̂."""
         self.check_applicable(problem)
         rho = problem.check_rho(rho)
         warm = warm_start is not None and isinstance(warm_start.value_function, PINNValue)
@@ -275,7 +275,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
     def train_jointly(self, problem: Problem, rho0, checkpoint=None, resume: bool = False) -> JointTrainingOutcome:
         """Algorithm 1 of the paper: θ and ρ updated together.
 
-        ``checkpoint`` is a file for the training state, written every ``checkpoint_every``
+        ``checkpoint`` is a file for the training state, written every ``runtime.checkpoint_every``
         epochs, on an interrupt and at the end (atomically); with ``resume`` the run
         continues from it when it exists, and ends exactly where the uninterrupted run with
         the same options and seed would have ended.
@@ -305,7 +305,7 @@ class PINNSolver(JournalledSolver, JointTrainingSolver, NoisySolver, RefiningSol
                     if tr.checkpoint_epoch else ""
                 return JointTrainingOutcome(
                     rho=tr.rho.detach().cpu().numpy().astype(float), solution=None, status=RunStatus.DIVERGED,
-                    message=f"Algorithm 1: {e}; lower lr or rho_lr{kept}", epochs=e.epoch,
+                    message=f"Algorithm 1: {e}; lower optimiser.lr or design.lr{kept}", epochs=e.epoch,
                     history=_records(tr), wall_time=tr.elapsed_before + time.perf_counter() - t0)
             wall = tr.elapsed_before + time.perf_counter() - t0
             sol = _solution(tr, wall)
